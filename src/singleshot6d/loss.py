@@ -1,0 +1,477 @@
+"""Training targets and the region loss of the single-shot pose network (DESIGN §1).
+
+One code path serves single-object models (A = 1 anchor, C = 1 class) and multi-object models
+(A anchors, C classes). Everything is vectorised over batch, objects, anchors and grid cells.
+
+Shapes used throughout: ``B`` images, ``N`` object slots per image (padding rows have ``cls = -1``),
+``A`` anchors, ``C`` classes, grid ``H × W`` cells (``S × S`` for square inputs), ``K = 9`` control
+points. The raw head is ``(B, A·(2K+1+C), H, W)`` with per-anchor channels
+``[x0,y0, …, x8,y8, conf, cls_0 … cls_{C-1}]`` before any activation.
+
+Loss (all squared errors carry the conventional ½, as in the released code)::
+
+    L = λ_pt · ½ Σ_resp Σ_k [(x̂_k − tx_k)² + (ŷ_k − ty_k)²]
+      + ½ Σ_cells w_conf · (σ(conf) − tconf)²
+      + λ_id · Σ_resp CE(cls logits, class)
+
+``x̂_0 = σ(t)`` for the centroid, ``x̂_k = t`` for the corners; targets in grid-cell units relative to the
+responsible cell (the cell holding the projected centroid, anchor chosen by centre-aligned IoU).
+``w_conf`` is λ_conf,obj at responsible cells, 0 at other cells whose prediction already scores above
+``sil_thresh`` against some ground truth, and λ_conf,noobj elsewhere. ``tconf`` is the confidence
+function of the current (detached) prediction at responsible cells and 0 elsewhere.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+NUM_KEYPOINTS = 9
+
+#: Anchor shapes (w, h) in grid cells of the released Occlusion model (DESIGN §1).
+OCCLUSION_ANCHORS: tuple[tuple[float, float], ...] = (
+    (1.4820, 2.2412),
+    (2.0501, 3.1265),
+    (2.3946, 4.6891),
+    (3.1018, 3.9910),
+    (3.4879, 5.8851),
+)
+
+ANCHOR_BOX_POINTS = ("corners", "all")
+REDUCTIONS = ("image_mean", "sum")
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Weights of the loss terms (paper values by default).
+
+    ``point`` = λ_pt, ``conf_object`` / ``conf_noobject`` = λ_conf in cells with / without an object,
+    ``cls`` = λ_id. The two-phase schedule pretrains with :meth:`without_confidence`.
+    """
+
+    point: float = 1.0
+    conf_object: float = 5.0
+    conf_noobject: float = 0.1
+    cls: float = 1.0
+
+    @classmethod
+    def reference(cls) -> "LossWeights":
+        """The released code's weights: the no-object weight is 1 (its cfg's 0.1 is never used)."""
+        return cls(point=1.0, conf_object=5.0, conf_noobject=1.0, cls=1.0)
+
+    def without_confidence(self) -> "LossWeights":
+        """The pretraining phase: λ_conf = 0 everywhere, other weights unchanged."""
+        return replace(self, conf_object=0.0, conf_noobject=0.0)
+
+
+def confidence_function(distance_px: torch.Tensor, threshold_px: float, sharpness: float) -> torch.Tensor:
+    """The paper's confidence of a point at ``distance_px`` from its target, elementwise.
+
+    ``c(d) = (exp(α(1 − d/d_th)) − 1) / (exp(α) − 1)`` for ``d < d_th``, else 0; α = ``sharpness``.
+    Returns a tensor of the input's shape in [0, 1].
+    """
+    c = torch.expm1(sharpness * (1.0 - distance_px / threshold_px)) / math.expm1(sharpness)
+    return torch.where(distance_px < threshold_px, c, torch.zeros_like(c))
+
+
+@dataclass
+class RegionTargets:
+    """Targets built from one batch of ground truth against the current prediction (no gradient).
+
+    Per object slot (B, N): ``keep`` (the object owns its cell and anchor: valid, and no later object
+    of the same image takes the same cell and anchor — the later one wins, as in the released code),
+    ``valid`` (a real object, not padding), ``anchor``, ``row``, ``col`` (long), ``tx``, ``ty`` (B,N,K)
+    grid-cell offsets from the responsible cell, ``tconf`` (B,N) the confidence function of the
+    assigned anchor's own prediction, ``cls`` (B,N) long (0 for padding).
+    Per cell (B,A,H,W): ``responsible`` and ``silenced`` (bool), ``conf`` (the current σ(conf)).
+    """
+
+    valid: torch.Tensor
+    keep: torch.Tensor
+    anchor: torch.Tensor
+    row: torch.Tensor
+    col: torch.Tensor
+    tx: torch.Tensor
+    ty: torch.Tensor
+    tconf: torch.Tensor
+    cls: torch.Tensor
+    responsible: torch.Tensor
+    silenced: torch.Tensor
+    conf: torch.Tensor
+
+    def conf_weight(self, weights: LossWeights) -> torch.Tensor:
+        """(B,A,H,W) weight of each cell's confidence error (the released code's ``conf_mask``)."""
+        noobj = torch.where(self.silenced, 0.0, float(weights.conf_noobject))
+        return torch.where(self.responsible, float(weights.conf_object), noobj).to(self.conf.dtype)
+
+    def conf_target(self) -> torch.Tensor:
+        """(B,A,H,W) target confidence: ``tconf`` at responsible cells, 0 elsewhere."""
+        n_cells = self.conf.numel()
+        out = torch.zeros(n_cells + 1, dtype=self.conf.dtype, device=self.conf.device)
+        out.scatter_(0, self._flat_index(), self.tconf.flatten())
+        return out[:n_cells].view_as(self.conf)
+
+    def dense(self) -> dict[str, torch.Tensor]:
+        """Dense per-cell maps in the released code's layout (for tests and inspection).
+
+        ``coord_mask``, ``cls_mask`` (B,A,H,W) float 0/1; ``tx``, ``ty`` (K,B,A,H,W); ``tconf``;
+        ``tcls`` (B,A,H,W) float.
+        """
+        shape = self.conf.shape
+        n_cells = self.conf.numel()
+        idx = self._flat_index()
+
+        def scatter(values: torch.Tensor) -> torch.Tensor:
+            buf = torch.zeros(n_cells + 1, dtype=values.dtype, device=values.device)
+            buf.scatter_(0, idx, values.flatten())
+            return buf[:n_cells].view(shape)
+
+        k = self.tx.shape[-1]
+        mask = self.keep.to(self.conf.dtype)
+        return {
+            "coord_mask": scatter(mask),
+            "cls_mask": scatter(mask),
+            "tx": torch.stack([scatter(self.tx[..., i] * mask) for i in range(k)]),
+            "ty": torch.stack([scatter(self.ty[..., i] * mask) for i in range(k)]),
+            "tconf": scatter(self.tconf * mask),
+            "tcls": scatter(self.cls.to(self.conf.dtype) * mask),
+        }
+
+    def _flat_index(self) -> torch.Tensor:
+        return _flat_cell_index(self.keep, self.anchor, self.row, self.col, self.conf.shape)
+
+
+def _flat_cell_index(keep, anchor, row, col, shape) -> torch.Tensor:
+    """Flat (B·A·H·W) cell index of every kept object slot (B,N) → (B·N,); dropped slots point one
+    past the end, so scatters into a buffer of B·A·H·W + 1 entries stay deterministic."""
+    B, A, H, W = shape
+    b = torch.arange(B, device=anchor.device).view(B, 1).expand_as(anchor)
+    flat = ((b * A + anchor) * H + row) * W + col
+    return torch.where(keep, flat, B * A * H * W).flatten()
+
+
+class RegionLoss(nn.Module):
+    """Targets + loss for the raw head of :class:`singleshot6d.model.YoloPose`.
+
+    Args:
+        num_classes: C.
+        num_anchors: A. With ``anchors=None`` a 5-anchor model gets :data:`OCCLUSION_ANCHORS` and a
+            1-anchor model needs none.
+        anchors: A (w, h) pairs in grid cells (or a flat list of 2A numbers).
+        conf_threshold_px: d_th of the confidence function, pixels of the original image (paper 30;
+            released code 80).
+        conf_sharpness: α of the confidence function (2).
+        sil_thresh: cells whose prediction scores above this against any ground truth get no
+            no-object penalty (0.6).
+        centroid_clamp: the projected centroid (normalised image coordinates) is clamped to this range
+            before choosing its cell and building targets, as the released code does.
+        anchor_box_points: which points span the object's 2D box for the anchor choice: ``"corners"``
+            (the 8 projected corners, the label files' ranges) or ``"all"`` (all 9 points, as the
+            released multi-object code recomputes them).
+        reduction: ``"image_mean"`` (sums over cells divided by the batch size, so the gradient scale
+            does not depend on the batch size) or ``"sum"`` (the released code).
+        weights: default :class:`LossWeights`, used when ``forward`` gets none.
+    """
+
+    def __init__(
+        self,
+        num_classes: int = 1,
+        num_anchors: int = 1,
+        anchors: Sequence[float] | Sequence[Sequence[float]] | None = None,
+        conf_threshold_px: float = 30.0,
+        conf_sharpness: float = 2.0,
+        sil_thresh: float = 0.6,
+        centroid_clamp: Sequence[float] = (0.0, 0.999),
+        anchor_box_points: str = "corners",
+        reduction: str = "image_mean",
+        weights: LossWeights | None = None,
+        num_keypoints: int = NUM_KEYPOINTS,
+    ) -> None:
+        super().__init__()
+        if num_classes < 1 or num_anchors < 1:
+            raise ValueError(f"num_classes and num_anchors must be >= 1, got {num_classes}, {num_anchors}")
+        if anchor_box_points not in ANCHOR_BOX_POINTS:
+            raise ValueError(f"anchor_box_points must be one of {ANCHOR_BOX_POINTS}, got {anchor_box_points!r}")
+        if reduction not in REDUCTIONS:
+            raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}")
+        if conf_threshold_px <= 0 or conf_sharpness <= 0:
+            raise ValueError("conf_threshold_px and conf_sharpness must be positive")
+        self.num_classes = int(num_classes)
+        self.num_anchors = int(num_anchors)
+        self.num_keypoints = int(num_keypoints)
+        self.conf_threshold_px = float(conf_threshold_px)
+        self.conf_sharpness = float(conf_sharpness)
+        self.sil_thresh = float(sil_thresh)
+        lo, hi = (float(v) for v in centroid_clamp)
+        self.centroid_clamp = (lo, hi)
+        self.anchor_box_points = anchor_box_points
+        self.reduction = reduction
+        self.weights = weights if weights is not None else LossWeights()
+        self.register_buffer("anchors", parse_anchors(anchors, self.num_anchors), persistent=False)
+
+    @classmethod
+    def reference(
+        cls,
+        num_classes: int = 1,
+        num_anchors: int = 1,
+        anchors: Sequence[float] | Sequence[Sequence[float]] | None = None,
+        **overrides,
+    ) -> "RegionLoss":
+        """The released code's loss (train.py / train_multi.py of singleshotpose).
+
+        d_th = 80 px, no-object weight 1, object weight 5, plain sums with the ½, and the anchor chosen
+        from the box of all 9 points (its multi-object ``fill_truth_detection`` recomputes the ranges).
+        Use it with ``image_size=(640, 480)`` (the released code's hard-coded size).
+
+        One released behaviour is *not* reproduced: its multi-object ``build_targets`` computes the
+        confidence target of an object before choosing the anchor (``best_n == -1``), i.e. from the
+        prediction of the last anchor in the same cell of the previous image (of the last image for
+        b = 0). Here the target is always the assigned anchor's own prediction (the py2 behaviour), so
+        multi-object totals differ from the released ones by the conf term at responsible cells; the
+        single-object loss is reproduced exactly. The released code also stops reading an image's labels
+        at the first object whose x0 is exactly 0 (its end-of-list marker); here padding is ``cls = -1``.
+        """
+        kwargs = dict(
+            conf_threshold_px=80.0,
+            anchor_box_points="all",
+            reduction="sum",
+            weights=LossWeights.reference(),
+        )
+        kwargs.update(overrides)
+        return cls(num_classes=num_classes, num_anchors=num_anchors, anchors=anchors, **kwargs)
+
+    # ------------------------------------------------------------------ targets
+    @torch.no_grad()
+    def build_targets(
+        self, output: torch.Tensor, targets: torch.Tensor, image_size
+    ) -> RegionTargets:
+        """Targets for raw ``output`` (B, A·(19+C), H, W) and ground truth ``targets`` (B, N, 19).
+
+        ``targets`` rows are ``[cls, x0,y0, …, x8,y8]`` with points normalised by the original image
+        width/height and ``cls = -1`` for padding. ``image_size`` is the original ``(width, height)`` in
+        pixels: a pair, or a (B,2) tensor/array for per-image sizes; it scales the confidence function's
+        distances to pixels.
+        """
+        raw = self._split(output)
+        B, A, _, H, W = raw.shape
+        K = self.num_keypoints
+        targets = self._check_targets(targets, B, output)
+        dtype, device = output.dtype, output.device
+        size = _image_size(image_size, B, dtype, device)  # (B,2) px
+
+        # current prediction, normalised image coordinates: (B,A,K,H,W)
+        px, py = _decode_points(raw.detach(), K)
+        conf = torch.sigmoid(raw[:, :, 2 * K].detach())  # (B,A,H,W)
+
+        N = targets.shape[1]
+        valid = targets[..., 0] >= 0  # (B,N)
+        targets = torch.where(valid.unsqueeze(-1), targets, torch.zeros_like(targets))  # padding may hold NaN
+        gx = targets[..., 1 : 2 * K + 1 : 2].clone()  # (B,N,K)
+        gy = targets[..., 2 : 2 * K + 2 : 2].clone()
+        lo, hi = self.centroid_clamp
+        gx[..., 0] = gx[..., 0].clamp(lo, hi)
+        gy[..., 0] = gy[..., 0].clamp(lo, hi)
+
+        # confidence of every (cell, anchor) prediction against every object: (B,N,A,H,W)
+        conf_all = self._confidence(px, py, gx, gy, size)
+        conf_all = torch.where(valid.view(B, N, 1, 1, 1), conf_all, torch.zeros_like(conf_all))
+        cur = conf_all.amax(dim=1) if N > 0 else torch.zeros_like(conf)
+        silenced = cur > self.sil_thresh
+
+        # responsible cell (the centroid's) and anchor of every object
+        col = torch.floor(gx[..., 0] * W).long().clamp(0, W - 1)
+        row = torch.floor(gy[..., 0] * H).long().clamp(0, H - 1)
+        anchor = self._assign_anchors(gx, gy, W, H)
+        cls = torch.where(valid, targets[..., 0], 0.0).long()
+
+        # a later object with the same cell and anchor overwrites an earlier one (released behaviour)
+        key = (anchor * H + row) * W + col
+        later = torch.triu(torch.ones(N, N, dtype=torch.bool, device=device), diagonal=1)
+        clash = (key[:, :, None] == key[:, None, :]) & valid[:, None, :] & later
+        keep = valid & ~clash.any(dim=2)
+
+        bidx = torch.arange(B, device=device).view(B, 1).expand(B, N)
+        nidx = torch.arange(N, device=device).view(1, N).expand(B, N)
+        tconf = conf_all[bidx, nidx, anchor, row, col]
+        tx = gx * W - col.unsqueeze(-1).to(dtype)
+        ty = gy * H - row.unsqueeze(-1).to(dtype)
+
+        responsible = torch.zeros(B * A * H * W + 1, dtype=torch.bool, device=device)
+        responsible[_flat_cell_index(keep, anchor, row, col, conf.shape)] = True
+        responsible = responsible[:-1].view(B, A, H, W)
+        return RegionTargets(
+            valid=valid, keep=keep, anchor=anchor, row=row, col=col, tx=tx, ty=ty, tconf=tconf,
+            cls=cls, responsible=responsible, silenced=silenced, conf=conf,
+        )
+
+    # ------------------------------------------------------------------ loss
+    def forward(
+        self,
+        output: torch.Tensor,
+        targets: torch.Tensor,
+        image_size,
+        weights: LossWeights | None = None,
+    ) -> dict[str, torch.Tensor]:
+        """Loss of raw ``output`` (B, A·(19+C), H, W) against ``targets`` (B, N, 19).
+
+        ``image_size``: original ``(width, height)`` px (pair or (B,2)); ``weights``: this call's
+        :class:`LossWeights` (default: the constructor's). Returns scalar tensors: ``loss`` (the total,
+        = ``loss_x + loss_y + loss_conf + loss_cls``, each weighted as it enters the total) and, without
+        gradient, ``n_gt`` (objects), ``n_correct`` (objects whose tconf > 0.5), ``tconf_mean`` (mean
+        tconf over responsible cells), ``n_proposals`` (cells with σ(conf) > 0.25), ``n_silenced``
+        (non-responsible cells exempted by ``sil_thresh``).
+        """
+        t = self.build_targets(output, targets, image_size)
+        return self.loss_from_targets(output, t, weights)
+
+    def loss_from_targets(
+        self, output: torch.Tensor, t: RegionTargets, weights: LossWeights | None = None
+    ) -> dict[str, torch.Tensor]:
+        """The loss terms for prebuilt targets ``t`` (see :meth:`forward`)."""
+        w = weights if weights is not None else self.weights
+        raw = self._split(output)
+        B, A, D, H, W = raw.shape
+        K = self.num_keypoints
+        keep = t.keep.to(raw.dtype)
+        bidx = torch.arange(B, device=raw.device).view(B, 1).expand_as(t.anchor)
+        picked = raw[bidx, t.anchor, :, t.row, t.col]  # (B,N,D) predictions at responsible cells
+        pred_x = torch.cat([torch.sigmoid(picked[..., 0:1]), picked[..., 2 : 2 * K : 2]], dim=-1)
+        pred_y = torch.cat([torch.sigmoid(picked[..., 1:2]), picked[..., 3 : 2 * K : 2]], dim=-1)
+        loss_x = w.point * 0.5 * (keep.unsqueeze(-1) * (pred_x - t.tx) ** 2).sum()
+        loss_y = w.point * 0.5 * (keep.unsqueeze(-1) * (pred_y - t.ty) ** 2).sum()
+
+        conf = torch.sigmoid(raw[:, :, 2 * K])
+        loss_conf = 0.5 * (t.conf_weight(w) * (conf - t.conf_target()) ** 2).sum()
+
+        logits = picked[..., 2 * K + 1 :]
+        ce = F.cross_entropy(logits.reshape(-1, self.num_classes), t.cls.flatten(), reduction="none")
+        loss_cls = w.cls * (keep.flatten() * ce).sum()
+
+        scale = 1.0 / B if self.reduction == "image_mean" else 1.0
+        parts = {
+            "loss_x": loss_x * scale,
+            "loss_y": loss_y * scale,
+            "loss_conf": loss_conf * scale,
+            "loss_cls": loss_cls * scale,
+        }
+        out = {"loss": parts["loss_x"] + parts["loss_y"] + parts["loss_conf"] + parts["loss_cls"], **parts}
+        with torch.no_grad():
+            n_resp = keep.sum()
+            out["n_gt"] = t.valid.sum().to(raw.dtype)
+            out["n_correct"] = ((t.tconf > 0.5) & t.valid).sum().to(raw.dtype)
+            out["tconf_mean"] = (t.tconf * keep).sum() / n_resp.clamp(min=1)
+            out["n_proposals"] = (t.conf > 0.25).sum().to(raw.dtype)
+            out["n_silenced"] = (t.silenced & ~t.responsible).sum().to(raw.dtype)
+        return out
+
+    # ------------------------------------------------------------------ helpers
+    def _split(self, output: torch.Tensor) -> torch.Tensor:
+        if output.ndim != 4:
+            raise ValueError(f"raw output must be (B, A*(19+C), H, W), got shape {tuple(output.shape)}")
+        B, ch, H, W = output.shape
+        per_anchor = 2 * self.num_keypoints + 1 + self.num_classes
+        if ch != self.num_anchors * per_anchor:
+            raise ValueError(
+                f"raw output has {ch} channels; {self.num_anchors} anchors x {per_anchor} "
+                f"(2*{self.num_keypoints}+1+{self.num_classes} classes) = {self.num_anchors * per_anchor} expected"
+            )
+        return output.view(B, self.num_anchors, per_anchor, H, W)
+
+    def _check_targets(self, targets: torch.Tensor, batch: int, output: torch.Tensor) -> torch.Tensor:
+        width = 1 + 2 * self.num_keypoints
+        if targets.ndim != 3 or targets.shape[0] != batch or targets.shape[2] != width:
+            raise ValueError(
+                f"targets must be (B={batch}, N, {width}) rows [cls, x0,y0, ...], got {tuple(targets.shape)}"
+            )
+        targets = targets.to(device=output.device, dtype=output.dtype)
+        cls = targets[..., 0]
+        bad = (cls >= 0) & ((cls >= self.num_classes) | (cls != torch.round(cls)))
+        if bool(bad.any()):
+            raise ValueError(
+                f"targets hold class ids outside 0..{self.num_classes - 1}: "
+                f"{sorted(set(cls[bad].tolist()))} (padding rows must have cls = -1)"
+            )
+        return targets
+
+    def _confidence(self, px, py, gx, gy, size) -> torch.Tensor:
+        """Mean confidence over K points of predictions (B,A,K,H,W) vs objects (B,N,K) → (B,N,A,H,W)."""
+        B, N, K = gx.shape
+        w = size[:, 0].view(B, 1, 1, 1, 1, 1)
+        h = size[:, 1].view(B, 1, 1, 1, 1, 1)
+        dx = (px.unsqueeze(1) - gx.view(B, N, 1, K, 1, 1)) * w
+        dy = (py.unsqueeze(1) - gy.view(B, N, 1, K, 1, 1)) * h
+        dist = torch.sqrt(dx * dx + dy * dy)
+        return confidence_function(dist, self.conf_threshold_px, self.conf_sharpness).mean(dim=3)
+
+    def _assign_anchors(self, gx: torch.Tensor, gy: torch.Tensor, W: int, H: int) -> torch.Tensor:
+        """Anchor (B,N) whose shape has the best centre-aligned IoU with each object's 2D box."""
+        if self.num_anchors == 1:
+            return torch.zeros(gx.shape[:2], dtype=torch.long, device=gx.device)
+        first = 1 if self.anchor_box_points == "corners" else 0
+        bw = (gx[..., first:].amax(-1) - gx[..., first:].amin(-1)) * W
+        bh = (gy[..., first:].amax(-1) - gy[..., first:].amin(-1)) * H
+        anchors = self.anchors.to(gx)
+        return centred_iou(torch.stack([bw, bh], -1), anchors).argmax(-1)
+
+
+def centred_iou(boxes: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
+    """IoU of centre-aligned boxes: ``boxes`` (..., 2) and ``anchors`` (A, 2) as (w, h) → (..., A)."""
+    w, h = boxes[..., 0:1], boxes[..., 1:2]
+    aw, ah = anchors[:, 0], anchors[:, 1]
+    inter = torch.minimum(w, aw) * torch.minimum(h, ah)
+    union = w * h + aw * ah - inter
+    return torch.where(union > 0, inter / union.clamp(min=1e-12), torch.zeros_like(inter))
+
+
+def parse_anchors(anchors, num_anchors: int) -> torch.Tensor:
+    """(A,2) float tensor of anchor (w, h) in grid cells from pairs or a flat list.
+
+    ``None`` gives :data:`OCCLUSION_ANCHORS` for A = 5 and a unit placeholder for A = 1 (one anchor
+    needs no shape); any other A needs explicit anchors.
+    """
+    if anchors is None or (hasattr(anchors, "__len__") and len(anchors) == 0):
+        if num_anchors == 1:
+            return torch.ones(1, 2)
+        if num_anchors == len(OCCLUSION_ANCHORS):
+            return torch.tensor(OCCLUSION_ANCHORS, dtype=torch.float32)
+        raise ValueError(f"{num_anchors} anchors need explicit (w, h) anchors (e.g. from singleshot6d.anchors)")
+    a = torch.as_tensor([list(p) for p in anchors] if _is_nested(anchors) else list(anchors), dtype=torch.float32)
+    a = a.reshape(-1, 2)
+    if len(a) != num_anchors:
+        raise ValueError(f"got {len(a)} anchors (w, h) but num_anchors = {num_anchors}")
+    if not bool((a > 0).all()):
+        raise ValueError(f"anchor sizes must be positive, got {a.tolist()}")
+    return a
+
+
+def _is_nested(seq) -> bool:
+    try:
+        return len(seq) > 0 and hasattr(seq[0], "__len__")
+    except TypeError:
+        return False
+
+
+def _decode_points(raw: torch.Tensor, num_keypoints: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Normalised point predictions (B,A,K,H,W) x and y from the split raw head (B,A,D,H,W)."""
+    B, A, _, H, W = raw.shape
+    xs = raw[:, :, 0 : 2 * num_keypoints : 2].clone()
+    ys = raw[:, :, 1 : 2 * num_keypoints : 2].clone()
+    xs[:, :, 0] = torch.sigmoid(xs[:, :, 0])
+    ys[:, :, 0] = torch.sigmoid(ys[:, :, 0])
+    gx = torch.arange(W, device=raw.device, dtype=raw.dtype).view(1, 1, 1, 1, W)
+    gy = torch.arange(H, device=raw.device, dtype=raw.dtype).view(1, 1, 1, H, 1)
+    return (xs + gx) / W, (ys + gy) / H
+
+
+def _image_size(image_size, batch: int, dtype, device) -> torch.Tensor:
+    """(B,2) tensor of original (width, height) px from a pair or per-image sizes."""
+    size = torch.as_tensor(image_size, dtype=dtype, device=device)
+    if size.shape == (2,):
+        size = size.expand(batch, 2)
+    if size.shape != (batch, 2):
+        raise ValueError(f"image_size must be (width, height) or ({batch}, 2), got shape {tuple(size.shape)}")
+    return size

@@ -1,0 +1,302 @@
+"""RegionLoss: parity with the released code on the reference fixtures, and behaviour by definition."""
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from singleshot6d.loss import (
+    OCCLUSION_ANCHORS,
+    LossWeights,
+    RegionLoss,
+    centred_iou,
+    confidence_function,
+)
+
+CASES = [
+    "single_s0_416",
+    "single_near_s0_416",
+    "single_sil_s0_416",
+    "single_b2_s0_416",
+    "multi_s0_416",
+    "multi_b2_s0_416",
+]
+
+
+def load_case(reference_dir, case):
+    """Raw output (B,C,13,13), targets (B,N,19) float32 as the reference feeds them, meta, targets.npz."""
+    d = reference_dir / "loss" / case
+    meta = json.loads((d / "loss.json").read_text())
+    out_path = d / "output.npy" if (d / "output.npy").exists() else reference_dir / meta["output"]
+    output = np.load(out_path)
+    labels = [np.loadtxt(d / f, ndmin=2) for f in meta["label_files"]]
+    n = max(len(lab) for lab in labels)
+    targets = np.full((len(labels), n, 19), -1.0, dtype=np.float32)
+    for b, lab in enumerate(labels):
+        targets[b, : len(lab)] = lab[:, :19]
+    ref = dict(np.load(d / "targets.npz"))
+    return torch.tensor(output), torch.tensor(targets), meta, ref, d
+
+
+def reference_loss(meta):
+    multi = meta["variant"] == "multi"
+    return RegionLoss.reference(num_classes=13 if multi else 1, num_anchors=5 if multi else 1)
+
+
+def run_weights(run):
+    w = LossWeights.reference()
+    return w if run["conf_in_loss"] else w.without_confidence()
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_targets_match_reference(reference_dir, case):
+    output, targets, meta, ref, _ = load_case(reference_dir, case)
+    loss = reference_loss(meta)
+    t = loss.build_targets(output, targets, (640, 480))
+    dense = t.dense()
+    np.testing.assert_array_equal(dense["coord_mask"].numpy(), ref["coord_mask"])
+    np.testing.assert_array_equal(t.conf_weight(LossWeights.reference()).numpy(), ref["conf_mask"])
+    np.testing.assert_allclose(dense["tx"].numpy(), ref["tx"], atol=1e-6)
+    np.testing.assert_allclose(dense["ty"].numpy(), ref["ty"], atol=1e-6)
+    if "cls_mask" in ref:
+        np.testing.assert_array_equal(dense["cls_mask"].numpy(), ref["cls_mask"])
+        np.testing.assert_array_equal(dense["tcls"].numpy(), ref["tcls"])
+    run = next(iter(meta["runs"].values()))
+    cells = [tuple(c) for c in run["responsible_cells_b_a_row_col"]]
+    ours = [tuple(c) for c in torch.nonzero(t.responsible).tolist()]
+    assert sorted(ours) == sorted(cells)
+    assert int(t.silenced[~t.responsible].sum()) == int((ref["conf_mask"] == 0).sum())
+    # tconf at the responsible cells, in the fixture's order
+    tconf_map = dense["tconf"].numpy()
+    got = [tconf_map[c] for c in cells]
+    if meta["variant"] == "single":
+        np.testing.assert_allclose(tconf_map, ref["tconf"], atol=1e-5)
+    else:
+        # fixed: the assigned anchor's own prediction, not the released code's anchor 4 of image b-1
+        np.testing.assert_allclose(got, run["tconf_correct_assigned_anchor"], atol=1e-5)
+        assert np.abs(np.array(got) - np.array(run["tconf_reference_buggy"])).max() > 1e-2
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_loss_values_and_gradients_match_reference(reference_dir, case):
+    output, targets, meta, ref, d = load_case(reference_dir, case)
+    loss = reference_loss(meta)
+    multi = meta["variant"] == "multi"
+    for run in meta["runs"].values():
+        x = output.clone().requires_grad_(True)
+        res = loss(x, targets, (640, 480), run_weights(run))
+        res["loss"].backward()
+        expected_total = run["DERIVED_total_with_correct_tconf"] if multi else run["total_loss"]
+        np.testing.assert_allclose(res["loss"].item(), expected_total, rtol=1e-5)
+        np.testing.assert_allclose(res["loss_x"].item(), run["loss_x"], rtol=1e-5)
+        np.testing.assert_allclose(res["loss_y"].item(), run["loss_y"], rtol=1e-5)
+        if multi:
+            np.testing.assert_allclose(res["loss_cls"].item(), run["loss_cls"], rtol=1e-5)
+        else:
+            assert res["loss_cls"].item() == 0.0
+        if run["conf_in_loss"]:
+            conf_expected = run["DERIVED_loss_conf_with_correct_tconf"] if multi else run["loss_conf"]
+            np.testing.assert_allclose(res["loss_conf"].item(), conf_expected, rtol=1e-5)
+        else:
+            assert res["loss_conf"].item() == 0.0
+        total_parts = res["loss_x"] + res["loss_y"] + res["loss_conf"] + res["loss_cls"]
+        assert res["loss"].item() == pytest.approx(total_parts.item(), rel=1e-7)
+        assert res["n_gt"].item() == run["nGT"]
+        assert res["n_correct"].item() == run["nCorrect"]
+
+        grad_ref = np.load(d / run["grad_file"])
+        if not multi or not run["conf_in_loss"]:
+            np.testing.assert_allclose(x.grad.numpy(), grad_ref, atol=1e-5)
+            continue
+        # With the released (buggy) tconf substituted, the gradients match the reference everywhere ...
+        t = loss.build_targets(output, targets, (640, 480))
+        b = torch.arange(t.anchor.shape[0]).view(-1, 1).expand_as(t.anchor)
+        t.tconf = torch.tensor(ref["tconf"])[b, t.anchor, t.row, t.col]
+        x2 = output.clone().requires_grad_(True)
+        res_buggy = loss.loss_from_targets(x2, t, run_weights(run))
+        res_buggy["loss"].backward()
+        np.testing.assert_allclose(res_buggy["loss"].item(), run["total_loss"], rtol=1e-5)
+        np.testing.assert_allclose(x2.grad.numpy(), grad_ref, atol=1e-5)
+        # ... and our corrected gradient differs only in the conf channel of the responsible cells.
+        diff = (x.grad - x2.grad).view(output.shape[0], 5, 32, 13, 13)
+        changed = torch.nonzero(diff.abs() > 1e-7).tolist()
+        resp = torch.nonzero(t.responsible).tolist()
+        assert changed and all(c[2] == 18 and [c[0], c[1], c[3], c[4]] in resp for c in changed)
+
+
+def test_documented_reference_bug_values(reference_dir):
+    """The released multi-object code's tconf differs from the assigned anchor's (fixture table)."""
+    _, _, meta, _, _ = load_case(reference_dir, "multi_b2_s0_416")
+    run = meta["runs"]["epoch16"]
+    assert run["tconf_reference_buggy"][0] != pytest.approx(run["tconf_correct_assigned_anchor"][0], abs=1e-3)
+    assert "best_n" in RegionLoss.reference.__doc__
+
+
+def test_confidence_function_by_definition():
+    d = torch.tensor([0.0, 15.0, 29.999, 30.0, 100.0])
+    c = confidence_function(d, 30.0, 2.0)
+    assert c[0].item() == pytest.approx(1.0)
+    assert c[1].item() == pytest.approx((math.e - 1) / (math.e**2 - 1), rel=1e-6)
+    assert 0 < c[2].item() < 1e-3
+    assert c[3].item() == 0.0 and c[4].item() == 0.0
+
+
+def _raw_single(seed=0, batch=1, grid=13, channels=20):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(batch, channels, grid, grid, generator=g)
+
+
+def _target_rows(points_norm, cls=0):
+    """(9,2) normalised points → one 19-row."""
+    return np.concatenate([[cls], np.asarray(points_norm, dtype=np.float64).reshape(-1)]).astype(np.float32)
+
+
+def _box_points(cx, cy, w, h):
+    """9 normalised points: centroid (cx, cy) and 8 'corners' spanning a w×h box around it."""
+    xs = [cx - w / 2, cx + w / 2]
+    ys = [cy - h / 2, cy + h / 2]
+    corners = [[xs[i % 2], ys[(i // 2) % 2]] for i in range(8)]
+    return np.array([[cx, cy]] + corners)
+
+
+def test_image_without_objects():
+    loss = RegionLoss()
+    out = _raw_single(batch=2).requires_grad_(True)
+    for n in (0, 3):
+        targets = torch.full((2, n, 19), -1.0)
+        targets[:, :, 1:] = float("nan")  # padding content must never leak
+        res = loss(out, targets, (640, 480))
+        expected_conf = 0.5 * 0.1 * (torch.sigmoid(out[:, 18]) ** 2).sum().item() / 2
+        assert res["loss_x"].item() == 0.0 and res["loss_y"].item() == 0.0 and res["loss_cls"].item() == 0.0
+        assert res["loss_conf"].item() == pytest.approx(expected_conf, rel=1e-5)
+        assert res["n_gt"].item() == 0
+        out.grad = None
+        res["loss"].backward()
+        assert torch.isfinite(out.grad).all()
+
+
+def test_mixed_batch_with_padding_matches_per_image():
+    """Per-image losses add up (sum reduction) whatever the padding; image_mean divides by B."""
+    loss = RegionLoss.reference()
+    out = _raw_single(seed=3, batch=2)
+    rows = torch.full((2, 2, 19), -1.0)
+    rows[0, 0] = torch.tensor(_target_rows(_box_points(0.4, 0.6, 0.2, 0.3)))
+    both = loss(out, rows, (640, 480))["loss"].item()
+    first = loss(out[:1], rows[:1, :1], (640, 480))["loss"].item()
+    second = loss(out[1:], rows[1:, :0], (640, 480))["loss"].item()
+    assert both == pytest.approx(first + second, rel=1e-6)
+    mean = RegionLoss.reference(reduction="image_mean")(out, rows, (640, 480))["loss"].item()
+    assert mean == pytest.approx(both / 2, rel=1e-6)
+
+
+def test_two_objects_in_one_cell_use_different_anchors():
+    loss = RegionLoss(num_classes=3, num_anchors=5)  # Occlusion anchors
+    out = torch.zeros(1, 5 * 22, 13, 13, requires_grad=True)
+    small = _box_points(0.50, 0.50, 1.48 / 13, 2.24 / 13)  # anchor 0's shape
+    large = _box_points(0.51, 0.52, 3.49 / 13, 5.89 / 13)  # anchor 4's shape, same cell (6, 6)
+    targets = torch.tensor(np.stack([_target_rows(small, 1), _target_rows(large, 2)]))[None]
+    t = loss.build_targets(out, targets, (640, 480))
+    assert t.anchor.tolist() == [[0, 4]] and t.keep.all()
+    assert sorted(torch.nonzero(t.responsible).tolist()) == [[0, 0, 6, 6], [0, 4, 6, 6]]
+    dense = t.dense()
+    assert dense["tcls"][0, 0, 6, 6].item() == 1 and dense["tcls"][0, 4, 6, 6].item() == 2
+    assert dense["tx"][1, 0, 4, 6, 6].item() == pytest.approx((0.51 - 3.49 / 26) * 13 - 6, abs=1e-5)  # point 1 = (min x, min y)
+    res = loss(out, targets, (640, 480))
+    res["loss"].backward()
+    g = out.grad.view(5, 22, 13, 13)
+    assert g[0, :18, 6, 6].abs().sum() > 0 and g[4, :18, 6, 6].abs().sum() > 0
+    assert g[1:4, :18].abs().sum() == 0  # no coordinate gradient for anchors without an object
+
+
+def test_same_cell_and_anchor_later_object_wins():
+    loss = RegionLoss()
+    out = torch.zeros(1, 20, 13, 13)
+    first = _box_points(0.50, 0.50, 0.2, 0.2)
+    second = _box_points(0.52, 0.53, 0.3, 0.1)
+    targets = torch.tensor(np.stack([_target_rows(first), _target_rows(second)]))[None]
+    t = loss.build_targets(out, targets, (640, 480))
+    assert t.keep.tolist() == [[False, True]]
+    assert t.dense()["tx"][0, 0, 0, 6, 6].item() == pytest.approx(0.52 * 13 - 6, abs=1e-5)
+    assert loss(out, targets, (640, 480))["n_gt"].item() == 2
+
+
+def test_single_is_multi_with_one_anchor_and_one_class(reference_dir):
+    """The single-object model is the general path with A = 1, C = 1: explicit anchor shapes and the
+    anchor-box rule change nothing, and a 5-anchor head whose objects all pick anchor 0 gives the
+    single loss on that anchor's channels (plus the no-object conf of the other anchors)."""
+    output, targets, meta, _, _ = load_case(reference_dir, "single_b2_s0_416")
+    single = RegionLoss.reference()(output, targets, (640, 480))
+    general = RegionLoss.reference(num_classes=1, num_anchors=1, anchors=[[2.5, 3.5]], anchor_box_points="corners")(
+        output, targets, (640, 480)
+    )
+    for k in ("loss", "loss_x", "loss_y", "loss_conf", "loss_cls"):
+        assert single[k].item() == general[k].item()
+    # five anchors, anchor 0 is the single head, others far-off predictions with conf logit -inf-ish
+    rest = torch.zeros(2, 4 * 20, 13, 13)
+    rest[:, 18::20] = -30.0
+    multi_out = torch.cat([output, rest], dim=1)
+    huge = [[100.0, 100.0]] + [[1e-3, 1e-3]] * 4  # every object best fits anchor 0
+    multi = RegionLoss.reference(num_classes=1, num_anchors=5, anchors=huge)(multi_out, targets, (640, 480))
+    for k in ("loss_x", "loss_y", "loss_cls"):
+        assert multi[k].item() == pytest.approx(single[k].item(), rel=1e-6)
+    assert multi["loss_conf"].item() == pytest.approx(single["loss_conf"].item(), rel=1e-5)
+
+
+def test_centroid_outside_image_is_clamped():
+    loss = RegionLoss()
+    pts = _box_points(1.2, -0.1, 0.2, 0.2)
+    t = loss.build_targets(torch.zeros(1, 20, 13, 13), torch.tensor(_target_rows(pts))[None, None], (640, 480))
+    assert (t.row.item(), t.col.item()) == (0, 12)
+    assert t.tx[0, 0, 0].item() == pytest.approx(0.999 * 13 - 12, abs=1e-5)
+    assert t.ty[0, 0, 0].item() == pytest.approx(0.0, abs=1e-6)
+    assert t.tx[0, 0, 1].item() == pytest.approx((1.2 - 0.1) * 13 - 12, abs=1e-5)  # corners unclamped
+
+
+def test_sil_thresh_and_threshold_px_are_arguments():
+    """A perfect prediction at a non-responsible cell is silenced; with a huge sil_thresh it is not."""
+    out = torch.zeros(1, 20, 13, 13)
+    pts = _box_points(0.5, 0.5, 0.2, 0.2)
+    # cell (6,7) predicts the 8 corners exactly; its centroid can only reach column 7 (0.5 cell = 25 px off)
+    tx = pts[:, 0] * 13 - 7
+    ty = pts[:, 1] * 13 - 6
+    out[0, 2:18:2, 6, 7] = torch.tensor(tx[1:], dtype=torch.float32)
+    out[0, 3:18:2, 6, 7] = torch.tensor(ty[1:], dtype=torch.float32)
+    out[0, 0, 6, 7] = -20.0  # centroid x = sigmoid(-20) + 7 ≈ 7 cells, truth 6.5
+    out[0, 1, 6, 7] = 0.0  # sigmoid 0.5 → 6.5 rows: exact
+    targets = torch.tensor(_target_rows(pts))[None, None]
+    t = RegionLoss(conf_threshold_px=30).build_targets(out, targets, (640, 480))
+    assert t.silenced[0, 0, 6, 7] and not t.responsible[0, 0, 6, 7]
+    assert RegionLoss(conf_threshold_px=30).conf_threshold_px == 30
+    t2 = RegionLoss(sil_thresh=0.99).build_targets(out, targets, (640, 480))
+    assert not t2.silenced[0, 0, 6, 7]
+
+
+def test_anchor_choice_by_centred_iou():
+    anchors = torch.tensor(OCCLUSION_ANCHORS)
+    iou = centred_iou(torch.tensor([[1.482, 2.2412], [3.5, 5.9]]), anchors)
+    assert iou.argmax(-1).tolist() == [0, 4]
+    assert iou[0, 0].item() == pytest.approx(1.0)
+    assert centred_iou(torch.tensor([[2.0, 1.0]]), torch.tensor([[1.0, 2.0]]))[0, 0].item() == pytest.approx(1 / 3)
+
+
+def test_bad_inputs_raise_clear_errors():
+    loss = RegionLoss(num_classes=2, num_anchors=1)
+    with pytest.raises(ValueError, match="channels"):
+        loss(torch.zeros(1, 20, 13, 13), torch.zeros(1, 1, 19), (640, 480))
+    with pytest.raises(ValueError, match="class ids"):
+        loss(torch.zeros(1, 21, 13, 13), torch.tensor([[[5.0] + [0.5] * 18]]), (640, 480))
+    with pytest.raises(ValueError, match="targets"):
+        loss(torch.zeros(1, 21, 13, 13), torch.zeros(1, 1, 21), (640, 480))
+    with pytest.raises(ValueError, match="anchors"):
+        RegionLoss(num_anchors=3)
+    with pytest.raises(ValueError, match="image_size"):
+        loss(torch.zeros(2, 21, 13, 13), torch.zeros(2, 1, 19), torch.zeros(3, 2))
+
+
+def test_two_phase_weights():
+    w = LossWeights()
+    assert (w.point, w.conf_object, w.conf_noobject, w.cls) == (1.0, 5.0, 0.1, 1.0)
+    pre = w.without_confidence()
+    assert pre.conf_object == 0.0 and pre.conf_noobject == 0.0 and pre.point == 1.0
+    assert LossWeights.reference().conf_noobject == 1.0
