@@ -1,0 +1,213 @@
+"""Training safety: crash-proof checkpoint files and a guard against non-finite losses.
+
+* :class:`AtomicCheckpointIO` — a Lightning ``CheckpointIO`` plugin. Every checkpoint is written to a
+  temporary file in the target's folder, flushed, ``fsync``-ed and moved over the target with
+  :func:`os.replace`, which is atomic on POSIX and Windows. A process killed at any moment (SIGKILL,
+  power loss after the fsync) leaves either the previous complete file or the new complete file,
+  never a truncated ``last.ckpt`` that would make ``ckpt_path=last`` fail.
+  Hydra: ``trainer.plugins: [{_target_: singleshot6d.safety.AtomicCheckpointIO}]``.
+* :class:`NonFiniteLossGuard` — decides per training step whether the loss is usable, skips the
+  parameter update of a step whose loss is NaN/inf (on any process), and after ``max_consecutive``
+  non-finite losses in a row raises a :class:`RuntimeError` naming the usual causes instead of
+  training on garbage. Works the same in one process and under DDP.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+from lightning.pytorch.plugins.io import TorchCheckpointIO
+
+log = logging.getLogger(__name__)
+
+
+def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
+    """``torch.save(obj, path)`` that never leaves a partial file at ``path``.
+
+    Writes ``<folder>/.<name>.<random>.tmp`` in the same folder (same file system, so the rename is
+    atomic), fsyncs it, ``os.replace``-s it onto ``path`` and fsyncs the folder so that the rename
+    itself survives a power loss. On any error the temporary file is removed and ``path`` is untouched.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp_name, path)
+    except BaseException:  # also KeyboardInterrupt: never leave the temporary file behind
+        Path(tmp_name).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Persist a rename in ``folder`` (no-op where directories cannot be opened, e.g. Windows)."""
+    try:
+        dir_fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(dir_fd)
+    except OSError:
+        pass  # some file systems refuse fsync on directories; the rename is still atomic
+    finally:
+        os.close(dir_fd)
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Lightning checkpoint plugin that writes every checkpoint atomically (see :func:`atomic_torch_save`).
+
+    Pass it as ``Trainer(plugins=[AtomicCheckpointIO()])``. Loading and removal are those of
+    :class:`~lightning.pytorch.plugins.io.TorchCheckpointIO`. Only local paths are supported; a
+    remote URL (``s3://…``) raises a :class:`ValueError` rather than silently losing atomicity.
+    """
+
+    def save_checkpoint(
+        self, checkpoint: dict[str, Any], path: str | os.PathLike, storage_options: Any | None = None
+    ) -> None:
+        if storage_options is not None:
+            raise TypeError(
+                f"{type(self).__name__} does not take storage_options (got {storage_options!r})"
+            )
+        if "://" in str(path) and not str(path).startswith("file://"):
+            raise ValueError(
+                f"{type(self).__name__} writes local files only, got {path}; "
+                "use Lightning's default checkpoint IO for remote storage"
+            )
+        atomic_torch_save(checkpoint, str(path).removeprefix("file://"))
+
+
+class NonFiniteLossError(RuntimeError):
+    """Raised by :class:`NonFiniteLossGuard` after too many non-finite losses in a row."""
+
+
+class NonFiniteLossGuard:
+    """Skip training steps whose loss is NaN or infinite; stop with a clear error when they persist.
+
+    Wiring in a LightningModule (automatic optimisation), the same for one process and for DDP::
+
+        def training_step(self, batch, batch_idx):
+            loss = ...
+            return self.loss_guard.filter(loss, self)
+
+        def on_before_optimizer_step(self, optimizer):
+            self.loss_guard.drop_gradients_if_skipped(self)
+
+    :meth:`filter` returns the loss, or — when the loss is non-finite on this or any other process —
+    a zero loss whose gradient is zero for every trainable parameter, so that backward and the DDP
+    gradient all-reduce run identically on every rank (Lightning refuses ``return None`` under DDP,
+    and a rank that skipped backward alone would hang the others). :meth:`drop_gradients_if_skipped`
+    then clears the gradients, so the optimizer changes nothing: no momentum, weight-decay or Adam
+    moment update, exactly as a skipped step. With gradient accumulation the update is dropped only
+    when every micro-batch since the last update was skipped.
+
+    :meth:`check` is the bare decision, for callers that handle the skip themselves (in one process
+    ``return None`` from ``training_step`` also skips the update).
+
+    Args:
+        max_consecutive: the ``max_consecutive``-th non-finite loss in a row raises
+            :class:`NonFiniteLossError` (the ones before it are skipped); 1 raises at the first.
+    """
+
+    def __init__(self, max_consecutive: int = 10) -> None:
+        if max_consecutive < 1:
+            raise ValueError(f"max_consecutive must be >= 1, got {max_consecutive}")
+        self.max_consecutive = int(max_consecutive)
+        self.consecutive = 0
+        self.skipped_total = 0
+        self._finite_since_update = False
+
+    def check(
+        self,
+        loss: torch.Tensor | float,
+        step: int,
+        all_ranks: Callable[[bool], bool] | None = None,
+    ) -> bool:
+        """True when the step must be skipped (``loss`` is NaN/±inf here, or on another rank).
+
+        Logs a warning for every skipped step.
+
+        Args:
+            loss: the scalar training loss (tensor or float).
+            step: the global step, named in the warning and the error.
+            all_ranks: optional reduction ``decision -> bool`` that is True iff ``decision`` is True
+                on every process (Lightning's ``strategy.reduce_boolean_decision``); every process
+                must call :meth:`check` at the same step when it is given.
+
+        Raises:
+            NonFiniteLossError: on the ``max_consecutive``-th non-finite loss in a row.
+        """
+        value = loss.detach().float() if isinstance(loss, torch.Tensor) else torch.tensor(float(loss))
+        if value.numel() != 1:
+            raise ValueError(f"NonFiniteLossGuard.check expects a scalar loss, got shape {tuple(value.shape)}")
+        finite_here = bool(torch.isfinite(value).item())
+        finite = all_ranks(finite_here) if all_ranks is not None else finite_here
+        if finite:
+            self.consecutive = 0
+            self._finite_since_update = True
+            return False
+        self.consecutive += 1
+        where = f"{value.item()}" if not finite_here else "finite here, non-finite on another process"
+        if self.consecutive >= self.max_consecutive:
+            raise NonFiniteLossError(
+                f"training loss is not finite ({where}) at step {step}: {self.consecutive} non-finite "
+                f"losses in a row (max_consecutive={self.max_consecutive}; {self.skipped_total} steps "
+                "skipped before). Try: a lower learning rate (or a warm-up); checking the data with "
+                "`python -m singleshot6d.data.check ROOT` (labels with NaN/inf or points far outside the "
+                "image, meshes in the wrong unit); disabling bf16/16-bit mixed precision "
+                "(trainer.precision=32); gradient clipping (trainer.gradient_clip_val)."
+            )
+        self.skipped_total += 1
+        log.warning(
+            "non-finite training loss (%s) at step %d: step skipped (%d in a row, %d in total; "
+            "the run stops at %d in a row)",
+            where, step, self.consecutive, self.skipped_total, self.max_consecutive,
+        )
+        return True
+
+    def filter(self, loss: torch.Tensor, module: torch.nn.Module) -> torch.Tensor:
+        """``loss`` when it is finite on every process, else a zero loss with zero gradients.
+
+        Args:
+            loss: scalar training loss.
+            module: the LightningModule (its ``global_step`` names the step; when attached to a
+                trainer its strategy's ``reduce_boolean_decision`` makes all ranks agree).
+        """
+        trainer = getattr(module, "_trainer", None)
+        all_ranks = trainer.strategy.reduce_boolean_decision if trainer is not None else None
+        step = int(getattr(module, "global_step", 0))
+        if not self.check(loss, step, all_ranks=all_ranks):
+            return loss
+        params = [p for p in module.parameters() if p.requires_grad]
+        if not params:
+            return torch.zeros((), device=loss.device)
+        return torch.stack([p.sum() for p in params]).sum() * 0.0
+
+    def drop_gradients_if_skipped(self, module: torch.nn.Module) -> bool:
+        """Clear all gradients (``grad = None``) when every loss since the last update was skipped.
+
+        Call from ``on_before_optimizer_step``; the optimizer then leaves every parameter and its
+        state unchanged. Returns True when the update was dropped.
+        """
+        dropped = not self._finite_since_update
+        self._finite_since_update = False
+        if dropped:
+            for p in module.parameters():
+                p.grad = None
+        return dropped
+
+    def state_dict(self) -> dict[str, int]:
+        """Counters, so that a resumed run keeps counting (store in the LightningModule's checkpoint)."""
+        return {"consecutive": self.consecutive, "skipped_total": self.skipped_total}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        self.consecutive = int(state.get("consecutive", 0))
+        self.skipped_total = int(state.get("skipped_total", 0))

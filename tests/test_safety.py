@@ -1,0 +1,290 @@
+"""Atomic checkpoint writing and the non-finite loss guard (singleshot6d.safety)."""
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import lightning as L
+import pytest
+import torch
+
+from singleshot6d.safety import AtomicCheckpointIO, NonFiniteLossError, NonFiniteLossGuard, atomic_torch_save
+
+# A child process that saves version 2 over version 1 and stalls at a chosen point of the write
+# (after half the bytes, or after all bytes but before the rename), so that the test can SIGKILL it
+# there deterministically. ``writer`` picks the save function under test.
+_CHILD = textwrap.dedent(
+    """
+    import io, os, sys, time
+    from pathlib import Path
+    import torch
+    from singleshot6d.safety import AtomicCheckpointIO
+
+    path, writer, stall, marker = sys.argv[1:5]
+    real_save = torch.save
+
+    def stalling_save(obj, f, *args, **kwargs):
+        buf = io.BytesIO()
+        real_save(obj, buf, *args, **kwargs)
+        data = buf.getvalue()
+        if stall == "mid-write":
+            f.write(data[: len(data) // 2])
+            f.flush()
+            Path(marker).touch()
+            time.sleep(600)
+        f.write(data)
+
+    real_fsync = os.fsync
+
+    def stalling_fsync(fd):
+        real_fsync(fd)
+        if stall == "before-rename":
+            Path(marker).touch()
+            time.sleep(600)
+
+    torch.save = stalling_save
+    os.fsync = stalling_fsync
+    checkpoint = {"version": 2, "weights": torch.full((100_000,), 2.0)}
+    if writer == "atomic":
+        AtomicCheckpointIO().save_checkpoint(checkpoint, path)
+    else:  # the naive way, to show that the test detects a truncated file
+        with open(path, "wb") as f:
+            torch.save(checkpoint, f)
+    """
+)
+
+
+def _kill_during_save(tmp_path: Path, writer: str, stall: str) -> Path:
+    path = tmp_path / "last.ckpt"
+    torch.save({"version": 1, "weights": torch.full((100_000,), 1.0)}, path)
+    marker = tmp_path / "stalled"
+    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(path), writer, stall, str(marker)])
+    try:
+        deadline = time.monotonic() + 60
+        while not marker.exists():
+            if proc.poll() is not None:
+                pytest.fail(f"child exited with {proc.returncode} before reaching the stall point")
+            if time.monotonic() > deadline:
+                pytest.fail("child did not reach the stall point within 60 s")
+            time.sleep(0.02)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    return path
+
+
+@pytest.mark.parametrize("stall", ["mid-write", "before-rename"])
+def test_sigkill_during_atomic_save_keeps_old_checkpoint(tmp_path, stall):
+    path = _kill_during_save(tmp_path, "atomic", stall)
+    loaded = torch.load(path, weights_only=True)
+    assert loaded["version"] == 1
+    assert torch.equal(loaded["weights"], torch.full((100_000,), 1.0))
+
+
+def test_sigkill_during_naive_save_truncates(tmp_path):
+    """Control: the same kill during a plain in-place torch.save leaves an unreadable file."""
+    path = _kill_during_save(tmp_path, "naive", "mid-write")
+    with pytest.raises(Exception):
+        torch.load(path, weights_only=True)
+
+
+def test_atomic_save_replaces_and_leaves_no_temporary(tmp_path):
+    path = tmp_path / "sub" / "x.ckpt"
+    atomic_torch_save({"a": 1}, path)
+    atomic_torch_save({"a": 2}, path)
+    assert torch.load(path, weights_only=True) == {"a": 2}
+    assert sorted(p.name for p in path.parent.iterdir()) == ["x.ckpt"]
+
+
+def test_failed_atomic_save_keeps_old_file_and_cleans_up(tmp_path):
+    path = tmp_path / "x.ckpt"
+    atomic_torch_save({"a": 1}, path)
+    with pytest.raises(Exception):
+        atomic_torch_save({"bad": lambda: None}, path)  # a lambda cannot be pickled
+    assert torch.load(path, weights_only=True) == {"a": 1}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.ckpt"]
+
+
+def test_checkpoint_io_rejects_remote_paths_and_storage_options(tmp_path):
+    io = AtomicCheckpointIO()
+    with pytest.raises(ValueError, match="local files"):
+        io.save_checkpoint({}, "s3://bucket/last.ckpt")
+    with pytest.raises(TypeError, match="storage_options"):
+        io.save_checkpoint({}, tmp_path / "a.ckpt", storage_options={"x": 1})
+
+
+# ---------------------------------------------------------------------------------------------------
+# NonFiniteLossGuard
+
+
+def test_guard_passes_finite_and_skips_non_finite(caplog):
+    guard = NonFiniteLossGuard(max_consecutive=3)
+    with caplog.at_level(logging.WARNING, logger="singleshot6d.safety"):
+        assert guard.check(torch.tensor(1.5), step=0) is False
+        assert guard.check(torch.tensor(float("nan")), step=1) is True
+        assert guard.check(float("inf"), step=2) is True
+        assert guard.check(torch.tensor(0.3), step=3) is False  # a finite loss resets the run
+        assert guard.check(torch.tensor(float("-inf")), step=4) is True
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 3  # one per skipped step
+    assert "step 1" in warnings[0] and "nan" in warnings[0]
+    assert guard.skipped_total == 3 and guard.consecutive == 1
+
+
+def test_guard_raises_after_max_consecutive_naming_remedies():
+    guard = NonFiniteLossGuard(max_consecutive=3)
+    assert guard.check(torch.tensor(float("nan")), step=10)
+    assert guard.check(torch.tensor(float("nan")), step=11)
+    with pytest.raises(NonFiniteLossError) as info:
+        guard.check(torch.tensor(float("nan")), step=12)
+    message = str(info.value)
+    assert isinstance(info.value, RuntimeError)
+    for hint in ("step 12", "3 non-finite losses in a row", "learning rate", "singleshot6d.data.check", "precision"):
+        assert hint in message
+
+
+def test_guard_follows_other_ranks_and_validates_input():
+    guard = NonFiniteLossGuard(max_consecutive=5)
+    # finite here but not on another rank: every rank must skip the same step
+    assert guard.check(torch.tensor(1.0), step=0, all_ranks=lambda finite: False) is True
+    assert guard.check(torch.tensor(1.0), step=1, all_ranks=lambda finite: finite) is False
+    with pytest.raises(ValueError, match="scalar"):
+        guard.check(torch.ones(2), step=0)
+    with pytest.raises(ValueError, match="max_consecutive"):
+        NonFiniteLossGuard(max_consecutive=0)
+    guard.check(float("nan"), step=2)
+    restored = NonFiniteLossGuard(max_consecutive=5)
+    restored.load_state_dict(guard.state_dict())
+    assert (restored.consecutive, restored.skipped_total) == (1, 2)
+
+
+class _NanOnce(L.LightningModule):
+    """Linear regression whose loss is NaN at the listed global steps (on the listed ranks).
+
+    Wired to the guard exactly as the PoseModule is: ``filter`` in training_step and
+    ``drop_gradients_if_skipped`` before the optimizer step. SGD with momentum and weight decay, so
+    that a zero-gradient step that was not really skipped would still move the parameters.
+    """
+
+    def __init__(self, nan_steps=(2,), nan_ranks=None, max_consecutive=3):
+        super().__init__()
+        self.layer = torch.nn.Linear(4, 1)
+        self.guard = NonFiniteLossGuard(max_consecutive=max_consecutive)
+        self.nan_steps = set(nan_steps)
+        self.nan_ranks = nan_ranks
+        self.dropped = []
+
+    def training_step(self, batch, batch_idx):
+        x, y = batch
+        loss = torch.nn.functional.mse_loss(self.layer(x), y)
+        if self.global_step in self.nan_steps and (self.nan_ranks is None or self.global_rank in self.nan_ranks):
+            loss = loss * float("nan")
+        return self.guard.filter(loss, self)
+
+    def on_before_optimizer_step(self, optimizer):
+        if self.guard.drop_gradients_if_skipped(self):
+            self.dropped.append(self.global_step)
+
+    def configure_optimizers(self):
+        return torch.optim.SGD(self.parameters(), lr=0.05, momentum=0.9, weight_decay=0.01)
+
+
+class _AssertUnchangedAt(L.Callback):
+    """Fails the run if the parameters change during the given batch (or stay the same at others)."""
+
+    def __init__(self, skipped_batch):
+        self.skipped_batch = skipped_batch
+        self.before = None
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        self.before = [p.detach().clone() for p in pl_module.parameters()]
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        same = all(torch.equal(b, p) for b, p in zip(self.before, pl_module.parameters()))
+        assert same == (batch_idx == self.skipped_batch), f"batch {batch_idx}: unchanged={same}"
+
+
+def _loader(n=32, batch_size=4):
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(n, 4, generator=g)
+    y = x.sum(dim=1, keepdim=True)
+    return torch.utils.data.DataLoader(torch.utils.data.TensorDataset(x, y), batch_size=batch_size)
+
+
+def _trainer(tmp_path, **kwargs):
+    defaults = dict(
+        default_root_dir=tmp_path, accelerator="cpu", logger=False, enable_progress_bar=False,
+        enable_model_summary=False, enable_checkpointing=False,
+    )
+    defaults.update(kwargs)
+    return L.Trainer(**defaults)
+
+
+def test_guard_in_lightning_skips_the_step_and_training_continues(tmp_path, caplog):
+    L.seed_everything(0)
+    model = _NanOnce(nan_steps=(2,))
+    with caplog.at_level(logging.WARNING, logger="singleshot6d.safety"):
+        _trainer(tmp_path, max_epochs=1, callbacks=[_AssertUnchangedAt(2)]).fit(model, _loader())
+    assert model.dropped == [2]
+    assert model.guard.skipped_total == 1
+    assert sum("non-finite training loss" in r.getMessage() for r in caplog.records) == 1
+    assert all(torch.isfinite(p).all() for p in model.parameters())
+
+
+def test_guard_in_lightning_stops_persistent_nan(tmp_path):
+    model = _NanOnce(nan_steps=range(100), max_consecutive=3)
+    with pytest.raises(NonFiniteLossError, match="3 non-finite losses in a row"):
+        _trainer(tmp_path, max_epochs=1).fit(model, _loader())
+
+
+def test_lightning_checkpoints_through_atomic_io(tmp_path):
+    ckpt_dir = tmp_path / "ckpt"
+    callback = L.pytorch.callbacks.ModelCheckpoint(dirpath=ckpt_dir, save_last=True, every_n_train_steps=2)
+    trainer = _trainer(
+        tmp_path, max_epochs=2, plugins=[AtomicCheckpointIO()], callbacks=[callback], enable_checkpointing=True
+    )
+    trainer.fit(_NanOnce(nan_steps=()), _loader())
+    assert (ckpt_dir / "last.ckpt").is_file()
+    assert not list(ckpt_dir.glob("*.tmp")) and not list(ckpt_dir.glob(".*"))
+    resumed = _trainer(tmp_path, max_epochs=3, plugins=[AtomicCheckpointIO()])
+    resumed.fit(_NanOnce(nan_steps=()), _loader(), ckpt_path=ckpt_dir / "last.ckpt")
+    assert resumed.global_step == 3 * 8
+
+
+_DDP_CHILD = textwrap.dedent(
+    """
+    import sys, torch, lightning as L
+    sys.path.insert(0, sys.argv[2])
+    from test_safety import _AssertUnchangedAt, _NanOnce, _loader
+    L.seed_everything(0)
+    model = _NanOnce(nan_steps=(1,), nan_ranks=(1,))  # NaN on rank 1 only
+    trainer = L.Trainer(default_root_dir=sys.argv[1], accelerator="cpu", devices=2, strategy="ddp_spawn",
+                        max_epochs=1, logger=False, enable_progress_bar=False, enable_checkpointing=False,
+                        enable_model_summary=False, callbacks=[_AssertUnchangedAt(1)])
+    trainer.fit(model, _loader())
+    print("DONE", trainer.global_step, flush=True)
+    """
+)
+
+
+@pytest.mark.slow
+def test_guard_under_two_process_ddp_skips_on_every_rank(tmp_path):
+    """A NaN on one rank makes both ranks skip the same update; the run neither hangs nor diverges."""
+    env = dict(os.environ, PL_DISABLE_FORK="1")
+    result = subprocess.run(
+        [sys.executable, "-c", _DDP_CHILD, str(tmp_path), str(Path(__file__).parent)],
+        capture_output=True, text=True, timeout=240, env=env,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "DONE" in result.stdout
+    assert "non-finite training loss" in result.stderr  # each rank warned
+    assert "finite here, non-finite on another process" in result.stderr
