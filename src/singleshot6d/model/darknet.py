@@ -165,12 +165,12 @@ def save_darknet_weights(model: YoloPose, path: str | Path, num_layers: int | No
     n = len(layers) if num_layers is None else int(num_layers)
     if not 1 <= n <= len(layers):
         raise ValueError(f"num_layers must be in 1..{len(layers)}, got {num_layers}")
+    tensors = [t for layer in layers[:n] for t in _layer_tensors(layer)]  # raises before writing
     path = Path(path)
     with open(path, "wb") as fh:
         fh.write(header.to_bytes())
-        for layer in layers[:n]:
-            for t in _layer_tensors(layer):
-                fh.write(t.detach().to("cpu", torch.float32).contiguous().numpy().astype("<f4").tobytes())
+        for t in tensors:
+            fh.write(t.detach().to("cpu", torch.float32).contiguous().numpy().astype("<f4").tobytes())
     return path.stat().st_size
 
 

@@ -142,7 +142,8 @@ class YoloPose(nn.Module):
                              f"{self.stride}, got {h}×{w}")
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        self.check_input(x)
+        if not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling()):
+            self.check_input(x)  # graph capture sees symbolic shapes; callers check the real input
         x16 = self.stage1(x)
         x32 = self.stage2(x16)
         passthrough = self.reorg(self.passthrough(x16))

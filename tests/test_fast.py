@@ -1,0 +1,108 @@
+"""Inference fast path: BN folding exactness, FastPredictor in float32 and bfloat16."""
+import numpy as np
+import pytest
+import torch
+
+from singleshot6d.model import YoloPose, save_darknet_weights
+from singleshot6d.model.fast import FastPredictor, cpu_supports_bf16, fold_batchnorm, resolve_dtype
+
+
+def he_init(model, seed):
+    """Weights drawn like the reference fixtures' generator (He-normal convs, BN statistics near
+    identity, head gain 2): activations of realistic size through all 23 layers, unlike PyTorch's
+    default init whose outputs shrink to ~0.05."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for layer in model.darknet_layers():
+            conv = layer if isinstance(layer, torch.nn.Conv2d) else layer.conv
+            fan_in = conv.weight[0].numel()
+            gain = 2.0 if conv is model.head else 2.0 ** 0.5
+            conv.weight.copy_(torch.randn(conv.weight.shape, generator=g) * gain / fan_in ** 0.5)
+            if conv is model.head:
+                conv.bias.uniform_(-0.5, 0.5, generator=g)
+            else:
+                layer.bn.bias.uniform_(-0.1, 0.1, generator=g)
+                layer.bn.weight.uniform_(0.8, 1.2, generator=g)
+                layer.bn.running_mean.uniform_(-0.1, 0.1, generator=g)
+                layer.bn.running_var.uniform_(0.8, 1.25, generator=g)
+    return model
+
+
+def best_cell_points(raw, image_size=(640, 480)):
+    """Per image: index of the best-confidence cell (anchor 0) and its 9 decoded points (9,2) px,
+    by the definition of DESIGN §1 (sigmoid centroid, identity corners, + cell, / S)."""
+    b, _, s, _ = raw.shape
+    best = raw[:, 18].reshape(b, -1).argmax(1)
+    row, col = best // s, best % s
+    pts = raw[torch.arange(b), :18, row, col].reshape(b, 9, 2).clone()
+    pts[:, 0] = torch.sigmoid(pts[:, 0])
+    pts[..., 0] = (pts[..., 0] + col[:, None]) / s * image_size[0]
+    pts[..., 1] = (pts[..., 1] + row[:, None]) / s * image_size[1]
+    return best, pts
+
+
+def images(shape, seed=1):
+    return torch.rand(*shape, generator=torch.Generator().manual_seed(seed))
+
+
+def test_fold_batchnorm_is_exact_and_leaves_the_model_alone():
+    model = he_init(YoloPose(num_classes=13, num_anchors=5, width=0.125), 0)
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    folded = fold_batchnorm(model)
+    assert model.training and not folded.training
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules()) == 22
+    assert all(torch.equal(v, before[k]) for k, v in model.state_dict().items())
+    x = images((2, 3, 96, 128))
+    with torch.no_grad():
+        ref = model.eval()(x)
+        y = folded(x)
+    assert ref.abs().max() > 1.0  # realistic magnitudes, so the tolerance means something
+    torch.testing.assert_close(y, ref, rtol=0, atol=1e-5)
+    with pytest.raises(TypeError, match="BatchNorm"):
+        save_darknet_weights(folded, "/nonexistent/never-written.weights")
+
+
+@pytest.mark.parametrize("jit", [True, False])
+def test_fast_predictor_float32_matches_eager(jit):
+    model = he_init(YoloPose(width=0.125), 1).eval()
+    predictor = FastPredictor(model, "cpu", dtype="float32", jit=jit)
+    assert predictor.dtype == torch.float32
+    for shape in [(1, 3, 64, 64), (3, 3, 96, 160)]:  # a second shape after tracing at the first
+        x = images(shape)
+        with torch.no_grad():
+            ref = model(x)
+        y = predictor(x.numpy())
+        assert y.dtype == torch.float32 and y.device.type == "cpu" and y.is_contiguous()
+        torch.testing.assert_close(y, ref, rtol=0, atol=1e-5)
+    with pytest.raises(ValueError, match="multiples of 32"):
+        predictor(images((1, 3, 70, 64)))
+
+
+def test_fast_predictor_bfloat16_points_stay_close():
+    """bf16 (8-bit mantissa) through 23 layers moves the raw outputs by ~1 %. Decoded at 416 (S = 13,
+    one cell = 49 px of a 640-px image) the best cell is the same and its points move ~0.6 px on
+    average on this random network (measured 0.64 mean / 1.33 max; 0.28 / 0.52 on the full-width
+    fixture network). dtype="float32" is the exact fast path."""
+    model = he_init(YoloPose(width=0.25), 2).eval()
+    x = images((2, 3, 416, 416))
+    with torch.no_grad():
+        ref = model(x)
+    y = FastPredictor(model, "cpu", dtype="bfloat16")(x)
+    assert y.dtype == torch.float32
+    cell_ref, pts_ref = best_cell_points(ref)
+    cell, pts = best_cell_points(y)
+    assert torch.equal(cell, cell_ref)
+    dist = (pts - pts_ref).norm(dim=-1)
+    assert dist.mean() < 1.0 and dist.max() < 2.5, dist
+    assert (y - ref).abs().max() > 1e-4  # it really ran in reduced precision
+
+
+def test_resolve_dtype():
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    assert resolve_dtype(cpu, "auto") == (torch.bfloat16 if cpu_supports_bf16() else torch.float32)
+    assert resolve_dtype(cuda, "auto") == torch.float16
+    assert resolve_dtype(cpu, "fp32") == torch.float32 and resolve_dtype(cpu, torch.bfloat16) == torch.bfloat16
+    with pytest.raises(ValueError, match="dtype"):
+        resolve_dtype(cpu, "int8")
+    assert isinstance(cpu_supports_bf16(), bool)
