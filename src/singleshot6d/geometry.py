@@ -48,19 +48,37 @@ def control_points(vertices: np.ndarray) -> np.ndarray:
 def diameter(vertices: np.ndarray) -> float:
     """Exact maximum pairwise distance between vertices (N,3), in the vertices' unit.
 
-    The farthest pair always lies on the convex hull, so only hull vertices are compared.
+    The farthest pair always lies on the convex hull, so only hull vertices are compared (a
+    100k-vertex mesh has a few thousand). Flat point sets use their 2D hull in their own plane,
+    collinear ones their two extremes, so no input falls back to an O(N²) pass.
     """
     v = _as_points(vertices, 3, "vertices")
+    centred = v - v.mean(axis=0)
+    _, s, vt = np.linalg.svd(centred, full_matrices=False)
+    rank = int((s > 1e-9 * max(float(s[0]), 1e-300)).sum()) if len(v) > 1 else 0
+    if rank <= 1:  # one point or a line: the extremes along the principal axis
+        along = centred @ vt[0]
+        return float(np.linalg.norm(v[np.argmax(along)] - v[np.argmin(along)]))
+    coords = v if rank == 3 else centred @ vt[:2].T
     try:
-        hull = v[ConvexHull(v).vertices]
-    except (QhullError, ValueError):  # flat or tiny point sets: compare them all
-        hull = v
-    best = 0.0
-    for start in range(0, len(hull), 1024):  # blocks bound the memory of the pairwise distances
-        block = hull[start : start + 1024]
-        d2 = ((block[:, None, :] - hull[None, :, :]) ** 2).sum(-1)
-        best = max(best, float(d2.max()))
-    return float(np.sqrt(best))
+        hull = v[ConvexHull(coords).vertices]
+    except (QhullError, ValueError):  # nearly degenerate: joggled hull keeps every extreme point
+        hull = v[ConvexHull(coords, qhull_options="QJ").vertices]
+    # squared distances by |a|² + |b|² − 2ab (BLAS), in blocks that bound the memory; the best
+    # pair's distance is then recomputed directly, so rounding in the expansion cannot leak out
+    hull = hull - hull.mean(axis=0)
+    sq = (hull**2).sum(axis=1)
+    best, pair = -1.0, (0, 0)
+    for start in range(0, len(hull), 2048):
+        block = hull[start : start + 2048]
+        d2 = block @ hull.T
+        d2 *= -2.0
+        d2 += sq[None, :]
+        d2 += sq[start : start + 2048, None]
+        i, j = np.unravel_index(int(np.argmax(d2)), d2.shape)
+        if d2[i, j] > best:
+            best, pair = float(d2[i, j]), (start + i, j)
+    return float(np.linalg.norm(hull[pair[0]] - hull[pair[1]]))
 
 
 def project(points: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -100,6 +118,9 @@ class PnPResult(tuple):
     @property
     def t(self) -> np.ndarray:
         return self[1]
+
+    def __getnewargs__(self) -> tuple:  # pickling (e.g. across DataLoader workers) keeps ok/reason
+        return (self[0], self[1], self.ok, self.reason)
 
     @classmethod
     def failure(cls, reason: str) -> "PnPResult":
@@ -146,6 +167,10 @@ def solve_pnp(
     if _rank(obj) < 2 or _rank(img) < 2:
         return PnPResult.failure("points are collinear (degenerate configuration)")
     K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"solve_pnp needs K (3,3), got {K.shape}")
+    if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
+        return PnPResult.failure("camera matrix K is not finite or has a non-positive focal length")
     dist = np.zeros(8)
     try:
         if method == "iterative":
@@ -195,6 +220,9 @@ class Mesh:
 def load_mesh(path: str | Path, scale: float = 1.0) -> Mesh:
     """Load a PLY/OBJ/STL mesh with trimesh and multiply its coordinates by ``scale``.
 
+    Vertex order is kept as in the file (``process=False``). A PLY without faces (a point cloud)
+    gives ``faces`` of shape (0,3).
+
     LINEMOD meshes are in metres (scale 1), BOP meshes in millimetres (scale 0.001). Warns when the
     resulting diameter is outside :data:`PLAUSIBLE_DIAMETER_M`, which usually means a wrong scale.
     """
@@ -203,18 +231,29 @@ def load_mesh(path: str | Path, scale: float = 1.0) -> Mesh:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"mesh file not found: {path}")
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"mesh {path}: scale must be a positive number, got {scale}")
     try:
-        loaded = trimesh.load(path, force="mesh", process=False)
+        loaded = trimesh.load(path, process=False)
+        if isinstance(loaded, trimesh.Scene):  # OBJ with several objects/materials: one mesh
+            loaded = loaded.to_mesh()
     except Exception as err:  # trimesh raises many types; name the file
         raise ValueError(f"cannot read mesh {path}: {err}") from err
     vertices = np.asarray(loaded.vertices, dtype=np.float64) * scale
     if len(vertices) == 0:
         raise ValueError(f"mesh {path} has no vertices")
-    faces = np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3)
+    if not np.isfinite(vertices).all():
+        raise ValueError(f"mesh {path} has non-finite vertex coordinates")
+    # a point cloud (PLY without faces) loads with no faces; IoU is then skipped for it
+    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
     colors = None
     visual = getattr(loaded, "visual", None)
     if visual is not None and getattr(visual, "kind", None) == "vertex":
-        colors = np.asarray(visual.vertex_colors)[:, :3].astype(np.uint8)
+        colors = np.asarray(visual.vertex_colors)
+    elif isinstance(loaded, trimesh.PointCloud):
+        colors = np.asarray(loaded.colors)
+    if colors is not None:
+        colors = colors[:, :3].astype(np.uint8) if colors.ndim == 2 and len(colors) == len(vertices) else None
     d = diameter(vertices)
     lo, hi = PLAUSIBLE_DIAMETER_M
     if not lo <= d <= hi:

@@ -1,0 +1,260 @@
+"""Geometry: control points, diameter, projection, PnP, mesh loading (DESIGN §1, §5)."""
+import pickle
+import warnings
+
+import numpy as np
+import pytest
+import trimesh
+
+from singleshot6d.geometry import (
+    LINEMOD_IMAGE_SIZE,
+    LINEMOD_K,
+    Mesh,
+    ObjectModel,
+    PnPResult,
+    bbox_2d,
+    bbox_corners,
+    camera_matrix,
+    control_points,
+    diameter,
+    load_mesh,
+    project,
+    random_rotation,
+    rotation_matrix,
+    solve_pnp,
+)
+
+
+def brute_diameter(v):
+    return float(np.sqrt(((v[:, None] - v[None]) ** 2).sum(-1).max()))
+
+
+def random_pose(rng):
+    return random_rotation(rng), np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.4, 1.0)])
+
+
+# ----------------------------------------------------------------------------- control points
+def test_control_point_order_is_origin_then_binary_xyz_z_fastest():
+    v = np.array([[-1.0, -2.0, -3.0], [4.0, 5.0, 6.0], [0.0, 0.0, 0.0]])
+    expected = np.array(
+        [
+            [0, 0, 0],
+            [-1, -2, -3], [-1, -2, 6], [-1, 5, -3], [-1, 5, 6],
+            [4, -2, -3], [4, -2, 6], [4, 5, -3], [4, 5, 6],
+        ],
+        dtype=float,
+    )
+    np.testing.assert_array_equal(control_points(v), expected)
+    np.testing.assert_array_equal(bbox_corners(v), expected[1:])
+
+
+def test_corners_match_reference_get_3D_corners(reference_dir):
+    v = np.load(reference_dir / "metrics" / "vertices.npy")
+    ref = np.load(reference_dir / "metrics" / "metrics_ref.npz")["corners3D"]
+    np.testing.assert_allclose(bbox_corners(v), ref, atol=1e-9)
+
+
+def test_bad_vertex_shape_is_a_clear_error():
+    with pytest.raises(ValueError, match=r"\(N,3\)"):
+        bbox_corners(np.zeros((5, 2)))
+
+
+# ----------------------------------------------------------------------------- diameter
+@pytest.mark.parametrize("seed", range(4))
+def test_diameter_equals_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(700, 3)) * [0.05, 0.02, 0.1]
+    assert diameter(v) == pytest.approx(brute_diameter(v), rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    "points",
+    [
+        np.c_[np.random.default_rng(1).random((300, 2)), np.zeros(300)],  # flat
+        np.outer(np.random.default_rng(2).random(50), [1.0, 2.0, -1.0]),  # collinear
+        np.ones((3, 3)),  # one point, repeated
+        np.array([[0.0, 0.0, 0.0]]),
+    ],
+)
+def test_diameter_of_degenerate_point_sets(points):
+    assert diameter(points) == pytest.approx(brute_diameter(points), rel=1e-12, abs=1e-15)
+
+
+def test_diameter_matches_reference_calc_pts_diameter(reference_dir):
+    v = np.load(reference_dir / "metrics" / "vertices.npy")
+    assert diameter(v) == pytest.approx(0.11136413108880233, abs=1e-9)
+
+
+def test_diameter_of_a_large_mesh():
+    # 100k points (a brute-force pass would need 10^10 distances) with a known farthest pair
+    rng = np.random.default_rng(0)
+    v = rng.uniform(-0.05, 0.05, size=(100_000, 3))
+    v[[10, 20_000]] = [[0.2, 0.0, 0.0], [-0.2, 0.0, 0.0]]
+    assert diameter(v) == pytest.approx(0.4, rel=1e-12)
+
+
+# ----------------------------------------------------------------------------- projection
+def test_camera_matrix_and_linemod_constants():
+    K = camera_matrix(572.4114, 573.5704, 325.2611, 242.0489)
+    np.testing.assert_array_equal(K, LINEMOD_K)
+    assert LINEMOD_IMAGE_SIZE == (640, 480)
+
+
+def test_project_known_point():
+    R, t = np.eye(3), np.array([0.0, 0.0, 1.0])
+    uv = project(np.array([[0.1, -0.2, 1.0]]), LINEMOD_K, R, t)  # camera point (0.1, -0.2, 2)
+    np.testing.assert_allclose(uv, [[325.2611 + 572.4114 * 0.05, 242.0489 - 573.5704 * 0.1]])
+
+
+def test_bbox_2d():
+    np.testing.assert_array_equal(bbox_2d(np.array([[3.0, 4.0], [-1.0, 10.0], [2.0, 2.0]])), [-1, 2, 3, 10])
+
+
+def test_rotations_are_proper():
+    rng = np.random.default_rng(0)
+    for R in [random_rotation(rng) for _ in range(5)] + [rotation_matrix([1, 2, 3], 0.7)]:
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+    R = rotation_matrix([0, 0, 1], np.pi / 2)
+    np.testing.assert_allclose(R @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+
+
+# ----------------------------------------------------------------------------- PnP
+@pytest.mark.parametrize("seed", range(5))
+def test_pnp_recovers_random_pose_from_exact_projections(seed):
+    rng = np.random.default_rng(seed)
+    obj = control_points(rng.normal(size=(200, 3)) * [0.04, 0.06, 0.03])
+    R, t = random_pose(rng)
+    res = solve_pnp(obj, project(obj, LINEMOD_K, R, t), LINEMOD_K)
+    assert res.ok, res.reason
+    R_est, t_est = res  # unpacks like a tuple
+    np.testing.assert_allclose(R_est, R, atol=1e-6)
+    np.testing.assert_allclose(t_est, t, atol=1e-6)
+
+
+def test_pnp_iterative_matches_reference_utils_pnp(reference_dir):
+    """The released code's cv2 SOLVEPNP_ITERATIVE (float32 inputs) on noisy points, same OpenCV."""
+    d = np.load(reference_dir / "metrics" / "pnp.npz")
+    K = np.load(reference_dir / "metrics" / "K.npy")
+    for i in range(len(d["R"])):
+        res = solve_pnp(d["object_points"], d["image_points"][i], K, method="iterative")
+        assert res.ok
+        np.testing.assert_allclose(res.R, d["R"][i], atol=1e-5)
+        np.testing.assert_allclose(res.t, d["t"][i], atol=1e-5)
+        # the default (EPnP + LM) converges to the same least-squares pose
+        default = solve_pnp(d["object_points"], d["image_points"][i], K)
+        np.testing.assert_allclose(default.t, d["t"][i], atol=1e-4)
+
+
+def _pnp_case(rng=np.random.default_rng(3)):
+    obj = control_points(rng.normal(size=(100, 3)) * 0.05)
+    R, t = random_pose(rng)
+    return obj, project(obj, LINEMOD_K, R, t)
+
+
+@pytest.mark.parametrize(
+    "mutate, reason",
+    [
+        (lambda o, i: (o, np.where(np.arange(9)[:, None] == 2, np.nan, i)), "non-finite"),
+        (lambda o, i: (o, np.where(np.arange(9)[:, None] == 2, np.inf, i)), "non-finite"),
+        (lambda o, i: (np.where(np.arange(9)[:, None] == 0, np.nan, o), i), "non-finite"),
+        (lambda o, i: (o[:3], i[:3]), "at least 4"),
+        (lambda o, i: (np.outer(np.arange(9.0), [0.01, 0.02, 0.03]), i), "collinear"),
+        (lambda o, i: (o, np.outer(np.arange(9.0), [3.0, 1.0]) + 100), "collinear"),
+        (lambda o, i: (o, np.full((9, 2), 320.0)), "collinear"),
+    ],
+)
+@pytest.mark.parametrize("method", ["epnp_lm", "iterative"])
+def test_degenerate_pnp_input_is_a_flagged_failure(mutate, reason, method):
+    obj, img = mutate(*_pnp_case())
+    res = solve_pnp(obj, img, LINEMOD_K, method=method)
+    assert not res.ok and reason in res.reason
+    np.testing.assert_array_equal(res.R, np.eye(3))  # a defined, finite failure pose
+    np.testing.assert_array_equal(res.t, np.zeros(3))
+
+
+def test_pnp_bad_camera_and_bad_arguments():
+    obj, img = _pnp_case()
+    assert not solve_pnp(obj, img, np.full((3, 3), np.nan)).ok
+    with pytest.raises(ValueError, match="method"):
+        solve_pnp(obj, img, LINEMOD_K, method="p3p")
+    with pytest.raises(ValueError, match=r"\(N,2\)"):
+        solve_pnp(obj, img[:5], LINEMOD_K)
+
+
+def test_pnp_never_returns_a_pose_behind_the_camera():
+    obj, _ = _pnp_case()
+    # points seen through a mirrored camera: the least-squares solution lies behind it
+    img = project(obj, LINEMOD_K, np.eye(3), [0, 0, 0.5])
+    img = 2 * LINEMOD_K[:2, 2] - img
+    res = solve_pnp(obj, img, LINEMOD_K)
+    assert res.ok is False or res.t[2] > 0
+
+
+def test_pnp_result_pickles_with_its_flags():
+    res = pickle.loads(pickle.dumps(PnPResult.failure("why")))
+    assert res.ok is False and res.reason == "why"
+    R, t = res
+    assert R.shape == (3, 3) and t.shape == (3,)
+
+
+# ----------------------------------------------------------------------------- meshes
+@pytest.fixture
+def box_mesh():
+    return trimesh.creation.box(extents=(0.1, 0.06, 0.04))
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".obj"])
+def test_load_mesh_ply_and_obj(tmp_path, box_mesh, suffix):
+    path = tmp_path / f"box{suffix}"
+    box_mesh.export(path)
+    mesh = load_mesh(path)
+    assert isinstance(mesh, Mesh) and mesh.path == str(path)
+    assert mesh.faces.shape[1] == 3 and len(mesh.faces) == 12
+    np.testing.assert_allclose(mesh.vertices.min(0), [-0.05, -0.03, -0.02], atol=1e-6)
+    assert diameter(mesh.vertices) == pytest.approx(np.linalg.norm([0.1, 0.06, 0.04]), rel=1e-6)
+
+
+def test_load_mesh_scale_and_wrong_unit_warning(tmp_path, box_mesh):
+    mm = box_mesh.copy()
+    mm.apply_scale(1000.0)  # a BOP-style model in millimetres
+    path = tmp_path / "obj_000001.ply"
+    mm.export(path)
+    with pytest.warns(UserWarning, match="wrong unit"):
+        load_mesh(path)  # read as metres: a 117 m object
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        mesh = load_mesh(path, scale=0.001)
+    np.testing.assert_allclose(mesh.vertices.max(0), [0.05, 0.03, 0.02], atol=1e-6)
+    with pytest.warns(UserWarning, match="wrong unit"):
+        load_mesh(path, scale=1e-6)  # far too small
+    with pytest.raises(ValueError, match="scale"):
+        load_mesh(path, scale=0)
+
+
+def test_load_mesh_point_cloud_has_no_faces(tmp_path):
+    path = tmp_path / "cloud.ply"
+    pts = np.random.default_rng(0).normal(size=(20, 3)) * 0.05
+    path.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 20\nproperty float x\nproperty float y\nproperty float z\n"
+        "end_header\n" + "\n".join(" ".join(f"{c:.6f}" for c in p) for p in pts) + "\n"
+    )
+    mesh = load_mesh(path)
+    assert mesh.vertices.shape == (20, 3) and mesh.faces.shape == (0, 3)
+
+
+def test_load_mesh_errors_name_the_file(tmp_path):
+    with pytest.raises(FileNotFoundError, match="missing.ply"):
+        load_mesh(tmp_path / "missing.ply")
+    bad = tmp_path / "broken.ply"
+    bad.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 5\nproperty float x\nend_header\n\x00")
+    with pytest.raises(ValueError, match="broken.ply"):
+        load_mesh(bad)
+
+
+def test_object_model_from_mesh(tmp_path, box_mesh):
+    mesh = Mesh(np.asarray(box_mesh.vertices), np.asarray(box_mesh.faces))
+    obj = ObjectModel.from_mesh("box", 3, mesh, symmetric=True, obj_id=7)
+    assert obj.diameter == pytest.approx(np.linalg.norm([0.1, 0.06, 0.04]))
+    np.testing.assert_array_equal(obj.control_points, control_points(mesh.vertices))
+    assert ObjectModel.from_mesh("box", 3, mesh, diameter_m=0.2).diameter == 0.2
