@@ -30,7 +30,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-NUM_KEYPOINTS = 9
+from singleshot6d.decode import NUM_KEYPOINTS, grid_points, split_head
+
 
 #: Anchor shapes (w, h) in grid cells of the released Occlusion model (DESIGN §1).
 OCCLUSION_ANCHORS: tuple[tuple[float, float], ...] = (
@@ -264,7 +265,7 @@ class RegionLoss(nn.Module):
         size = _image_size(image_size, B, dtype, device)  # (B,2) px
 
         # current prediction, normalised image coordinates: (B,A,K,H,W)
-        px, py = _decode_points(raw.detach(), K)
+        px, py = grid_points(raw.detach(), K)
         conf = torch.sigmoid(raw[:, :, 2 * K].detach())  # (B,A,H,W)
 
         N = targets.shape[1]
@@ -370,16 +371,7 @@ class RegionLoss(nn.Module):
 
     # ------------------------------------------------------------------ helpers
     def _split(self, output: torch.Tensor) -> torch.Tensor:
-        if output.ndim != 4:
-            raise ValueError(f"raw output must be (B, A*(19+C), H, W), got shape {tuple(output.shape)}")
-        B, ch, H, W = output.shape
-        per_anchor = 2 * self.num_keypoints + 1 + self.num_classes
-        if ch != self.num_anchors * per_anchor:
-            raise ValueError(
-                f"raw output has {ch} channels; {self.num_anchors} anchors x {per_anchor} "
-                f"(2*{self.num_keypoints}+1+{self.num_classes} classes) = {self.num_anchors * per_anchor} expected"
-            )
-        return output.view(B, self.num_anchors, per_anchor, H, W)
+        return split_head(output, self.num_classes, self.num_anchors, self.num_keypoints)
 
     def _check_targets(self, targets: torch.Tensor, batch: int, output: torch.Tensor) -> torch.Tensor:
         width = 1 + 2 * self.num_keypoints
@@ -453,18 +445,6 @@ def _is_nested(seq) -> bool:
         return len(seq) > 0 and hasattr(seq[0], "__len__")
     except TypeError:
         return False
-
-
-def _decode_points(raw: torch.Tensor, num_keypoints: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Normalised point predictions (B,A,K,H,W) x and y from the split raw head (B,A,D,H,W)."""
-    B, A, _, H, W = raw.shape
-    xs = raw[:, :, 0 : 2 * num_keypoints : 2].clone()
-    ys = raw[:, :, 1 : 2 * num_keypoints : 2].clone()
-    xs[:, :, 0] = torch.sigmoid(xs[:, :, 0])
-    ys[:, :, 0] = torch.sigmoid(ys[:, :, 0])
-    gx = torch.arange(W, device=raw.device, dtype=raw.dtype).view(1, 1, 1, 1, W)
-    gy = torch.arange(H, device=raw.device, dtype=raw.dtype).view(1, 1, 1, H, 1)
-    return (xs + gx) / W, (ys + gy) / H
 
 
 def _image_size(image_size, batch: int, dtype, device) -> torch.Tensor:
