@@ -1,0 +1,214 @@
+"""The paper's training augmentation, in OpenCV/numpy (DESIGN §1, training recipe).
+
+All geometric steps are one similarity ``A`` (scale about the image centre + translation) fused with
+the squash to the network's square, so an image is warped once; the 9 points, the masks and the
+intrinsics move by exactly the same matrix. Order: paste objects cut from other training images
+(multi-object) → warp to the square → replace the background through the masks → HSV jitter.
+No horizontal flip: the mirror image of an asymmetric object is not a pose of it.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from singleshot6d.data.backgrounds import BackgroundSource
+from singleshot6d.data.sample import ObjectAnnotation, Sample
+
+
+def random_scale_factor(rng: np.random.Generator, limit: float) -> float:
+    """A factor in [1, limit], inverted with probability 1/2 (as the released code's ``rand_scale``)."""
+    s = rng.uniform(1.0, limit)
+    return s if rng.random() < 0.5 else 1.0 / s
+
+
+def hsv_jitter(
+    image: np.ndarray,
+    rng: np.random.Generator,
+    hue: float = 0.1,
+    saturation: float = 1.5,
+    exposure: float = 1.5,
+) -> np.ndarray:
+    """Shift hue by up to ±``hue`` of the hue circle, scale saturation and value (exposure) by up to
+    ``saturation`` / ``exposure`` or their inverse. uint8 (H,W,3) RGB in and out."""
+    shift = rng.uniform(-hue, hue) * 180.0  # OpenCV hue: 0..179
+    s_scale = random_scale_factor(rng, saturation)
+    v_scale = random_scale_factor(rng, exposure)
+    values = np.arange(256, dtype=np.float64)
+    lut_h = np.mod(np.round(values + shift), 180).astype(np.uint8)
+    lut_s = np.clip(np.round(values * s_scale), 0, 255).astype(np.uint8)
+    lut_v = np.clip(np.round(values * v_scale), 0, 255).astype(np.uint8)
+    lut = np.ascontiguousarray(np.stack([lut_h, lut_s, lut_v], axis=1)[:, None, :])  # (256,1,3)
+    hsv = cv2.cvtColor(image, cv2.COLOR_RGB2HSV)
+    return cv2.cvtColor(cv2.LUT(hsv, lut), cv2.COLOR_HSV2RGB)
+
+
+def random_similarity(
+    rng: np.random.Generator,
+    size: tuple[int, int],
+    centroids: np.ndarray,
+    scale_jitter: float = 0.2,
+    translate_jitter: float = 0.2,
+) -> np.ndarray:
+    """(3,3) ``A``: scale by U(1 − scale_jitter, 1 + scale_jitter) about the image centre, then
+    translate by up to ``translate_jitter`` × (width, height).
+
+    The translation is drawn from the range that keeps every centroid (M,2) px that lies inside
+    the image inside it (so its grid cell stays valid); if the scale leaves no such range, the
+    scale is reset to 1 (then no translation always works).
+    """
+    width, height = size
+    centre = np.array([(width - 1) / 2, (height - 1) / 2])
+    limit = np.array([width - 1, height - 1], dtype=np.float64)
+    c = np.asarray(centroids, dtype=np.float64).reshape(-1, 2)
+    c = c[((c >= 0) & (c <= limit)).all(axis=1)]
+    for s in (rng.uniform(1 - scale_jitter, 1 + scale_jitter), 1.0):
+        moved = s * (c - centre) + centre
+        lo = np.maximum(-translate_jitter * limit, (-moved).max(axis=0, initial=-np.inf))
+        hi = np.minimum(translate_jitter * limit, (limit - moved).min(axis=0, initial=np.inf))
+        if (lo <= hi).all():
+            t = rng.uniform(lo, hi)
+            return np.array([[s, 0, (1 - s) * centre[0] + t[0]], [0, s, (1 - s) * centre[1] + t[1]], [0, 0, 1]])
+    raise AssertionError("unreachable: scale 1 and no translation keep every centroid")
+
+
+def warp_sample(sample: Sample, M: np.ndarray, out_size: tuple[int, int], border_value: int = 127) -> Sample:
+    """Warp image (bilinear), masks (nearest), points and K by the (3,3) affine ``M`` into an image of
+    ``out_size`` (width, height). R and t stay valid: the new K is ``M @ K``."""
+    M2 = M[:2].astype(np.float64)
+    image = cv2.warpAffine(sample.image, M2, out_size, flags=cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=(border_value,) * 3)
+    objects = []
+    for o in sample.objects:
+        mask = None
+        if o.mask is not None:
+            mask = cv2.warpAffine(o.mask.view(np.uint8), M2, out_size, flags=cv2.INTER_NEAREST).astype(bool)
+        points = o.points @ M2[:, :2].T + M2[:, 2]
+        objects.append(replace(o, points=points, mask=mask))
+    return replace(sample, image=image, K=M @ sample.K, objects=objects)
+
+
+def squash_matrix(size: tuple[int, int], out_size: tuple[int, int]) -> np.ndarray:
+    """(3,3) resize of an image of ``size`` to ``out_size`` (both (width, height)); pixel centres kept."""
+    sx, sy = out_size[0] / size[0], out_size[1] / size[1]
+    return np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1.0]])
+
+
+def union_mask(sample: Sample) -> np.ndarray:
+    """bool (H,W) union of the object masks; ValueError when an object has none."""
+    mask = np.zeros(sample.image.shape[:2], dtype=bool)
+    for o in sample.objects:
+        if o.mask is None:
+            raise ValueError(f"{sample.path}: an object (cls {o.cls}) has no mask; background replacement and "
+                             f"object pasting need masks (set background_prob=0 and paste_max=0 for this data)")
+        mask |= o.mask
+    return mask
+
+
+def replace_background(image: np.ndarray, mask: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """``image`` where ``mask`` (H,W) bool, else ``background`` (H,W,3)."""
+    return np.where(mask[..., None], image, background)
+
+
+def paste_object(
+    sample: Sample,
+    donor: Sample,
+    rng: np.random.Generator,
+    max_overlap: float = 0.5,
+    tries: int = 10,
+) -> Sample | None:
+    """Paste one object of ``donor`` (cut through its mask) at a random place in ``sample``.
+
+    The donor's points move by the same translation; its pose is dropped (R, t None: a 2D shift is
+    no 3D motion). A place is accepted when the pasted object covers at most ``max_overlap`` of
+    each existing object's visible area and its centroid lies in the image. Returns None when no
+    place was found in ``tries`` draws (or the donor has no object with a non-empty mask).
+    """
+    candidates = [o for o in donor.objects if o.mask is not None and o.mask.any()]
+    if not candidates:
+        return None
+    obj = candidates[int(rng.integers(len(candidates)))]
+    ys, xs = np.nonzero(obj.mask)
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    patch_mask = obj.mask[y0:y1, x0:x1]
+    patch = donor.image[y0:y1, x0:x1]
+    height, width = sample.image.shape[:2]
+    masks = [o.mask for o in sample.objects]
+    if any(m is None for m in masks):
+        union_mask(sample)  # raises the explanatory error
+    areas = [max(int(m.sum()), 1) for m in masks]
+    for _ in range(tries):
+        # top-left corner of the patch; the centroid must land inside the image
+        cx, cy = obj.points[0] - (x0, y0)
+        nx = int(rng.integers(int(np.ceil(-cx)), int(np.floor(width - 1 - cx)) + 1))
+        ny = int(rng.integers(int(np.ceil(-cy)), int(np.floor(height - 1 - cy)) + 1))
+        pasted = np.zeros((height, width), dtype=bool)
+        sx0, sy0 = max(nx, 0), max(ny, 0)
+        sx1, sy1 = min(nx + patch.shape[1], width), min(ny + patch.shape[0], height)
+        if sx1 <= sx0 or sy1 <= sy0:
+            continue
+        region = patch_mask[sy0 - ny : sy1 - ny, sx0 - nx : sx1 - nx]
+        pasted[sy0:sy1, sx0:sx1] = region
+        if any((m & pasted).sum() > max_overlap * a for m, a in zip(masks, areas)):
+            continue
+        image = sample.image.copy()
+        image[sy0:sy1, sx0:sx1][region] = patch[sy0 - ny : sy1 - ny, sx0 - nx : sx1 - nx][region]
+        objects = [replace(o, mask=o.mask & ~pasted) for o in sample.objects]
+        shift = np.array([nx - x0, ny - y0], dtype=np.float64)
+        objects.append(ObjectAnnotation(obj.cls, obj.obj_id, obj.points + shift, None, None, pasted))
+        return replace(sample, image=image, objects=objects)
+    return None
+
+
+@dataclass
+class Augmentation:
+    """Training augmentation (paper defaults). Call with a sample, a generator and the output square side.
+
+    Args:
+        backgrounds: source of random backgrounds (None: no background replacement).
+        background_prob: probability of replacing the background through the object masks.
+        hue, saturation, exposure: HSV jitter limits (see :func:`hsv_jitter`).
+        scale_jitter, translate_jitter: similarity limits (see :func:`random_similarity`).
+        paste_max: up to this many objects cut from other training images are pasted in (uniform 0…max).
+        max_overlap: most of an existing object's visible area a pasted object may cover.
+        paste_tries: placements tried per pasted object.
+    """
+
+    backgrounds: BackgroundSource | None = None
+    background_prob: float = 1.0
+    hue: float = 0.1
+    saturation: float = 1.5
+    exposure: float = 1.5
+    scale_jitter: float = 0.2
+    translate_jitter: float = 0.2
+    paste_max: int = 0
+    max_overlap: float = 0.5
+    paste_tries: int = 10
+
+    def __call__(
+        self,
+        sample: Sample,
+        rng: np.random.Generator,
+        out_size: int,
+        donor: Callable[[np.random.Generator], Sample] | None = None,
+    ) -> Sample:
+        """The augmented sample, squashed to ``out_size`` × ``out_size`` (points, masks and K with it)."""
+        if self.paste_max > 0 and donor is not None:
+            for _ in range(int(rng.integers(0, self.paste_max + 1))):
+                sample = paste_object(sample, donor(rng), rng, self.max_overlap, self.paste_tries) or sample
+        size = sample.size
+        centroids = np.array([o.points[0] for o in sample.objects]).reshape(-1, 2)
+        A = random_similarity(rng, size, centroids, self.scale_jitter, self.translate_jitter)
+        replace_bg = self.backgrounds is not None and rng.random() < self.background_prob
+        out = warp_sample(sample, squash_matrix(size, (out_size, out_size)) @ A, (out_size, out_size))
+        if replace_bg:
+            background = self.backgrounds.sample(rng, (out_size, out_size))
+            out = replace(out, image=replace_background(out.image, union_mask(out), background))
+        return replace(out, image=hsv_jitter(out.image, rng, self.hue, self.saturation, self.exposure))
+
+
+def resize_sample(sample: Sample, out_size: int) -> Sample:
+    """Evaluation transform: squash to ``out_size`` × ``out_size`` only."""
+    return warp_sample(sample, squash_matrix(sample.size, (out_size, out_size)), (out_size, out_size))

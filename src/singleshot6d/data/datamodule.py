@@ -1,0 +1,405 @@
+"""``PoseDataModule``: readers → augmentation → multi-scale batches in the layout of docs/ARCHITECTURE.md.
+
+Reproducibility: the batch sampler (main process) draws, from ``seed`` and the epoch number, the
+order, each batch's input size and one seed per item; the item's augmentation uses only that seed.
+So the batches do not depend on the number of workers.
+"""
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, Sampler
+
+from singleshot6d.geometry import ObjectModel
+from singleshot6d.data.augment import Augmentation, resize_sample, squash_matrix
+from singleshot6d.data.backgrounds import BackgroundSource
+from singleshot6d.data.bop import bop_object_models, read_bop, read_models_info
+from singleshot6d.data.linemod import LINEMOD_BOP_IDS, LINEMOD_OBJECTS, linemod_object, read_linemod, read_occlusion
+from singleshot6d.data.sample import FrameRecord, Sample
+from singleshot6d.data.synthesize import ensure_synthetic
+
+LAYOUTS = ("synthetic", "linemod", "occlusion", "bop")
+#: Input sizes of multi-scale training (paper): 320, 352, …, 608.
+DEFAULT_TRAIN_SIZES = tuple(range(320, 609, 32))
+
+
+class MultiScaleBatchSampler(Sampler):
+    """Batches of ``(index, size, item_seed)``: one input ``size`` per batch, drawn from ``sizes`` and
+    kept for ``period`` batches; order (if ``shuffle``), sizes and item seeds come from
+    ``default_rng([seed, epoch])``, the epoch counting calls of ``__iter__``."""
+
+    def __init__(self, num_items: int, batch_size: int, sizes: Sequence[int], period: int = 10,
+                 shuffle: bool = True, drop_last: bool = False, seed: int = 0):
+        if num_items <= 0:
+            raise ValueError("the dataset is empty")
+        if any(int(s) % 32 for s in sizes):
+            raise ValueError(f"input sizes must be multiples of 32, got {list(sizes)}")
+        self.num_items, self.batch_size = num_items, batch_size
+        self.sizes, self.period = [int(s) for s in sizes], max(1, int(period))
+        self.shuffle, self.drop_last, self.seed = shuffle, drop_last, seed
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        full, rest = divmod(self.num_items, self.batch_size)
+        return full + (0 if self.drop_last or rest == 0 else 1)
+
+    def __iter__(self):
+        rng = np.random.default_rng([self.seed, self.epoch])
+        self.epoch += 1
+        order = rng.permutation(self.num_items) if self.shuffle else np.arange(self.num_items)
+        item_seeds = rng.integers(0, 2**63 - 1, size=self.num_items)
+        size = self.sizes[0]
+        for b in range(len(self)):
+            if b % self.period == 0:
+                size = self.sizes[int(rng.integers(len(self.sizes)))]
+            idx = order[b * self.batch_size : (b + 1) * self.batch_size]
+            yield [(int(i), size, int(item_seeds[i])) for i in idx]
+
+
+class RecordDataset(Dataset):
+    """Items (dicts, see :func:`collate`) of a list of :class:`FrameRecord`.
+
+    Indexed by ``(index, size, item_seed)`` (from :class:`MultiScaleBatchSampler`) or by an int
+    (size ``default_size``, seed = index). ``augmentation`` None gives the plain resize.
+    """
+
+    def __init__(self, records: list[FrameRecord], default_size: int = 416, max_objects: int = 50,
+                 augmentation: Augmentation | None = None, donors: list[FrameRecord] | None = None):
+        self.records = records
+        self.default_size = default_size
+        self.max_objects = max_objects
+        self.augmentation = augmentation
+        self.donors = donors or []
+        self.load_masks = augmentation is not None and (
+            augmentation.backgrounds is not None or augmentation.paste_max > 0
+        )
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def _donor(self, rng: np.random.Generator) -> Sample:
+        return self.donors[int(rng.integers(len(self.donors)))].load(masks=True)
+
+    def __getitem__(self, key) -> dict:
+        index, size, item_seed = key if isinstance(key, tuple) else (key, self.default_size, key)
+        record = self.records[index]
+        sample = record.load(masks=self.load_masks)
+        if len(sample.objects) > self.max_objects:
+            raise ValueError(f"{record.image_path}: {len(sample.objects)} objects, more than max_objects={self.max_objects}")
+        original = sample.size
+        if self.augmentation is None:
+            out = resize_sample(sample, size)
+        else:
+            rng = np.random.default_rng(item_seed)
+            out = self.augmentation(sample, rng, size, self._donor if self.donors else None)
+        return to_item(out, original, self.max_objects)
+
+
+def to_item(sample: Sample, original_size: tuple[int, int], max_objects: int) -> dict:
+    """Batch entry of a sample squashed to (S,S): points normalised in the (virtual) original frame.
+
+    The squashed sample's points p_s relate to that frame by the inverse squash; K is brought back too.
+    """
+    S = sample.image.shape[0]
+    unsquash = np.linalg.inv(squash_matrix(original_size, (S, S)))
+    width, height = original_size
+    targets = np.zeros((max_objects, 19), dtype=np.float32)
+    targets[:, 0] = -1
+    R = np.full((max_objects, 3, 3), np.nan)
+    t = np.full((max_objects, 3), np.nan)
+    for k, o in enumerate(sample.objects):
+        frame = o.points @ unsquash[:2, :2].T + unsquash[:2, 2]
+        targets[k, 0] = o.cls
+        targets[k, 1:] = (frame / np.array([width, height])).reshape(-1)
+        if o.R is not None and o.t is not None:
+            R[k], t[k] = o.R, o.t
+    image = torch.from_numpy(np.ascontiguousarray(sample.image)).permute(2, 0, 1).float().div_(255.0)
+    return {
+        "image": image,
+        "targets": torch.from_numpy(targets),
+        "K": torch.from_numpy(unsquash @ sample.K),
+        "image_size": torch.tensor([width, height]),
+        "R": torch.from_numpy(R),
+        "t": torch.from_numpy(t),
+        "meta": {"path": sample.path, "scene_id": sample.scene_id, "im_id": sample.im_id},
+    }
+
+
+def collate(items: list[dict]) -> dict:
+    """Stack items into the batch of docs/ARCHITECTURE.md (``meta`` stays a list of dicts)."""
+    sizes = {tuple(i["image"].shape) for i in items}
+    if len(sizes) != 1:
+        raise ValueError(f"a batch mixes image sizes {sorted(sizes)}")
+    batch = {k: torch.stack([i[k] for i in items]) for k in ("image", "targets", "K", "image_size", "R", "t")}
+    batch["meta"] = [i["meta"] for i in items]
+    return batch
+
+
+def seed_worker(worker_id: int) -> None:
+    """DataLoader ``worker_init_fn``: one OpenCV/torch thread per worker, global RNGs from torch's seed."""
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+    np.random.seed(torch.initial_seed() % 2**32)
+
+
+class PoseDataModule(L.LightningDataModule):
+    """Data of one run: a dataset in one of :data:`LAYOUTS`, its objects, augmentation and loaders.
+
+    Args:
+        root: dataset folder. ``synthetic``: where the generated data is cached (made on first use);
+            ``linemod`` / ``occlusion``: the LINEMOD folder (one sub-folder per object);
+            ``bop``: the BOP dataset folder (models/, train/, test/ …).
+        layout: ``synthetic`` | ``linemod`` | ``occlusion`` | ``bop``. ``occlusion`` = LINEMOD
+            training lists of every object (+ pasting) and the Occlusion split for val/test.
+        objects: object names (synthetic: built-in names or keys of ``synthetic_meshes``; linemod:
+            folder names; bop: LINEMOD names, ``obj_000005`` style names, or None with ``obj_ids``
+            or for every object of ``models_info.json``). Default ``["duck"]`` for synthetic.
+        class_indices: class index of each object; default 0 for one object, the LINEMOD order
+            (ape 0 … phone 12) when all names are LINEMOD objects, else 0, 1, ….
+        obj_ids: BOP obj_id of each object (bop layout; default from the names).
+        num_classes: classes of the model (default max class index + 1).
+        train_split, val_split, test_split: list-file stems (linemod: ``train``, ``test``,
+            ``test_occlusion``), BOP split folders (``train``, ``test``, ``train_pbr``);
+            None: the layout's default.
+        train_scenes, val_scenes, test_scenes: BOP scene ids (None: all).
+        val_max_images: use only the first this many validation images (None: all).
+        occlusion_folder: the LINEMOD object folder holding the Occlusion split.
+        diameters: {name: metres} overriding the mesh diameters; symmetric: names evaluated with ADD-S
+            (default: eggbox, glue for LINEMOD layouts, models_info symmetries for BOP).
+        synthetic_*: settings of :func:`synthesize.ensure_synthetic` (the cache is reused only with
+            identical settings; otherwise an error asks for another root).
+        background_dir: folder of background images for augmentation (e.g. VOC JPEGImages);
+            None: package photos + procedural textures.
+        augment: train-time augmentation on/off; background_prob, hue, saturation, exposure,
+            scale_jitter, translate_jitter, paste_max, max_overlap: see :class:`Augmentation`.
+        batch_size, num_workers, pin_memory: DataLoader settings.
+        image_size: val/test input side; train_sizes: multi-scale set; size_period: batches per size;
+            multiscale False trains at ``image_size``.
+        max_objects: N, objects per image after padding. seed: order, sizes and augmentation seed.
+    """
+
+    def __init__(
+        self,
+        root: str = "data/synthetic",
+        layout: str = "synthetic",
+        objects: list[str] | None = None,
+        class_indices: list[int] | None = None,
+        obj_ids: list[int] | None = None,
+        num_classes: int | None = None,
+        train_split: str | None = None,
+        val_split: str | None = None,
+        test_split: str | None = None,
+        train_scenes: list[int] | None = None,
+        val_scenes: list[int] | None = None,
+        test_scenes: list[int] | None = None,
+        val_max_images: int | None = None,
+        occlusion_folder: str = "benchvise",
+        diameters: dict[str, float] | None = None,
+        symmetric: list[str] | None = None,
+        synthetic_num_train: int = 1500,
+        synthetic_num_test: int = 200,
+        synthetic_seed: int = 0,
+        synthetic_multi_object: int = 0,
+        synthetic_meshes: dict[str, str] | None = None,
+        synthetic_mesh_scale: float = 1.0,
+        synthetic_image_size: tuple[int, int] = (640, 480),
+        synthetic_backgrounds: str | None = None,
+        background_dir: str | None = None,
+        augment: bool = True,
+        background_prob: float = 1.0,
+        hue: float = 0.1,
+        saturation: float = 1.5,
+        exposure: float = 1.5,
+        scale_jitter: float = 0.2,
+        translate_jitter: float = 0.2,
+        paste_max: int = 0,
+        max_overlap: float = 0.5,
+        batch_size: int = 8,
+        num_workers: int = 0,
+        pin_memory: bool = False,
+        image_size: int = 416,
+        train_sizes: Sequence[int] = DEFAULT_TRAIN_SIZES,
+        size_period: int = 10,
+        multiscale: bool = True,
+        max_objects: int = 50,
+        seed: int = 0,
+    ):
+        super().__init__()
+        if layout not in LAYOUTS:
+            raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
+        self.save_hyperparameters(logger=False)
+        self.root = Path(root)
+        self.layout = layout
+        self.hp = self.hparams
+        self._objects: dict[int, ObjectModel] | None = None
+        self.records: dict[str, list[FrameRecord]] = {}
+        self._manifest: dict | None = None
+
+    # ------------------------------------------------------------------ data preparation
+    def _synthetic_settings(self) -> dict:
+        hp = self.hp
+        return dict(
+            objects=list(hp.objects or ["duck"]), num_train=hp.synthetic_num_train, num_test=hp.synthetic_num_test,
+            seed=hp.synthetic_seed, multi_object=hp.synthetic_multi_object,
+            image_size=tuple(hp.synthetic_image_size), backgrounds=hp.synthetic_backgrounds,
+            meshes=dict(hp.synthetic_meshes) if hp.synthetic_meshes else None, mesh_scale=hp.synthetic_mesh_scale,
+        )
+
+    def prepare_data(self) -> None:
+        """Synthetic layout: generate the dataset once (cached by settings)."""
+        if self.layout == "synthetic":
+            self._manifest = ensure_synthetic(self.root, **self._synthetic_settings())
+
+    def setup(self, stage: str | None = None) -> None:
+        """Read the records of every split (cheap: labels only) and build the object models."""
+        if self._objects is not None:
+            return
+        if self.layout == "synthetic" and self._manifest is None:
+            self._manifest = ensure_synthetic(self.root, **self._synthetic_settings())
+        self._objects, self._stored_cls = self._build_objects()
+        for name in ("train", "val", "test"):
+            self.records[name] = self._read_split(name)
+        if self.hp.val_max_images is not None:
+            self.records["val"] = self.records["val"][: self.hp.val_max_images]
+
+    def _names(self) -> list[str]:
+        hp = self.hp
+        if self.layout == "synthetic":
+            return [o["name"] for o in self._manifest["objects"]]
+        if hp.objects:
+            return list(hp.objects)
+        if self.layout == "bop":
+            ids = hp.obj_ids or sorted(read_models_info(self.root))
+            return [f"obj_{i:06d}" for i in ids]
+        raise ValueError(f"layout {self.layout!r} needs `objects` (folder names under {self.root})")
+
+    def _class_indices(self, names: list[str]) -> list[int]:
+        hp = self.hp
+        if hp.class_indices is not None:
+            if len(hp.class_indices) != len(names):
+                raise ValueError(f"class_indices {list(hp.class_indices)} do not match objects {names}")
+            return [int(c) for c in hp.class_indices]
+        if len(names) == 1:
+            return [0]
+        if self.layout != "synthetic" and all(n in LINEMOD_OBJECTS for n in names):
+            return [LINEMOD_OBJECTS.index(n) for n in names]
+        return list(range(len(names)))
+
+    def _build_objects(self) -> tuple[dict[int, ObjectModel], dict[int, int]]:
+        """(cls → ObjectModel, class field of the Occlusion label files → cls)."""
+        hp = self.hp
+        names = self._names()
+        classes = self._class_indices(names)
+        diameters = dict(hp.diameters or {})
+        symmetric = None if hp.symmetric is None else set(hp.symmetric)
+        models, stored = {}, {}
+        if self.layout == "bop":
+            ids = list(hp.obj_ids) if hp.obj_ids else [_bop_id(n) for n in names]
+            bop = bop_object_models(self.root, dict(zip(ids, classes)), names=dict(zip(ids, names)))
+            for m in bop.values():
+                if m.name in diameters:
+                    m.diameter = float(diameters[m.name])
+                if symmetric is not None:
+                    m.symmetric = m.name in symmetric
+            return bop, {}
+        root = self._linemod_root()
+        manifest = {o["name"]: o for o in (self._manifest or {}).get("objects", [])}
+        for name, cls in zip(names, classes):
+            entry = manifest.get(name)
+            m = linemod_object(root, name, cls, diameters.get(name),
+                               None if symmetric is None else name in symmetric,
+                               entry["obj_id"] if entry else None)
+            models[cls] = m
+            stored[entry["cls"] if entry else (LINEMOD_OBJECTS.index(name) if name in LINEMOD_OBJECTS else cls)] = cls
+        return models, stored
+
+    def _linemod_root(self) -> Path:
+        return self.root / "linemod" if self.layout == "synthetic" else self.root
+
+    def _split_name(self, which: str) -> str:
+        given = self.hp[f"{which}_split"]
+        if given is not None:
+            return given
+        if which == "train":
+            return "train"
+        return "test_occlusion" if self.layout == "occlusion" else "test"
+
+    def _read_split(self, which: str) -> list[FrameRecord]:
+        split = self._split_name(which)
+        if self.layout == "bop":
+            return read_bop(self.root, split, self._objects, self.hp[f"{which}_scenes"])
+        root = self._linemod_root()
+        K = np.array(self._manifest["K"]) if self._manifest else None
+        kwargs = {"K": K} if K is not None else {}
+        if split.endswith("occlusion"):
+            folder = (self._manifest or {}).get("occlusion_folder") or self.hp.occlusion_folder
+            models = {s: self._objects[c] for s, c in self._stored_cls.items()}
+            return read_occlusion(root, models, folder=folder, split=split, **kwargs)
+        records = []
+        for m in self._objects.values():
+            records += read_linemod(root, m.name, split, m, **kwargs)
+        return records
+
+    # ------------------------------------------------------------------ public properties
+    @property
+    def objects(self) -> dict[int, ObjectModel]:
+        """cls → ObjectModel (control points, mesh, diameter, symmetry); available after ``setup``."""
+        if self._objects is None:
+            raise RuntimeError("PoseDataModule.objects is available after setup()")
+        return self._objects
+
+    @property
+    def num_classes(self) -> int:
+        return int(self.hp.num_classes) if self.hp.num_classes else max(self.objects) + 1
+
+    def box_sizes(self, split: str = "train") -> np.ndarray:
+        """(M,2) widths and heights of the 8 projected corners' boxes, normalised (for k-means anchors)."""
+        out = [np.ptp(o.points[1:], axis=0) / np.array(r.size) for r in self.records[split] for o in r.objects]
+        return np.array(out).reshape(-1, 2)
+
+    # ------------------------------------------------------------------ loaders
+    def augmentation(self) -> Augmentation | None:
+        hp = self.hp
+        if not hp.augment:
+            return None
+        backgrounds = BackgroundSource(hp.background_dir, seed=hp.seed) if hp.background_prob > 0 else None
+        return Augmentation(backgrounds, hp.background_prob, hp.hue, hp.saturation, hp.exposure,
+                            hp.scale_jitter, hp.translate_jitter, hp.paste_max, hp.max_overlap)
+
+    def _loader(self, which: str) -> DataLoader:
+        hp = self.hp
+        records = self.records[which]
+        train = which == "train"
+        sizes = list(hp.train_sizes) if train and hp.multiscale else [hp.image_size]
+        dataset = RecordDataset(records, hp.image_size, hp.max_objects,
+                                self.augmentation() if train else None,
+                                donors=records if train and hp.paste_max > 0 else None)
+        sampler = MultiScaleBatchSampler(len(records), hp.batch_size, sizes, hp.size_period,
+                                         shuffle=train, drop_last=train and len(records) > hp.batch_size,
+                                         seed=hp.seed)
+        return DataLoader(dataset, batch_sampler=sampler, collate_fn=collate, num_workers=hp.num_workers,
+                          pin_memory=hp.pin_memory, worker_init_fn=seed_worker,
+                          persistent_workers=hp.num_workers > 0)
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train")
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val")
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test")
+
+
+def _bop_id(name: str) -> int:
+    if name in LINEMOD_BOP_IDS:
+        return LINEMOD_BOP_IDS[name]
+    if name.startswith("obj_") and name[4:].isdigit():
+        return int(name[4:])
+    raise ValueError(f"cannot tell the BOP obj_id of object {name!r}: give obj_ids, or name it obj_000005 style")

@@ -1,0 +1,219 @@
+"""Built-in asymmetric procedural objects (trimesh primitives) and meshes of installed packages.
+
+Every built-in is 8–15 cm across, in metres, origin at the centre of its axis-aligned box (as LINEMOD
+models), with per-vertex colours so the renderer shades and "textures" it. None of them has a proper
+rotational symmetry, so every pose is identifiable from the image.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from singleshot6d.geometry import Mesh, load_mesh, rotation_matrix
+
+Part = tuple  # (trimesh.Trimesh, (r, g, b) colour)
+
+
+def _box(size, centre, colour, rot=None):
+    import trimesh
+
+    m = trimesh.creation.box(extents=size)
+    if rot is not None:
+        m.apply_transform(_homogeneous(rot))
+    m.apply_translation(centre)
+    return m, colour
+
+
+def _cylinder(radius, height, centre, colour, axis=(0, 0, 1), sections=20):
+    import trimesh
+
+    m = trimesh.creation.cylinder(radius=radius, height=height, sections=sections)
+    m.apply_transform(_homogeneous(_align_z(axis)))
+    m.apply_translation(centre)
+    return m, colour
+
+
+def _cone(radius, height, base_centre, colour, axis=(0, 0, 1), sections=20):
+    import trimesh
+
+    m = trimesh.creation.cone(radius=radius, height=height, sections=sections)
+    m.apply_transform(_homogeneous(_align_z(axis)))
+    m.apply_translation(base_centre)
+    return m, colour
+
+
+def _ellipsoid(radii, centre, colour, subdivisions=2):
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=subdivisions)
+    m.apply_scale(radii)
+    m.apply_translation(centre)
+    return m, colour
+
+
+def _homogeneous(R: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R
+    return T
+
+
+def _align_z(axis) -> np.ndarray:
+    """Rotation taking +z to ``axis``."""
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(z @ a)
+    if c > 1 - 1e-12:
+        return np.eye(3)
+    if c < -1 + 1e-12:
+        return rotation_matrix(np.array([1.0, 0.0, 0.0]), np.pi)
+    return rotation_matrix(np.cross(z, a), float(np.arccos(c)))
+
+
+def _bracket() -> list[Part]:
+    """An L-bracket (base plate + upright) with a knob on the upright and a screw head off-centre."""
+    steel, red, dark = (150, 160, 175), (200, 40, 30), (60, 60, 70)
+    return [
+        _box((0.11, 0.045, 0.012), (0.0, 0.0, -0.03), steel),
+        _box((0.012, 0.045, 0.07), (-0.049, 0.0, 0.005), steel),
+        _cylinder(0.009, 0.025, (-0.03, 0.008, 0.02), red, axis=(1, 0, 0)),
+        _ellipsoid((0.012, 0.012, 0.012), (-0.012, 0.008, 0.02), red),
+        _cylinder(0.007, 0.006, (0.035, -0.01, -0.021), dark),
+    ]
+
+
+def _duck() -> list[Part]:
+    """A duck-like blob: ellipsoid body, head, beak pointing forward (+x), tail up at the back."""
+    yellow, orange, black = (235, 200, 40), (240, 120, 20), (20, 20, 20)
+    return [
+        _ellipsoid((0.05, 0.034, 0.03), (0.0, 0.0, 0.0), yellow),
+        _ellipsoid((0.022, 0.02, 0.022), (0.032, 0.0, 0.038), yellow),
+        _cone(0.009, 0.022, (0.05, 0.0, 0.036), orange, axis=(1, 0, -0.15)),
+        _cone(0.014, 0.03, (-0.04, 0.0, 0.01), yellow, axis=(-1, 0, 0.8)),
+        _ellipsoid((0.004, 0.004, 0.004), (0.045, 0.013, 0.046), black, subdivisions=1),
+        _ellipsoid((0.004, 0.004, 0.004), (0.045, -0.013, 0.046), black, subdivisions=1),
+        _ellipsoid((0.02, 0.006, 0.012), (-0.005, 0.032, 0.005), orange, subdivisions=1),
+    ]
+
+
+def _drill() -> list[Part]:
+    """A drill-like body: barrel along +x, chuck in front, tilted handle, battery at the bottom."""
+    green, black, grey = (40, 150, 70), (30, 30, 30), (120, 120, 125)
+    tilt = rotation_matrix(np.array([0.0, 1.0, 0.0]), np.deg2rad(-15))
+    return [
+        _cylinder(0.022, 0.11, (0.0, 0.0, 0.035), green, axis=(1, 0, 0)),
+        _cylinder(0.012, 0.03, (0.07, 0.0, 0.035), black, axis=(1, 0, 0)),
+        _cone(0.008, 0.015, (0.085, 0.0, 0.035), grey, axis=(1, 0, 0)),
+        _box((0.03, 0.032, 0.075), (-0.02, 0.0, -0.005), black, rot=tilt),
+        _box((0.065, 0.055, 0.025), (-0.015, 0.0, -0.05), grey),
+        _box((0.012, 0.01, 0.012), (0.005, 0.0, 0.01), (220, 30, 30)),
+    ]
+
+
+def _camera() -> list[Part]:
+    """A camera-like box with an off-centre lens, a viewfinder hump and a button on one side."""
+    body, lens, silver = (45, 45, 55), (15, 15, 20), (190, 190, 200)
+    return [
+        _box((0.1, 0.045, 0.065), (0.0, 0.0, 0.0), body),
+        _cylinder(0.022, 0.035, (0.018, 0.038, -0.005), lens, axis=(0, 1, 0)),
+        _cylinder(0.017, 0.006, (0.018, 0.058, -0.005), silver, axis=(0, 1, 0)),
+        _box((0.03, 0.03, 0.018), (-0.025, 0.0, 0.041), body),
+        _cylinder(0.006, 0.008, (0.035, -0.008, 0.036), (200, 30, 30)),
+    ]
+
+
+#: Built-in procedural objects by name.
+BUILTIN_OBJECTS: dict[str, Callable[[], list[Part]]] = {
+    "bracket": _bracket,
+    "duck": _duck,
+    "drill": _drill,
+    "camera": _camera,
+}
+
+
+def _assemble(parts: list[Part], seed: int) -> Mesh:
+    """Concatenate parts, centre on the box, colour vertices with the part colour and a soft pattern."""
+    rng = np.random.default_rng(seed)
+    vertices, faces, colours, offset = [], [], [], 0
+    for mesh, colour in parts:
+        v = np.asarray(mesh.vertices, dtype=np.float64)
+        vertices.append(v)
+        faces.append(np.asarray(mesh.faces, dtype=np.int64) + offset)
+        colours.append(np.tile(np.asarray(colour, dtype=np.float64), (len(v), 1)))
+        offset += len(v)
+    v = np.concatenate(vertices)
+    v -= (v.min(axis=0) + v.max(axis=0)) / 2
+    c = np.concatenate(colours)
+    freq = rng.uniform(60, 140, size=3)
+    phase = rng.uniform(0, 2 * np.pi, size=3)
+    pattern = 0.85 + 0.15 * np.sin(v * freq + phase).mean(axis=1, keepdims=True)
+    c = np.clip(c * pattern, 0, 255).astype(np.uint8)
+    return Mesh(vertices=v, faces=np.concatenate(faces), path="", colors=c)
+
+
+def builtin_mesh(name: str) -> Mesh:
+    """The built-in object ``name`` (see :data:`BUILTIN_OBJECTS`), metres, with vertex colours."""
+    if name not in BUILTIN_OBJECTS:
+        raise KeyError(f"unknown built-in object {name!r}; choose one of {sorted(available_objects())}")
+    if name in _PACKAGE_MESHES:
+        return _PACKAGE_MESHES[name]()
+    mesh = _assemble(BUILTIN_OBJECTS[name](), seed=sum(map(ord, name)))
+    mesh.path = f"builtin:{name}"
+    return mesh
+
+
+def _pybullet_duck() -> Mesh:
+    """pybullet_data's duck, rescaled to a 12 cm diameter and box-centred, when pybullet is installed."""
+    import pybullet_data
+
+    mesh = load_mesh(Path(pybullet_data.getDataPath()) / "duck.obj")
+    return colour_mesh(normalise_mesh(mesh, 0.12), (230, 190, 40), seed=1)
+
+
+_PACKAGE_MESHES: dict[str, Callable[[], Mesh]] = {}
+try:  # optional: meshes shipped by installed packages
+    import pybullet_data  # noqa: F401
+
+    _PACKAGE_MESHES["pybullet_duck"] = _pybullet_duck
+    BUILTIN_OBJECTS["pybullet_duck"] = lambda: []
+except ImportError:
+    pass
+
+
+def available_objects() -> list[str]:
+    """Names accepted by :func:`builtin_mesh`."""
+    return list(BUILTIN_OBJECTS)
+
+
+def normalise_mesh(mesh: Mesh, size_m: float) -> Mesh:
+    """Centre ``mesh`` on its box and scale it so that its largest box side is ``size_m`` metres."""
+    v = mesh.vertices - (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0)) / 2
+    v *= size_m / float(np.ptp(v, axis=0).max())
+    return Mesh(vertices=v, faces=mesh.faces, path=mesh.path, colors=mesh.colors)
+
+
+def colour_mesh(mesh: Mesh, base: tuple[int, int, int] | None = None, seed: int = 0) -> Mesh:
+    """Give a mesh without vertex colours a base colour with a soft positional pattern (keeps existing ones)."""
+    if mesh.colors is not None:
+        return mesh
+    rng = np.random.default_rng(seed)
+    base_c = np.asarray(base if base is not None else rng.integers(60, 230, size=3), dtype=np.float64)
+    v = mesh.vertices
+    scale = 2 * np.pi * 3 / max(float(np.ptp(v, axis=0).max()), 1e-9)
+    pattern = 0.8 + 0.2 * np.sin(v * scale + rng.uniform(0, 2 * np.pi, size=3)).mean(axis=1, keepdims=True)
+    colours = np.clip(base_c * pattern, 0, 255).astype(np.uint8)
+    return Mesh(vertices=mesh.vertices, faces=mesh.faces, path=mesh.path, colors=colours)
+
+
+def get_mesh(name_or_path: str, scale: float = 1.0) -> Mesh:
+    """A built-in object by name, or a mesh file (PLY/OBJ/STL) times ``scale`` (to metres), coloured."""
+    if name_or_path in BUILTIN_OBJECTS:
+        return builtin_mesh(name_or_path)
+    path = Path(name_or_path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{name_or_path!r} is neither a built-in object ({', '.join(available_objects())}) nor a mesh file"
+        )
+    return colour_mesh(load_mesh(path, scale=scale), seed=sum(map(ord, path.stem)))

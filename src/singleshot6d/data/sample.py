@@ -1,0 +1,134 @@
+"""The common sample every reader returns, and the lazy record it is loaded from.
+
+Readers only parse label files when they are built; a :class:`FrameRecord` holds paths and
+annotations, and :meth:`FrameRecord.load` reads the image and masks into a :class:`Sample`.
+Units: pixels for image points, metres for ``t``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from singleshot6d.geometry import solve_pnp
+
+
+@dataclass
+class ObjectAnnotation:
+    """One object in an image.
+
+    ``cls`` class index in the model; ``obj_id`` BOP id (0 if none); ``points`` (9,2) pixels of the
+    control points (DESIGN §1 order); ``R`` (3,3) and ``t`` (3,) metres model→camera, or None where
+    the layout has no pose; ``mask`` bool (H,W) visible mask or None.
+    """
+
+    cls: int
+    obj_id: int
+    points: np.ndarray
+    R: np.ndarray | None = None
+    t: np.ndarray | None = None
+    mask: np.ndarray | None = None
+
+
+@dataclass
+class Sample:
+    """One image with its objects: ``image`` uint8 (H,W,3) RGB, ``K`` (3,3) intrinsics in pixels."""
+
+    image: np.ndarray
+    K: np.ndarray
+    objects: list[ObjectAnnotation]
+    path: str = ""
+    scene_id: int = 0
+    im_id: int = 0
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """``(width, height)`` in pixels."""
+        return int(self.image.shape[1]), int(self.image.shape[0])
+
+
+@dataclass
+class ObjectRecord:
+    """An object annotation before loading: ``points`` (9,2) px, optional pose, optional mask path.
+
+    When ``R`` is None and ``control_points`` (9,3) are given, :meth:`FrameRecord.load` recovers the
+    pose by PnP from the 9 points (the LINEMOD layout stores no pose).
+    """
+
+    cls: int
+    obj_id: int
+    points: np.ndarray
+    R: np.ndarray | None = None
+    t: np.ndarray | None = None
+    mask_path: str | None = None
+    control_points: np.ndarray | None = None
+
+
+@dataclass
+class FrameRecord:
+    """An image before loading: its path, intrinsics ``K`` (3,3), ``size`` (width, height) px, objects."""
+
+    image_path: str
+    K: np.ndarray
+    size: tuple[int, int]
+    objects: list[ObjectRecord] = field(default_factory=list)
+    scene_id: int = 0
+    im_id: int = 0
+
+    def load(self, masks: bool = True) -> Sample:
+        """Read the image (and masks when ``masks``) into a :class:`Sample`; poses by PnP where needed."""
+        image = read_rgb(self.image_path)
+        if (image.shape[1], image.shape[0]) != tuple(self.size):
+            raise ValueError(
+                f"{self.image_path}: image is {image.shape[1]}x{image.shape[0]} but its labels were "
+                f"read for {self.size[0]}x{self.size[1]}"
+            )
+        objects = []
+        for rec in self.objects:
+            R, t = rec.R, rec.t
+            if R is None and rec.control_points is not None:
+                pnp = solve_pnp(rec.control_points, rec.points, self.K)
+                if pnp.ok:
+                    R, t = pnp
+            mask = read_mask(rec.mask_path, image.shape[:2]) if masks and rec.mask_path else None
+            objects.append(ObjectAnnotation(rec.cls, rec.obj_id, rec.points.copy(), R, t, mask))
+        return Sample(image, self.K.copy(), objects, self.image_path, self.scene_id, self.im_id)
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """uint8 (H,W,3) RGB image; FileNotFoundError / ValueError naming the file."""
+    path = str(path)
+    image = cv2.imread(path, cv2.IMREAD_COLOR)
+    if image is None:
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"image not found: {path}")
+        raise ValueError(f"cannot decode image {path}")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def read_mask(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """bool (H,W) mask from a PNG (any channel count; foreground = value > 127)."""
+    path = str(path)
+    mask = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+    if mask is None:
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"mask not found: {path}")
+        raise ValueError(f"cannot decode mask {path}")
+    if shape is not None and mask.shape != tuple(shape):
+        raise ValueError(f"mask {path} is {mask.shape[1]}x{mask.shape[0]}, image is {shape[1]}x{shape[0]}")
+    return mask > 127
+
+
+def image_size(path: str | Path) -> tuple[int, int]:
+    """``(width, height)`` of an image file, reading only its header."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            return int(im.size[0]), int(im.size[1])
+    except FileNotFoundError:
+        raise FileNotFoundError(f"image not found: {path}") from None
+    except Exception as err:
+        raise ValueError(f"cannot read image header of {path}: {err}") from err

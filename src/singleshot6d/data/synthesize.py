@@ -1,0 +1,499 @@
+"""Synthetic LINEMOD: render objects on random backgrounds and write BOTH dataset layouts at once.
+
+``python -m singleshot6d.data.synthesize --out DIR --objects duck,bracket --num-train N --num-test M``
+writes (DESIGN §3):
+
+* ``DIR/linemod/<obj>/{JPEGImages,labels,mask,<obj>.ply,train.txt,test.txt}`` — the singleshotpose
+  layout, one object per image; with ``--multi-object K`` also an Occlusion-style split of K objects
+  per image in the FIRST object's folder (as real Occlusion lives in ``benchvise/``):
+  ``labels_occlusion/`` (points in the stored, permuted order) and ``test_occlusion.txt``.
+* ``DIR/bop/{models/obj_XXXXXX.ply (mm), models_info.json, camera.json, train/, test/}`` — scenes
+  ``train/{obj_id:06d}`` and ``test/{obj_id:06d}`` hold the single-object frames (same ``im_id`` as
+  the LINEMOD frame number), ``test/000000`` the multi-object frames. Images and identical masks are
+  hard links to the LINEMOD files (copies where the file system has no links).
+* ``DIR/manifest.json`` — settings, objects (name, class index, obj_id, diameter), camera; written
+  last, so a folder without it is an unfinished run.
+
+Poses are LINEMOD-like: viewpoints on the upper hemisphere, in-plane rotation, distance such that
+the object spans ``span_px`` pixels (of a 640-wide image), random placement, random Lambertian
+lighting. Everything is determined by ``seed`` (each frame has its own generator).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from singleshot6d.geometry import (
+    LINEMOD_IMAGE_SIZE,
+    LINEMOD_K,
+    Mesh,
+    bbox_2d,
+    control_points,
+    diameter,
+    project,
+    rotation_matrix,
+)
+from singleshot6d.data.backgrounds import BackgroundSource
+from singleshot6d.data.meshes import available_objects, get_mesh
+from singleshot6d.data.render import RenderMesh, render
+
+MANIFEST = "manifest.json"
+MANIFEST_FORMAT = "singleshot6d-synthetic/1"
+#: fixed[i] = stored[OCCLUSION_ORDER[i]] (DESIGN §3.1): the Occlusion label files' point order.
+OCCLUSION_ORDER = (0, 1, 3, 5, 7, 2, 4, 6, 8)
+#: BOP scene id of the multi-object (Occlusion-style) frames.
+MULTI_OBJECT_SCENE = 0
+
+
+def mask_name(image_stem: str) -> str:
+    """LINEMOD mask file stem: the JPEG's stem with its leading "00" removed (``000123`` → ``0123``)."""
+    return image_stem[2:] if image_stem.startswith("00") else image_stem
+
+
+def scaled_camera(image_size: tuple[int, int]) -> np.ndarray:
+    """LINEMOD_K scaled from 640×480 to ``image_size`` (width, height)."""
+    sx = image_size[0] / LINEMOD_IMAGE_SIZE[0]
+    sy = image_size[1] / LINEMOD_IMAGE_SIZE[1]
+    return np.diag([sx, sy, 1.0]) @ LINEMOD_K
+
+
+@dataclass(frozen=True)
+class PoseRanges:
+    """Ranges of the random poses: ``span_px`` projected diameter in px of a 640-wide image,
+    ``elevation_deg`` of the viewpoint above the object's xy plane, ``inplane_deg`` ± in-plane
+    rotation, ``margin`` fraction of the span kept between the centroid and the image border."""
+
+    span_px: tuple[float, float] = (60.0, 200.0)
+    elevation_deg: tuple[float, float] = (5.0, 85.0)
+    inplane_deg: float = 45.0
+    margin: float = 0.3
+
+
+def look_at_rotation(azimuth: float, elevation: float, inplane: float) -> np.ndarray:
+    """(3,3) model→camera rotation of a camera on the viewing sphere at ``azimuth``/``elevation``
+    (radians) looking at the origin, object +z up in the image, then rotated ``inplane`` about the
+    optical axis."""
+    view = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+    z_c = -view
+    down = np.array([0.0, 0.0, -1.0])
+    y_c = down - (down @ z_c) * z_c
+    y_c /= np.linalg.norm(y_c)
+    x_c = np.cross(y_c, z_c)
+    R = np.stack([x_c, y_c, z_c])
+    return rotation_matrix(np.array([0.0, 0.0, 1.0]), inplane) @ R
+
+
+def sample_pose(
+    rng: np.random.Generator,
+    object_diameter: float,
+    K: np.ndarray,
+    image_size: tuple[int, int],
+    ranges: PoseRanges,
+    centre_px: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A random LINEMOD-like pose (R (3,3), t (3,) m). ``centre_px`` (2,) fixes where the origin
+    projects; else it is uniform over the image minus a margin."""
+    width, height = image_size
+    scale = width / LINEMOD_IMAGE_SIZE[0]
+    span = rng.uniform(*ranges.span_px) * scale
+    depth = K[0, 0] * object_diameter / span
+    if centre_px is None:
+        m = min(ranges.margin * span + 2, 0.45 * min(width, height))
+        centre_px = np.array([rng.uniform(m, width - m), rng.uniform(m, height - m)])
+    elevation = np.deg2rad(rng.uniform(*ranges.elevation_deg))
+    R = look_at_rotation(rng.uniform(0, 2 * np.pi), elevation, np.deg2rad(rng.uniform(-1, 1) * ranges.inplane_deg))
+    t = depth * (np.linalg.inv(K) @ np.array([centre_px[0], centre_px[1], 1.0]))
+    return R, t
+
+
+def random_light(rng: np.random.Generator) -> dict:
+    """Random light (camera frame, towards the camera side), ambient level and tinted intensity."""
+    direction = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), -rng.uniform(0.3, 1.0)])
+    return {
+        "light_dir": direction,
+        "ambient": float(rng.uniform(0.25, 0.6)),
+        "light_color": rng.uniform(0.7, 1.2) * (1 + rng.uniform(-0.1, 0.1, size=3)),
+    }
+
+
+def label_line(cls: int, points: np.ndarray, image_size: tuple[int, int], order=None) -> str:
+    """A singleshotpose label line: class, 9 points and the corner box ranges, normalised by the image size."""
+    width, height = image_size
+    norm = points / np.array([width, height])
+    lo, hi = norm[1:].min(axis=0), norm[1:].max(axis=0)
+    stored = norm if order is None else _to_stored_order(norm, order)
+    values = list(stored.reshape(-1)) + [hi[0] - lo[0], hi[1] - lo[1]]
+    return f"{cls} " + " ".join(f"{v:.6f}" for v in values)
+
+
+def _to_stored_order(fixed: np.ndarray, order) -> np.ndarray:
+    stored = np.empty_like(fixed)
+    stored[list(order)] = fixed
+    return stored
+
+
+def _link(src: Path, dst: Path) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copyfile(src, dst)
+
+
+def _write_png(path: Path, mask: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+        raise OSError(f"cannot write {path}")
+
+
+def _write_jpg(path: Path, rgb: np.ndarray, quality: int) -> None:
+    if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality]):
+        raise OSError(f"cannot write {path}")
+
+
+def _box_xywh(mask: np.ndarray) -> list[int]:
+    ys, xs = np.nonzero(mask)
+    if len(xs) == 0:
+        return [-1, -1, -1, -1]
+    return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
+
+
+class _BopScene:
+    """Accumulates one BOP scene's JSON files; :meth:`write` saves them."""
+
+    def __init__(self, folder: Path, K: np.ndarray):
+        self.folder = folder
+        self.K = K
+        for sub in ("rgb", "mask", "mask_visib"):
+            (folder / sub).mkdir(parents=True, exist_ok=True)
+        self.camera, self.gt, self.info = {}, {}, {}
+
+    def add(self, im_id: int, entries: list[dict], infos: list[dict]) -> None:
+        self.camera[str(im_id)] = {"cam_K": self.K.reshape(-1).tolist(), "depth_scale": 1.0}
+        self.gt[str(im_id)] = entries
+        self.info[str(im_id)] = infos
+
+    def write(self) -> None:
+        for name, data in (("scene_camera", self.camera), ("scene_gt", self.gt), ("scene_gt_info", self.info)):
+            (self.folder / f"{name}.json").write_text(json.dumps(data, indent=1))
+
+
+@dataclass
+class _Object:
+    name: str
+    cls: int
+    obj_id: int
+    mesh: Mesh
+    render_mesh: RenderMesh
+    diameter: float
+    control_points: np.ndarray
+
+
+def _load_objects(objects: list[str], meshes: dict[str, str] | None, mesh_scale: float) -> list[_Object]:
+    meshes = dict(meshes or {})
+    names = list(objects) + [n for n in meshes if n not in objects]
+    if not names:
+        raise ValueError(f"no objects given; built-in objects: {', '.join(available_objects())}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"object names repeat: {names}")
+    out = []
+    for cls, name in enumerate(names):
+        mesh = get_mesh(meshes.get(name, name), scale=mesh_scale if name in meshes else 1.0)
+        out.append(
+            _Object(name, cls, cls + 1, mesh, RenderMesh.from_mesh(mesh), diameter(mesh.vertices), control_points(mesh.vertices))
+        )
+    return out
+
+
+def _settings(**kwargs) -> dict:
+    """JSON-able settings of a run (what :func:`ensure_synthetic` compares)."""
+    s = dict(kwargs)
+    s["objects"] = list(s["objects"])
+    s["image_size"] = list(s["image_size"])
+    s["meshes"] = {k: str(Path(v).resolve()) for k, v in (s["meshes"] or {}).items()}
+    s["backgrounds"] = str(Path(s["backgrounds"]).resolve()) if s["backgrounds"] else None
+    s["pose_ranges"] = {k: list(v) if isinstance(v, tuple) else v for k, v in vars(s["pose_ranges"]).items()}
+    return s
+
+
+def synthesize(
+    out: str | Path,
+    objects: list[str] | tuple[str, ...] = ("duck",),
+    num_train: int = 1500,
+    num_test: int = 200,
+    seed: int = 0,
+    multi_object: int = 0,
+    num_occlusion: int | None = None,
+    image_size: tuple[int, int] = LINEMOD_IMAGE_SIZE,
+    backgrounds: str | Path | None = None,
+    meshes: dict[str, str] | None = None,
+    mesh_scale: float = 1.0,
+    pose_ranges: PoseRanges = PoseRanges(),
+    min_visible: float = 0.15,
+    jpeg_quality: int = 95,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> dict:
+    """Generate a synthetic dataset in ``out`` (both layouts, see the module doc) and return its manifest.
+
+    Args:
+        objects: built-in object names (:func:`meshes.available_objects`); class index = position.
+        num_train, num_test: single-object frames per object.
+        multi_object: objects per frame in the Occlusion-style split (0: no such split).
+        num_occlusion: frames of that split (default ``num_test``).
+        image_size: (width, height) px; the camera is LINEMOD_K scaled to it.
+        backgrounds: folder of background images (default: package photos + procedural textures).
+        meshes: extra objects ``{name: mesh file}``, coordinates times ``mesh_scale`` give metres.
+        min_visible: least visible fraction of each object in a multi-object frame (best of 30 tries).
+        overwrite: replace an earlier run's ``linemod/``, ``bop/`` and manifest in ``out``; without it
+            a non-empty ``out`` is refused.
+    """
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        if not overwrite:
+            raise FileExistsError(f"output folder {out} is not empty; pass overwrite=True (--overwrite) to replace it")
+        for sub in ("linemod", "bop"):
+            shutil.rmtree(out / sub, ignore_errors=True)
+        (out / MANIFEST).unlink(missing_ok=True)
+    objs = _load_objects(list(objects), meshes, mesh_scale)
+    if multi_object > len(objs):
+        raise ValueError(f"multi_object={multi_object} needs at least that many objects, got {len(objs)}")
+    num_occlusion = (num_test if num_occlusion is None else num_occlusion) if multi_object >= 1 else 0
+    image_size = (int(image_size[0]), int(image_size[1]))
+    K = scaled_camera(image_size)
+    backgrounds_src = BackgroundSource(backgrounds, seed=seed)
+    settings = _settings(
+        objects=[o.name for o in objs], num_train=num_train, num_test=num_test, seed=seed,
+        multi_object=multi_object, num_occlusion=num_occlusion, image_size=image_size,
+        backgrounds=backgrounds, meshes=meshes, mesh_scale=mesh_scale, pose_ranges=pose_ranges,
+        min_visible=min_visible, jpeg_quality=jpeg_quality,
+    )
+    linemod, bop = out / "linemod", out / "bop"
+    _write_models(objs, linemod, bop, K, image_size)
+    total = len(objs) * (num_train + num_test) + num_occlusion
+    bar = tqdm(total=total, desc=f"synthesize → {out}", unit="img", disable=not progress)
+    for o in objs:
+        folder = linemod / o.name
+        for sub in ("JPEGImages", "labels", "mask"):
+            (folder / sub).mkdir(parents=True, exist_ok=True)
+        for split, frames in (("train", range(num_train)), ("test", range(num_train, num_train + num_test))):
+            scene = _BopScene(bop / split / f"{o.obj_id:06d}", K)
+            lines = []
+            for i in frames:
+                rng = np.random.default_rng([seed, 0, o.cls, i])
+                R, t = sample_pose(rng, o.diameter, K, image_size, pose_ranges)
+                rgb, rendering = _compose(rng, [o], [(R, t)], K, image_size, backgrounds_src)
+                stem = f"{i:06d}"
+                jpg = folder / "JPEGImages" / f"{stem}.jpg"
+                _write_jpg(jpg, rgb, jpeg_quality)
+                pts = project(o.control_points, K, R, t)
+                (folder / "labels" / f"{stem}.txt").write_text(label_line(o.cls, pts, image_size) + "\n")
+                mask_path = folder / "mask" / f"{mask_name(stem)}.png"
+                _write_png(mask_path, rendering.visible_mask(0))
+                _link(jpg, scene.folder / "rgb" / f"{stem}.jpg")
+                _link(mask_path, scene.folder / "mask" / f"{stem}_000000.png")
+                _link(mask_path, scene.folder / "mask_visib" / f"{stem}_000000.png")
+                scene.add(i, [_gt_entry(o, R, t)], [_gt_info(rendering, 0, o, K, R, t)])
+                lines.append(f"linemod/{o.name}/JPEGImages/{stem}.jpg")
+                bar.update()
+            scene.write()
+            (folder / f"{split}.txt").write_text("".join(line + "\n" for line in lines))
+    if num_occlusion:
+        _write_occlusion(objs, linemod, bop, K, image_size, num_train + num_test, num_occlusion,
+                         multi_object, seed, pose_ranges, min_visible, jpeg_quality, backgrounds_src, bar)
+    bar.close()
+    manifest = {
+        "format": MANIFEST_FORMAT,
+        "settings": settings,
+        "objects": [{"name": o.name, "cls": o.cls, "obj_id": o.obj_id, "diameter_m": o.diameter} for o in objs],
+        "K": K.tolist(),
+        "image_size": list(image_size),
+        "occlusion_folder": objs[0].name if num_occlusion else None,
+        "multi_object_scene": MULTI_OBJECT_SCENE if num_occlusion else None,
+    }
+    (out / MANIFEST).write_text(json.dumps(manifest, indent=1))
+    return manifest
+
+
+def _compose(rng, objs, poses, K, image_size, backgrounds_src):
+    """Render ``objs`` at ``poses`` over a random background; returns (rgb, Rendering)."""
+    rendering = render([o.render_mesh for o in objs], poses, K, image_size, **random_light(rng))
+    rgb = backgrounds_src.sample(rng, image_size).copy()
+    hit = rendering.object_index >= 0
+    rgb[hit] = rendering.rgb[hit]
+    return rgb, rendering
+
+
+def _gt_entry(o: _Object, R: np.ndarray, t: np.ndarray) -> dict:
+    return {"cam_R_m2c": R.reshape(-1).tolist(), "cam_t_m2c": (t * 1000.0).tolist(), "obj_id": o.obj_id}
+
+
+def _gt_info(rendering, i: int, o: _Object, K, R, t) -> dict:
+    full, visible = rendering.full_masks[i], rendering.visible_mask(i)
+    box = bbox_2d(project(o.mesh.vertices, K, R, t))
+    n_all, n_vis = int(full.sum()), int(visible.sum())
+    return {
+        "bbox_obj": [int(box[0]), int(box[1]), int(box[2] - box[0]), int(box[3] - box[1])],
+        "bbox_visib": _box_xywh(visible),
+        "px_count_all": n_all,
+        "px_count_visib": n_vis,
+        "visib_fract": n_vis / n_all if n_all else 0.0,
+    }
+
+
+def _write_models(objs, linemod: Path, bop: Path, K: np.ndarray, image_size) -> None:
+    import trimesh
+
+    (bop / "models").mkdir(parents=True, exist_ok=True)
+    info = {}
+    for o in objs:
+        (linemod / o.name).mkdir(parents=True, exist_ok=True)
+        for path, scale in ((linemod / o.name / f"{o.name}.ply", 1.0), (bop / "models" / f"obj_{o.obj_id:06d}.ply", 1000.0)):
+            tm = trimesh.Trimesh(o.mesh.vertices * scale, o.mesh.faces, vertex_colors=o.mesh.colors, process=False)
+            tm.export(path)
+        lo, hi = o.mesh.vertices.min(axis=0) * 1000, o.mesh.vertices.max(axis=0) * 1000
+        info[str(o.obj_id)] = {
+            "diameter": o.diameter * 1000,
+            **{f"min_{a}": float(lo[k]) for k, a in enumerate("xyz")},
+            **{f"size_{a}": float(hi[k] - lo[k]) for k, a in enumerate("xyz")},
+        }
+    (bop / "models" / "models_info.json").write_text(json.dumps(info, indent=1))
+    camera = {"cx": K[0, 2], "cy": K[1, 2], "fx": K[0, 0], "fy": K[1, 1],
+              "width": image_size[0], "height": image_size[1], "depth_scale": 1.0}
+    (bop / "camera.json").write_text(json.dumps(camera, indent=1))
+
+
+def _write_occlusion(objs, linemod, bop, K, image_size, first_frame, count, per_frame, seed,
+                     pose_ranges, min_visible, jpeg_quality, backgrounds_src, bar) -> None:
+    """Multi-object frames: LINEMOD ``labels_occlusion/`` + ``test_occlusion.txt`` in the first
+    object's folder (points in the stored order), and BOP scene ``test/000000``."""
+    host = linemod / objs[0].name
+    (host / "labels_occlusion").mkdir(parents=True, exist_ok=True)
+    scene = _BopScene(bop / "test" / f"{MULTI_OBJECT_SCENE:06d}", K)
+    width, height = image_size
+    lines = []
+    for i in range(first_frame, first_frame + count):
+        rng = np.random.default_rng([seed, 1, i])
+        chosen = [objs[k] for k in sorted(rng.choice(len(objs), size=per_frame, replace=False))]
+        best = None
+        for _ in range(30):
+            spread = 0.2 * sum(pose_ranges.span_px) * width / LINEMOD_IMAGE_SIZE[0]  # 0.4 × mean span
+            m = 0.25 * min(width, height)
+            centre = np.array([rng.uniform(m, width - m), rng.uniform(m, height - m)])
+            poses = []
+            for o in chosen:
+                c = np.clip(centre + rng.normal(0, spread, 2), 1, [width - 2, height - 2])
+                poses.append(sample_pose(rng, o.diameter, K, image_size, pose_ranges, centre_px=c))
+            rgb, rendering = _compose(rng, chosen, poses, K, image_size, backgrounds_src)
+            vis = min(rendering.visible_mask(k).sum() / max(rendering.full_masks[k].sum(), 1) for k in range(len(chosen)))
+            if best is None or vis > best[0]:
+                best = (vis, poses, rgb, rendering)
+            if vis >= min_visible:
+                break
+        _, poses, rgb, rendering = best
+        stem = f"{i:06d}"
+        jpg = host / "JPEGImages" / f"{stem}.jpg"
+        _write_jpg(jpg, rgb, jpeg_quality)
+        _link(jpg, scene.folder / "rgb" / f"{stem}.jpg")
+        label_lines, entries, infos = [], [], []
+        for k, (o, (R, t)) in enumerate(zip(chosen, poses)):
+            pts = project(o.control_points, K, R, t)
+            label_lines.append(label_line(o.cls, pts, image_size, order=OCCLUSION_ORDER))
+            _write_png(scene.folder / "mask" / f"{stem}_{k:06d}.png", rendering.full_masks[k])
+            _write_png(scene.folder / "mask_visib" / f"{stem}_{k:06d}.png", rendering.visible_mask(k))
+            entries.append(_gt_entry(o, R, t))
+            infos.append(_gt_info(rendering, k, o, K, R, t))
+        (host / "labels_occlusion" / f"{stem}.txt").write_text("".join(line + "\n" for line in label_lines))
+        scene.add(i, entries, infos)
+        lines.append(f"linemod/{objs[0].name}/JPEGImages/{stem}.jpg")
+        bar.update()
+    scene.write()
+    (host / "test_occlusion.txt").write_text("".join(line + "\n" for line in lines))
+
+
+def ensure_synthetic(root: str | Path, progress: bool = True, **settings) -> dict:
+    """Generate a synthetic dataset in ``root`` once and reuse it afterwards.
+
+    When ``root/manifest.json`` exists with the same settings (as :func:`synthesize` records them),
+    it is reused as is; with different settings a ValueError lists the differences (nothing is
+    regenerated behind the caller's back: choose another root or delete it). A non-empty ``root``
+    without a manifest (an interrupted run) is also an error. Keyword arguments: as :func:`synthesize`.
+    """
+    root = Path(root)
+    manifest_path = root / MANIFEST
+    if manifest_path.is_file():
+        manifest = json.loads(manifest_path.read_text())
+        wanted = _requested_settings(settings)
+        stored = manifest.get("settings", {})
+        diff = {k: (stored.get(k), v) for k, v in wanted.items() if stored.get(k) != v}
+        if diff:
+            lines = ", ".join(f"{k}: stored {a!r} vs requested {b!r}" for k, (a, b) in diff.items())
+            raise ValueError(f"synthetic dataset {root} was made with other settings ({lines}); "
+                             f"use another root or delete {root} to regenerate")
+        return manifest
+    if root.exists() and any(root.iterdir()):
+        raise FileExistsError(f"{root} is not empty but has no {MANIFEST} (an interrupted generation?); "
+                              f"delete it or pass another root")
+    return synthesize(root, progress=progress, **settings)
+
+
+def _requested_settings(settings: dict) -> dict:
+    """The settings :func:`synthesize` would record for these keyword arguments (defaults filled in)."""
+    import inspect
+
+    params = inspect.signature(synthesize).parameters
+    full = {k: p.default for k, p in params.items() if k not in ("out", "overwrite", "progress")}
+    full.update(settings)
+    objects = list(full["objects"]) + [n for n in (full["meshes"] or {}) if n not in full["objects"]]
+    full["objects"] = objects
+    multi = full["multi_object"]
+    full["num_occlusion"] = (full["num_test"] if full["num_occlusion"] is None else full["num_occlusion"]) if multi >= 1 else 0
+    full["image_size"] = (int(full["image_size"][0]), int(full["image_size"][1]))
+    return _settings(**full)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m singleshot6d.data.synthesize",
+        description="Render a synthetic LINEMOD-style dataset in both the singleshotpose and the BOP layout.",
+    )
+    parser.add_argument("--out", required=True, help="output folder (must be empty unless --overwrite)")
+    parser.add_argument("--objects", default="duck",
+                        help=f"comma-separated built-in objects ({', '.join(available_objects())}); may be empty with --mesh")
+    parser.add_argument("--num-train", type=int, default=1500, help="training frames per object")
+    parser.add_argument("--num-test", type=int, default=200, help="test frames per object")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--backgrounds", default=None, help="folder of background images (e.g. VOC JPEGImages)")
+    parser.add_argument("--multi-object", type=int, default=0, help="objects per frame of the Occlusion-style split")
+    parser.add_argument("--num-occlusion", type=int, default=None, help="frames of that split (default --num-test)")
+    parser.add_argument("--mesh", action="append", default=[], metavar="[NAME=]FILE",
+                        help="your own mesh (PLY/OBJ/STL), repeatable; name defaults to the file stem")
+    parser.add_argument("--mesh-scale", type=float, default=1.0, help="multiplies mesh coordinates to metres (mm: 0.001)")
+    parser.add_argument("--width", type=int, default=LINEMOD_IMAGE_SIZE[0])
+    parser.add_argument("--height", type=int, default=LINEMOD_IMAGE_SIZE[1])
+    parser.add_argument("--overwrite", action="store_true", help="replace an earlier run in --out")
+    args = parser.parse_args(argv)
+    meshes = {}
+    for spec in args.mesh:
+        name, _, path = spec.rpartition("=")
+        meshes[name or Path(path).stem] = path
+    objects = [o for o in args.objects.split(",") if o]
+    if meshes and args.objects == parser.get_default("objects"):
+        objects = []
+    manifest = synthesize(
+        args.out, objects, args.num_train, args.num_test, args.seed, args.multi_object, args.num_occlusion,
+        (args.width, args.height), args.backgrounds, meshes, args.mesh_scale, overwrite=args.overwrite,
+    )
+    names = ", ".join(f"{o['name']} (cls {o['cls']}, obj_id {o['obj_id']}, {o['diameter_m'] * 100:.1f} cm)"
+                      for o in manifest["objects"])
+    print(f"wrote {args.out}: {names}")
+
+
+if __name__ == "__main__":
+    main()
