@@ -1,0 +1,192 @@
+"""Pictures: cuboid overlays (predicted blue, ground truth green) and accuracy / PR curves as PNG.
+
+Overlay functions are pure: an RGB uint8 image (H,W,3) in, a new image out. Points are pixels in
+the control-point order of DESIGN §1 (centroid, then the 8 box corners, binary xyz, z fastest).
+Curves are drawn with matplotlib's Agg backend (no display needed).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import cv2
+import numpy as np
+
+#: RGB colours of predicted and ground-truth cuboids.
+PRED_COLOR = (0, 0, 255)
+GT_COLOR = (0, 255, 0)
+
+#: The 12 box edges as pairs of control-point indices (1…8): corners whose binary xyz index
+#: (index − 1) differs in exactly one bit.
+CUBOID_EDGES = tuple(
+    (1 + a, 1 + b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1
+)
+
+# cv2 drawing needs int coordinates; clamp far-away points (cv2 clips the lines to the image)
+_COORD_LIMIT = 1 << 20
+
+
+def _check_image(image: np.ndarray) -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+        raise ValueError(f"image must be RGB uint8 (H,W,3), got {img.dtype} {img.shape}")
+    return img
+
+
+def draw_cuboid(
+    image: np.ndarray,
+    points: np.ndarray,
+    color: tuple[int, int, int] = PRED_COLOR,
+    thickness: int = 2,
+    centroid_radius: int = 3,
+) -> np.ndarray:
+    """A copy of ``image`` (H,W,3) RGB uint8 with the cuboid of ``points`` (9,2) px drawn in ``color``.
+
+    Draws the 12 edges between the 8 corners (points 1…8) and a filled dot at the centroid
+    (point 0). Edges or the dot with a non-finite end point are left out.
+    """
+    out = _check_image(image).copy()
+    p = np.asarray(points, dtype=np.float64)
+    if p.shape != (9, 2):
+        raise ValueError(f"points must be (9,2) pixels (centroid + 8 corners), got shape {p.shape}")
+    finite = np.isfinite(p).all(axis=1)
+    q = np.round(np.clip(np.nan_to_num(p), -_COORD_LIMIT, _COORD_LIMIT)).astype(np.int64)
+    color = tuple(int(c) for c in color)
+    for a, b in CUBOID_EDGES:
+        if finite[a] and finite[b]:
+            cv2.line(out, (int(q[a, 0]), int(q[a, 1])), (int(q[b, 0]), int(q[b, 1])), color, thickness, cv2.LINE_AA)
+    if finite[0]:
+        cv2.circle(out, (int(q[0, 0]), int(q[0, 1])), centroid_radius, color, -1, cv2.LINE_AA)
+    return out
+
+
+def draw_poses(
+    image: np.ndarray, points_gt: np.ndarray | None = None, points_pred: np.ndarray | None = None, thickness: int = 2
+) -> np.ndarray:
+    """Ground-truth cuboid (green) under the predicted one (blue); either may be None."""
+    out = _check_image(image)
+    if points_gt is not None:
+        out = draw_cuboid(out, points_gt, GT_COLOR, thickness)
+    if points_pred is not None:
+        out = draw_cuboid(out, points_pred, PRED_COLOR, thickness)
+    return out.copy() if out is image else out
+
+
+def overlay_grid(images: Sequence[np.ndarray], ncols: int = 4, pad: int = 2) -> np.ndarray:
+    """Tile RGB uint8 images into one (rows × ``ncols``) image, ``pad`` px of white between them.
+
+    Images of different sizes are placed top-left in cells of the largest size (black fill).
+    """
+    if len(images) == 0:
+        raise ValueError("overlay_grid needs at least one image")
+    if ncols < 1:
+        raise ValueError(f"ncols must be ≥ 1, got {ncols}")
+    imgs = [_check_image(i) for i in images]
+    h = max(i.shape[0] for i in imgs)
+    w = max(i.shape[1] for i in imgs)
+    ncols = min(ncols, len(imgs))
+    nrows = -(-len(imgs) // ncols)
+    grid = np.full((nrows * h + (nrows - 1) * pad, ncols * w + (ncols - 1) * pad, 3), 255, dtype=np.uint8)
+    for k, img in enumerate(imgs):
+        r, c = divmod(k, ncols)
+        y, x = r * (h + pad), c * (w + pad)
+        grid[y : y + h, x : x + w] = 0
+        grid[y : y + img.shape[0], x : x + img.shape[1]] = img
+    return grid
+
+
+def save_png(path: str | Path, image: np.ndarray) -> Path:
+    """Write an RGB uint8 image (H,W,3) as PNG (parent folders are created). Returns the path."""
+    img = _check_image(image)
+    path = Path(path)
+    if path.suffix.lower() != ".png":
+        raise ValueError(f"save_png writes .png files, got {path}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+        raise OSError(f"could not write {path}")
+    return path
+
+
+# ----------------------------------------------------------------------------- curves
+def _figure():
+    """A matplotlib Figure on an Agg canvas (no pyplot state, no display) and its axes."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6, 4.5), dpi=100)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots()
+
+
+def _save(fig, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, format="png", bbox_inches="tight")
+    return path
+
+
+def plot_curves(
+    path: str | Path,
+    x: Sequence[float],
+    curves: Mapping[str, Sequence[float]],
+    xlabel: str,
+    ylabel: str = "correct poses (%)",
+    title: str = "",
+    mean: Sequence[float] | None = None,
+) -> Path:
+    """Line plot, one line per entry of ``curves`` (name → values at ``x``), plus a bold ``mean``."""
+    fig, ax = _figure()
+    for name, y in curves.items():
+        ax.plot(x, y, label=name, linewidth=1.2)
+    if mean is not None:
+        ax.plot(x, mean, label="mean", color="black", linewidth=2.5)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(0, 100)
+    ax.set_xlim(min(x), max(x))
+    ax.grid(True, alpha=0.3)
+    if title:
+        ax.set_title(title)
+    if curves or mean is not None:
+        ax.legend(fontsize=7, ncol=2, loc="lower right")
+    return _save(fig, path)
+
+
+def plot_projection_curves(path: str | Path, summary: Mapping) -> Path:
+    """2D projection accuracy vs pixel threshold, one line per object, from ``PoseEvaluator.summary()``."""
+    objects = {k: v["proj_curve"] for k, v in summary["objects"].items() if v["n"] > 0}
+    x = next(iter(objects.values()))["thresholds_px"] if objects else [0, 1]
+    mean = summary["mean"].get("proj_curve", {}).get("accuracy")
+    return plot_curves(
+        path, x, {k: v["accuracy"] for k, v in objects.items()}, "threshold (px)",
+        title="2D projection", mean=mean if len(objects) > 1 else None,
+    )
+
+
+def plot_add_curves(path: str | Path, summary: Mapping) -> Path:
+    """ADD(-S) accuracy vs threshold as a fraction of the diameter, one line per object."""
+    objects = {k: v for k, v in summary["objects"].items() if v["n"] > 0}
+    x = next(iter(objects.values()))["add_curve"]["fractions"] if objects else [0, 1]
+    mean = summary["mean"].get("add_curve", {}).get("accuracy")
+    return plot_curves(
+        path, x, {f"{k} ({v['add_metric']})": v["add_curve"]["accuracy"] for k, v in objects.items()},
+        "threshold (fraction of the diameter)", title="ADD(-S)", mean=mean if len(objects) > 1 else None,
+    )
+
+
+def plot_pr_curves(path: str | Path, detection_summary: Mapping) -> Path:
+    """Precision-recall curve per class from ``DetectionEvaluator.summary()`` (AP in the legend)."""
+    fig, ax = _figure()
+    for name, c in detection_summary["classes"].items():
+        ap = next((v for k, v in c.items() if k.startswith("ap")), None)
+        label = name if ap is None else f"{name} (AP {ap:.1f})"
+        ax.plot(c["recall"], c["precision"], label=label, linewidth=1.2)
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.02)
+    ax.grid(True, alpha=0.3)
+    ax.set_title("detection precision-recall")
+    if detection_summary["classes"]:
+        ax.legend(fontsize=7, ncol=2, loc="lower left")
+    return _save(fig, path)

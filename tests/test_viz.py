@@ -1,0 +1,115 @@
+"""Cuboid overlays, tiling, PNG output and curve plots."""
+import cv2
+import numpy as np
+import pytest
+
+from singleshot6d.geometry import LINEMOD_K, ObjectModel, bbox_corners, control_points, project, rotation_matrix
+from singleshot6d.metrics import DetectionEvaluator, PoseEvaluator
+from singleshot6d.viz import (
+    CUBOID_EDGES,
+    GT_COLOR,
+    PRED_COLOR,
+    draw_cuboid,
+    draw_poses,
+    overlay_grid,
+    plot_add_curves,
+    plot_pr_curves,
+    plot_projection_curves,
+    save_png,
+)
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def test_cuboid_edges_are_the_12_box_edges():
+    corners = bbox_corners(np.array([[0.0, 0, 0], [1, 2, 3]]))
+    assert len(CUBOID_EDGES) == 12 and len(set(CUBOID_EDGES)) == 12
+    degree = np.bincount(np.array(CUBOID_EDGES).ravel(), minlength=9)
+    assert degree[0] == 0 and (degree[1:] == 3).all()
+    for a, b in CUBOID_EDGES:  # each edge is parallel to one axis of the box
+        assert np.count_nonzero(corners[a - 1] != corners[b - 1]) == 1
+
+
+def _points():
+    v = np.array([[-0.05, -0.04, -0.03], [0.05, 0.04, 0.03]])
+    R = rotation_matrix([1, 1, 0], 0.4)
+    return project(control_points(v), LINEMOD_K, R, [0, 0, 0.6])
+
+
+def test_draw_cuboid_draws_edges_and_centroid_in_color_on_a_copy():
+    image = np.full((480, 640, 3), 30, np.uint8)
+    pts = _points()
+    out = draw_cuboid(image, pts, PRED_COLOR)
+    assert (image == 30).all()  # pure: the input is untouched
+    assert out.shape == image.shape and out.dtype == np.uint8
+    for a, b in CUBOID_EDGES:
+        mid = np.round((pts[a] + pts[b]) / 2).astype(int)
+        assert tuple(out[mid[1], mid[0]]) == PRED_COLOR
+    c = np.round(pts[0]).astype(int)
+    assert tuple(out[c[1], c[0]]) == PRED_COLOR
+    assert PRED_COLOR == (0, 0, 255) and GT_COLOR == (0, 255, 0)
+
+
+def test_draw_poses_puts_prediction_over_ground_truth():
+    image = np.zeros((480, 640, 3), np.uint8)
+    pts = _points()
+    out = draw_poses(image, points_gt=pts, points_pred=pts + [40, 0])
+    c_gt, c_pred = np.round(pts[0]).astype(int), np.round(pts[0] + [40, 0]).astype(int)
+    assert tuple(out[c_gt[1], c_gt[0]]) == GT_COLOR and tuple(out[c_pred[1], c_pred[0]]) == PRED_COLOR
+    assert draw_poses(image) is not image
+
+
+def test_draw_cuboid_skips_non_finite_points_and_checks_input():
+    image = np.zeros((100, 100, 3), np.uint8)
+    pts = np.full((9, 2), np.nan)
+    assert (draw_cuboid(image, pts) == 0).all()
+    far = np.array([[1e12, -1e12]] * 9)
+    draw_cuboid(image, far)  # huge coordinates do not overflow
+    with pytest.raises(ValueError, match=r"\(9,2\)"):
+        draw_cuboid(image, np.zeros((8, 2)))
+    with pytest.raises(ValueError, match="RGB uint8"):
+        draw_cuboid(image.astype(np.float32), np.zeros((9, 2)))
+
+
+def test_overlay_grid_tiles_images():
+    imgs = [np.full((20, 30, 3), i * 40, np.uint8) for i in range(5)]
+    imgs.append(np.full((10, 10, 3), 250, np.uint8))
+    grid = overlay_grid(imgs, ncols=4, pad=2)
+    assert grid.shape == (2 * 20 + 2, 4 * 30 + 3 * 2, 3)
+    assert (grid[0:20, 32:62] == 40).all()  # second tile
+    assert (grid[22:42, 0:30] == 160).all()  # fifth tile starts the second row
+    assert (grid[22:32, 32:42] == 250).all() and (grid[32:42, 32:42] == 0).all()  # small tile, black fill
+    assert (grid[22:42, 64:] == 255).all()  # empty cells stay white
+    with pytest.raises(ValueError):
+        overlay_grid([])
+
+
+def test_save_png_round_trip(tmp_path):
+    image = np.random.default_rng(0).integers(0, 256, size=(12, 16, 3), dtype=np.uint8)
+    path = save_png(tmp_path / "sub" / "x.png", image)
+    back = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
+    np.testing.assert_array_equal(back, image)
+    with pytest.raises(ValueError, match=".png"):
+        save_png(tmp_path / "x.jpg", image)
+
+
+def test_curve_plots_write_png(tmp_path):
+    rng = np.random.default_rng(1)
+    v = rng.normal(size=(200, 3)) * 0.03
+    objects = {0: ObjectModel("ape", 0, v, np.zeros((0, 3), int), 0.1), 1: ObjectModel("glue", 1, v, np.zeros((0, 3), int), 0.1, True)}
+    ev = PoseEvaluator(objects)
+    for cls in objects:
+        for _ in range(10):
+            t = np.array([0, 0, 0.6])
+            ev.add(cls, LINEMOD_K, np.eye(3), t, rotation_matrix([0, 1, 0], rng.uniform(0, 0.2)), t + rng.normal(size=3) * 0.01)
+    summary = ev.summary()
+    det = DetectionEvaluator(class_names={0: "ape"})
+    det.add([0, 0], [0.9, 0.3], [[0, 0, 10, 10], [50, 50, 60, 60]], [0], [[0, 0, 10, 10]])
+    for path in (
+        plot_projection_curves(tmp_path / "proj.png", summary),
+        plot_add_curves(tmp_path / "add.png", summary),
+        plot_pr_curves(tmp_path / "pr.png", det.summary()),
+    ):
+        data = path.read_bytes()
+        assert data.startswith(PNG_MAGIC) and len(data) > 5000
+        assert cv2.imread(str(path)).shape[0] > 200
