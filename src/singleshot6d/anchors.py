@@ -1,0 +1,165 @@
+"""Anchor shapes for multi-object models: k-means over the training set's 2D boxes (DESIGN §1).
+
+Distance between a box and a cluster centre is ``1 − IoU`` of the two shapes aligned at their
+centres (YOLOv2), so clusters do not favour large boxes. Sizes are (w, h) in grid cells of an S×S
+grid over the squashed image: ``w = box_width_px / image_width · S``.
+
+Command: ``python -m singleshot6d.anchors ROOT [--layout linemod|bop] [--num 5] [--grid 13]``
+prints the anchors of a dataset, ready to paste into the loss/model config.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Iterable, Sequence
+
+import numpy as np
+import torch
+
+from singleshot6d.loss import centred_iou
+
+BOX_POINTS = ("corners", "all")
+
+
+def _iou(boxes: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """IoU (N,K) of centre-aligned shapes (N,2) and (K,2) — the loss's own anchor-assignment rule."""
+    return centred_iou(torch.from_numpy(boxes), torch.from_numpy(centres)).numpy()
+
+
+def kmeans_anchors(
+    sizes: np.ndarray, num_anchors: int = 5, seed: int = 0, max_iter: int = 300, restarts: int = 5
+) -> np.ndarray:
+    """``num_anchors`` anchor shapes (A,2) from box sizes (N,2) (w, h), sorted by area.
+
+    k-means with distance 1 − centre-aligned IoU: k-means++ initialisation, member means as centres,
+    an emptied cluster restarts at the box worst served. Of ``restarts`` runs (seeded by ``seed``,
+    so the result is deterministic) the one with the highest mean IoU is returned.
+    """
+    boxes = np.asarray(sizes, dtype=np.float64)
+    if boxes.ndim != 2 or boxes.shape[1] != 2:
+        raise ValueError(f"box sizes must be (N,2) (w, h), got shape {boxes.shape}")
+    boxes = boxes[np.isfinite(boxes).all(1)]
+    if (boxes <= 0).any():
+        raise ValueError(f"box sizes must be positive; {int((boxes <= 0).any(1).sum())} boxes are not")
+    if len(boxes) < num_anchors:
+        raise ValueError(f"need at least {num_anchors} boxes for {num_anchors} anchors, got {len(boxes)}")
+    rng = np.random.default_rng(seed)
+    best, best_iou = None, -1.0
+    for _ in range(max(1, restarts)):
+        centres = _kmeans_once(boxes, num_anchors, rng, max_iter)
+        score = mean_iou(boxes, centres)
+        if score > best_iou:
+            best, best_iou = centres, score
+    return best[np.argsort(best[:, 0] * best[:, 1], kind="stable")]
+
+
+def _kmeans_once(boxes: np.ndarray, k: int, rng: np.random.Generator, max_iter: int) -> np.ndarray:
+    centres = boxes[[rng.integers(len(boxes))]]
+    while len(centres) < k:  # k-means++ with the 1 - IoU distance
+        d = 1.0 - _iou(boxes, centres).max(1)
+        p = d / d.sum() if d.sum() > 0 else None
+        centres = np.vstack([centres, boxes[rng.choice(len(boxes), p=p)]])
+    assign = None
+    for _ in range(max_iter):
+        iou = _iou(boxes, centres)
+        new = iou.argmax(1)
+        if assign is not None and np.array_equal(new, assign):
+            break
+        assign = new
+        for c in range(k):
+            members = boxes[assign == c]
+            if len(members):
+                centres[c] = members.mean(0)
+            else:  # restart an empty cluster at the box farthest from every centre
+                centres[c] = boxes[iou.max(1).argmin()]
+    return centres
+
+
+def mean_iou(sizes: np.ndarray, anchors: np.ndarray) -> float:
+    """Mean over boxes (N,2) of the best centre-aligned IoU with any anchor (A,2)."""
+    return float(_iou(np.asarray(sizes, np.float64), np.asarray(anchors, np.float64)).max(1).mean())
+
+
+def box_sizes(
+    points_px: np.ndarray, image_sizes: np.ndarray, grid: int = 13, points: str = "corners"
+) -> np.ndarray:
+    """(w, h) in grid cells (N,2) of the tight boxes of control points (N,9,2) px.
+
+    ``image_sizes`` (N,2) or (2,) original (width, height); ``points``: ``"corners"`` (the 8 projected
+    corners, as in the label files) or ``"all"`` (all 9 points, as the released multi-object code).
+    Use the same choice as :class:`singleshot6d.loss.RegionLoss` ``anchor_box_points``.
+    """
+    if points not in BOX_POINTS:
+        raise ValueError(f"points must be one of {BOX_POINTS}, got {points!r}")
+    p = np.asarray(points_px, dtype=np.float64)
+    if p.ndim != 3 or p.shape[1:] != (9, 2):
+        raise ValueError(f"control points must be (N,9,2) px, got shape {p.shape}")
+    p = p[:, 1:] if points == "corners" else p
+    size = np.broadcast_to(np.asarray(image_sizes, dtype=np.float64), (len(p), 2))
+    extent = p.max(1) - p.min(1)
+    return extent / size * grid
+
+
+def record_box_sizes(records: Iterable, grid: int = 13, points: str = "corners") -> np.ndarray:
+    """Box sizes (N,2) in grid cells of every object of reader records (``FrameRecord`` or ``Sample``)."""
+    pts, sizes = [], []
+    for rec in records:
+        size = rec.size
+        for obj in rec.objects:
+            pts.append(obj.points)
+            sizes.append(size)
+    if not pts:
+        return np.zeros((0, 2))
+    return box_sizes(np.stack(pts), np.array(sizes), grid, points)
+
+
+def _read_records(root: str, layout: str, split: str | None, objects: Sequence[str] | None) -> list:
+    from pathlib import Path
+
+    if layout == "linemod":
+        from singleshot6d.data.linemod import read_linemod
+
+        split = split or "train"
+        folder = Path(root)
+        if not folder.is_dir():
+            raise FileNotFoundError(f"LINEMOD root not found: {root}")
+        names = list(objects) if objects else sorted(p.name for p in folder.iterdir() if (p / f"{split}.txt").is_file())
+        if not names:
+            raise FileNotFoundError(f"{root}: no object folder holds a {split}.txt (LINEMOD layout <root>/<obj>/{split}.txt)")
+        records = []
+        for name in names:
+            records += read_linemod(root, name, split)
+        return records
+    from singleshot6d.data.bop import read_bop
+
+    return read_bop(root, split or "train")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m singleshot6d.anchors",
+        description="k-means (1 - IoU) anchors in grid cells from a dataset's 2D boxes",
+    )
+    parser.add_argument("root", help="dataset root (LINEMOD folder or BOP dataset folder)")
+    parser.add_argument("--layout", choices=("linemod", "bop"), default="linemod")
+    parser.add_argument("--split", default=None, help="split to read (default: train)")
+    parser.add_argument("--objects", nargs="*", default=None,
+                        help="LINEMOD object folders (default: every folder with a <split>.txt)")
+    parser.add_argument("--num", type=int, default=5, help="number of anchors")
+    parser.add_argument("--grid", type=int, default=13, help="grid size S (input size / 32)")
+    parser.add_argument("--points", choices=BOX_POINTS, default="corners", help="points spanning each box")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    records = _read_records(args.root, args.layout, args.split, args.objects)
+    sizes = record_box_sizes(records, args.grid, args.points)
+    if len(sizes) == 0:
+        print(f"error: no objects found in {args.root} ({args.layout}, split {args.split or 'train'})", file=sys.stderr)
+        return 1
+    anchors = kmeans_anchors(sizes, args.num, seed=args.seed)
+    print(f"# {len(sizes)} boxes from {len(records)} images, grid {args.grid}, mean IoU {mean_iou(sizes, anchors):.4f}")
+    print("anchors: [" + ", ".join(f"[{w:.4f}, {h:.4f}]" for w, h in anchors) + "]")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
