@@ -1,0 +1,4 @@
+defaults:
+  - model_checkpoint
+  - lr_monitor
+  - progress_bar

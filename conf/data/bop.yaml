@@ -1,0 +1,12 @@
+# A BOP dataset (DESIGN §3.2): lm, lmo, train_pbr or your own.
+#   python train.py object=cat data=bop data.root=/data/lm
+#   python train.py object=custom object.name=part object.obj_id=3 data=bop data.root=/data/mine
+defaults:
+  - linemod
+  - _self_
+
+layout: bop
+obj_ids: ${s6d.obj_ids:${objects}}  # BOP ids from object.obj_id (null: from the LINEMOD names)
+train_split: train
+val_split: test
+test_split: test

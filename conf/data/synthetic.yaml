@@ -1,0 +1,39 @@
+# Synthetic data of the built-in objects (or any mesh: object=custom object.name=foo object.mesh=foo.ply),
+# rendered once into root and reused (LINEMOD and BOP layouts). Sized for the CPU demo.
+_target_: singleshot6d.data.datamodule.PoseDataModule
+_convert_: all  # plain lists/dicts: the checkpoint stores these hyper-parameters
+layout: synthetic
+# one cache folder per object set and size; other changed settings make the datamodule ask for a new root
+root: ${paths.data_dir}/synthetic/${s6d.slug:${objects}}_train${.synthetic_num_train}_test${.synthetic_num_test}_seed${.synthetic_seed}_multi${.synthetic_multi_object}
+objects: ${s6d.names:${objects}}
+diameters: ${s6d.by_name:${objects},diameter}
+symmetric: ${s6d.where:${objects},symmetric}
+synthetic_meshes: ${s6d.by_name:${objects},mesh}
+synthetic_mesh_scale: 1.0  # unit of a custom object.mesh → metres
+synthetic_num_train: 1500  # frames per object
+synthetic_num_test: 200
+synthetic_seed: 0
+synthetic_multi_object: 0  # >0: also an Occlusion-style split with this many objects per frame
+synthetic_image_size: [640, 480]
+synthetic_backgrounds: null  # folder of background photos; null: package photos + procedural textures
+val_split: null  # null: the test split (as singleshotpose); test_occlusion for the multi-object split
+test_split: null
+val_max_images: 64  # validation on the first images only (the final test uses the whole split)
+background_dir: null
+augment: true
+background_prob: 1.0
+hue: 0.1
+saturation: 1.5
+exposure: 1.5
+scale_jitter: 0.2
+translate_jitter: 0.2
+paste_max: 0
+max_overlap: 0.5
+batch_size: 8
+num_workers: 1
+image_size: 256  # validation / test input side (multiple of 32)
+train_sizes: [224, 256, 288]
+size_period: 10
+multiscale: true
+max_objects: 50
+seed: ${seed}

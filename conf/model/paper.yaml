@@ -1,0 +1,12 @@
+# The paper's network (DESIGN §1): YOLOv2 / Darknet-19, full width, one anchor, one class per object
+# in `objects`. Keys other than `anchors` are singleshot6d.model.YoloPose arguments.
+width: 1.0  # channel multiplier (1 = the paper; 0.25 CPU demo; 0.125 tests)
+num_anchors: 1
+# (w, h) in grid cells per anchor: null = none for 1 anchor / the released Occlusion anchors for 5;
+# `auto` = k-means (singleshot6d.anchors) over the training set's 2D boxes, computed once at fit start.
+anchors: null
+bn_momentum: 0.1  # PyTorch convention (the released code's default)
+bn_eps: 1.0e-4
+leaky_slope: 0.1
+# darknet .weights to start from: a full model or an ImageNet trunk such as darknet19_448.conv.23
+init_weights: null

@@ -1,0 +1,16 @@
+# singleshot6d.module.PoseModule, assembled from the other groups (train.yaml, eval.yaml).
+_target_: singleshot6d.module.PoseModule
+_convert_: all
+objects: ${objects}
+net: ${model}
+loss: ${loss}
+optimizer: ${optim.optimizer}
+scheduler: ${optim.scheduler}
+scheduler_interval: ${optim.interval}
+decode: ${decode}
+evaluation: ${evaluation}
+visualization:
+  num_images: 16  # overlays (GT green, prediction blue) per validation, saved under <run>/images/
+  columns: 4
+  every_n_epochs: 1
+max_nonfinite_steps: 10  # a NaN/inf loss skips its step; this many in a row stop the run

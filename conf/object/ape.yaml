@@ -1,0 +1,6 @@
+# LINEMOD ape (DESIGN §3.1): class 0 of the 13-class multi-object model, BOP obj_id 1.
+name: ape
+obj_id: 1
+diameter: 0.103  # metres; evaluation uses this value (the released code recomputed it from the mesh)
+symmetric: false  # true: ADD-S instead of ADD
+mesh: null  # data=synthetic only: a mesh file to render; real layouts read the dataset's mesh

@@ -1,0 +1,6 @@
+# The built-in synthetic object "drill" (singleshot6d.data.meshes.BUILTIN_OBJECTS): rendered by data=synthetic.
+name: drill
+obj_id: 0
+diameter: null  # metres; null: computed from the mesh
+symmetric: false
+mesh: null  # null: the built-in mesh of this name

@@ -1,0 +1,6 @@
+# LINEMOD can (DESIGN §3.1): class 3 of the 13-class multi-object model, BOP obj_id 5.
+name: can
+obj_id: 5
+diameter: 0.202  # metres; evaluation uses this value (the released code recomputed it from the mesh)
+symmetric: false  # true: ADD-S instead of ADD
+mesh: null  # data=synthetic only: a mesh file to render; real layouts read the dataset's mesh

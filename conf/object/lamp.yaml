@@ -1,0 +1,6 @@
+# LINEMOD lamp (DESIGN §3.1): class 11 of the 13-class multi-object model, BOP obj_id 14.
+name: lamp
+obj_id: 14
+diameter: 0.285155  # metres; evaluation uses this value (the released code recomputed it from the mesh)
+symmetric: false  # true: ADD-S instead of ADD
+mesh: null  # data=synthetic only: a mesh file to render; real layouts read the dataset's mesh

@@ -1,0 +1,6 @@
+# LINEMOD phone (DESIGN §3.1): class 12 of the 13-class multi-object model, BOP obj_id 15.
+name: phone
+obj_id: 15
+diameter: 0.213  # metres; evaluation uses this value (the released code recomputed it from the mesh)
+symmetric: false  # true: ADD-S instead of ADD
+mesh: null  # data=synthetic only: a mesh file to render; real layouts read the dataset's mesh

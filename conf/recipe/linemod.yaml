@@ -1,0 +1,4 @@
+# @package _global_
+# Real data: the paper's recipe.
+defaults:
+  - paper

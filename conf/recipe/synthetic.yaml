@@ -1,0 +1,13 @@
+# @package _global_
+# The CPU demo recipe (DESIGN §6): a quarter-width network, bf16 autocast, Adam + cosine decay, short
+# confidence pretraining. Sized for ~15 minutes on 2 CPU cores (data sizes in conf/data/synthetic.yaml).
+defaults:
+  - /model: cpu
+  - /optim: adam_cosine
+  - /trainer: cpu
+
+trainer:
+  max_epochs: 20
+  check_val_every_n_epoch: 2
+loss:
+  pretrain_epochs: 4

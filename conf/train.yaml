@@ -1,0 +1,31 @@
+# python train.py [group=option ...] [key=value ...]   (see docs/training.md)
+# The default: the CPU demo on the built-in synthetic object (generated once, cached under data/).
+defaults:
+  - _self_
+  - object: builtin_duck
+  - objects: single  # single: the one `object`; linemod13: the 13 LINEMOD classes
+  - data: synthetic  # synthetic | linemod | occlusion | bop
+  - loss: paper  # paper | reference
+  - decode: paper  # paper | reference
+  - evaluation: paper  # paper | reference
+  - module: default
+  # the training recipe (model/, optim/, trainer/ and schedule values) follows the data:
+  # synthetic → the CPU demo; linemod, occlusion, bop → the paper's recipe. Choose one with recipe=…
+  - recipe: ${data}
+  - callbacks: default
+  - logger: wandb  # wandb (offline) + csv | csv | tensorboard | all | null
+  - paths: default
+  - hydra: default
+  - experiment: null  # linemod | occlusion | demo
+  - debug: null  # fast_dev_run | limit | overfit | default
+
+task_name: train
+tags: [dev]
+seed: 12345
+train: true
+test: true  # test the best checkpoint after training
+# resume: a .ckpt file, or `last` = the newest last.ckpt of an earlier run of this task (under
+# paths.log_dir/<task_name>/); the resumed run writes into its own new run directory
+ckpt_path: null
+# the value main() returns (for hparams sweeps): a key of metrics.json
+optimized_metric: val/proj5_best

@@ -1,0 +1,441 @@
+"""The LightningModule: network + region loss (two-phase schedule) + decoding + evaluation + pictures.
+
+:class:`PoseModule` is built from plain configuration (the Hydra groups ``model/``, ``loss/``,
+``decode/``, ``evaluation/``) and two factories (optimizer and scheduler, ``_partial_: true``), so a
+checkpoint alone rebuilds it: ``PoseModule.load_from_checkpoint(path)``. The checkpoint also holds the
+object metadata the network was trained for (name, class, BOP id, control points, diameter, symmetry,
+anchors; key ``"singleshot6d"``, see :func:`checkpoint_metadata`), so inference can decode and run PnP
+without the dataset.
+
+Logged metric names (stable): ``train/loss`` and its parts ``train/loss_x`` … , the loss weights in use
+``train/w_point`` ``train/w_conf_object`` ``train/w_conf_noobject`` ``train/w_cls``; ``val/proj5``
+``val/add10`` ``val/add30`` ``val/add50`` ``val/5cm5deg`` ``val/iou50`` (percent of correct poses,
+mean over objects), ``val/<metric>_best``, per object ``val/<name>/<metric>``; the same under ``test/``,
+plus ``test/fps`` (network + decoding + PnP, images per second) and, for several classes,
+``val/map50`` / ``test/map50`` (detection AP at 2D-box IoU 0.5).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import lightning.pytorch as pl
+import numpy as np
+import torch
+
+from singleshot6d.decode import decode, estimate_poses
+from singleshot6d.geometry import ObjectModel, solve_pnp
+from singleshot6d.loss import LossWeights, RegionLoss
+from singleshot6d.metrics import BopResult, DetectionEvaluator, PoseEvaluator, detection_box, write_bop_csv
+from singleshot6d.model import YoloPose
+from singleshot6d.safety import NonFiniteLossGuard
+from singleshot6d import viz
+
+log = logging.getLogger(__name__)
+
+#: Metrics always logged under ``<stage>/<name>`` (and ``<stage>/<name>_best``) with the default thresholds.
+HEADLINE_METRICS = ("proj5", "add10", "iou50", "5cm5deg")
+LOSS_PARTS = ("loss_x", "loss_y", "loss_conf", "loss_cls")
+#: Keys of the ``model`` config that are not :class:`YoloPose` arguments.
+_NET_EXTRA_KEYS = ("anchors",)
+CHECKPOINT_KEY = "singleshot6d"
+
+
+def build_net(net: Mapping[str, Any], num_classes: int) -> YoloPose:
+    """A :class:`YoloPose` from a ``model/`` config (``width``, ``num_anchors``, ``init_weights`` …)."""
+    kwargs = {k: v for k, v in net.items() if k not in _NET_EXTRA_KEYS}
+    return YoloPose(num_classes=num_classes, **kwargs)
+
+
+def object_metadata(obj: ObjectModel) -> dict:
+    """What inference needs of an object without its mesh: plain, JSON-able values (metres)."""
+    return {
+        "name": obj.name,
+        "cls": int(obj.cls),
+        "obj_id": int(obj.obj_id),
+        "diameter": float(obj.diameter),
+        "symmetric": bool(obj.symmetric),
+        "control_points": np.asarray(obj.control_points, dtype=np.float64).tolist(),
+    }
+
+
+def checkpoint_metadata(path: str | Path) -> dict:
+    """The ``"singleshot6d"`` entry of a checkpoint written by :class:`PoseModule`.
+
+    Keys: ``objects`` (list of :func:`object_metadata` dicts, in class order), ``num_classes``,
+    ``num_anchors``, ``anchors`` ((A,2) list of grid-cell sizes, or None), ``width``, ``net`` (the
+    ``model/`` config), ``decode`` (the decoding config it was validated with).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    if CHECKPOINT_KEY not in ckpt:
+        raise ValueError(f"{path} was not written by singleshot6d's PoseModule (no {CHECKPOINT_KEY!r} entry)")
+    return ckpt[CHECKPOINT_KEY]
+
+
+class PoseModule(pl.LightningModule):
+    """Single-shot 6D pose training, validation and test.
+
+    Args:
+        objects: the model's classes in class order (class index = position), each a dict with at least
+            ``name`` (the ``object/`` configs: ``name``, ``obj_id``, ``diameter``, ``symmetric``, ``mesh``).
+            Control points, vertices and faces come from the datamodule's ``objects`` at setup (or from
+            the checkpoint).
+        net: the ``model/`` config: :class:`YoloPose` arguments plus ``anchors`` (A (w, h) pairs in grid
+            cells, None, or ``"auto"`` = k-means over the training set's boxes at the start of fitting).
+        loss: the ``loss/`` config: :class:`RegionLoss` arguments plus ``pretrain_epochs`` (λ_conf = 0 in
+            epochs ``0 … pretrain_epochs-1``) and ``weights`` (:class:`LossWeights` afterwards).
+        optimizer: factory ``params -> torch.optim.Optimizer`` (Hydra ``_partial_: true``); only needed
+            for training (not stored in the checkpoint).
+        scheduler: factory ``optimizer -> LR scheduler``, or None.
+        scheduler_interval: ``"epoch"`` or ``"step"``.
+        decode: :func:`singleshot6d.decode.decode` keyword arguments plus ``pnp_method``.
+        evaluation: :class:`PoseEvaluator` arguments plus ``detection_iou`` and ``gt_pose``
+            (``"dataset"``: the batch's R, t where finite, else PnP of the GT points; ``"pnp"``: always PnP).
+        visualization: ``num_images`` (overlays per validation, 0 = none), ``columns``, ``every_n_epochs``.
+        max_nonfinite_steps: a non-finite loss skips its step with a warning; this many in a row stop
+            training with an error (:class:`singleshot6d.safety.NonFiniteLossGuard`).
+    """
+
+    def __init__(
+        self,
+        objects: Sequence[Mapping[str, Any]],
+        net: Mapping[str, Any],
+        loss: Mapping[str, Any],
+        optimizer: Callable[..., torch.optim.Optimizer] | None = None,
+        scheduler: Callable[..., Any] | None = None,
+        scheduler_interval: str = "epoch",
+        decode: Mapping[str, Any] | None = None,
+        evaluation: Mapping[str, Any] | None = None,
+        visualization: Mapping[str, Any] | None = None,
+        max_nonfinite_steps: int = 10,
+    ) -> None:
+        super().__init__()
+        # the factories stay out of the checkpoint (plain data only: it loads with weights_only=True);
+        # a resumed run gets them from its config again
+        self.save_hyperparameters(logger=False, ignore=["optimizer", "scheduler"])
+        self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
+        if not objects:
+            raise ValueError("PoseModule needs at least one object (config key `objects`)")
+        if scheduler_interval not in ("epoch", "step"):
+            raise ValueError(f"scheduler_interval must be 'epoch' or 'step', got {scheduler_interval!r}")
+        self.object_names = [str(o["name"]) for o in objects]
+        self.num_classes = len(objects)
+        net = dict(net)
+        self.net = build_net(net, self.num_classes)
+        loss = dict(loss)
+        self.pretrain_epochs = int(loss.pop("pretrain_epochs", 0))
+        self.final_weights = LossWeights(**dict(loss.pop("weights", {})))
+        self._loss_kwargs = loss
+        anchors = net.get("anchors")
+        self.auto_anchors = isinstance(anchors, str)
+        if self.auto_anchors and anchors != "auto":
+            raise ValueError(f"model.anchors must be a list of (w, h), null or 'auto', got {anchors!r}")
+        self.anchors: list[list[float]] | None = None if self.auto_anchors or anchors is None else [
+            [float(v) for v in a] for a in anchors
+        ]
+        self.criterion = self._make_criterion(self.anchors)
+        self.decode_cfg = dict(decode or {})
+        self.pnp_method = self.decode_cfg.pop("pnp_method", "epnp_lm")
+        evaluation = dict(evaluation or {})
+        self.gt_pose = evaluation.pop("gt_pose", "dataset")
+        if self.gt_pose not in ("dataset", "pnp"):
+            raise ValueError(f"evaluation.gt_pose must be 'dataset' or 'pnp', got {self.gt_pose!r}")
+        self.detection_iou = float(evaluation.pop("detection_iou", 0.5))
+        self.evaluator_kwargs = evaluation
+        self.viz_cfg = {"num_images": 16, "columns": 4, "every_n_epochs": 1, **dict(visualization or {})}
+        self.loss_guard = NonFiniteLossGuard(max_nonfinite_steps)
+        self.objects: dict[int, ObjectModel] = {}  # full models (vertices, faces) from the datamodule
+        self.metadata: list[dict] | None = None  # per class, from the datamodule or the checkpoint
+        self.best: dict[str, float] = {}
+        self._stage_state: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ construction helpers
+    def _make_criterion(self, anchors: list[list[float]] | None) -> RegionLoss:
+        return RegionLoss(
+            num_classes=self.num_classes, num_anchors=self.net.num_anchors, anchors=anchors,
+            weights=self.final_weights, **self._loss_kwargs,
+        )
+
+    def setup(self, stage: str) -> None:
+        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        if dm is None:
+            return
+        objects = dm.objects
+        models = list(objects.values()) if isinstance(objects, Mapping) else list(objects)
+        names = [o.name for o in models]
+        if names != self.object_names:
+            raise ValueError(
+                f"the dataset's objects {names} differ from the model's classes {self.object_names} "
+                "(set `object=`/`objects=` to the objects the model was trained for)"
+            )
+        self.objects = {i: o for i, o in enumerate(models)}
+        meta = [object_metadata(o) | {"cls": i} for i, o in enumerate(models)]
+        if self.metadata is not None:
+            for old, new in zip(self.metadata, meta):
+                if not np.allclose(old["control_points"], new["control_points"], atol=1e-6):
+                    log.warning(
+                        "control points of %s differ between the checkpoint and the dataset's mesh; "
+                        "using the checkpoint's (those the network was trained on)", old["name"],
+                    )
+        else:
+            self.metadata = meta
+        if stage == "fit" and self.auto_anchors and self.anchors is None:
+            from singleshot6d.anchors import kmeans_anchors
+
+            self.anchors = [[float(w), float(h)] for w, h in kmeans_anchors(
+                dm.train_boxes(), self.net.num_anchors)]
+            log.info("k-means anchors (grid cells): %s", self.anchors)
+            self.criterion = self._make_criterion(self.anchors)
+
+    @property
+    def control_points(self) -> dict[int, np.ndarray]:
+        if self.metadata is None:
+            raise RuntimeError("PoseModule has no object metadata: attach a datamodule or load a checkpoint")
+        return {m["cls"]: np.asarray(m["control_points"], dtype=np.float64) for m in self.metadata}
+
+    # ------------------------------------------------------------------ checkpoint
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint[CHECKPOINT_KEY] = {
+            "objects": self.metadata,
+            "num_classes": self.num_classes,
+            "num_anchors": self.net.num_anchors,
+            "anchors": self.anchors,
+            "width": self.net.width,
+            "net": dict(self.hparams["net"]),
+            "decode": dict(self.hparams.get("decode") or {}),
+            "best": dict(self.best),
+            "nonfinite": self.loss_guard.state_dict(),
+        }
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        meta = checkpoint.get(CHECKPOINT_KEY)
+        if meta is None:
+            raise ValueError("checkpoint has no singleshot6d metadata (not written by PoseModule)")
+        self.metadata = meta["objects"]
+        if meta.get("anchors") is not None:
+            self.anchors = meta["anchors"]
+            self.criterion = self._make_criterion(self.anchors)
+        self.best = dict(meta.get("best", {}))
+        self.loss_guard.load_state_dict(meta.get("nonfinite", {}))
+
+    # ------------------------------------------------------------------ training
+    def loss_weights(self, epoch: int) -> LossWeights:
+        """The two-phase schedule: no confidence loss before epoch ``pretrain_epochs``."""
+        return self.final_weights.without_confidence() if epoch < self.pretrain_epochs else self.final_weights
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.net(images)
+
+    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+        weights = self.loss_weights(self.current_epoch)
+        output = self.net(batch["image"])
+        with torch.autocast(device_type=output.device.type, enabled=False):  # loss in float32
+            losses = self.criterion(output.float(), batch["targets"].float(), batch["image_size"], weights)
+        loss = self.loss_guard.filter(losses["loss"], self)
+        n = batch["image"].shape[0]
+        if torch.isfinite(losses["loss"]):
+            self.log("train/loss", losses["loss"], prog_bar=True, on_step=True, on_epoch=True, batch_size=n)
+            for part in LOSS_PARTS:
+                self.log(f"train/{part}", losses[part], on_step=False, on_epoch=True, batch_size=n)
+        for name in ("point", "conf_object", "conf_noobject", "cls"):
+            self.log(f"train/w_{name}", float(getattr(weights, name)), on_step=False, on_epoch=True, batch_size=n)
+        return loss
+
+    def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
+        self.loss_guard.drop_gradients_if_skipped(self)
+
+    def configure_optimizers(self):
+        # no weight decay on BatchNorm parameters and biases (as the released code)
+        decay = [p for p in self.net.parameters() if p.ndim > 1]
+        no_decay = [p for p in self.net.parameters() if p.ndim <= 1]
+        if self.optimizer_factory is None:
+            raise ValueError("PoseModule needs an optimizer factory to train (config group optim/)")
+        optimizer = self.optimizer_factory(params=[{"params": decay}, {"params": no_decay, "weight_decay": 0.0}])
+        if self.scheduler_factory is None:
+            return optimizer
+        scheduler = self.scheduler_factory(optimizer=optimizer)
+        return {"optimizer": optimizer,
+                "lr_scheduler": {"scheduler": scheduler, "interval": self.hparams.scheduler_interval}}
+
+    # ------------------------------------------------------------------ validation / test
+    def on_validation_epoch_start(self) -> None:
+        self._start("val")
+
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        self._evaluate_batch("val", batch)
+
+    def on_validation_epoch_end(self) -> None:
+        self._finish("val")
+
+    def on_test_epoch_start(self) -> None:
+        self._start("test")
+
+    def test_step(self, batch: dict, batch_idx: int) -> None:
+        self._evaluate_batch("test", batch)
+
+    def on_test_epoch_end(self) -> None:
+        self._finish("test")
+
+    def predict_poses(self, images: torch.Tensor, image_size, K) -> list[list]:
+        """Decoded detections with poses for a batch: per image a list of
+        :class:`~singleshot6d.decode.Detection` (points in px of the original image, R, t)."""
+        output = self.net(images)
+        with torch.autocast(device_type=output.device.type, enabled=False):  # decode in float32
+            detections = decode(output.float(), self.num_classes, self.net.num_anchors, image_size,
+                                **self.decode_cfg)
+        return estimate_poses(detections, self.control_points, K, method=self.pnp_method)
+
+    def _start(self, stage: str) -> None:
+        if not self.objects:
+            raise RuntimeError(f"{stage}: PoseModule needs the datamodule's objects (meshes) to evaluate")
+        self._stage_state[stage] = {
+            "poses": PoseEvaluator(self.objects, **self.evaluator_kwargs),
+            "detections": DetectionEvaluator(self.detection_iou, {i: o.name for i, o in self.objects.items()}),
+            "overlays": [],
+            "bop": [],
+            "seconds": 0.0,
+            "images": 0,
+        }
+
+    def _evaluate_batch(self, stage: str, batch: dict) -> None:
+        state = self._stage_state[stage]
+        images = batch["image"]
+        sizes = batch["image_size"].cpu().numpy().astype(np.int64)
+        Ks = batch["K"].cpu().numpy().astype(np.float64)
+        if images.device.type == "cuda":
+            torch.cuda.synchronize()
+        start = time.perf_counter()
+        detections = self.predict_poses(images, batch["image_size"], Ks)
+        state["seconds"] += time.perf_counter() - start
+        state["images"] += len(detections)
+        per_image_time = (time.perf_counter() - start) / max(len(detections), 1)
+        targets = batch["targets"].cpu().numpy().astype(np.float64)
+        R_all = batch.get("R")
+        t_all = batch.get("t")
+        R_all = None if R_all is None else R_all.cpu().numpy()
+        t_all = None if t_all is None else t_all.cpu().numpy()
+        metas = batch.get("meta") or [{} for _ in detections]
+        for b, dets in enumerate(detections):
+            W, H = (int(v) for v in sizes[b])
+            rows = targets[b][targets[b, :, 0] >= 0]
+            gt_cls, gt_points = [], []
+            meta = metas[b]
+            key = meta.get("path") or (meta.get("scene_id"), meta.get("im_id"), b)
+            for n, row in enumerate(targets[b]):
+                if row[0] < 0:
+                    continue
+                cls = int(row[0])
+                points = row[1:19].reshape(9, 2) * np.array([W, H], dtype=np.float64)
+                R_gt, t_gt = self._gt_pose(cls, points, Ks[b], R_all, t_all, b, n)
+                det = next((d for d in dets if d.cls == cls), None)
+                has = det is not None and det.pnp_ok
+                state["poses"].add(cls, Ks[b], R_gt, t_gt, det.R if has else None, det.t if has else None,
+                                   image_key=key, image_size=(W, H))
+                gt_cls.append(cls)
+                gt_points.append(points)
+            state["detections"].add(
+                [d.cls for d in dets], [d.score for d in dets],
+                np.array([detection_box(d.points) for d in dets]).reshape(-1, 4),
+                gt_cls, np.array([detection_box(p) for p in gt_points]).reshape(-1, 4),
+            )
+            for d in dets:
+                if d.pnp_ok:
+                    state["bop"].append(BopResult(
+                        int(meta.get("scene_id", 0)), int(meta.get("im_id", b)), int(self.objects[d.cls].obj_id),
+                        float(d.score), d.R, d.t, per_image_time))
+            if len(state["overlays"]) < self._num_overlays(stage) and len(rows) + len(dets):
+                state["overlays"].append(self._overlay(images[b], (W, H), gt_points, dets))
+
+    def _gt_pose(self, cls, points, K, R_all, t_all, b, n) -> tuple[np.ndarray, np.ndarray]:
+        if self.gt_pose == "dataset" and R_all is not None and t_all is not None:
+            R, t = R_all[b, n].astype(np.float64), t_all[b, n].astype(np.float64)
+            if np.isfinite(R).all() and np.isfinite(t).all():
+                return R, t
+        result = solve_pnp(self.control_points[cls], points, K, method=self.pnp_method)
+        if not result.ok:
+            raise ValueError(f"PnP of the ground-truth points of class {cls} failed: {result.reason}")
+        return result.R, result.t
+
+    def _num_overlays(self, stage: str) -> int:
+        every = max(int(self.viz_cfg["every_n_epochs"]), 1)
+        if stage == "val" and self.current_epoch % every:
+            return 0
+        return int(self.viz_cfg["num_images"])
+
+    @staticmethod
+    def _overlay(image: torch.Tensor, size: tuple[int, int], gt_points: list, dets: list) -> np.ndarray:
+        """The network input (square) with GT (green) and predicted (blue) cuboids, points rescaled to it."""
+        rgb = (image.detach().float().clamp(0, 1).permute(1, 2, 0).cpu().numpy() * 255).round().astype(np.uint8)
+        scale = np.array([rgb.shape[1] / size[0], rgb.shape[0] / size[1]])
+        for p in gt_points:
+            rgb = viz.draw_cuboid(rgb, p * scale, viz.GT_COLOR)
+        for d in dets:
+            rgb = viz.draw_cuboid(rgb, d.points * scale, viz.PRED_COLOR)
+        return rgb
+
+    def _finish(self, stage: str) -> None:
+        state = self._stage_state.pop(stage)
+        summary = state["poses"].summary()
+        flat = state["poses"].flat_summary(summary)
+        metrics = {f"{stage}/{k}": v for k, v in flat.items()}
+        for key in HEADLINE_METRICS:
+            metrics.setdefault(f"{stage}/{key}", float("nan"))
+        det_summary = state["detections"].summary() if self.num_classes > 1 else None
+        if det_summary is not None:
+            for k, v in det_summary.items():
+                if k.startswith("map") and v is not None:
+                    metrics[f"{stage}/{k}"] = float(v)
+        if stage == "test" and state["images"]:
+            metrics["test/fps"] = state["images"] / max(state["seconds"], 1e-9)
+        for key in HEADLINE_METRICS:
+            name = f"{stage}/{key}"
+            value = metrics[name]
+            if not self.trainer.sanity_checking and math.isfinite(value):
+                self.best[name] = max(self.best.get(name, -math.inf), value)
+            metrics[f"{name}_best"] = self.best.get(name, value)
+        self.log_dict(metrics, sync_dist=False)
+        out = self._output_dir()
+        if state["overlays"] and not self.trainer.sanity_checking:
+            grid = viz.overlay_grid(state["overlays"], ncols=int(self.viz_cfg["columns"]))
+            name = f"{stage}_epoch{self.current_epoch:03d}" if stage == "val" else stage
+            viz.save_png(out / "images" / f"{name}.png", grid)
+            self._log_image(f"{stage}/overlays", grid)
+        if stage == "test":
+            self.test_summary = {"metrics": metrics, "poses": summary, "detections": det_summary}
+            plots = out / "plots"
+            viz.plot_projection_curves(plots / "test_projection_accuracy.png", summary)
+            viz.plot_add_curves(plots / "test_add_accuracy.png", summary)
+            if det_summary is not None and det_summary["classes"]:
+                viz.plot_pr_curves(plots / "test_precision_recall.png", det_summary)
+            if state["bop"]:
+                write_bop_csv(out / "bop_results.csv", state["bop"], overwrite=True)
+            (out / "test_summary.json").write_text(json.dumps(self.test_summary, indent=1, default=_jsonable))
+
+    def _output_dir(self) -> Path:
+        return Path(self.trainer.default_root_dir)
+
+    def _log_image(self, key: str, image: np.ndarray) -> None:
+        """Send an RGB uint8 image to the loggers that take images (wandb, TensorBoard)."""
+        from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
+
+        for logger in self.loggers:
+            if isinstance(logger, WandbLogger):
+                logger.log_image(key=key, images=[image], step=self.global_step)
+            elif isinstance(logger, TensorBoardLogger):
+                logger.experiment.add_image(key, image, self.global_step, dataformats="HWC")
+
+
+def _jsonable(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    raise TypeError(f"not JSON serialisable: {type(value)}")

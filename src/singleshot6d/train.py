@@ -1,0 +1,210 @@
+"""The training task behind ``python train.py``: compose → instantiate → fit → test → metrics JSON.
+
+Helpers shared with :mod:`singleshot6d.evaluate` (logger/callback instantiation, resuming, the
+missing-data message, metrics files) live here too.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import lightning.pytorch as pl
+import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+log = logging.getLogger(__name__)
+
+
+# ---------------------------------------------------------------------- config resolvers
+# The `objects` list (object/ configs) is the one place objects are described; the data configs
+# derive PoseDataModule's per-name arguments from it with these resolvers.
+def _names(objects) -> list[str]:
+    return [str(o["name"]) for o in objects]
+
+
+def _by_name(objects, field: str) -> dict:
+    """{name: o[field]} for the objects whose field is set."""
+    return {str(o["name"]): o[field] for o in objects if o.get(field) is not None}
+
+
+def _where(objects, field: str) -> list[str]:
+    """Names of the objects whose boolean ``field`` is true."""
+    return [str(o["name"]) for o in objects if o.get(field)]
+
+
+def _obj_ids(objects) -> list[int] | None:
+    """BOP ids of the objects, or None (the datamodule derives them from the names) if any is unset (0)."""
+    ids = [int(o.get("obj_id") or 0) for o in objects]
+    return ids if all(ids) else None
+
+
+def _slug(objects) -> str:
+    return "-".join(_names(objects))
+
+
+def _as_node(fn):
+    """Containers as OmegaConf nodes (OmegaConf.resolve cannot store a plain list or dict)."""
+    def wrapped(*args):
+        value = fn(*args)
+        return OmegaConf.create(value) if isinstance(value, (list, dict)) else value
+    return wrapped
+
+
+RESOLVERS = {"s6d.names": _names, "s6d.by_name": _by_name, "s6d.where": _where, "s6d.obj_ids": _obj_ids,
+             "s6d.slug": _slug}
+for _name, _fn in RESOLVERS.items():
+    if not OmegaConf.has_resolver(_name):
+        OmegaConf.register_new_resolver(_name, _as_node(_fn))
+
+#: Shown when a real-data config finds no data (keyed by the `data=` choice).
+DATA_HELP = {
+    "linemod": (
+        "LINEMOD in the singleshotpose layout (the paper's preprocessed download, DESIGN §3.1):\n"
+        "  <root>/<object>/JPEGImages/000123.jpg, labels/000123.txt (21 numbers a line), mask/0123.png,\n"
+        "  <object>.ply (metres), train.txt, test.txt\n"
+        "Pass its folder: data.root=/path/to/LINEMOD (and object=cat or object=custom object.name=…)."
+    ),
+    "occlusion": (
+        "LINEMOD-Occlusion in the singleshotpose layout: <root>/<object>/ as for LINEMOD, the Occlusion\n"
+        "frames in <root>/benchvise/labels_occlusion/ and test_occlusion.txt.\n"
+        "Pass its folder: data.root=/path/to/LINEMOD."
+    ),
+    "bop": (
+        "A BOP dataset (lm, lmo, train_pbr or your own, DESIGN §3.2): <root>/models/obj_000001.ply (mm),\n"
+        "models/models_info.json, <root>/<split>/<scene>/rgb/, scene_camera.json, scene_gt.json, ...\n"
+        "Pass its folder: data.root=/path/to/lm (and object=… with its obj_id)."
+    ),
+}
+SYNTHETIC_HINT = (
+    "No real data? `python train.py` trains on a synthetic dataset of a built-in object that it renders "
+    "itself (data=synthetic, object=builtin_duck | builtin_drill | builtin_bracket | builtin_camera)."
+)
+
+
+def check_data(cfg: DictConfig) -> None:
+    """Raise FileNotFoundError with the expected layout when a real-data config has no data folder."""
+    choice = _choice("data")
+    root = cfg.data.get("root") if "root" in cfg.data else None
+    if choice not in DATA_HELP or (cfg.data.get("synthetic_fallback") and not root):
+        return
+    if not root or not Path(str(root)).is_dir():
+        what = "no data folder given (data.root=null)" if not root else f"data folder not found: {root}"
+        raise FileNotFoundError(f"data={choice}: {what}.\n{DATA_HELP[choice]}\n{SYNTHETIC_HINT}")
+
+
+def _choice(group: str) -> str | None:
+    if not HydraConfig.initialized():
+        return None
+    return HydraConfig.get().runtime.choices.get(group)
+
+
+def instantiate_callbacks(cfg: DictConfig | None) -> list[pl.Callback]:
+    """The ``callbacks`` group: a dict of named callback configs (None entries are skipped)."""
+    return [instantiate(c) for c in (cfg or {}).values() if c is not None and "_target_" in c]
+
+
+def instantiate_loggers(cfg: DictConfig) -> list:
+    """The ``logger`` group. wandb: named after the run directory; in a multirun its jobs share the
+    sweep directory's name as ``group`` unless ``logger.wandb.group`` is set."""
+    loggers = []
+    out = Path(cfg.paths.output_dir)
+    for name, lcfg in (cfg.get("logger") or {}).items():
+        if lcfg is None or "_target_" not in lcfg:
+            continue
+        extra: dict[str, Any] = {}
+        if name == "wandb":
+            os.environ.setdefault("WANDB_DIR", str(out))
+            if lcfg.get("name") is None:
+                extra["name"] = f"{out.parent.name}_{out.name}" if _is_multirun() else out.name
+            if lcfg.get("group") is None and _is_multirun():
+                extra["group"] = Path(HydraConfig.get().sweep.dir).name
+            out.mkdir(parents=True, exist_ok=True)
+        loggers.append(instantiate(lcfg, **extra))
+    return loggers
+
+
+def _is_multirun() -> bool:
+    return HydraConfig.initialized() and str(HydraConfig.get().mode) == "RunMode.MULTIRUN"
+
+
+def log_config(loggers: list, cfg: DictConfig, module: pl.LightningModule) -> None:
+    """Send the resolved config and the parameter count to every logger."""
+    params = OmegaConf.to_container(cfg, resolve=True)
+    params["num_parameters"] = sum(p.numel() for p in module.parameters())
+    for logger in loggers:
+        logger.log_hyperparams(params)
+
+
+def resolve_checkpoint(ckpt_path: str | None, search_dir: Path, exclude: Path | None = None) -> str | None:
+    """``"last"`` → the newest ``last.ckpt`` under ``search_dir`` (outside ``exclude``); a path is checked."""
+    if not ckpt_path:
+        return None
+    if str(ckpt_path) == "last":
+        found = [p for p in Path(search_dir).glob("**/checkpoints/last.ckpt")
+                 if exclude is None or Path(exclude).resolve() not in p.resolve().parents]
+        if not found:
+            raise FileNotFoundError(f"ckpt_path=last: no checkpoints/last.ckpt under {search_dir}")
+        newest = max(found, key=lambda p: p.stat().st_mtime)
+        log.info("ckpt_path=last → %s", newest)
+        return str(newest)
+    if not Path(ckpt_path).is_file():
+        raise FileNotFoundError(f"checkpoint not found: {ckpt_path}")
+    return str(ckpt_path)
+
+
+def scalar_metrics(trainer: pl.Trainer) -> dict[str, float]:
+    return {k: float(v) for k, v in trainer.callback_metrics.items() if torch.as_tensor(v).numel() == 1}
+
+
+def write_json(path: Path, data: dict) -> Path:
+    """Write ``data`` as JSON; refuses to overwrite an existing file."""
+    path = Path(path)
+    if path.exists():
+        raise FileExistsError(f"{path} exists: every run writes into a new directory")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
+    return path
+
+
+def train(cfg: DictConfig) -> dict[str, Any]:
+    """Train (unless ``train=false``) and test the best checkpoint; returns the metrics written to
+    ``<run dir>/metrics.json`` (plus ``best_checkpoint`` and ``resumed_from``)."""
+    out = Path(cfg.paths.output_dir)
+    if (out / "checkpoints").exists() and any((out / "checkpoints").iterdir()):
+        raise FileExistsError(f"{out} already holds checkpoints of another run; choose a new hydra.run.dir")
+    pl.seed_everything(cfg.seed, workers=True)
+    resume = resolve_checkpoint(cfg.get("ckpt_path"), Path(cfg.paths.log_dir) / cfg.task_name, exclude=out)
+    check_data(cfg)
+    datamodule = instantiate(cfg.data)
+    module = instantiate(cfg.module)
+    loggers = instantiate_loggers(cfg)
+    trainer = instantiate(cfg.trainer, callbacks=instantiate_callbacks(cfg.get("callbacks")),
+                          logger=loggers or False)
+    log_config(loggers, cfg, module)
+    if cfg.get("train", True):
+        trainer.fit(module, datamodule=datamodule, ckpt_path=resume)
+    metrics: dict[str, Any] = scalar_metrics(trainer)
+    best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
+    if cfg.get("test", True):
+        trainer.test(module, datamodule=datamodule, ckpt_path=best or None)
+        metrics.update(scalar_metrics(trainer))
+    metrics.update(best_checkpoint=best or None, resumed_from=resume, output_dir=str(out))
+    write_json(out / "metrics.json", metrics)
+    log.info("metrics: %s", out / "metrics.json")
+    return metrics
+
+
+def optimized_value(metrics: dict[str, Any], name: str | None) -> float | None:
+    """``metrics[name]`` for the hparams sweeper (NaN → -inf so a failed trial ranks last)."""
+    if not name:
+        return None
+    if name not in metrics:
+        raise KeyError(f"optimized_metric={name!r} is not a logged metric; have {sorted(metrics)}")
+    value = float(metrics[name])
+    return value if math.isfinite(value) else -math.inf

@@ -1,0 +1,14 @@
+"""Train a single-shot 6D pose model: ``python train.py [overrides]`` (conf/train.yaml, docs/training.md)."""
+import hydra
+from omegaconf import DictConfig
+
+from singleshot6d.train import optimized_value, train  # also registers the config resolvers
+
+
+@hydra.main(version_base="1.3", config_path="conf", config_name="train")
+def main(cfg: DictConfig) -> float | None:
+    return optimized_value(train(cfg), cfg.get("optimized_metric"))
+
+
+if __name__ == "__main__":
+    main()
