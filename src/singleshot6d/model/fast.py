@@ -111,5 +111,5 @@ class FastPredictor:
         self.net.check_input(x)
         x = x.to(device=self.device, dtype=self.dtype).contiguous(memory_format=self.memory_format)
         if self._run is None:
-            self._run = torch.jit.freeze(torch.jit.trace(self.net, x))
+            self._run = torch.jit.freeze(torch.jit.trace(self.net, x, check_trace=False))
         return self._run(x).float().cpu().contiguous()

@@ -1,0 +1,298 @@
+"""Inference speed: network, decoding, PnP and end-to-end frame rate per backend and input size.
+
+``python -m singleshot6d.benchmarks.inference [--json out.json]`` prints two tables:
+
+1. single-object model (A = 1, C = 1), batch 1, per input size and backend (eager float32 PyTorch, the
+   fast path of :mod:`singleshot6d.model.fast`, onnxruntime float32): preprocessing (resize a 640×480
+   uint8 image, to float), network, decoding (:func:`singleshot6d.decode.decode`, 3×3 averaging on),
+   PnP per object (:func:`singleshot6d.decode.estimate_poses`), end-to-end ms and fps;
+2. a 13-class 5-anchor model at one size: end-to-end time against the number of objects 1…13 (PNG
+   plot beside the JSON).
+
+Each backend runs in its own process, so its peak resident memory (RSS) is its own. Times are medians
+over ``--repeats`` calls after warm-up. Weights are random (timing does not depend on their values)
+unless ``--weights`` gives a darknet file. PnP is timed on points projected from a plausible pose with
+1 px noise (a trained network's points; a random network's points are meaningless). CI form:
+``--sizes 160 --width 0.125 --repeats 2``.
+"""
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import json
+import multiprocessing
+import os
+import platform
+import resource
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from tqdm import tqdm
+
+BACKENDS = ("eager", "fast", "onnx")
+BACKEND_LABELS = {"eager": "eager fp32", "fast": "fast path", "onnx": "onnxruntime fp32"}
+SIZES = (416, 480, 544, 608, 688)
+IMAGE_SIZE = (640, 480)  # (width, height) of the benchmark image, LINEMOD's
+MULTI = dict(num_classes=13, num_anchors=5)
+
+
+def _box_control_points() -> np.ndarray:
+    """Control points (9,3) m of a 10 × 8 × 6 cm box (the size of a LINEMOD object)."""
+    from singleshot6d.geometry import control_points
+
+    half = np.array([0.05, 0.04, 0.03])
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+    return control_points(corners)
+
+
+def _posed(detections, object_points, K, rng):
+    """Detections whose points are the projections of their class's control points under a random
+    pose 0.5–0.8 m in front of the camera, plus N(0, 1 px) noise: what PnP sees from a trained model."""
+    from singleshot6d.geometry import project, random_rotation
+
+    out = []
+    for d in detections:
+        t = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.5, 0.8)])
+        pts = project(object_points[d.cls], K, random_rotation(rng), t) + rng.normal(0, 1, (9, 2))
+        out.append(replace(d, points=pts))
+    return out
+
+
+def _median_ms(fn, repeats: int, warmup: int) -> tuple[float, object]:
+    for _ in range(warmup):
+        result = fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = fn()
+        times.append((time.perf_counter() - start) * 1e3)
+    return statistics.median(times), result
+
+
+def _predictor(backend: str, files: dict, variant: str, width: float):
+    """The raw-head callable of ``backend`` for the ``variant`` ("single"/"multi") model in ``files``."""
+    if backend == "onnx":
+        from singleshot6d.export import OnnxPredictor
+
+        return OnnxPredictor(files[f"{variant}_onnx"])
+    from singleshot6d.model import YoloPose, load_darknet_weights
+    from singleshot6d.model.fast import FastPredictor
+
+    model = YoloPose(width=width, **(MULTI if variant == "multi" else {}))
+    load_darknet_weights(model, files[f"{variant}_weights"])
+    model.eval()
+    if backend == "fast":
+        return FastPredictor(model, "cpu")
+
+    def eager(x):
+        with torch.inference_mode():
+            return model(x)
+    return eager
+
+
+def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int, max_objects: int,
+                  width: float, repeats: int, warmup: int, threads: int | None) -> dict:
+    """All measurements of one backend (run in a child process): rows per size, rows per object count,
+    peak RSS in MiB."""
+    from singleshot6d.decode import decode, estimate_poses
+    from singleshot6d.geometry import LINEMOD_K
+
+    if threads:
+        torch.set_num_threads(threads)
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, (IMAGE_SIZE[1], IMAGE_SIZE[0], 3), dtype=np.uint8)
+    points = {c: _box_control_points() for c in range(MULTI["num_classes"])}
+    extra = {"dtype": None}
+
+    def prep_and_network(predict, size):
+        def prep():
+            resized = cv2.resize(image, (size, size), interpolation=cv2.INTER_LINEAR)
+            return torch.from_numpy(resized).permute(2, 0, 1).unsqueeze(0).float().div_(255.0)
+
+        prep_ms, x = _median_ms(prep, repeats, warmup)
+        net_ms, raw = _median_ms(lambda: predict(x), repeats, warmup)
+        return prep_ms, net_ms, raw
+
+    def decode_and_pnp(raw, num_classes, num_anchors, counts):
+        dec_ms, dets = _median_ms(lambda: decode(raw, num_classes, num_anchors, IMAGE_SIZE), repeats, warmup)
+        pnp = []
+        for n in counts:
+            posed = [_posed(dets[0][:n], points, LINEMOD_K, rng)]
+            if len(posed[0]) < n:
+                raise RuntimeError(f"decode found {len(posed[0])} objects, {n} needed")
+            pnp.append(_median_ms(lambda: estimate_poses(posed, points, LINEMOD_K), repeats, warmup)[0])
+        return dec_ms, pnp
+
+    def row(size, n, prep_ms, net_ms, dec_ms, pnp_ms):
+        total = prep_ms + net_ms + dec_ms + pnp_ms
+        return dict(backend=backend, size=size, objects=n, prep_ms=prep_ms, network_ms=net_ms,
+                    decode_ms=dec_ms, pnp_ms=pnp_ms, pnp_ms_per_object=pnp_ms / n,
+                    end_to_end_ms=total, fps=1e3 / total)
+
+    single = _predictor(backend, files, "single", width)
+    extra["dtype"] = str(getattr(single, "dtype", "float32")).replace("torch.", "")
+    rows = []
+    for size in sizes:
+        prep_ms, net_ms, raw = prep_and_network(single, size)
+        dec_ms, (pnp_ms,) = decode_and_pnp(raw, 1, 1, [1])
+        rows.append(row(size, 1, prep_ms, net_ms, dec_ms, pnp_ms))
+    del single
+    multi = _predictor(backend, files, "multi", width)
+    prep_ms, net_ms, raw = prep_and_network(multi, object_size)
+    counts = list(range(1, max_objects + 1))
+    dec_ms, pnp = decode_and_pnp(raw, MULTI["num_classes"], MULTI["num_anchors"], counts)
+    object_rows = [row(object_size, n, prep_ms, net_ms, dec_ms, p) for n, p in zip(counts, pnp)]
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+    return dict(backend=backend, dtype=extra["dtype"], sizes=rows, objects=object_rows, peak_rss_mib=peak)
+
+
+def prepare_models(folder: Path, width: float, weights: str | None, export_size: int, seed: int = 0) -> dict:
+    """Write the single and multi models as darknet weights and ONNX into ``folder``; paths by key."""
+    from singleshot6d.export import export_onnx
+    from singleshot6d.model import YoloPose, load_darknet_weights, save_darknet_weights
+
+    torch.manual_seed(seed)
+    files = {}
+    for variant, kwargs in (("single", {}), ("multi", MULTI)):
+        model = YoloPose(width=width, **kwargs).eval()
+        if weights and variant == "single":
+            load_darknet_weights(model, weights)
+        files[f"{variant}_weights"] = str(folder / f"{variant}.weights")
+        files[f"{variant}_onnx"] = str(folder / f"{variant}.onnx")
+        save_darknet_weights(model, files[f"{variant}_weights"])
+        export_onnx(model, files[f"{variant}_onnx"], sample_size=export_size,
+                    check_sizes=((1, export_size, export_size),))
+    return files
+
+
+def run(sizes=SIZES, width: float = 1.0, repeats: int = 10, warmup: int = 3, backends=BACKENDS,
+        max_objects: int = 13, object_size: int | None = None, weights: str | None = None,
+        threads: int | None = None, isolate: bool = True) -> dict:
+    """Run the benchmark; returns the JSON-able result dict (see the module docstring)."""
+    sizes = [int(s) for s in sizes]
+    for s in sizes:
+        if s <= 0 or s % 32:
+            raise ValueError(f"input sizes must be positive multiples of 32, got {s}")
+    if not 1 <= max_objects <= MULTI["num_classes"]:
+        raise ValueError(f"max_objects must be in 1..{MULTI['num_classes']}, got {max_objects}")
+    unknown = set(backends) - set(BACKENDS)
+    if unknown:
+        raise ValueError(f"unknown backends {sorted(unknown)}; choose from {BACKENDS}")
+    object_size = object_size or (416 if 416 in sizes else sizes[0])
+    results = []
+    with tempfile.TemporaryDirectory(prefix="ss6d-bench-") as tmp:
+        files = prepare_models(Path(tmp), width, weights, object_size)
+        args = (files, sizes, object_size, max_objects, width, repeats, warmup, threads)
+        for backend in tqdm(list(backends), desc="backends", unit="backend"):
+            if isolate:
+                ctx = multiprocessing.get_context("spawn")
+                with concurrent.futures.ProcessPoolExecutor(1, mp_context=ctx) as pool:
+                    results.append(pool.submit(bench_backend, backend, *args).result())
+            else:
+                results.append(bench_backend(backend, *args))
+    import onnxruntime
+
+    return dict(
+        config=dict(sizes=sizes, width=width, repeats=repeats, warmup=warmup, batch=1,
+                    object_size=object_size, max_objects=max_objects, weights=weights,
+                    image_size=IMAGE_SIZE, isolated_processes=isolate),
+        machine=dict(platform=platform.platform(), processor=platform.processor(), cpus=os.cpu_count(),
+                     torch_threads=threads or torch.get_num_threads(), torch=torch.__version__,
+                     onnxruntime=onnxruntime.__version__, load_average=os.getloadavg()),
+        backends=results,
+    )
+
+
+def format_tables(result: dict) -> str:
+    """The two tables as Markdown."""
+    lines = ["| size | backend | dtype | prep ms | network ms | decode ms | PnP ms/object | end-to-end ms | fps |",
+             "|---:|---|---|---:|---:|---:|---:|---:|---:|"]
+    by_size = sorted(((r["size"], BACKENDS.index(b["backend"]), b, r) for b in result["backends"]
+                      for r in b["sizes"]), key=lambda item: item[:2])
+    for size, _, b, r in by_size:
+        lines.append(f"| {size} | {BACKEND_LABELS[b['backend']]} | {b['dtype']} | {r['prep_ms']:.2f} | "
+                     f"{r['network_ms']:.1f} | {r['decode_ms']:.2f} | {r['pnp_ms_per_object']:.2f} | "
+                     f"{r['end_to_end_ms']:.1f} | {r['fps']:.1f} |")
+    lines += ["", f"13-class 5-anchor model at {result['config']['object_size']}: end-to-end ms "
+                  f"(prep + network + decode + PnP; network and decode measured once) by number of "
+                  f"objects, PnP ms in brackets", ""]
+    backends = result["backends"]
+    lines.append("| objects | " + " | ".join(BACKEND_LABELS[b["backend"]] for b in backends) + " |")
+    lines.append("|---:|" + "---:|" * len(backends))
+    for i, row in enumerate(backends[0]["objects"]):
+        cells = " | ".join(f"{b['objects'][i]['end_to_end_ms']:.1f} ({b['objects'][i]['pnp_ms']:.2f})"
+                           for b in backends)
+        lines.append(f"| {row['objects']} | {cells} |")
+    lines.append("| decode ms | " + " | ".join(f"{b['objects'][0]['decode_ms']:.2f}" for b in backends) + " |")
+    lines += ["", "| backend | peak RSS MiB |", "|---|---:|"]
+    lines += [f"| {BACKEND_LABELS[b['backend']]} | {b['peak_rss_mib']:.0f} |" for b in backends]
+    return "\n".join(lines)
+
+
+def plot_objects(result: dict, path: str | Path) -> None:
+    """PNG: end-to-end and decode + PnP time against the number of objects, per backend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    for b in result["backends"]:
+        n = [r["objects"] for r in b["objects"]]
+        ax1.plot(n, [r["end_to_end_ms"] for r in b["objects"]], marker="o", label=BACKEND_LABELS[b["backend"]])
+        ax2.plot(n, [r["decode_ms"] + r["pnp_ms"] for r in b["objects"]], marker="o",
+                 label=BACKEND_LABELS[b["backend"]])
+    size = result["config"]["object_size"]
+    ax1.set(xlabel="objects in the image", ylabel="ms per frame", title=f"end to end, 13 classes × 5 anchors, {size}px")
+    ax2.set(xlabel="objects in the image", ylabel="ms per frame", title="decode + PnP")
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+        ax.set_ylim(bottom=0)
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(prog="python -m singleshot6d.benchmarks.inference",
+                                     description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=list(SIZES), help="square input sizes")
+    parser.add_argument("--width", type=float, default=1.0, help="channel width multiplier (1 = paper)")
+    parser.add_argument("--repeats", type=int, default=10, help="timed calls per measurement (median)")
+    parser.add_argument("--warmup", type=int, default=3, help="untimed calls before timing")
+    parser.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=BACKENDS)
+    parser.add_argument("--max-objects", type=int, default=13, help="object counts 1..N for the multi model")
+    parser.add_argument("--object-size", type=int, help="input size of the object sweep (default 416)")
+    parser.add_argument("--weights", help="darknet weights for the single-object model (default: random)")
+    parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's)")
+    parser.add_argument("--in-process", action="store_true", help="no child process per backend (RSS shared)")
+    parser.add_argument("--json", help="write the results here (and the plot beside it as .png)")
+    parser.add_argument("--plot", help="PNG of runtime vs number of objects (default: beside --json)")
+    args = parser.parse_args(argv)
+    result = run(args.sizes, args.width, args.repeats, args.warmup, args.backends, args.max_objects,
+                 args.object_size, args.weights, args.threads, isolate=not args.in_process)
+    print(format_tables(result))
+    print(f"\nload average {result['machine']['load_average']} on {result['machine']['cpus']} CPUs "
+          "(a shared machine gives noisy numbers)")
+    plot = args.plot or (str(Path(args.json).with_suffix(".png")) if args.json else None)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=1))
+        print(f"wrote {args.json}")
+    if plot:
+        plot_objects(result, plot)
+        result["plot"] = plot
+        print(f"wrote {plot}")
+    return result
+
+
+if __name__ == "__main__":
+    sys.exit(0 if main() else 1)
