@@ -86,6 +86,9 @@ def test_checkpoint_loading_with_net_prefix(tmp_path):
     assert model_from_state_dict(single.state_dict()).num_outputs == 20  # plain, unprefixed, A = C = 1
     with pytest.raises(ValueError, match="give num_classes and num_anchors"):
         model_from_state_dict(model.state_dict())
+    ckpt = {"state_dict": ckpt["state_dict"], "singleshot6d": {"num_classes": 13, "num_anchors": 5, "width": WIDTH}}
+    torch.save(ckpt, tmp_path / "meta.ckpt")
+    assert load_checkpoint(tmp_path / "meta.ckpt").num_outputs == 160
     torch.save({"state_dict": {"net.foo": torch.zeros(1)}}, tmp_path / "bad.ckpt")
     with pytest.raises(ValueError, match="bad.ckpt.*not a YoloPose"):
         load_checkpoint(tmp_path / "bad.ckpt")

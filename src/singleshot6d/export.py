@@ -187,7 +187,8 @@ def model_from_state_dict(state_dict: Mapping[str, torch.Tensor], num_classes: i
 def load_checkpoint(path: str | Path, num_classes: int | None = None, num_anchors: int | None = None,
                     width: float | None = None) -> YoloPose:
     """The YoloPose of a Lightning checkpoint (``state_dict`` keys ``net.*``) or of a plain state_dict
-    file; A, C and width are taken from the checkpoint's hyper-parameters when not given."""
+    file; A, C and width are taken from the checkpoint (its ``singleshot6d`` metadata, else its
+    hyper-parameters) when not given."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
@@ -198,10 +199,11 @@ def load_checkpoint(path: str | Path, num_classes: int | None = None, num_anchor
     state = ckpt.get("state_dict", ckpt) if isinstance(ckpt, Mapping) else None
     if not isinstance(state, Mapping):
         raise ValueError(f"{path}: no state_dict in the checkpoint")
-    hparams = ckpt.get("hyper_parameters", {})
-    num_classes = num_classes if num_classes is not None else _find_key(hparams, "num_classes")
-    num_anchors = num_anchors if num_anchors is not None else _find_key(hparams, "num_anchors")
-    width = width if width is not None else _find_key(hparams, "width")
+    # PoseModule writes its architecture under "singleshot6d"; Lightning keeps "hyper_parameters"
+    meta = [ckpt.get("singleshot6d", {}), ckpt.get("hyper_parameters", {})]
+    num_classes = num_classes if num_classes is not None else _find_key(meta, "num_classes")
+    num_anchors = num_anchors if num_anchors is not None else _find_key(meta, "num_anchors")
+    width = width if width is not None else _find_key(meta, "width")
     try:
         return model_from_state_dict(state, num_classes, num_anchors, width)
     except (ValueError, RuntimeError) as err:
