@@ -16,6 +16,7 @@ from singleshot6d.metrics import (
     average_precision,
     box_iou,
     detection_box,
+    is_closed_outward,
     mask_iou,
     match_detections,
     projection_error,
@@ -202,6 +203,19 @@ def test_silhouette_of_a_torus_keeps_its_hole():
     cx, cy = np.round(LINEMOD_K[:2, 2]).astype(int)
     assert not mask[cy, cx]  # the centre of the ring is background
     assert mask[cy, cx + int(round(572.4 * 0.05 / 0.5))]  # the ring itself is covered
+
+
+def test_closed_meshes_render_the_same_silhouette_from_front_faces_only(duck):
+    v, f = duck
+    torus = trimesh.creation.torus(major_radius=0.05, minor_radius=0.012)
+    rng = np.random.default_rng(13)
+    for verts, faces in ((v, f), (np.asarray(torus.vertices), np.asarray(torus.faces))):
+        assert is_closed_outward(verts, faces)
+        assert not is_closed_outward(verts, faces[:, ::-1])  # inward faces
+        assert not is_closed_outward(verts, faces[10:])  # a hole
+        for _ in range(4):
+            R, t = random_rotation(rng), np.array([0.0, 0.01, rng.uniform(0.3, 0.8)])
+            np.testing.assert_array_equal(render_mask(verts, faces, K, R, t, closed=True), render_mask(verts, faces, K, R, t))
 
 
 def test_mask_iou_needs_faces(duck):

@@ -183,22 +183,18 @@ def rasterize_triangles(points_2d: np.ndarray, faces: np.ndarray, image_size=LIN
         return mask
     xs, ys = [x[keep] for x in xs], [y[keep] for y in ys]
     lo_x, hi_x, lo_y, hi_y = lo_x[keep], hi_x[keep], lo_y[keep], hi_y[keep]
-    # corners sorted by y: top (t), middle (m), bottom (b); the long edge t→b spans every row,
-    # the short edges t→m (rows up to y_m) and m→b (rows below) the other side
-    Y = np.stack(ys, axis=1)
-    order = np.argsort(Y, axis=1, kind="stable")
-    X = np.take_along_axis(np.stack(xs, axis=1), order, axis=1)
-    Y = np.take_along_axis(Y, order, axis=1)
-    edges = _Edges(X, Y)
     # work inside the box (columns x0…x1, rows y0…y1) that the triangles cover
     x0 = max(int(np.ceil(lo_x.min())), 0)
     x1 = min(int(np.floor(hi_x.max())), width - 1)
-    row0 = np.maximum(np.ceil(lo_y), 0).astype(np.int64)
-    rows = np.maximum(np.minimum(np.floor(hi_y), height - 1).astype(np.int64) - row0 + 1, 0)
-    y0, y1 = int(row0.min()), int((row0 + rows - 1).max())
-    if x1 < x0 or y1 < y0:
+    row0 = np.maximum(np.ceil(lo_y), 0)
+    rows = np.maximum(np.minimum(np.floor(hi_y), height - 1) - row0 + 1, 0).astype(np.int64)
+    has_rows = rows > 0  # triangles between two pixel rows cover no pixel centre
+    if x1 < x0 or not has_rows.any():
         return mask
+    xs, ys, row0, rows = [x[has_rows] for x in xs], [y[has_rows] for y in ys], row0[has_rows], rows[has_rows]
+    y0, y1 = int(row0.min()), int((row0 + rows - 1).max())
     box = (x0, y0, x1 - x0 + 1, y1 - y0 + 1)
+    params = _edge_params(xs, ys, row0)
     diff = np.zeros(box[3] * (box[2] + 1), dtype=np.int64)
     # chunks of triangles bound the temporary arrays to ~2M spans (huge triangles of close objects)
     ends = np.cumsum(rows)
@@ -206,65 +202,105 @@ def rasterize_triangles(points_2d: np.ndarray, faces: np.ndarray, image_size=LIN
     while start < len(row0):
         stop = int(np.searchsorted(ends, (ends[start - 1] if start else 0) + 2_000_000, side="right"))
         stop = max(stop, start + 1)
-        diff += _spans(edges, slice(start, stop), row0[start:stop], rows[start:stop], box)
+        diff += _spans(params[:, start:stop], rows[start:stop], box)
         start = stop
     covered = np.cumsum(diff.reshape(box[3], box[2] + 1), axis=1)[:, : box[2]] > 0
     mask[y0 : y1 + 1, x0 : x1 + 1] = covered
     return mask
 
 
-class _Edges:
-    """Per-triangle edge parameters from corners sorted by y, ``X``, ``Y`` (T,3): start points and
-    slopes dx/dy of the long edge (top→bottom) and the two short ones (0 where horizontal)."""
+def _edge_params(xs, ys, row0: np.ndarray) -> np.ndarray:
+    """Per-triangle scanline parameters (8,T) for triangles with corners ``xs``, ``ys`` (3 × (T,))
+    whose first row is ``row0`` (T,).
 
-    def __init__(self, X: np.ndarray, Y: np.ndarray) -> None:
-        def slope(i: int, j: int) -> np.ndarray:
-            dy = Y[:, j] - Y[:, i]
-            return np.divide(X[:, j] - X[:, i], dy, out=np.zeros_like(dy), where=dy != 0)
+    With the corners sorted by y into top (t), middle (m) and bottom (b), the long edge t→b spans
+    every row and the short edges t→m (rows ≤ y_m) and m→b (rows below) the other side. Rows:
+    x of the long, upper and lower edge at ``row0``, their slopes dx/dy (0 where horizontal),
+    the number of rows on the upper edge, and ``row0``.
+    """
+    Y = np.stack(ys)
+    order = np.argsort(Y, axis=0, kind="stable")
+    X = np.take_along_axis(np.stack(xs), order, axis=0)
+    Y = np.take_along_axis(Y, order, axis=0)
 
-        self.xt, self.yt, self.xm, self.ym = X[:, 0].copy(), Y[:, 0].copy(), X[:, 1].copy(), Y[:, 1].copy()
-        self.s_long, self.s_upper, self.s_lower = slope(0, 2), slope(0, 1), slope(1, 2)
-        self.flat_top = Y[:, 1] == Y[:, 0]
+    def slope(i: int, j: int) -> np.ndarray:
+        dy = Y[j] - Y[i]
+        return np.divide(X[j] - X[i], dy, out=np.zeros_like(dy), where=dy != 0)
+
+    s_long, s_upper, s_lower = slope(0, 2), slope(0, 1), slope(1, 2)
+    upper_rows = np.where(Y[1] == Y[0], 0.0, np.maximum(np.floor(Y[1]) - row0 + 1, 0.0))
+    return np.stack(
+        [
+            X[0] + (row0 - Y[0]) * s_long,
+            X[0] + (row0 - Y[0]) * s_upper,
+            X[1] + (row0 - Y[1]) * s_lower,
+            s_long,
+            s_upper,
+            s_lower,
+            upper_rows,
+            row0,
+        ]
+    )
 
 
-def _spans(e: _Edges, part: slice, row0: np.ndarray, rows: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
-    """Difference image (h·(w+1),) over ``box`` = (x0, y0, w, h) of the row spans of the triangles
-    ``part`` of ``e``, whose rows start at ``row0`` (T,) and number ``rows`` (T,)."""
+def _spans(params: np.ndarray, rows: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+    """Difference image (h·(w+1),) over ``box`` = (x0, y0, w, h) of the row spans of triangles
+    with :func:`_edge_params` ``params`` (8,T) and ``rows`` (T,) rows each."""
     x_box, y_box, w, h = box
     total = int(rows.sum())
-    idx = np.repeat(np.arange(part.start, part.stop), rows)
-    y = (row0[idx - part.start] + np.arange(total) - np.repeat(np.cumsum(rows) - rows, rows)).astype(np.float64)
-    xt, yt, xm, ym = e.xt[idx], e.yt[idx], e.xm[idx], e.ym[idx]
-    x_long = xt + (y - yt) * e.s_long[idx]
-    upper = (y <= ym) & ~e.flat_top[idx]
-    x_short = np.where(upper, xt + (y - yt) * e.s_upper[idx], xm + (y - ym) * e.s_lower[idx])
+    idx = np.repeat(np.arange(len(rows)), rows)
+    k = (np.arange(total) - np.repeat(np.cumsum(rows) - rows, rows)).astype(np.float64)  # row within triangle
+    long0, upper0, lower0, s_long, s_upper, s_lower, upper_rows, first = params[:, idx]
+    x_long = long0 + k * s_long
+    x_short = np.where(k < upper_rows, upper0 + k * s_upper, lower0 + k * s_lower)
     xa = np.maximum(np.ceil(np.minimum(x_long, x_short)), x_box)
     xb = np.minimum(np.floor(np.maximum(x_long, x_short)), x_box + w - 1)
     inside = xa <= xb
-    base = (y[inside].astype(np.int64) - y_box) * (w + 1) - x_box
+    base = (first[inside] + k[inside] - y_box).astype(np.int64) * (w + 1) - x_box
     n = h * (w + 1)
     return np.bincount(base + xa[inside].astype(np.int64), minlength=n) - np.bincount(
         base + xb[inside].astype(np.int64) + 1, minlength=n
     )
 
 
-def render_mask(vertices, faces, K, R, t, image_size=LINEMOD_IMAGE_SIZE) -> np.ndarray:
+def render_mask(vertices, faces, K, R, t, image_size=LINEMOD_IMAGE_SIZE, closed: bool = False) -> np.ndarray:
     """Silhouette (H,W) bool of the mesh under pose (R, t); ``image_size`` (width, height) px.
 
     Faces with a vertex at depth ≤ :data:`NEAR_PLANE_M` are dropped (no near-plane clipping).
+    ``closed=True`` promises a watertight mesh with outward faces (:func:`is_closed_outward`):
+    every ray into it enters through a front face, so back faces are skipped (half the work,
+    same silhouette).
     """
     v = _vertices(vertices)
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     cam = v @ np.asarray(R, dtype=np.float64).T + np.asarray(t, dtype=np.float64).reshape(1, 3)
     in_front = cam[:, 2] > NEAR_PLANE_M
-    f = f[in_front[f].all(axis=1)]
+    keep = in_front[f[:, 0]] & in_front[f[:, 1]] & in_front[f[:, 2]]
+    if closed:
+        a, b, c = cam[f[:, 0]], cam[f[:, 1]], cam[f[:, 2]]
+        keep &= np.einsum("ij,ij->i", np.cross(b - a, c - a), a) <= 0  # normal towards the camera
+    f = f[keep]
     uvw = cam @ np.asarray(K, dtype=np.float64).T
     with np.errstate(divide="ignore", invalid="ignore"):
         uv = uvw[:, :2] / uvw[:, 2:3]
     return rasterize_triangles(uv, f, image_size)
 
 
-def mask_iou(vertices, faces, K, R_gt, t_gt, R_est, t_est, image_size=(640, 480)) -> float:
+def is_closed_outward(vertices, faces) -> bool:
+    """True when the mesh is watertight, consistently wound and its faces point outwards
+    (positive volume): then :func:`render_mask` may skip back faces (``closed=True``)."""
+    import trimesh
+
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(f) == 0:
+        return False
+    mesh = trimesh.Trimesh(_vertices(vertices), f, process=True)
+    return bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0)
+
+
+def mask_iou(
+    vertices, faces, K, R_gt, t_gt, R_est, t_est, image_size=(640, 480), closed: bool = False
+) -> float:
     """IoU of the rendered silhouettes (see :func:`render_mask`) under both poses, in [0, 1].
 
     ``faces`` (F,3) must be non-empty. Returns 0 when neither silhouette reaches the image.
@@ -272,8 +308,8 @@ def mask_iou(vertices, faces, K, R_gt, t_gt, R_est, t_est, image_size=(640, 480)
     f = np.asarray(faces)
     if f.size == 0:
         raise ValueError("mask_iou needs mesh faces; this object has none (a point cloud)")
-    a = render_mask(vertices, f, K, R_gt, t_gt, image_size)
-    b = render_mask(vertices, f, K, R_est, t_est, image_size)
+    a = render_mask(vertices, f, K, R_gt, t_gt, image_size, closed)
+    b = render_mask(vertices, f, K, R_est, t_est, image_size, closed)
     union = int(np.count_nonzero(a | b))
     return float(np.count_nonzero(a & b)) / union if union else 0.0
 
@@ -313,6 +349,7 @@ class PoseEvaluator:
         adds_for_symmetric: ADD-S for objects flagged symmetric (True); False reproduces the
             released code, which scored eggbox and glue with plain ADD.
         compute_iou: render silhouettes (a few ms per pose); False leaves ``iou50`` None.
+            Watertight outward meshes are rendered front faces only (:func:`is_closed_outward`).
         image_size: default (width, height) px of the silhouettes; ``add`` may override it per pose.
 
     ``add`` with no estimate (``R_est`` None, or a non-finite one) records a failure: it counts in
@@ -349,6 +386,7 @@ class PoseEvaluator:
         self.image_size = tuple(int(s) for s in image_size)
         self._records: dict[int, list[_Record]] = {cls: [] for cls in self.objects}
         self._trees: dict[int, cKDTree] = {}
+        self._closed: dict[int, bool] = {}
 
     # keys ---------------------------------------------------------------------------------
     @property
@@ -439,9 +477,12 @@ class PoseEvaluator:
         result = {k: np.concatenate(v) if v else np.zeros(0) for k, v in out.items()}
         result["index"] = index
         if self.compute_iou and len(obj.faces):
+            if cls not in self._closed:
+                self._closed[cls] = is_closed_outward(obj.vertices, obj.faces)
+            closed = self._closed[cls]
             result["iou"] = np.array(
                 [
-                    mask_iou(obj.vertices, obj.faces, r.K, r.R_gt, r.t_gt, r.R_est, r.t_est, r.image_size)
+                    mask_iou(obj.vertices, obj.faces, r.K, r.R_gt, r.t_gt, r.R_est, r.t_est, r.image_size, closed)
                     for r in (recs[i] for i in index)
                 ],
                 dtype=np.float64,

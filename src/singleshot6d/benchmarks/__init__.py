@@ -1,0 +1,1 @@
+"""Benchmark scripts, one per area: ``python -m singleshot6d.benchmarks.<area>`` prints a table."""
