@@ -1,0 +1,257 @@
+"""Where data enters, bad input gets a clear error naming the file, and nothing is skipped silently.
+
+Covers the readers (singleshot6d.data.linemod / bop / sample), the PoseDataModule, the training
+config (object choice, data root) and checkpoints. Tests marked ``xfail(strict=True)`` document a
+known gap (the reason names file, function and what is missing); they fail loudly once the gap is
+closed, so that the marker is removed.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.hydra_config import HydraConfig
+from hydra.errors import MissingConfigException
+
+from singleshot6d.data.bop import bop_object_models, read_bop
+from singleshot6d.data.datamodule import PoseDataModule, RecordDataset
+from singleshot6d.data.linemod import linemod_object, read_label_file, read_linemod
+from singleshot6d.data.sample import read_mask
+from singleshot6d.data.synthesize import synthesize
+from singleshot6d.geometry import load_mesh
+
+REPO = Path(__file__).resolve().parents[1]
+SIZE = (160, 120)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> tuple[Path, np.ndarray]:
+    out = tmp_path_factory.mktemp("synthetic")
+    manifest = synthesize(out, objects=("duck",), num_train=3, num_test=2, image_size=SIZE, progress=False)
+    return out, np.array(manifest["K"])
+
+
+@pytest.fixture
+def copy(dataset, tmp_path) -> tuple[Path, np.ndarray]:
+    src, K = dataset
+    shutil.copytree(src, tmp_path / "data")
+    return tmp_path / "data", K
+
+
+# ------------------------------------------------------------------ missing root: the layout is listed
+def test_missing_linemod_root_lists_the_layout(tmp_path):
+    with pytest.raises(FileNotFoundError) as info:
+        read_linemod(tmp_path / "nope", "duck")
+    message = str(info.value)
+    assert str(tmp_path / "nope") in message
+    for part in ("JPEGImages", "labels", "mask", "train.txt", "21 numbers", "singleshot6d.data.synthesize"):
+        assert part in message
+
+
+def test_missing_bop_root_lists_the_layout(tmp_path):
+    with pytest.raises(FileNotFoundError) as info:
+        read_bop(tmp_path / "nope")
+    message = str(info.value)
+    for part in (str(tmp_path / "nope"), "models_info.json", "scene_gt.json", "scene_camera.json", "mask_visib"):
+        assert part in message
+
+
+@pytest.mark.parametrize("layout, part", [("linemod", "JPEGImages"), ("bop", "scene_gt.json")])
+def test_datamodule_with_missing_root_lists_the_layout(tmp_path, layout, part):
+    dm = PoseDataModule(root=str(tmp_path / "nope"), layout=layout, objects=["duck"])
+    with pytest.raises(FileNotFoundError) as info:
+        dm.setup("fit")
+    assert str(tmp_path / "nope") in str(info.value) and part in str(info.value)
+
+
+def _compose(overrides: list[str]):
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        return compose("train", overrides=overrides, return_hydra_config=True)
+
+
+def test_train_config_with_missing_data_root_explains_layout_and_synthetic_fallback(tmp_path):
+    from singleshot6d.train import check_data
+
+    cfg = _compose(["data=linemod", f"data.root={tmp_path / 'nope'}"])
+    HydraConfig.instance().set_config(cfg)
+    try:
+        with pytest.raises(FileNotFoundError) as info:
+            check_data(cfg)
+    finally:
+        HydraConfig.instance().cfg = None
+    message = str(info.value)
+    assert f"data folder not found: {tmp_path / 'nope'}" in message
+    assert "JPEGImages" in message and "data=synthetic" in message
+
+
+# ------------------------------------------------------------------ unknown object: the known ones are listed
+def test_unknown_object_config_lists_the_available_ones():
+    with pytest.raises(MissingConfigException) as info:
+        _compose(["object=nope"])
+    message = str(info.value)
+    assert "object/nope" in message
+    for name in ("builtin_duck", "custom", "cat", "driller"):
+        assert name in message
+
+
+def test_unknown_builtin_object_lists_the_builtins(tmp_path):
+    dm = PoseDataModule(root=str(tmp_path / "syn"), layout="synthetic", objects=["nope"],
+                        synthetic_num_train=1, synthetic_num_test=1, synthetic_image_size=SIZE)
+    with pytest.raises((FileNotFoundError, KeyError, ValueError)) as info:
+        dm.prepare_data()
+    message = str(info.value)
+    assert "'nope'" in message
+    for name in ("duck", "bracket", "drill", "camera"):
+        assert name in message
+
+
+@pytest.mark.xfail(strict=True, reason="gap: singleshot6d/data/linemod.py linemod_object(): an unknown object "
+                   "name gives 'mesh of object ... not found' without listing the object folders that exist")
+def test_unknown_linemod_object_lists_the_known_ones(dataset):
+    root, _ = dataset
+    with pytest.raises(FileNotFoundError) as info:
+        linemod_object(root / "linemod", "nope")
+    assert "duck" in str(info.value).split("expected the singleshotpose")[0]
+
+
+@pytest.mark.xfail(strict=True, reason="gap: singleshot6d/data/bop.py bop_object_models(): an obj_id missing "
+                   "from models_info.json gives 'mesh file not found' without listing the dataset's obj_ids")
+def test_unknown_bop_object_lists_the_known_ids(dataset):
+    root, _ = dataset
+    with pytest.raises((FileNotFoundError, KeyError, ValueError)) as info:
+        bop_object_models(root / "bop", {7: 0})
+    message = str(info.value).replace(str(root), "")
+    assert re.search(r"\b7\b", message) and re.search(r"\b1\b", message)  # the unknown id and the known one
+
+
+# ------------------------------------------------------------------ corrupt files are named
+def test_corrupt_image_is_named_when_a_sample_is_loaded(copy):
+    root, K = copy
+    records = read_linemod(root / "linemod", "duck", "train", K=K)
+    bad = Path(records[1].image_path)
+    bad.write_bytes(b"\x00not an image")
+    dataset = RecordDataset(records, default_size=96)
+    dataset[0]  # the other frames still load
+    with pytest.raises(ValueError, match="cannot decode image .*000001.jpg"):
+        dataset[1]
+
+
+def test_corrupt_mask_is_named(copy):
+    root, _ = copy
+    path = root / "linemod/duck/mask/0000.png"
+    path.write_bytes(b"garbage")
+    with pytest.raises(ValueError, match=f"cannot decode mask {path}"):
+        read_mask(path)
+
+
+def test_malformed_label_names_file_and_line(copy):
+    root, _ = copy
+    path = root / "linemod/duck/labels/000000.txt"
+    path.write_text(path.read_text() + "0 1 2 3\n")
+    with pytest.raises(ValueError, match=r"000000.txt, line 2: expected 21 numbers"):
+        read_label_file(path)
+    with pytest.raises(ValueError, match=r"000000.txt, line 2"):
+        read_linemod(root / "linemod", "duck", "train")
+
+
+def test_corrupt_mesh_is_named(copy):
+    root, _ = copy
+    path = root / "linemod/duck/duck.ply"
+    path.write_bytes(b"ply\nformat nonsense\n")
+    with pytest.raises(ValueError, match=f"cannot read mesh {path}"):
+        load_mesh(path)
+
+
+def test_invalid_bop_json_is_named(copy):
+    root, _ = copy
+    path = root / "bop/train/000001/scene_gt.json"
+    path.write_text(path.read_text()[:-20])
+    with pytest.raises(ValueError, match=f"{path}: invalid JSON"):
+        read_bop(root / "bop", "train")
+
+
+def test_malformed_bop_pose_names_image_and_field(copy):
+    root, _ = copy
+    path = root / "bop/train/000001/scene_gt.json"
+    data = json.loads(path.read_text())
+    data["2"][0]["cam_t_m2c"] = [1.0, "x", 3.0]
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=r"scene_gt.json, image 2, gt 0, cam_t_m2c"):
+        read_bop(root / "bop", "train")
+
+
+def test_image_listed_but_missing_names_list_file_and_line(copy):
+    root, _ = copy
+    (root / "linemod/duck/JPEGImages/000002.jpg").unlink()
+    with pytest.raises(FileNotFoundError, match=r"train.txt, line 3: image .*000002.jpg"):
+        read_linemod(root / "linemod", "duck", "train")
+
+
+@pytest.mark.xfail(strict=True, reason="gap: singleshot6d/train.py resolve_checkpoint() only checks that the file "
+                   "exists; a truncated checkpoint fails inside torch.load with a zip-archive error that does not "
+                   "name the file")
+def test_truncated_checkpoint_is_named(tmp_path):
+    from singleshot6d.train import resolve_checkpoint
+
+    path = tmp_path / "last.ckpt"
+    torch.save({"state_dict": {"w": torch.zeros(1000)}}, path)
+    path.write_bytes(path.read_bytes()[:500])
+    with pytest.raises(Exception) as info:
+        torch.load(resolve_checkpoint(str(path), tmp_path), weights_only=True)
+    assert str(path) in str(info.value)
+
+
+# ------------------------------------------------------------------ nothing skipped silently
+def _messages(caplog) -> str:
+    return "\n".join(r.getMessage() for r in caplog.records)
+
+
+@pytest.mark.xfail(strict=True, reason="gap: singleshot6d/data/datamodule.py PoseDataModule.setup(): "
+                   "val_max_images truncates the validation split without logging how many images are left out")
+def test_validation_truncation_is_logged(dataset, caplog):
+    root, _ = dataset
+    dm = PoseDataModule(root=str(root), layout="synthetic", objects=["duck"], synthetic_num_train=3,
+                        synthetic_num_test=2, synthetic_image_size=SIZE, val_max_images=1)
+    with caplog.at_level(logging.INFO):
+        dm.setup("fit")
+    assert len(dm.records["val"]) == 1
+    lines = [m for m in _messages(caplog).splitlines() if "val" in m.lower()]
+    assert any(re.search(r"\b1\b", m) and re.search(r"\b2\b", m) for m in lines)  # "first 1 of 2 images"
+
+
+@pytest.mark.xfail(strict=True, reason="gap: singleshot6d/data/bop.py _read_scene(): annotations of objects "
+                   "that are not among the models are left out without a log line giving their number")
+def test_bop_objects_left_out_are_counted(copy, caplog):
+    root, _ = copy
+    path = root / "bop/train/000001/scene_gt.json"
+    data = json.loads(path.read_text())
+    data["0"].append({**data["0"][0], "obj_id": 5})  # a second object that the model does not have
+    path.write_text(json.dumps(data))
+    models = bop_object_models(root / "bop", {1: 0})
+    with caplog.at_level(logging.INFO):
+        records = read_bop(root / "bop", "train", models)
+    assert sum(len(r.objects) for r in records) == 3
+    lines = [m.replace(str(root), "") for m in _messages(caplog).splitlines()]
+    assert any(re.search(r"\b1\b", m) for m in lines)  # "1 annotation of obj_id 5 left out"
+
+
+@pytest.mark.xfail(strict=True, reason="gap: singleshot6d/data/linemod.py read_linemod(): a missing mask file "
+                   "silently gives mask_path=None (no background replacement for that frame); neither an error "
+                   "nor a count of frames without mask")
+def test_linemod_missing_masks_are_reported(copy, caplog):
+    root, K = copy
+    (root / "linemod/duck/mask/0001.png").unlink()
+    with caplog.at_level(logging.INFO):
+        try:
+            read_linemod(root / "linemod", "duck", "train", K=K)
+        except FileNotFoundError as err:
+            assert "0001.png" in str(err)
+            return
+    assert "mask" in _messages(caplog)
