@@ -67,6 +67,8 @@ def test_clean_dataset_passes_both_layouts(dataset, tmp_path, capsys):
     assert (report.frames, report.annotations, report.objects) == (5, 5, ["duck"])
     assert len(report.overlays) == 3 and all(Path(p).is_file() for p in report.overlays)
     assert (tmp_path / "lm" / "report.txt").is_file()
+    default_camera = check_dataset(root / "linemod")  # K from the synthetic dataset's manifest.json
+    assert default_camera.ok and default_camera.camera == str(root / "manifest.json")
     bop = check_dataset(root / "bop", layout="auto")
     assert bop.layout == "bop" and bop.ok, bop.format()
     assert bop.annotations == 5
@@ -284,6 +286,12 @@ def test_unknown_layout_and_exit_status(tmp_path, capsys):
     assert main([str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 1
     out = capsys.readouterr().out
     assert "ERRORS (1)" in out and "[layout]" in out and "result: FAILED" in out
+
+
+def test_synthetic_dataset_folder_points_to_its_layouts(dataset):
+    root, _ = dataset
+    f = _one(check_dataset(root), "layout")
+    assert f"a synthetic dataset? check {root / 'linemod'}" in f.message
 
 
 def test_report_separates_errors_from_warnings(copy):

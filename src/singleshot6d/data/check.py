@@ -85,6 +85,7 @@ class CheckReport:
     annotations: int = 0
     objects: list[str] = field(default_factory=list)
     overlays: list[str] = field(default_factory=list)
+    camera: str = ""  # where the LINEMOD layout's intrinsics came from
 
     def add(self, severity: str, code: str, message: str, path: str | Path = "", line: int | None = None) -> None:
         self.findings.append(Finding(severity, code, message, str(path), line))
@@ -125,6 +126,8 @@ class CheckReport:
         lines.append(f"  root: {self.root} (layout {self.layout or 'unknown'})")
         lines.append(f"  checked: {len(self.objects)} object(s) {', '.join(self.objects)}; "
                      f"{self.frames} image(s), {self.annotations} annotation(s)")
+        if self.camera:
+            lines.append(f"  intrinsics: {self.camera}")
         for title, severity in (("errors", ERROR), ("warnings", WARNING)):
             counts = self.codes(severity)
             detail = ", ".join(f"{c} {n}" for c, n in sorted(counts.items()))
@@ -493,11 +496,24 @@ def _linemod_objects(root: Path) -> tuple[Path, list[str]]:
     return root, names
 
 
+def linemod_camera(lroot: Path) -> tuple[np.ndarray, str]:
+    """The camera a LINEMOD folder is read with when none is given, and where it comes from: the
+    ``K`` of a synthetic dataset's ``manifest.json`` beside the folder (as PoseDataModule reads it),
+    else LINEMOD_K."""
+    manifest = lroot.parent / "manifest.json"
+    if manifest.is_file():
+        try:
+            return np.array(json.loads(manifest.read_text())["K"], dtype=np.float64).reshape(3, 3), str(manifest)
+        except (ValueError, KeyError, TypeError):
+            pass
+    return LINEMOD_K, "the LINEMOD camera (pass --camera for another)"
+
+
 def check_linemod(root: Path, report: CheckReport, limits: CheckLimits, K: np.ndarray | None) -> _Checker:
-    """Checks a singleshotpose LINEMOD-layout folder (DESIGN §3.1); ``K`` default LINEMOD_K."""
+    """Checks a singleshotpose LINEMOD-layout folder (DESIGN §3.1). ``K`` default: :func:`linemod_camera`."""
     checker = _Checker(report, limits)
-    K = LINEMOD_K if K is None else K
     lroot, names = _linemod_objects(root)
+    K, report.camera = (K, "--camera") if K is not None else linemod_camera(lroot)
     if not names:
         report.add(ERROR, "layout", f"no object folder with JPEGImages/ and labels/ in {root}\n"
                    f"{linemod_reader.LAYOUT_HELP}", root)
@@ -565,7 +581,7 @@ def _check_linemod_frame(checker: _Checker, lroot: Path, name: str, image_path: 
     rows = _check_label_file(report, label_path)
     if rows is None or size is None or model is None:
         return
-    if not checker.camera(K, size, "--camera (LINEMOD intrinsics)"):
+    if not checker.camera(K, size, f"camera from {report.camera}"):
         return
     for line, row in rows:
         points = _check_label_values(report, checker.limits, row, size, label_path, line)
@@ -828,7 +844,9 @@ def check_dataset(root: str | Path, layout: str = "auto", out: str | Path | None
         return report
     report.layout = detect_layout(root) if layout == "auto" else layout
     if not report.layout:
-        report.add(ERROR, "layout", f"cannot tell the layout of this folder; {expected}", root)
+        hint = next((f" (a synthetic dataset? check {root / sub})" for sub in ("linemod", "bop")
+                     if (root / sub).is_dir()), "")
+        report.add(ERROR, "layout", f"cannot tell the layout of this folder{hint}; {expected}", root)
         return report
     if report.layout == "linemod":
         checker = check_linemod(root, report, limits, K)
@@ -848,7 +866,7 @@ def main(argv: list[str] | None = None) -> int:
                         "(default: ./check_<root name>)")
     parser.add_argument("--samples", type=int, default=16, help="overlay PNGs to write (0: none)")
     parser.add_argument("--camera", default=None, help="LINEMOD layout intrinsics: 'fx,fy,cx,cy' or a camera.json "
-                        "with fx, fy, cx, cy (default: the LINEMOD camera)")
+                        "with fx, fy, cx, cy (default: a synthetic dataset's manifest.json, else the LINEMOD camera)")
     args = parser.parse_args(argv)
     try:
         K = parse_camera(args.camera) if args.camera else None
