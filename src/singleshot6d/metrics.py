@@ -57,8 +57,19 @@ def _batch(R_gt, t_gt, R_est, t_est):
 
 
 def _transform(vertices: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Camera-frame points (B,N,3) of model points (N,3) under B poses."""
-    return np.einsum("nj,bij->bni", vertices, R) + t[:, None, :]
+    """Transformed points component-major (B,3,N): ``R[b] @ x + t[b]`` for model points (N,3).
+
+    One BLAS product (3B,3)·(3,N); the component-major layout keeps the per-point norms cheap.
+    """
+    B = len(R)
+    out = (R.reshape(3 * B, 3) @ vertices.T).reshape(B, 3, len(vertices))
+    out += t[:, :, None]
+    return out
+
+
+def _norms(d: np.ndarray) -> np.ndarray:
+    """Euclidean norms (B,N) of component-major vectors (B,3,N)."""
+    return np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + d[:, 2] ** 2)
 
 
 def _one(R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -75,11 +86,12 @@ def projection_errors(vertices, K, R_gt, t_gt, R_est, t_est) -> np.ndarray:
     R_gt, t_gt, R_est, t_est = _batch(R_gt, t_gt, R_est, t_est)
     K = np.asarray(K, dtype=np.float64)
     K = np.broadcast_to(K, (len(R_gt), 3, 3)) if K.shape == (3, 3) else _rotations(K, "K")
-    # project through P = K [R | t]: (B,3,3) @ points, then divide by depth
-    uvw_gt = np.einsum("nj,bij->bni", v, K @ R_gt) + (K @ t_gt[:, :, None])[:, None, :, 0]
-    uvw_est = np.einsum("nj,bij->bni", v, K @ R_est) + (K @ t_est[:, :, None])[:, None, :, 0]
-    d = uvw_gt[..., :2] / uvw_gt[..., 2:] - uvw_est[..., :2] / uvw_est[..., 2:]
-    return np.sqrt((d**2).sum(-1)).mean(-1)
+    # project through P = K [R | t], then divide by depth
+    uvw_gt = _transform(v, K @ R_gt, (K @ t_gt[:, :, None])[:, :, 0])
+    uvw_est = _transform(v, K @ R_est, (K @ t_est[:, :, None])[:, :, 0])
+    du = uvw_gt[:, 0] / uvw_gt[:, 2] - uvw_est[:, 0] / uvw_est[:, 2]
+    dv = uvw_gt[:, 1] / uvw_gt[:, 2] - uvw_est[:, 1] / uvw_est[:, 2]
+    return np.sqrt(du**2 + dv**2).mean(-1)
 
 
 def add_errors(vertices, R_gt, t_gt, R_est, t_est) -> np.ndarray:
@@ -89,8 +101,7 @@ def add_errors(vertices, R_gt, t_gt, R_est, t_est) -> np.ndarray:
     """
     v = _vertices(vertices)
     R_gt, t_gt, R_est, t_est = _batch(R_gt, t_gt, R_est, t_est)
-    d = _transform(v, R_gt - R_est, t_gt - t_est)
-    return np.sqrt((d**2).sum(-1)).mean(-1)
+    return _norms(_transform(v, R_gt - R_est, t_gt - t_est)).mean(-1)
 
 
 def adds_errors(vertices, R_gt, t_gt, R_est, t_est, tree: cKDTree | None = None) -> np.ndarray:
@@ -105,8 +116,8 @@ def adds_errors(vertices, R_gt, t_gt, R_est, t_est, tree: cKDTree | None = None)
     tree = cKDTree(v) if tree is None else tree
     R_rel = np.transpose(R_est, (0, 2, 1)) @ R_gt
     t_rel = np.einsum("bji,bj->bi", R_est, t_gt - t_est)
-    query = _transform(v, R_rel, t_rel)
-    dist, _ = tree.query(query.reshape(-1, 3), k=1)
+    query = _transform(v, R_rel, t_rel).transpose(0, 2, 1).reshape(-1, 3)
+    dist, _ = tree.query(query, k=1)
     return dist.reshape(len(R_gt), len(v)).mean(-1)
 
 
@@ -449,7 +460,7 @@ class PoseEvaluator:
     def uses_adds(self, cls: int) -> bool:
         return self.adds_for_symmetric and self.objects[cls].symmetric
 
-    def errors(self, cls: int, chunk: int = 256) -> dict[str, np.ndarray]:
+    def errors(self, cls: int, chunk: int = 32) -> dict[str, np.ndarray]:
         """Per-pose errors of class ``cls`` over the poses with an estimate, in record order.
 
         Keys: ``index`` (record indices), ``proj_px``, ``add_m`` (ADD or ADD-S, as evaluated),
