@@ -1,0 +1,33 @@
+# python predict.py ckpt_path=<file.ckpt> input=<dir | image | video | webcam:N> [key=value ...]
+# python predict.py weights=<file.weights> object=cat object.mesh=<cat.ply> model=paper input=…
+# python predict.py onnx=<model.onnx> input=…              (model.json beside it, or object=…)
+# python predict.py ckpt_path=… export=onnx                (writes model.onnx + model.json, exits)
+# Outputs go to a new run directory (conf/hydra/default.yaml); see docs/predict.md.
+defaults:
+  - _self_
+  - object: builtin_duck  # weights= / onnx= without model.json: the object the model predicts
+  - objects: single  # the model's classes (linemod13 for the 13-class Occlusion model)
+  - model: paper  # weights= only: the architecture (width, num_anchors, …); a checkpoint stores its own
+  - decode: paper  # paper (3×3 averaging) | reference (the released code's decoding)
+  - paths: default
+  - hydra: default
+
+task_name: predict
+ckpt_path: null  # a PoseModule .ckpt, or `last` (newest last.ckpt under paths.log_dir/<train_task_name>/)
+weights: null  # a darknet .weights file (full model)
+onnx: null  # an .onnx file written by export=onnx (or python -m singleshot6d.export)
+train_task_name: train
+input: null  # a folder of images (sorted), one image, a video file, or webcam:N
+camera: null  # null: LINEMOD_K (640×480); or a JSON file: {fx, fy, cx, cy} or {K: 3×3} (+ width, height)
+input_size: null  # square network input (multiple of 32); null: the checkpoint's test size, else 416
+batch_size: 1
+fast: false  # true: BN folded, channels_last, bf16 where the CPU has it (singleshot6d.model.fast)
+fast_dtype: auto  # auto | float32 | bfloat16 | float16
+device: cpu  # cpu | cuda (PyTorch backends)
+threads: null  # CPU threads of torch and onnxruntime (null: their defaults; 1 is fastest on a busy machine)
+export: null  # onnx: write <run dir>/model.onnx and model.json, then exit
+show: false  # open a window with the overlays (needs opencv-python with GUI and a display)
+overlays: true  # write overlay PNGs (images) or an mp4 (video / webcam)
+skip_unreadable: false  # true: unreadable images are logged and listed in summary.json, not an error
+max_frames: null  # stop after this many images / frames (useful for webcam:N)
+mesh_scale: 1.0  # weights=/onnx=: multiplies object.mesh coordinates to metres (BOP meshes in mm: 0.001)
