@@ -132,6 +132,33 @@ def test_pnp_recovers_random_pose_from_exact_projections(seed):
     np.testing.assert_allclose(t_est, t, atol=1e-6)
 
 
+@pytest.mark.parametrize("num_points", [4, 5, 9])
+def test_pnp_recovers_poses_of_coplanar_points(num_points):
+    """EPnP is inaccurate for coplanar points (cm errors on exact data); IPPE takes over there."""
+    rng = np.random.default_rng(num_points)
+    obj = np.c_[rng.normal(size=(num_points, 2)) * 0.05, np.zeros(num_points)]
+    R, t = random_pose(rng)
+    res = solve_pnp(obj, project(obj, LINEMOD_K, R, t), LINEMOD_K)
+    assert res.ok
+    np.testing.assert_allclose(res.R, R, atol=1e-6)
+    np.testing.assert_allclose(res.t, t, atol=1e-6)
+
+
+def test_pnp_reports_its_reprojection_error():
+    obj, img = _pnp_case()
+    assert solve_pnp(obj, img, LINEMOD_K).reprojection_px < 1e-6
+    noisy = solve_pnp(obj, img + np.random.default_rng(0).normal(size=img.shape) * 3, LINEMOD_K)
+    assert 0.5 < noisy.reprojection_px < 6
+    assert np.isnan(PnPResult.failure("x").reprojection_px)
+
+
+def test_iterative_pnp_with_too_few_points_for_dlt_is_a_failure():
+    obj, img = _pnp_case()
+    res = solve_pnp(obj[:5], img[:5], LINEMOD_K, method="iterative")
+    assert not res.ok and "OpenCV" in res.reason and "\n" not in res.reason
+    assert solve_pnp(obj[:5], img[:5], LINEMOD_K).ok  # EPnP needs only 4
+
+
 def test_pnp_iterative_matches_reference_utils_pnp(reference_dir):
     """The released code's cv2 SOLVEPNP_ITERATIVE (float32 inputs) on noisy points, same OpenCV."""
     d = np.load(reference_dir / "metrics" / "pnp.npz")
@@ -146,7 +173,8 @@ def test_pnp_iterative_matches_reference_utils_pnp(reference_dir):
         np.testing.assert_allclose(default.t, d["t"][i], atol=1e-4)
 
 
-def _pnp_case(rng=np.random.default_rng(3)):
+def _pnp_case():
+    rng = np.random.default_rng(3)
     obj = control_points(rng.normal(size=(100, 3)) * 0.05)
     R, t = random_pose(rng)
     return obj, project(obj, LINEMOD_K, R, t)
@@ -194,6 +222,8 @@ def test_pnp_never_returns_a_pose_behind_the_camera():
 def test_pnp_result_pickles_with_its_flags():
     res = pickle.loads(pickle.dumps(PnPResult.failure("why")))
     assert res.ok is False and res.reason == "why"
+    good = pickle.loads(pickle.dumps(solve_pnp(*_pnp_case(), LINEMOD_K)))
+    assert good.ok and good.reprojection_px < 1e-6
     R, t = res
     assert R.shape == (3, 3) and t.shape == (3,)
 

@@ -96,19 +96,25 @@ def bbox_2d(points: np.ndarray) -> np.ndarray:
 
 
 class PnPResult(tuple):
-    """``(R (3,3), t (3,))`` that also carries ``ok`` and ``reason``.
+    """``(R (3,3), t (3,))`` that also carries ``ok``, ``reason`` and ``reprojection_px``.
 
     Unpacks as ``R, t = result``. A failed solve has ``ok = False``, a reason, and R = I, t = 0, so
-    that no NaN pose ever leaves this module.
+    that no NaN pose ever leaves this module. ``reprojection_px`` is the mean distance (px) between
+    the image points and the reprojected object points (NaN on failure): large values mean the 2D
+    points do not fit any pose well.
     """
 
     ok: bool
     reason: str
+    reprojection_px: float
 
-    def __new__(cls, R: np.ndarray, t: np.ndarray, ok: bool = True, reason: str = "") -> "PnPResult":
+    def __new__(
+        cls, R: np.ndarray, t: np.ndarray, ok: bool = True, reason: str = "", reprojection_px: float = float("nan")
+    ) -> "PnPResult":
         self = super().__new__(cls, (R, t))
         self.ok = ok
         self.reason = reason
+        self.reprojection_px = reprojection_px
         return self
 
     @property
@@ -120,14 +126,14 @@ class PnPResult(tuple):
         return self[1]
 
     def __getnewargs__(self) -> tuple:  # pickling (e.g. across DataLoader workers) keeps ok/reason
-        return (self[0], self[1], self.ok, self.reason)
+        return (self[0], self[1], self.ok, self.reason, self.reprojection_px)
 
     @classmethod
     def failure(cls, reason: str) -> "PnPResult":
         return cls(np.eye(3), np.zeros(3), ok=False, reason=reason)
 
     def __repr__(self) -> str:
-        return f"PnPResult(ok={self.ok}, reason={self.reason!r}, t={self.t})"
+        return f"PnPResult(ok={self.ok}, reason={self.reason!r}, t={self.t}, reprojection_px={self.reprojection_px:.3g})"
 
 
 PNP_METHODS = ("epnp_lm", "iterative")
@@ -145,8 +151,10 @@ def solve_pnp(
         object_points: (N,3) model points, metres.
         image_points: (N,2) their pixels.
         K: (3,3) intrinsics.
-        method: ``"epnp_lm"`` (EPnP then Levenberg–Marquardt refinement; default) or
-            ``"iterative"`` (OpenCV SOLVEPNP_ITERATIVE without a guess, as the released code).
+        method: ``"epnp_lm"`` (EPnP then Levenberg–Marquardt refinement; default; for coplanar
+            object points IPPE replaces EPnP, which is inaccurate there) or ``"iterative"``
+            (OpenCV SOLVEPNP_ITERATIVE without a guess, as the released code; it needs ≥ 6
+            points unless they are coplanar).
 
     Returns:
         :class:`PnPResult`; degenerate input (non-finite values, < 4 points, collinear points,
@@ -164,7 +172,8 @@ def solve_pnp(
         return PnPResult.failure(f"PnP needs at least 4 points, got {len(obj)}")
     if not (np.isfinite(obj).all() and np.isfinite(img).all()):
         return PnPResult.failure("non-finite object or image points")
-    if _rank(obj) < 2 or _rank(img) < 2:
+    obj_rank = _rank(obj)
+    if obj_rank < 2 or _rank(img) < 2:
         return PnPResult.failure("points are collinear (degenerate configuration)")
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3):
@@ -178,18 +187,22 @@ def solve_pnp(
                 obj.astype(np.float32), img.astype(np.float32), K, dist, flags=cv2.SOLVEPNP_ITERATIVE
             )
         else:
-            ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_EPNP)
+            flags = cv2.SOLVEPNP_IPPE if obj_rank == 2 else cv2.SOLVEPNP_EPNP
+            ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=flags)
             if ok:
                 rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, dist, rvec, tvec)
     except cv2.error as err:
-        return PnPResult.failure(f"OpenCV solvePnP failed: {err.msg if hasattr(err, 'msg') else err}")
+        message = " ".join(line.strip("> ").strip() for line in str(getattr(err, "err", None) or err).splitlines())
+        return PnPResult.failure(f"OpenCV solvePnP failed: {message}")
     if not ok or not (np.isfinite(rvec).all() and np.isfinite(tvec).all()):
         return PnPResult.failure("OpenCV solvePnP found no solution")
     R, _ = cv2.Rodrigues(rvec)
     t = tvec.reshape(3)
     if t[2] <= 0:
         return PnPResult.failure(f"solution lies behind the camera (t_z = {t[2]:.4g})")
-    return PnPResult(R, t, ok=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        residual = float(np.linalg.norm(project(obj, K, R, t) - img, axis=1).mean())
+    return PnPResult(R, t, ok=True, reprojection_px=residual)
 
 
 def _rank(points: np.ndarray, rel_tol: float = 1e-9) -> int:
