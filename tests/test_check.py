@@ -302,3 +302,21 @@ def test_report_separates_errors_from_warnings(copy):
     errors, warnings = text.index("ERRORS ("), text.index("WARNINGS (")
     assert errors < text.index("[missing-image]") < warnings < text.index("[orphan-label]") < text.index("SUMMARY")
     assert "errors: 1 (missing-image 1)" in text and "warnings: 1 (orphan-label 1)" in text
+
+
+def test_occlusion_split_is_read_in_the_stored_order(tmp_path):
+    out = tmp_path / "multi"
+    manifest = synthesize(out, objects=("duck", "drill"), num_train=1, num_test=1, multi_object=2, num_occlusion=2,
+                          image_size=SIZE, progress=False)
+    report = check_dataset(out / "linemod")
+    assert report.ok, report.format()
+    assert report.annotations == 2 * 2 + 2 * 2  # 2 single-object frames per object, 2 objects in 2 frames
+    label = out / "linemod" / manifest["occlusion_folder"] / "labels_occlusion" / "000002.txt"
+    stored = [np.array(line.split(), dtype=float) for line in label.read_text().splitlines()]
+    fixed_lines = []
+    for row in stored:  # write the points in the DESIGN order instead of the Occlusion order
+        points = row[1:19].reshape(9, 2)[list(OCCLUSION_ORDER)]
+        fixed_lines.append(" ".join([str(int(row[0]))] + [f"{v:.6f}" for v in [*points.reshape(-1), *row[19:]]]))
+    label.write_text("\n".join(fixed_lines) + "\n")
+    f = _one(check_dataset(out / "linemod"), "corner-order")
+    assert f.path == str(label) and f.line in (1, 2)

@@ -39,7 +39,7 @@ from singleshot6d.data import bop as bop_reader
 from singleshot6d.data import linemod as linemod_reader
 from singleshot6d.data.sample import image_size as read_image_size
 from singleshot6d.data.sample import read_mask, read_rgb
-from singleshot6d.data.synthesize import mask_name
+from singleshot6d.data.synthesize import OCCLUSION_ORDER, mask_name
 from singleshot6d.geometry import (
     LINEMOD_K,
     PLAUSIBLE_DIAMETER_M,
@@ -51,6 +51,7 @@ from singleshot6d.geometry import (
     project,
     solve_pnp,
 )
+from singleshot6d.metrics import render_mask
 
 ERROR, WARNING = "error", "warning"
 LAYOUTS = ("auto", "linemod", "bop")
@@ -204,7 +205,7 @@ def fitting_corner_orders(cp: np.ndarray, points: np.ndarray, K: np.ndarray, fit
 
     For a mesh whose origin is its box centre, the three half-turns about the box axes map the box
     onto itself, so a wrong order usually has four equally exact repairs; only the silhouette tells
-    them apart (see :func:`silhouette`).
+    them apart.
     """
     fits = []
     for i in range(1, len(CORNER_ORDERS)):
@@ -219,24 +220,7 @@ def repair_index(order_index: int) -> list[int]:
     return [int(i) for i in np.argsort(CORNER_ORDERS[order_index])]
 
 
-def silhouette(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
-               size: tuple[int, int]) -> np.ndarray:
-    """bool (H,W) silhouette of a mesh (N,3)/(F,3) under pose (R, t) through ``K``; ``size`` (W,H)."""
-    width, height = size
-    out = np.zeros((height, width), dtype=np.uint8)
-    cam = vertices @ R.T + t
-    front = cam[:, 2] > 1e-6
-    faces = faces[front[faces].all(axis=1)]
-    if len(faces) == 0:
-        return out.astype(bool)
-    uv = project(vertices, K, R, t)
-    shift = 2
-    poly = np.round(np.clip(uv, -1e5, 1e5) * (1 << shift)).astype(np.int32)[faces]
-    cv2.fillPoly(out, list(poly), 1, lineType=cv2.LINE_8, shift=shift)
-    return out.astype(bool)
-
-
-def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
+def binary_iou(a: np.ndarray, b: np.ndarray) -> float:
     """Intersection over union of two bool masks of the same shape (1.0 when both are empty)."""
     union = np.logical_or(a, b).sum()
     return float(np.logical_and(a, b).sum() / union) if union else 1.0
@@ -449,7 +433,7 @@ class _Checker:
             poses = {i: pnp_residual(model.cp[CORNER_ORDERS[i]], points, K)[1:3] for i, _ in fits}
             ambiguity = ""
             if len(fits) > 1 and mask is not None and mask.any():
-                ious = {i: mask_iou(silhouette(model.vertices, model.faces, K, *poses[i], size), mask) for i, _ in fits}
+                ious = {i: binary_iou(render_mask(model.vertices, model.faces, K, *poses[i], size), mask) for i, _ in fits}
                 fits.sort(key=lambda f: -ious[f[0]])
                 ambiguity = f"; of the {len(fits)} orders that fit, this one matches the mask best (IoU {ious[fits[0][0]]:.2f})"
             elif len(fits) > 1:
@@ -473,9 +457,9 @@ class _Checker:
         return R, t
 
     def _mask(self, model, K, R, t, size, mask, full_mask, where, line) -> None:
-        rendered = silhouette(model.vertices, model.faces, K, R, t, size)
+        rendered = render_mask(model.vertices, model.faces, K, R, t, size)
         if full_mask:
-            score, what = mask_iou(rendered, mask), "IoU of the mesh silhouette with the mask"
+            score, what = binary_iou(rendered, mask), "IoU of the mesh silhouette with the mask"
         else:  # a visible mask lies inside the full silhouette, however occluded
             score, what = float(np.logical_and(rendered, mask).sum() / mask.sum()), "share of the visible mask inside the mesh silhouette"
         if score < self.limits.mask_iou_error:
@@ -510,7 +494,8 @@ def linemod_camera(lroot: Path) -> tuple[np.ndarray, str]:
 
 
 def check_linemod(root: Path, report: CheckReport, limits: CheckLimits, K: np.ndarray | None) -> _Checker:
-    """Checks a singleshotpose LINEMOD-layout folder (DESIGN §3.1). ``K`` default: :func:`linemod_camera`."""
+    """Checks a singleshotpose LINEMOD-layout folder (DESIGN §3.1), including an Occlusion split
+    (``test_occlusion.txt`` + ``labels_occlusion/``). ``K`` default: :func:`linemod_camera`."""
     checker = _Checker(report, limits)
     lroot, names = _linemod_objects(root)
     K, report.camera = (K, "--camera") if K is not None else linemod_camera(lroot)
@@ -518,37 +503,67 @@ def check_linemod(root: Path, report: CheckReport, limits: CheckLimits, K: np.nd
         report.add(ERROR, "layout", f"no object folder with JPEGImages/ and labels/ in {root}\n"
                    f"{linemod_reader.LAYOUT_HELP}", root)
         return checker
+    models: dict[str, _Model | None] = {}
     for name in names:
         report.objects.append(name)
-        folder = lroot / name
-        mesh = _check_mesh(report, folder / f"{name}.ply", 1.0, "metres", limits)
-        model = None
-        if mesh is not None:
-            model = _Model(name, mesh.vertices, mesh.faces, control_points(mesh.vertices), diameter(mesh.vertices))
-        images = _linemod_images(report, lroot, name)
+        mesh = _check_mesh(report, lroot / name / f"{name}.ply", 1.0, "metres", limits)
+        models[name] = None if mesh is None else _Model(
+            name, mesh.vertices, mesh.faces, control_points(mesh.vertices), diameter(mesh.vertices))
+    for name in names:
+        occlusion = _list_entries(report, lroot, name, OCCLUSION_LIST)
+        excluded = {p.resolve() for p in occlusion}
+        images = [p for p in _linemod_images(report, lroot, name, occlusion) if p.resolve() not in excluded]
         for image_path in tqdm(images, desc=f"check {name}", unit="img", leave=False):
-            _check_linemod_frame(checker, lroot, name, image_path, model, K)
+            _check_linemod_frame(checker, lroot, name, image_path, models[name], K)
+        if occlusion:
+            classes = _stored_classes(lroot, names)
+            for image_path in tqdm(occlusion, desc=f"check {name} occlusion", unit="img", leave=False):
+                _check_occlusion_frame(checker, image_path, models, classes, K)
     return checker
 
 
-def _linemod_images(report: CheckReport, lroot: Path, name: str) -> list[Path]:
-    """Images of train.txt/test.txt (each entry resolved as the reader does) and of JPEGImages/."""
-    folder = lroot / name
-    listed: list[Path] = []
-    for split in ("train", "test"):
-        list_file = folder / f"{split}.txt"
-        if not list_file.is_file():
+#: The Occlusion split's list file (its labels live in ``labels_occlusion/``, DESIGN §3.1).
+OCCLUSION_LIST = "test_occlusion"
+
+
+def _stored_classes(lroot: Path, names: list[str]) -> dict[int, str]:
+    """Class field of the Occlusion label files → object name: a synthetic dataset's manifest
+    classes, else the LINEMOD class indices (ape 0 … phone 12) of the folders present."""
+    manifest = lroot.parent / "manifest.json"
+    if manifest.is_file():
+        try:
+            return {int(o["cls"]): str(o["name"]) for o in json.loads(manifest.read_text())["objects"]}
+        except (ValueError, KeyError, TypeError):
+            pass
+    return {linemod_reader.LINEMOD_OBJECTS.index(n): n for n in names if n in linemod_reader.LINEMOD_OBJECTS}
+
+
+def _list_entries(report: CheckReport, lroot: Path, name: str, split: str, required: bool = False) -> list[Path]:
+    """Images of ``<name>/<split>.txt``, each entry resolved as the reader does; a missing image is
+    an error with the list file and line."""
+    list_file = lroot / name / f"{split}.txt"
+    if not list_file.is_file():
+        if required:
             report.add(ERROR, "missing-list", f"image list {split}.txt not found (the reader needs it)", list_file)
+        return []
+    entries = []
+    for number, line in enumerate(list_file.read_text().splitlines(), start=1):
+        if not line.strip():
             continue
-        for number, line in enumerate(list_file.read_text().splitlines(), start=1):
-            if not line.strip():
-                continue
-            try:
-                listed.append(linemod_reader._resolve_image(lroot, name, line.strip(), list_file, number))
-            except FileNotFoundError as err:
-                report.add(ERROR, "missing-image", str(err).split(": ", 1)[-1], list_file, number)
+        try:
+            entries.append(linemod_reader._resolve_image(lroot, name, line.strip(), list_file, number))
+        except FileNotFoundError as err:
+            report.add(ERROR, "missing-image", str(err).split(": ", 1)[-1], list_file, number)
+    return entries
+
+
+def _linemod_images(report: CheckReport, lroot: Path, name: str, other_lists: list[Path]) -> list[Path]:
+    """Images of train.txt/test.txt and the images of JPEGImages/ in no list (``other_lists``: the
+    entries of the other list files); a warning counts the latter."""
+    folder = lroot / name
+    listed = [p for split in ("train", "test") for p in _list_entries(report, lroot, name, split, required=True)]
     on_disk = sorted(p for p in (folder / "JPEGImages").glob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
-    seen = {p.resolve() for p in listed}
+    seen = {p.resolve() for p in listed + other_lists}
     unlisted = [p for p in on_disk if p.resolve() not in seen]
     if unlisted and listed:
         report.add(WARNING, "unlisted-image", f"{len(unlisted)} image(s) of JPEGImages/ are in neither train.txt "
@@ -559,6 +574,37 @@ def _linemod_images(report: CheckReport, lroot: Path, name: str) -> list[Path]:
     if orphans:
         report.add(WARNING, "orphan-label", f"{len(orphans)} label file(s) without an image (first: {orphans[0]})", labels_dir)
     return list(dict.fromkeys(listed + unlisted))
+
+
+def _check_occlusion_frame(checker: _Checker, image_path: Path, models: dict[str, _Model | None],
+                           classes: dict[int, str], K: np.ndarray) -> None:
+    """An Occlusion frame: several objects, points stored in the Occlusion order, no masks."""
+    report = checker.report
+    report.frames += 1
+    image = _check_image_file(report, image_path)
+    label_path = image_path.parent.parent / "labels_occlusion" / f"{image_path.stem}.txt"
+    rows = _check_label_file(report, label_path)
+    if rows is None or image is None:
+        return
+    size = (image.shape[1], image.shape[0])
+    if not checker.camera(K, size, f"camera from {report.camera}"):
+        return
+    frame = _Overlay(image_path, f"{image_path.parent.parent.name}_occlusion")
+    for line, row in rows:
+        cls = int(row[0])
+        name = classes.get(cls)
+        if name is None:
+            report.add(ERROR, "unknown-object", f"class {cls} is none of the known classes "
+                       f"{ {c: n for c, n in sorted(classes.items())} }", label_path, line)
+            continue
+        if models.get(name) is None:
+            report.add(WARNING, "unknown-object", f"class {cls} ({name}) has no object folder here: not checked",
+                       label_path, line)
+            continue
+        points = _check_label_values(report, checker.limits, row, size, label_path, line)
+        if points is not None:
+            checker.annotation(frame, models[name], K, size, label_path, line, points=points[list(OCCLUSION_ORDER)])
+    checker.frames.append(frame)
 
 
 def _check_linemod_frame(checker: _Checker, lroot: Path, name: str, image_path: Path, model: _Model | None,
