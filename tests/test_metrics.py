@@ -344,7 +344,7 @@ def test_evaluator_summary_equals_a_per_pose_loop(duck):
         assert 0 < s["proj5"] < 100 and 0 < s["add10"] < 100  # the set exercises both outcomes
     # objects without poses are left out of the mean; IoU is averaged over objects with faces
     mean = summary["mean"]
-    assert summary["objects"]["unused"]["n"] == 0
+    assert summary["objects"]["unused"]["n"] == 0 and summary["objects"]["unused"]["proj5"] is None
     assert mean["proj5"] == pytest.approx((summary["objects"]["duck"]["proj5"] + summary["objects"]["bowl"]["proj5"]) / 2)
     assert mean["iou50"] == pytest.approx(summary["objects"]["duck"]["iou50"])
     assert mean["n"] == 52

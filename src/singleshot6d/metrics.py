@@ -326,8 +326,8 @@ def mask_iou(
 
 
 # ----------------------------------------------------------------------------- evaluator
-def _percent(correct: np.ndarray, n: int) -> float:
-    return 100.0 * float(np.count_nonzero(correct)) / n if n else float("nan")
+def _percent(correct: np.ndarray, n: int) -> float | None:
+    return 100.0 * float(np.count_nonzero(correct)) / n if n else None
 
 
 def _stat(values: np.ndarray, fn) -> float | None:
@@ -543,7 +543,7 @@ class PoseEvaluator:
 
         ``mean`` averages each accuracy and curve over the objects that have poses (``iou50`` over
         those that have faces; None if none), and sums ``n`` and ``n_missing``. Accuracies are
-        percentages; an object without poses has NaN accuracies and is left out of the mean.
+        percentages; an object without poses has None accuracies and is left out of the mean.
         """
         per = {}
         for cls, obj in self.objects.items():
