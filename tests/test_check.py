@@ -67,6 +67,9 @@ def test_clean_dataset_passes_both_layouts(dataset, tmp_path, capsys):
     assert (report.frames, report.annotations, report.objects) == (5, 5, ["duck"])
     assert len(report.overlays) == 3 and all(Path(p).is_file() for p in report.overlays)
     assert (tmp_path / "lm" / "report.txt").is_file()
+    again = _lm(root, K, out=tmp_path / "lm", samples=1)  # a second check replaces the first's overlays
+    assert len(list((tmp_path / "lm" / "overlays").glob("*.png"))) == 1
+    assert "replaced the previous report and its 3 overlay(s)" in again.format()
     default_camera = check_dataset(root / "linemod")  # K from the synthetic dataset's manifest.json
     assert default_camera.ok and default_camera.camera == str(root / "manifest.json")
     bop = check_dataset(root / "bop", layout="auto")

@@ -87,6 +87,7 @@ class CheckReport:
     objects: list[str] = field(default_factory=list)
     overlays: list[str] = field(default_factory=list)
     camera: str = ""  # where the LINEMOD layout's intrinsics came from
+    replaced: str = ""  # note when an earlier report in the output folder was replaced
 
     def add(self, severity: str, code: str, message: str, path: str | Path = "", line: int | None = None) -> None:
         self.findings.append(Finding(severity, code, message, str(path), line))
@@ -135,6 +136,8 @@ class CheckReport:
             lines.append(f"  {title}: {sum(counts.values())}" + (f" ({detail})" if detail else ""))
         if self.overlays:
             lines.append(f"  overlays: {len(self.overlays)} PNG(s) in {Path(self.overlays[0]).parent}")
+        if self.replaced:
+            lines.append(f"  note: {self.replaced}")
         lines.append("  result: " + ("OK" if self.ok else "FAILED (fix the errors above)"))
         return "\n".join(lines)
 
@@ -899,7 +902,13 @@ def check_dataset(root: str | Path, layout: str = "auto", out: str | Path | None
     else:
         checker = check_bop(root, report, limits)
     if out is not None:
-        report.overlays = write_overlays(checker.frames, Path(out) / "overlays", samples)
+        out = Path(out)
+        if (out / "report.json").is_file():  # a previous check: replace its overlays, say so
+            stale = sorted((out / "overlays").glob("*.png"))
+            for p in stale:
+                p.unlink()
+            report.replaced = f"replaced the previous report and its {len(stale)} overlay(s) in {out}"
+        report.overlays = write_overlays(checker.frames, out / "overlays", samples)
         report.write(out)
     return report
 
