@@ -188,10 +188,12 @@ class PoseModule(pl.LightningModule):
         else:
             self.metadata = meta
         if stage == "fit" and self.auto_anchors and self.anchors is None:
-            from singleshot6d.anchors import kmeans_anchors
+            from singleshot6d.anchors import kmeans_anchors, record_box_sizes
 
-            self.anchors = [[float(w), float(h)] for w, h in kmeans_anchors(
-                dm.train_boxes(), self.net.num_anchors)]
+            grid = int(dm.hparams.image_size) // self.net.stride  # anchors in cells of the test-size grid
+            sizes = record_box_sizes(dm.records["train"], grid=grid,
+                                     points=self._loss_kwargs.get("anchor_box_points", "corners"))
+            self.anchors = [[float(w), float(h)] for w, h in kmeans_anchors(sizes, self.net.num_anchors)]
             log.info("k-means anchors (grid cells): %s", self.anchors)
             self.criterion = self._make_criterion(self.anchors)
 
@@ -207,7 +209,7 @@ class PoseModule(pl.LightningModule):
             "objects": self.metadata,
             "num_classes": self.num_classes,
             "num_anchors": self.net.num_anchors,
-            "anchors": self.anchors,
+            "anchors": self.criterion.anchors.cpu().tolist(),
             "width": self.net.width,
             "net": dict(self.hparams["net"]),
             "decode": dict(self.hparams.get("decode") or {}),

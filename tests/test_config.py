@@ -1,0 +1,152 @@
+"""Every config of conf/ (and sweeps/) composes and resolves; the cheap ones instantiate."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate
+from omegaconf import OmegaConf, open_dict
+
+import singleshot6d.train  # noqa: F401  (registers the config resolvers)
+from singleshot6d.module import PoseModule
+
+REPO = Path(__file__).resolve().parents[1]
+CONF = REPO / "conf"
+# groups chosen as a whole config (`group=option`); hydra/ and module/ are used as they are
+GROUPS = ["object", "objects", "data", "model", "loss", "decode", "evaluation", "optim", "recipe",
+          "trainer", "logger", "callbacks", "experiment", "debug"]
+NEEDS = {"object=custom": ["object.name=myobj"]}
+
+
+def options(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _hydra_conf():
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        yield
+    GlobalHydra.instance().clear()
+
+
+def compose_cfg(config_name: str = "train", overrides: list[str] = (), tmp: Path | None = None):
+    """Compose conf/<config_name> with the Hydra config (so ${hydra:…} resolves), paths under ``tmp``."""
+    if not GlobalHydra.instance().is_initialized():
+        with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+            return compose_cfg(config_name, overrides, tmp)
+    extra = [] if tmp is None else [f"paths.log_dir={tmp}/logs", f"paths.data_dir={tmp}/data",
+                                    f"hydra.run.dir={tmp}/run", f"hydra.runtime.output_dir={tmp}/run"]
+    cfg = compose(config_name, overrides=[*overrides, *extra], return_hydra_config=True)
+    HydraConfig.instance().set_config(cfg)
+    return cfg
+
+
+def resolved(cfg) -> dict:
+    """The job config (without the hydra node) with every interpolation resolved."""
+    job = cfg.copy()
+    with open_dict(job):
+        del job["hydra"]
+    return OmegaConf.to_container(job, resolve=True, throw_on_missing=True)
+
+
+@pytest.mark.parametrize("config_name", ["train", "eval"])
+def test_defaults_compose_and_resolve(config_name, tmp_path):
+    cfg = compose_cfg(config_name, tmp=tmp_path)
+    container = resolved(cfg)
+    assert container["objects"][0]["name"] == "duck"
+    assert container["data"]["objects"] == ["duck"]
+    assert container["module"]["optimizer"]["_target_"] == "torch.optim.Adam"  # the CPU demo recipe
+    assert container["trainer"]["precision"] == "bf16-mixed"
+
+
+@pytest.mark.parametrize("group_option", [f"{g}={o}" for g in GROUPS for o in options(g)])
+def test_every_option_composes(group_option, tmp_path):
+    overrides = [group_option, *NEEDS.get(group_option, [])]
+    if group_option.startswith(("debug=", "logger=", "callbacks=")):
+        overrides.append("experiment=demo")
+    cfg = compose_cfg("train", overrides, tmp=tmp_path)
+    resolved(cfg)  # every interpolation resolves
+
+
+@pytest.mark.parametrize("name", ["resolution", "confidence", "optuna", "slurm"])
+def test_sweep_configs_compose(name, tmp_path):
+    cfg = compose_with_sweeps(name, tmp_path)
+    resolved(cfg)
+    if name == "slurm":
+        assert cfg.hydra.launcher._target_.endswith("SlurmLauncher")
+    else:
+        assert cfg.hydra.sweeper.params
+    if name == "optuna":
+        assert cfg.hydra.sweeper._target_.endswith("OptunaSweeper") and cfg.optimized_metric == "val/proj5_best"
+
+
+def compose_with_sweeps(name: str, tmp: Path):
+    """Compose a sweeps/ primary config with conf/ on the search path (as ``-cd sweeps`` with the scripts)."""
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(REPO / "sweeps"), version_base="1.3"):
+        cfg = compose(name, overrides=[f"hydra.searchpath=[file://{CONF}]", f"paths.log_dir={tmp}",
+                                       f"paths.data_dir={tmp}"], return_hydra_config=True)
+    HydraConfig.instance().set_config(cfg)
+    return cfg
+
+
+def test_paper_constants_are_keys(tmp_path):
+    cfg = compose_cfg("train", ["experiment=linemod"], tmp=tmp_path)
+    c = resolved(cfg)
+    assert c["model"]["width"] == 1.0 and c["model"]["num_anchors"] == 1
+    assert c["optim"]["optimizer"]["_target_"] == "torch.optim.SGD"
+    assert c["optim"]["optimizer"]["lr"] == 1e-3
+    assert c["optim"]["scheduler"]["step_size"] == 100 and c["optim"]["scheduler"]["gamma"] == 0.1
+    assert c["loss"]["conf_threshold_px"] == 30.0 and c["loss"]["conf_sharpness"] == 2.0
+    assert c["loss"]["weights"] == {"point": 1.0, "conf_object": 5.0, "conf_noobject": 0.1, "cls": 1.0}
+    assert c["decode"]["neighbourhood"] is True and c["decode"]["neighbourhood_threshold"] == 0.5
+    assert c["data"]["train_sizes"] == list(range(320, 609, 32))
+    assert c["data"]["layout"] == "linemod" and c["objects"][0]["name"] == "ape"
+    assert c["evaluation"]["proj_threshold_px"] == 5.0 and c["evaluation"]["add_fractions"][0] == 0.1
+
+
+def test_occlusion_experiment_has_13_classes_and_5_anchors(tmp_path):
+    cfg = compose_cfg("train", ["experiment=occlusion"], tmp=tmp_path)
+    c = resolved(cfg)
+    names = [o["name"] for o in c["objects"]]
+    assert names[:3] == ["ape", "benchvise", "cam"] and len(names) == 13
+    assert c["data"]["objects"] == names and set(c["data"]["symmetric"]) == {"eggbox", "glue"}
+    assert c["data"]["layout"] == "occlusion" and c["data"]["paste_max"] > 0
+    assert c["model"]["num_anchors"] == 5 and len(c["model"]["anchors"]) == 5
+    assert c["data"]["diameters"]["iron"] == pytest.approx(0.303153)
+
+
+def test_custom_object_needs_a_name(tmp_path):
+    cfg = compose_cfg("train", ["object=custom", "data=bop", "object.obj_id=3", "object.name=part"], tmp=tmp_path)
+    c = resolved(cfg)
+    assert c["data"]["objects"] == ["part"] and c["data"]["obj_ids"] == [3]
+    cfg = compose_cfg("train", ["object=custom"], tmp=tmp_path)
+    with pytest.raises(Exception, match="name"):
+        resolved(cfg)
+
+
+def test_run_dirs_are_new_per_run():
+    hydra_cfg = OmegaConf.to_container(OmegaConf.load(CONF / "hydra" / "default.yaml"))  # unresolved
+    assert hydra_cfg["run"]["dir"].endswith("/runs/${now:%Y-%m-%d_%H-%M-%S_%f}")  # to the microsecond
+    assert hydra_cfg["sweep"]["dir"].endswith("/multiruns/${now:%Y-%m-%d_%H-%M-%S_%f}")
+
+
+def test_cheap_configs_instantiate(tmp_path):
+    cfg = compose_cfg("train", ["model=tiny", "logger=tensorboard"], tmp=tmp_path)
+    callbacks = [instantiate(c) for c in cfg.callbacks.values()]
+    assert {type(c).__name__ for c in callbacks} == {"ModelCheckpoint", "LearningRateMonitor", "TQDMProgressBar"}
+    loggers = [instantiate(c) for c in cfg.logger.values()]
+    assert {type(lg).__name__ for lg in loggers} == {"CSVLogger", "TensorBoardLogger"}
+    dm = instantiate(cfg.data)
+    assert dm.layout == "synthetic"
+    module = instantiate(cfg.module)
+    assert isinstance(module, PoseModule) and module.net.width == 0.125
+    opt = module.configure_optimizers()
+    assert isinstance(opt["optimizer"], torch.optim.Adam)
+    trainer = instantiate(cfg.trainer, logger=False, enable_checkpointing=False)
+    assert trainer.precision == "bf16-mixed"
