@@ -213,6 +213,8 @@ def test_closed_meshes_render_the_same_silhouette_from_front_faces_only(duck):
         assert is_closed_outward(verts, faces)
         assert not is_closed_outward(verts, faces[:, ::-1])  # inward faces
         assert not is_closed_outward(verts, faces[10:])  # a hole
+        two = np.vstack([faces, faces[:, ::-1] + len(verts)])  # a second body, inside out
+        assert not is_closed_outward(np.vstack([verts, 0.5 * verts + 0.3]), two)  # total volume > 0
         for _ in range(4):
             R, t = random_rotation(rng), np.array([0.0, 0.01, rng.uniform(0.3, 0.8)])
             np.testing.assert_array_equal(render_mask(verts, faces, K, R, t, closed=True), render_mask(verts, faces, K, R, t))

@@ -298,15 +298,17 @@ def render_mask(vertices, faces, K, R, t, image_size=LINEMOD_IMAGE_SIZE, closed:
 
 
 def is_closed_outward(vertices, faces) -> bool:
-    """True when the mesh is watertight, consistently wound and its faces point outwards
-    (positive volume): then :func:`render_mask` may skip back faces (``closed=True``)."""
+    """True when the mesh is watertight, consistently wound and the faces of each of its bodies
+    point outwards (positive volume): then :func:`render_mask` may skip back faces (``closed=True``)."""
     import trimesh
 
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if len(f) == 0:
         return False
     mesh = trimesh.Trimesh(_vertices(vertices), f, process=True)
-    return bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0)
+    if not (mesh.is_watertight and mesh.is_winding_consistent):
+        return False
+    return all(body.volume > 0 for body in mesh.split(only_watertight=False))  # every body outward
 
 
 def mask_iou(
