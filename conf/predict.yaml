@@ -30,4 +30,5 @@ show: false  # open a window with the overlays (needs opencv-python with GUI and
 overlays: true  # write overlay PNGs (images) or an mp4 (video / webcam)
 skip_unreadable: false  # true: unreadable images are logged and listed in summary.json, not an error
 max_frames: null  # stop after this many images / frames (useful for webcam:N)
+meshes_from: null  # weights=/onnx=: a LINEMOD folder (<name>/<name>.ply) or BOP dataset (models/) holding the meshes
 mesh_scale: 1.0  # weights=/onnx=: multiplies object.mesh coordinates to metres (BOP meshes in mm: 0.001)

@@ -254,6 +254,24 @@ def test_darknet_weights_give_the_checkpoint_predictions(tmp_path, data, tiny):
                                 f"input={image}"))
 
 
+def test_control_points_from_config(data):
+    builtin = inference.objects_from_config([{"name": "duck"}])[0].control_points
+    manifest = json.loads((data["root"] / "manifest.json").read_text())
+    obj_id = manifest["objects"][0]["obj_id"]
+    linemod = inference.objects_from_config([{"name": "duck"}], meshes_from=data["root"] / "linemod")[0]
+    bop = inference.objects_from_config([{"name": "duck", "obj_id": obj_id}], meshes_from=data["root"] / "bop")[0]
+    mesh = inference.objects_from_config([{"name": "x", "mesh": str(data["root"] / "linemod/duck/duck.ply")}])[0]
+    for got in (linemod.control_points, bop.control_points, mesh.control_points):
+        np.testing.assert_allclose(got, builtin, atol=1e-5)  # meshes written as PLY (BOP in mm)
+    assert bop.obj_id == obj_id and mesh.name == "x"
+    given = inference.objects_from_config([{"name": "y", "control_points": builtin.tolist()}])[0]
+    np.testing.assert_array_equal(given.control_points, builtin)
+    with pytest.raises(ValueError, match="object y: control_points must be 9×3"):
+        inference.objects_from_config([{"name": "y", "control_points": [[0, 0, 0]]}])
+    with pytest.raises(ValueError, match="object cat: no mesh"):
+        inference.objects_from_config([{"name": "cat"}])
+
+
 def test_exactly_one_model_source(tmp_path, tiny, data):
     with pytest.raises(ValueError, match="exactly one of ckpt_path"):
         run_predict(predict_cfg(tmp_path / "none", f"input={data['images']}"))
@@ -392,3 +410,24 @@ def test_benchmark_alias():
     import singleshot6d.benchmarks.inference as bench
 
     assert alias.main is bench.main
+
+
+@pytest.mark.slow
+def test_checkpoint_of_a_tiny_training_run(tmp_path, data):
+    """A checkpoint written by ``python train.py`` (2 steps, width 1/8) predicts without any dataset."""
+    result = _run([str(REPO / "train.py"), "logger=csv", "model=tiny", "data.synthetic_num_train=4",
+                   "data.synthetic_num_test=2", "data.synthetic_image_size=[160,120]", "data.image_size=64",
+                   "data.train_sizes=[64]", "data.batch_size=2", "data.num_workers=0", "trainer.max_epochs=1",
+                   "+trainer.limit_train_batches=2", "+trainer.limit_val_batches=1",
+                   "trainer.check_val_every_n_epoch=1", "test=false", f"hydra.run.dir={tmp_path / 'train'}"],
+                  tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    ckpt = tmp_path / "train" / "checkpoints" / "last.ckpt"
+    net, spec = load_checkpoint_model(ckpt)
+    assert spec.input_size == 64 and spec.objects[0].name == "duck" and net.width == 0.125
+    with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
+        cfg = compose("predict", overrides=[f"paths.root_dir={tmp_path}", f"paths.output_dir={tmp_path / 'run'}",
+                                            f"ckpt_path={ckpt}", f"input={data['images']}",
+                                            f"camera={data['camera']}"])
+    summary = run_predict(cfg)  # input_size from the checkpoint's datamodule (64)
+    assert summary["frames"] == summary["detections"] == len(data["files"])

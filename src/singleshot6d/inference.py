@@ -472,31 +472,49 @@ def load_checkpoint_model(path: str | Path) -> tuple[torch.nn.Module, ModelSpec]
     return net.eval(), spec
 
 
-def objects_from_config(objects: Sequence[dict], mesh_scale: float = 1.0) -> list[ObjectInfo]:
+def objects_from_config(objects: Sequence[dict], mesh_scale: float = 1.0,
+                        meshes_from: str | Path | None = None) -> list[ObjectInfo]:
     """Class metadata from ``object/`` configs (class index = position in the list).
 
     Control points come from, in this order: an explicit ``control_points`` (9,3) list (metres), the
-    ``mesh`` file (coordinates × ``mesh_scale`` → metres), the built-in mesh of ``name``. Raises
-    ValueError naming the object when none is available.
+    ``mesh`` file (coordinates × ``mesh_scale`` → metres), the dataset ``meshes_from`` (a LINEMOD
+    folder with ``<name>/<name>.ply``, or a BOP dataset with ``models/obj_XXXXXX.ply`` in mm, chosen
+    by ``obj_id``), the built-in mesh of ``name``. Raises ValueError naming the object when none is
+    available.
     """
+    from .data.bop import bop_object_models
+    from .data.linemod import LINEMOD_BOP_IDS, linemod_object
     from .data.meshes import available_objects, get_mesh
     from .geometry import control_points
 
     infos = []
     for cls, obj in enumerate(objects):
         name = str(obj["name"])
+        obj_id = int(obj.get("obj_id") or 0)
         if obj.get("control_points") is not None:
             points = np.asarray(obj["control_points"], dtype=np.float64)
             if points.shape != (9, 3) or not np.isfinite(points).all():
                 raise ValueError(f"object {name}: control_points must be 9×3 finite numbers (metres), "
                                  f"got shape {points.shape}")
-        elif obj.get("mesh") or name in available_objects():
-            points = control_points(get_mesh(str(obj.get("mesh") or name), scale=mesh_scale).vertices)
+        elif obj.get("mesh"):
+            points = control_points(get_mesh(str(obj["mesh"]), scale=mesh_scale).vertices)
+        elif meshes_from:
+            root = Path(meshes_from)
+            if (root / "models" / "models_info.json").is_file():
+                obj_id = obj_id or LINEMOD_BOP_IDS.get(name, 0)
+                if not obj_id:
+                    raise ValueError(f"object {name}: set object.obj_id to find its mesh in the BOP dataset {root}")
+                points = bop_object_models(root, {obj_id: cls})[cls].control_points
+            else:
+                points = linemod_object(root, name, cls, obj_id=obj_id or None).control_points
+        elif name in available_objects():
+            points = control_points(get_mesh(name).vertices)
         else:
             raise ValueError(
                 f"object {name}: no mesh to take the control points from; give object.mesh=<file.ply> "
-                f"(metres; mm files also mesh_scale=0.001) or object.control_points (9×3, metres)")
-        infos.append(ObjectInfo(cls, name, points, int(obj.get("obj_id") or 0)))
+                f"(metres; mm files also mesh_scale=0.001), meshes_from=<LINEMOD or BOP dataset folder>, "
+                f"or object.control_points (9×3, metres)")
+        infos.append(ObjectInfo(cls, name, points, obj_id))
     return infos
 
 
@@ -816,7 +834,8 @@ def load_model(cfg) -> tuple[torch.nn.Module | None, ModelSpec, object | None]:
         raise ValueError("predict.py needs exactly one of ckpt_path=<file.ckpt>, weights=<file.weights> "
                          f"(with object=/model=) or onnx=<file.onnx>; got {given or 'none'}")
     config_objects = lambda: objects_from_config(  # noqa: E731 - only built when needed
-        OmegaConf.to_container(cfg.objects, resolve=True), float(cfg.get("mesh_scale", 1.0)))
+        OmegaConf.to_container(cfg.objects, resolve=True), float(cfg.get("mesh_scale", 1.0)),
+        cfg.get("meshes_from"))
     if cfg.get("ckpt_path"):
         from .train import resolve_checkpoint
 
