@@ -1,6 +1,6 @@
 """Benchmark of the pose metrics: ``python -m singleshot6d.benchmarks.metrics``.
 
-Prints one table (median of repeated runs, milliseconds per pose) for a 5,000-vertex mesh at
+Prints one table (median and best of repeated runs, milliseconds per pose) for a 5,000-vertex mesh at
 0.5 m: each per-pose metric, the whole per-pose set except IoU (target < 1 ms), the batched path
 the evaluator uses, and the silhouette IoU at 640×480 (target < 5 ms).
 """
@@ -40,17 +40,19 @@ def benchmark_mesh(num_vertices: int = 5000) -> tuple[np.ndarray, np.ndarray]:
     return v, np.asarray(m.faces)
 
 
-def _median_ms(fn, repeats: int, per: int = 1) -> float:
+def _median_ms(fn, repeats: int, per: int = 1) -> tuple[float, float]:
+    """(median, best) milliseconds per item of ``repeats`` runs of ``fn`` over ``per`` items; the
+    best is the steadier figure on a machine shared with other jobs."""
     fn()  # warm-up
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times)) / per
+    return 1e3 * float(np.median(times)) / per, 1e3 * float(np.min(times)) / per
 
 
-def main(argv: list[str] | None = None) -> list[tuple[str, float, str]]:
+def main(argv: list[str] | None = None) -> list[tuple[str, tuple[float, float], str]]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--vertices", type=int, default=5000)
     parser.add_argument("--repeats", type=int, default=50)
@@ -116,10 +118,10 @@ def main(argv: list[str] | None = None) -> list[tuple[str, float, str]]:
         ("mask_iou 640x480 (all faces)", _median_ms(lambda: mask_iou(v, f, K, *pose), r), "< 5 ms"),
         ("mask_iou 640x480 (closed mesh: front faces, as the evaluator)", _median_ms(lambda: mask_iou(v, f, K, *pose, closed=True), r), "< 5 ms"),
     ]
-    print(f"pose metrics, mesh {len(v)} vertices / {len(f)} faces at 0.5 m, median of {r} runs")
-    print(f"{'what':58s} {'ms/pose':>9s}  target")
-    for name, ms, target in rows:
-        print(f"{name:58s} {ms:9.3f}  {target}")
+    print(f"pose metrics, mesh {len(v)} vertices / {len(f)} faces at 0.5 m, {r} runs")
+    print(f"{'what':64s} {'median ms':>10s} {'best ms':>9s}  target")
+    for name, (median, best), target in rows:
+        print(f"{name:64s} {median:10.3f} {best:9.3f}  {target}")
     return rows
 
 
