@@ -222,9 +222,7 @@ def test_predict_folder_with_checkpoint(tmp_path, data, tiny):
         assert det["cls"] == 0 and det["name"] == "duck" and det["obj_id"] == 0
         np.testing.assert_allclose(det["points"], dets[0].points, atol=1e-9)
         assert det["pnp_ok"] == dets[0].pnp_ok
-        if det["pnp_ok"]:  # R, t reproject the 9 points
-            reproj = project(spec.object_points[0], cam.K, np.array(det["R"]), np.array(det["t"]))
-            assert np.abs(reproj - np.array(det["points"])).max() < 50
+        np.testing.assert_allclose(det["t"], dets[0].t, atol=1e-12)
 
     # the BOP CSV holds the same poses (t in mm in the file, metres once read)
     rows = read_bop_csv(out / "results.csv")
@@ -237,6 +235,49 @@ def test_predict_folder_with_checkpoint(tmp_path, data, tiny):
     # never over an earlier run
     with pytest.raises(FileExistsError, match="already holds prediction outputs"):
         run_predict(predict_cfg(out, f"ckpt_path={tiny['ckpt']}", f"input={data['images']}"))
+
+
+def _head_for(points_px: np.ndarray, image_size: tuple[int, int], grid: int) -> torch.Tensor:
+    """A raw head (1, 20, S, S) whose decoding gives exactly ``points_px`` (9,2) in one confident cell."""
+    u = points_px / np.array(image_size, dtype=np.float64) * grid  # grid units
+    i, j = (int(v) for v in np.floor(u[0]))
+    offsets = u - [i, j]
+    offsets[0] = np.log(offsets[0] / (1 - offsets[0]))  # the centroid goes through a sigmoid
+    head = torch.zeros(1, 20, grid, grid, dtype=torch.float64)
+    head[0, 18] = -20.0  # confidence off everywhere ...
+    head[0, 18, j, i] = 20.0  # ... but in the centroid's cell
+    head[0, :18, j, i] = torch.from_numpy(offsets.reshape(-1))
+    return head.float()
+
+
+def test_known_pose_comes_out_in_json_and_csv(tmp_path, data, tiny, monkeypatch):
+    """A backend whose head encodes the projection of a known pose: predict.py must write that pose
+    (metres in the JSON, mm in the BOP CSV) and the projected points (px of the original image)."""
+    from singleshot6d.geometry import rotation_matrix
+
+    cam = load_camera(data["camera"])
+    points3d = load_checkpoint_model(tiny["ckpt"])[1].object_points[0]
+    R = rotation_matrix([0.3, -1.0, 0.4], 0.7)
+    t = np.array([0.02, -0.015, 0.6])
+    points = project(points3d, cam.K, R, t)
+    head = _head_for(points, SIZE, INPUT // 32)
+    monkeypatch.setattr(inference, "make_backend", lambda *a, **k: lambda x: head.expand(len(x), -1, -1, -1))
+    out = tmp_path / "run"
+    run_predict(predict_cfg(out, f"ckpt_path={tiny['ckpt']}", f"input={data['images']}",
+                            f"camera={data['camera']}"))
+    for rec in load_records(out).values():
+        (det,) = rec["detections"]
+        assert det["pnp_ok"] and det["score"] > 0.99
+        np.testing.assert_allclose(det["points"], points, atol=1e-4)
+        np.testing.assert_allclose(det["R"], R, atol=1e-5)
+        np.testing.assert_allclose(det["t"], t, atol=1e-6)
+    rows = read_bop_csv(out / "results.csv")
+    assert len(rows) == len(data["files"])
+    for row in rows:
+        np.testing.assert_allclose(row.t, t, atol=1e-6)
+        np.testing.assert_allclose(row.R, R, atol=1e-5)
+    t_field = (out / "results.csv").read_text().splitlines()[1].split(",")[5]
+    np.testing.assert_allclose([float(v) for v in t_field.split()], 1000 * t, atol=1e-3)  # mm in the file
 
 
 def test_darknet_weights_give_the_checkpoint_predictions(tmp_path, data, tiny):

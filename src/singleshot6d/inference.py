@@ -21,11 +21,24 @@ import cv2
 import numpy as np
 import torch
 
+from omegaconf import OmegaConf
+from tqdm import tqdm
+
+from . import viz
 from .data.augment import resize_sample
+from .data.bop import bop_object_models
 from .data.datamodule import to_item
+from .data.linemod import LINEMOD_BOP_IDS, linemod_object
+from .data.meshes import available_objects, get_mesh
 from .data.sample import Sample
 from .decode import Detection, decode, estimate_poses
-from .geometry import LINEMOD_IMAGE_SIZE, LINEMOD_K, camera_matrix
+from .export import OnnxPredictor, export_onnx
+from .geometry import LINEMOD_IMAGE_SIZE, LINEMOD_K, camera_matrix, control_points
+from .metrics import BopResult, write_bop_csv
+from .model import load_darknet_weights
+from .model.fast import FastPredictor
+from .module import CHECKPOINT_KEY, build_net
+from .train import resolve_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -184,9 +197,12 @@ def read_image(path: str | Path) -> np.ndarray:
         UnreadableImageError: when the file is missing or OpenCV cannot decode it.
     """
     path = Path(path)
-    data = np.fromfile(path, dtype=np.uint8) if path.is_file() else None
-    if data is None:
+    if not path.is_file():
         raise UnreadableImageError(f"cannot read image {path}: file not found")
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as err:
+        raise UnreadableImageError(f"cannot read image {path}: {err}") from err
     image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
     if image is None:
         raise UnreadableImageError(f"cannot read image {path}: not a decodable image ({data.size} bytes)")
@@ -248,7 +264,6 @@ class VideoSource:
     """
 
     is_video = True
-    skipped: list[str] = []
 
     def __init__(self, target: str | int, max_frames: int | None = None):
         self.target = target
@@ -268,7 +283,7 @@ class VideoSource:
         self.max_frames = max_frames
         self.total = total
         self.stem = "webcam" if self.is_webcam else Path(str(target)).stem
-        self.skipped = []
+        self.skipped: list[str] = []  # a stream has no unreadable files: a frame that fails ends it
 
     def __len__(self) -> int:
         if self.total is None:
@@ -304,6 +319,8 @@ def open_source(spec: str | Path, skip_unreadable: bool = False, max_frames: int
     Raises:
         FileNotFoundError: the path does not exist; ValueError: an empty directory, a bad webcam index.
     """
+    if max_frames is not None and max_frames < 1:
+        raise ValueError(f"max_frames must be >= 1 (or null for all), got {max_frames}")
     text = str(spec)
     if text.startswith(WEBCAM_PREFIX):
         index = text[len(WEBCAM_PREFIX):]
@@ -442,8 +459,6 @@ def load_checkpoint_model(path: str | Path) -> tuple[torch.nn.Module, ModelSpec]
     from the checkpoint's ``"singleshot6d"`` entry, the default input size from the datamodule's
     ``image_size`` when stored. Raises ValueError naming the file when it is not such a checkpoint.
     """
-    from .module import CHECKPOINT_KEY, build_net
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
@@ -482,11 +497,6 @@ def objects_from_config(objects: Sequence[dict], mesh_scale: float = 1.0,
     by ``obj_id``), the built-in mesh of ``name``. Raises ValueError naming the object when none is
     available.
     """
-    from .data.bop import bop_object_models
-    from .data.linemod import LINEMOD_BOP_IDS, linemod_object
-    from .data.meshes import available_objects, get_mesh
-    from .geometry import control_points
-
     infos = []
     for cls, obj in enumerate(objects):
         name = str(obj["name"])
@@ -523,9 +533,6 @@ def load_darknet_model(path: str | Path, net_cfg: dict, objects: list[ObjectInfo
 
     Raises ValueError when the file holds only a trunk (fewer layers than the model).
     """
-    from .model import load_darknet_weights
-    from .module import build_net
-
     cfg = {k: v for k, v in net_cfg.items() if k != "init_weights"}
     net = build_net(cfg, len(objects))
     report = load_darknet_weights(net, path)
@@ -573,16 +580,12 @@ def make_backend(net: torch.nn.Module | None = None, onnx: str | Path | None = N
     :class:`singleshot6d.model.fast.FastPredictor` with ``fast``) or an ONNX file
     (:class:`singleshot6d.export.OnnxPredictor`)."""
     if onnx is not None:
-        from .export import OnnxPredictor
-
         if fast:
             log.info("fast=true has no effect with an ONNX model (onnxruntime optimises the graph itself)")
         return OnnxPredictor(onnx, threads=threads)
     if net is None:
         raise ValueError("make_backend needs a network or an ONNX file")
     if fast:
-        from .model.fast import FastPredictor
-
         return FastPredictor(net, device=device, dtype=fast_dtype)
     return TorchBackend(net, device)
 
@@ -652,8 +655,6 @@ def detection_record(det: Detection, spec: ModelSpec) -> dict:
 def draw_detections(image: np.ndarray, detections: Sequence[Detection], spec: ModelSpec) -> np.ndarray:
     """A copy of ``image`` (RGB uint8) with each detection's cuboid (blue, :data:`viz.PRED_COLOR`)
     and a ``name score`` label at its top-left corner (``PnP failed`` appended when it did)."""
-    from . import viz
-
     out = np.ascontiguousarray(image)
     for det in detections:
         out = viz.draw_cuboid(out, det.points, viz.PRED_COLOR)
@@ -710,8 +711,6 @@ class ResultWriter:
     def write(self, frame: Frame, detections: Sequence[Detection], seconds: float) -> tuple[dict, np.ndarray | None]:
         """Record one frame's detections (``seconds`` = its share of network + decode + PnP time).
         Returns the JSON record and the overlay image (None without overlays)."""
-        from .metrics import BopResult
-
         record = {
             "image": frame.path, "name": frame.name, "im_id": frame.index, "width": frame.size[0],
             "height": frame.size[1], "K": self.camera.K.tolist(), "time_s": float(seconds),
@@ -732,12 +731,10 @@ class ResultWriter:
             if self.is_video:
                 self._write_video_frame(overlay, frame)
             else:
-                from .viz import save_png
-
                 target = self.overlay_dir / f"{frame.name}.png"
                 if target.exists():
                     raise FileExistsError(f"{target} exists (two inputs named {frame.name}?)")
-                save_png(target, overlay)
+                viz.save_png(target, overlay)
         return record, overlay
 
     def _write_video_frame(self, overlay: np.ndarray, frame: Frame) -> None:
@@ -760,8 +757,6 @@ class ResultWriter:
 
     def close(self, skipped: Sequence[str] = ()) -> dict:
         """Finish the video, write ``results.csv`` and ``summary.json``; returns the summary."""
-        from .metrics import write_bop_csv
-
         self.close_video()
         write_bop_csv(self.csv_path, self.bop)
         summary = {
@@ -827,8 +822,6 @@ DEFAULT_INPUT_SIZE = 416
 def load_model(cfg) -> tuple[torch.nn.Module | None, ModelSpec, object | None]:
     """``(net, spec, onnx_runner)`` from exactly one of ``ckpt_path``, ``weights`` (+ ``model``,
     ``objects`` configs) or ``onnx`` in the predict config; ``net`` is None for ONNX."""
-    from omegaconf import OmegaConf
-
     given = [k for k in ("ckpt_path", "weights", "onnx") if cfg.get(k)]
     if len(given) != 1:
         raise ValueError("predict.py needs exactly one of ckpt_path=<file.ckpt>, weights=<file.weights> "
@@ -837,8 +830,6 @@ def load_model(cfg) -> tuple[torch.nn.Module | None, ModelSpec, object | None]:
         OmegaConf.to_container(cfg.objects, resolve=True), float(cfg.get("mesh_scale", 1.0)),
         cfg.get("meshes_from"))
     if cfg.get("ckpt_path"):
-        from .train import resolve_checkpoint
-
         path = resolve_checkpoint(str(cfg.ckpt_path), Path(cfg.paths.log_dir) / cfg.get("train_task_name", "train"))
         net, spec = load_checkpoint_model(path)
         return net, spec, None
@@ -846,8 +837,6 @@ def load_model(cfg) -> tuple[torch.nn.Module | None, ModelSpec, object | None]:
         net_cfg = OmegaConf.to_container(cfg.model, resolve=True)
         net, spec = load_darknet_model(cfg.weights, net_cfg, config_objects())
         return net, spec, None
-    from .export import OnnxPredictor
-
     runner = OnnxPredictor(cfg.onnx, threads=cfg.get("threads"))
     sidecar = spec_sidecar(cfg.onnx).is_file()
     return None, onnx_spec(cfg.onnx, runner, None if sidecar else config_objects()), runner
@@ -856,8 +845,6 @@ def load_model(cfg) -> tuple[torch.nn.Module | None, ModelSpec, object | None]:
 def export_model(net: torch.nn.Module, spec: ModelSpec, out_dir: str | Path, input_size: int) -> Path:
     """Write ``model.onnx`` (checked against PyTorch by :func:`singleshot6d.export.export_onnx`) and its
     metadata ``model.json`` (classes, names, control points) into ``out_dir``; returns the ONNX path."""
-    from .export import export_onnx
-
     path = Path(out_dir) / "model.onnx"
     for p in (path, spec_sidecar(path)):
         if p.exists():
@@ -887,9 +874,6 @@ def run_predict(cfg) -> dict:
     Returns the run summary (``frames``, ``detections``, ``pnp_failed``, ``skipped_unreadable``,
     ``outputs`` …; for an export ``{"onnx": path}``).
     """
-    from omegaconf import OmegaConf
-    from tqdm import tqdm
-
     out_dir = Path(cfg.paths.output_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if cfg.get("threads"):
