@@ -300,3 +300,44 @@ def test_two_phase_weights():
     pre = w.without_confidence()
     assert pre.conf_object == 0.0 and pre.conf_noobject == 0.0 and pre.point == 1.0
     assert LossWeights.reference().conf_noobject == 1.0
+
+
+@pytest.mark.parametrize("sil_thresh", [0.0, 0.3, 0.6, 0.95])
+def test_sparse_silencing_equals_dense_definition(sil_thresh):
+    """The screened computation of the sil_thresh rule equals the dense max-over-objects definition,
+    on predictions placed close to three objects so that many cells score high."""
+    g = torch.Generator().manual_seed(7)
+    B, A, C, S, N = 2, 3, 2, 13, 3
+    loss = RegionLoss(num_classes=C, num_anchors=A, anchors=[[1, 1], [2, 2], [3, 4]], sil_thresh=sil_thresh,
+                      conf_threshold_px=40)
+    targets = torch.full((B, N + 1, 19), -1.0)
+    targets[:, :N, 0] = torch.randint(0, C, (B, N), generator=g).float()
+    centre = torch.rand(B, N, 1, 2, generator=g) * 0.6 + 0.2
+    targets[:, :N, 1:] = (centre + (torch.rand(B, N, 9, 2, generator=g) - 0.5) * 0.2).reshape(B, N, 18)
+    # every prediction copies a random object's points (+ noise) so that many pairs are near
+    raw = torch.randn(B, A, 19 + C, S, S, generator=g)
+    pick = torch.randint(0, N, (B, A, S, S), generator=g)
+    pts = targets[:, :N, 1:].view(B, N, 9, 2)
+    chosen = pts[torch.arange(B).view(B, 1, 1, 1), pick]  # (B,A,S,S,9,2)
+    spread = torch.rand(B, A, S, S, 1, 1, generator=g) ** 3 * 0.05  # 0 … ~30 px noise per prediction
+    chosen = chosen + torch.randn(chosen.shape, generator=g) * spread
+    grid = torch.stack(torch.meshgrid(torch.arange(S), torch.arange(S), indexing="xy"), -1).float()  # (S,S,2) x,y
+    off = chosen * S - grid.view(1, 1, S, S, 1, 2)
+    off[..., 0, :] = torch.logit(off[..., 0, :].clamp(1e-4, 1 - 1e-4))
+    raw[:, :, :18] = off.reshape(B, A, S, S, 18).permute(0, 1, 4, 2, 3)
+    raw = raw.reshape(B, A * (19 + C), S, S)
+    t = loss.build_targets(raw, targets, (640, 480))
+
+    from singleshot6d.decode import grid_points, split_head
+
+    px, py = grid_points(split_head(raw, C, A))
+    gx, gy = targets[:, :, 1::2].clone(), targets[:, :, 2::2].clone()
+    gx[..., 0], gy[..., 0] = gx[..., 0].clamp(0, 0.999), gy[..., 0].clamp(0, 0.999)
+    dx = (px.unsqueeze(1) - gx.view(B, N + 1, 1, 9, 1, 1)) * 640
+    dy = (py.unsqueeze(1) - gy.view(B, N + 1, 1, 9, 1, 1)) * 480
+    dense = confidence_function(torch.sqrt(dx * dx + dy * dy), 40.0, 2.0).mean(3)  # (B,N,A,S,S)
+    dense = torch.where((targets[:, :, 0] >= 0).view(B, N + 1, 1, 1, 1), dense, 0.0).amax(1)
+    expected = dense > sil_thresh
+    margin = (dense - sil_thresh).abs() > 1e-5  # ignore float ties at the threshold
+    assert int(expected.sum()) > 0 and (sil_thresh == 0.0 or int(expected.sum()) < expected.numel())
+    assert torch.equal(t.silenced[margin], expected[margin])

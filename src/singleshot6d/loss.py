@@ -277,11 +277,8 @@ class RegionLoss(nn.Module):
         gx[..., 0] = gx[..., 0].clamp(lo, hi)
         gy[..., 0] = gy[..., 0].clamp(lo, hi)
 
-        # confidence of every (cell, anchor) prediction against every object: (B,N,A,H,W)
-        conf_all = self._confidence(px, py, gx, gy, size)
-        conf_all = torch.where(valid.view(B, N, 1, 1, 1), conf_all, torch.zeros_like(conf_all))
-        cur = conf_all.amax(dim=1) if N > 0 else torch.zeros_like(conf)
-        silenced = cur > self.sil_thresh
+        # cells whose prediction already scores > sil_thresh against some object
+        silenced = self._silenced(px, py, gx, gy, size, valid)
 
         # responsible cell (the centroid's) and anchor of every object
         col = torch.floor(gx[..., 0] * W).long().clamp(0, W - 1)
@@ -295,9 +292,11 @@ class RegionLoss(nn.Module):
         clash = (key[:, :, None] == key[:, None, :]) & valid[:, None, :] & later
         keep = valid & ~clash.any(dim=2)
 
+        # confidence target: the assigned anchor's own current prediction in the responsible cell
         bidx = torch.arange(B, device=device).view(B, 1).expand(B, N)
-        nidx = torch.arange(N, device=device).view(1, N).expand(B, N)
-        tconf = conf_all[bidx, nidx, anchor, row, col]
+        dx = (px[bidx, anchor, :, row, col] - gx) * size[:, 0].view(B, 1, 1)  # (B,N,K) px
+        dy = (py[bidx, anchor, :, row, col] - gy) * size[:, 1].view(B, 1, 1)
+        tconf = self._mean_confidence(torch.sqrt(dx * dx + dy * dy), dim=-1)
         tx = gx * W - col.unsqueeze(-1).to(dtype)
         ty = gy * H - row.unsqueeze(-1).to(dtype)
 
@@ -389,15 +388,52 @@ class RegionLoss(nn.Module):
             )
         return targets
 
-    def _confidence(self, px, py, gx, gy, size) -> torch.Tensor:
-        """Mean confidence over K points of predictions (B,A,K,H,W) vs objects (B,N,K) → (B,N,A,H,W)."""
-        B, N, K = gx.shape
-        w = size[:, 0].view(B, 1, 1, 1, 1, 1)
-        h = size[:, 1].view(B, 1, 1, 1, 1, 1)
-        dx = (px.unsqueeze(1) - gx.view(B, N, 1, K, 1, 1)) * w
-        dy = (py.unsqueeze(1) - gy.view(B, N, 1, K, 1, 1)) * h
-        dist = torch.sqrt(dx * dx + dy * dy)
-        return confidence_function(dist, self.conf_threshold_px, self.conf_sharpness).mean(dim=3)
+    def _mean_confidence(self, distance_px: torch.Tensor, dim: int) -> torch.Tensor:
+        """Mean over the points along ``dim`` of the confidence function of their distances (px)."""
+        return confidence_function(distance_px, self.conf_threshold_px, self.conf_sharpness).mean(dim=dim)
+
+    def _silenced(self, px, py, gx, gy, size, valid) -> torch.Tensor:
+        """(B,A,H,W) bool: the prediction (B,A,K,H,W) scores > ``sil_thresh`` against some valid object
+        (B,N,K) — the max over objects of the mean confidence, as the released code.
+
+        Exact, but computed sparsely: a mean over K points exceeds ``sil_thresh`` only if at least
+        m = ⌈K(1 − sil_thresh)⌉ points lie within d_th (each point contributes at most 1/K), so at least
+        one of any m points does. The first m points screen all (prediction, object) pairs with squared
+        distances only; the pairs that pass get the full K-point confidence. (The dense B·N·A·K·H·W
+        computation is ~10× slower at batch 32 with 8 objects.)
+        """
+        B, A, K, H, W = px.shape
+        N = gx.shape[1]
+        L = A * H * W
+        silenced = torch.zeros(B * L, dtype=torch.bool, device=px.device)
+        if N == 0 or self.sil_thresh >= 1.0:
+            return silenced.view(B, A, H, W)
+        m = min(K, max(1, math.ceil(K * (1.0 - self.sil_thresh) - 1e-9)))
+        # (B,K,1,L) predictions and (B,K,N,1) objects in px: the long axis L innermost is fastest
+        pxs = (px * size[:, 0].view(B, 1, 1, 1, 1)).transpose(1, 2).reshape(B, K, 1, L)
+        pys = (py * size[:, 1].view(B, 1, 1, 1, 1)).transpose(1, 2).reshape(B, K, 1, L)
+        gxs = (gx * size[:, 0].view(B, 1, 1)).transpose(1, 2).reshape(B, K, N, 1)
+        gys = (gy * size[:, 1].view(B, 1, 1)).transpose(1, 2).reshape(B, K, N, 1)
+        # min over the first m points of the squared distance, one point at a time: each (B,N,L)
+        # slice stays in cache, which makes this loop over <= K points ~4x faster than one broadcast
+        nearest = None
+        for k in range(m):
+            d2 = pxs[:, k] - gxs[:, k]
+            d2.square_()
+            dy = pys[:, k] - gys[:, k]
+            d2.addcmul_(dy, dy)
+            nearest = d2 if nearest is None else torch.minimum(nearest, d2, out=nearest)
+        screen = (self.conf_threshold_px * (1 + 1e-4)) ** 2  # conservative against rounding
+        near = (nearest < screen) & valid.unsqueeze(-1)  # (B,N,L)
+        b, n, l = torch.nonzero(near, as_tuple=True)  # candidate (image, object, prediction) pairs
+        if len(b) == 0:
+            return silenced.view(B, A, H, W)
+        dx = pxs[b, :, 0, l] - gxs[b, :, n, 0]  # (M,K)
+        dy = pys[b, :, 0, l] - gys[b, :, n, 0]
+        conf = self._mean_confidence(torch.sqrt(dx * dx + dy * dy), dim=-1)
+        score = torch.zeros(B * L, dtype=px.dtype, device=px.device)
+        score.scatter_reduce_(0, b * L + l, conf, reduce="amax")
+        return (score > self.sil_thresh).view(B, A, H, W)
 
     def _assign_anchors(self, gx: torch.Tensor, gy: torch.Tensor, W: int, H: int) -> torch.Tensor:
         """Anchor (B,N) whose shape has the best centre-aligned IoU with each object's 2D box."""
