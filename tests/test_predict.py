@@ -99,6 +99,12 @@ def test_camera_file_formats(tmp_path, data):
     manifest = json.loads((data["root"] / "manifest.json").read_text())
     np.testing.assert_allclose(cam.K, manifest["K"])
     assert cam.image_size == SIZE
+    # the camera as a config mapping: camera="{fx: 500, fy: 510, cx: 320.5, cy: 240.25}"
+    cfg = predict_cfg(tmp_path / "run", "camera={fx: 500, fy: 510, cx: 320.5, cy: 240.25}")
+    np.testing.assert_array_equal(inference.camera_from_config(cfg.camera).K, K)
+    with pytest.raises(CameraFileError, match="camera= in the config: .*missing cy"):
+        inference.camera_from_config({"fx": 1, "fy": 1, "cx": 0})
+    np.testing.assert_array_equal(inference.camera_from_config(None).K, LINEMOD_K)
 
 
 @pytest.mark.parametrize("content, message", [
@@ -358,6 +364,44 @@ def test_predict_video(tmp_path, data, tiny):
     capture.release()
     assert frames == 5
     assert int(cv2.VideoCapture(str(out / "clip_overlay.mp4")).get(cv2.CAP_PROP_FRAME_WIDTH)) == SIZE[0]
+
+
+class FakeWebcam:
+    """Stands in for ``cv2.VideoCapture(0)``: endless frames; Ctrl-C (KeyboardInterrupt) at ``interrupt_at``."""
+
+    def __init__(self, frame_bgr: np.ndarray, interrupt_at: int | None = None):
+        self.frame, self.interrupt_at, self.reads = frame_bgr, interrupt_at, 0
+
+    def __call__(self, target):
+        assert target == 0  # webcam:0 opens device 0
+        return self
+
+    def isOpened(self):
+        return True
+
+    def get(self, prop):
+        return 0.0  # webcams report no frame count (and often no fps)
+
+    def read(self):
+        if self.reads == self.interrupt_at:
+            raise KeyboardInterrupt
+        self.reads += 1
+        return True, self.frame.copy()
+
+    def release(self):
+        pass
+
+
+@pytest.mark.parametrize("stop", ["max_frames", "ctrl_c"])
+def test_webcam_stops_at_max_frames_or_ctrl_c(tmp_path, data, tiny, monkeypatch, stop):
+    fake = FakeWebcam(cv2.imread(str(data["files"][0])), interrupt_at=3 if stop == "ctrl_c" else None)
+    monkeypatch.setattr(inference.cv2, "VideoCapture", fake)
+    extra = ["max_frames=2"] if stop == "max_frames" else []
+    out = tmp_path / "run"
+    summary = run_predict(predict_cfg(out, f"ckpt_path={tiny['ckpt']}", "input=webcam:0", *extra))
+    n = 2 if stop == "max_frames" else 3
+    assert summary["frames"] == n and sorted(load_records(out)) == [f"webcam_{k:06d}" for k in range(n)]
+    assert (out / "webcam_overlay.mp4").stat().st_size > 0 and (out / "results.csv").is_file()
 
 
 def test_show_without_gui_says_so(tmp_path, data, tiny, caplog, monkeypatch):

@@ -167,7 +167,10 @@ def camera_from_config(camera: str | dict | None) -> Camera:
         return default_camera()
     if isinstance(camera, (str, Path)):
         return load_camera(camera)
-    return camera_from_dict(dict(camera), source="config")
+    try:
+        return camera_from_dict(dict(camera), source="config")
+    except CameraFileError as err:
+        raise CameraFileError(f"camera= in the config: {err}") from None
 
 
 # --------------------------------------------------------------------------------------------------
