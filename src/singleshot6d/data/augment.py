@@ -33,16 +33,16 @@ def hsv_jitter(
 ) -> np.ndarray:
     """Shift hue by up to ±``hue`` of the hue circle, scale saturation and value (exposure) by up to
     ``saturation`` / ``exposure`` or their inverse. uint8 (H,W,3) RGB in and out."""
-    shift = rng.uniform(-hue, hue) * 180.0  # OpenCV hue: 0..179
+    shift = rng.uniform(-hue, hue) * 360.0  # float HSV: hue in degrees
     s_scale = random_scale_factor(rng, saturation)
     v_scale = random_scale_factor(rng, exposure)
-    values = np.arange(256, dtype=np.float64)
-    lut_h = np.mod(np.round(values + shift), 180).astype(np.uint8)
-    lut_s = np.clip(np.round(values * s_scale), 0, 255).astype(np.uint8)
-    lut_v = np.clip(np.round(values * v_scale), 0, 255).astype(np.uint8)
-    lut = np.ascontiguousarray(np.stack([lut_h, lut_s, lut_v], axis=1)[:, None, :])  # (256,1,3)
-    hsv = cv2.cvtColor(image, cv2.COLOR_RGB2HSV)
-    return cv2.cvtColor(cv2.LUT(hsv, lut), cv2.COLOR_HSV2RGB)
+    hsv = cv2.cvtColor(image.astype(np.float32) * np.float32(1 / 255), cv2.COLOR_RGB2HSV)
+    h, s, v = cv2.split(hsv)
+    h = np.mod(h + np.float32(shift), np.float32(360))
+    s = np.minimum(s * np.float32(s_scale), np.float32(1))
+    v = np.minimum(v * np.float32(v_scale), np.float32(1))
+    rgb = cv2.cvtColor(cv2.merge([h, s, v]), cv2.COLOR_HSV2RGB)
+    return cv2.convertScaleAbs(rgb, alpha=255.0)  # rounds and saturates to uint8
 
 
 def random_similarity(

@@ -6,12 +6,31 @@ of a random source image, resized, randomly mirrored.
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+
+
+@lru_cache(maxsize=4)
+def _package_photo_arrays(max_side: int) -> tuple[np.ndarray, ...]:
+    """The package photos decoded once per process (read-only arrays)."""
+    arrays = tuple(_read_rgb(p, max_side) for p in package_photos())
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays
+
+
+@lru_cache(maxsize=4)
+def _texture_pool(seed: int, count: int, max_side: int) -> tuple[np.ndarray, ...]:
+    rng = np.random.default_rng(seed)
+    pool = tuple(procedural_texture(rng, (max_side, max_side * 3 // 4)) for _ in range(count))
+    for a in pool:
+        a.setflags(write=False)
+    return pool
 
 
 def package_photos(min_side: int = 256) -> list[Path]:
@@ -93,12 +112,10 @@ class BackgroundSource:
             self.procedural_fraction = 0.0
         else:
             self.files = []
-            self.photos = [_read_rgb(p, max_side) for p in package_photos()]
+            self.photos = list(_package_photo_arrays(max_side))
             self.procedural_fraction = procedural_fraction if self.photos else 1.0
-        pool_rng = np.random.default_rng(seed)
-        pool_size = (max_side, max_side * 3 // 4)
         count = procedural_pool if self.procedural_fraction > 0 else 0
-        self.textures = [procedural_texture(pool_rng, pool_size) for _ in range(count)]
+        self.textures = list(_texture_pool(seed, count, max_side))
 
     def __repr__(self) -> str:
         src = str(self.folder) if self.folder else f"{len(self.photos)} package photos"

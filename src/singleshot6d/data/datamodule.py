@@ -142,9 +142,12 @@ def collate(items: list[dict]) -> dict:
 
 
 def seed_worker(worker_id: int) -> None:
-    """DataLoader ``worker_init_fn``: one OpenCV/torch thread per worker, global RNGs from torch's seed."""
-    cv2.setNumThreads(1)
-    torch.set_num_threads(1)
+    """DataLoader ``worker_init_fn``: numpy's global RNG from torch's per-worker seed (the pipeline
+    itself uses only the per-item seeds; torch already runs one thread per worker).
+
+    OpenCV's thread pool must not be touched in a forked worker (``cv2.setNumThreads`` there can
+    deadlock); :meth:`PoseDataModule._loader` sets one OpenCV thread in the parent before forking.
+    """
     np.random.seed(torch.initial_seed() % 2**32)
 
 
@@ -383,6 +386,8 @@ class PoseDataModule(L.LightningDataModule):
         sampler = MultiScaleBatchSampler(len(records), hp.batch_size, sizes, hp.size_period,
                                          shuffle=train, drop_last=train and len(records) > hp.batch_size,
                                          seed=hp.seed)
+        if hp.num_workers > 0:
+            cv2.setNumThreads(1)  # inherited by the forked workers: one core each, no pool to deadlock
         return DataLoader(dataset, batch_sampler=sampler, collate_fn=collate, num_workers=hp.num_workers,
                           pin_memory=hp.pin_memory, worker_init_fn=seed_worker,
                           persistent_workers=hp.num_workers > 0)

@@ -1,0 +1,114 @@
+"""PoseDataModule: batch layout, targets consistent with K/R/t, multi-scale batches, determinism."""
+import numpy as np
+import pytest
+import torch
+
+from singleshot6d.data.datamodule import MultiScaleBatchSampler, PoseDataModule, collate
+from singleshot6d.geometry import project
+
+SIZE = (160, 120)
+
+
+def _dm(root, **kw):
+    args = dict(root=str(root), layout="synthetic", objects=["duck", "drill"], synthetic_num_train=4,
+                synthetic_num_test=2, synthetic_multi_object=2, synthetic_image_size=SIZE, batch_size=3,
+                image_size=64, train_sizes=[64, 96, 128], size_period=1, max_objects=4, seed=7)
+    args.update(kw)
+    dm = PoseDataModule(**args)
+    dm.prepare_data()
+    dm.setup("fit")
+    return dm
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return tmp_path_factory.mktemp("dm") / "synthetic"
+
+
+def _check_batch(batch, objects, size):
+    B = batch["image"].shape[0]
+    assert batch["image"].dtype == torch.float32 and batch["image"].shape == (B, 3, size, size)
+    assert 0.0 <= batch["image"].min() and batch["image"].max() <= 1.0
+    assert batch["targets"].shape == (B, 4, 19) and batch["targets"].dtype == torch.float32
+    assert batch["K"].shape == (B, 3, 3) and batch["R"].shape == (B, 4, 3, 3) and batch["t"].shape == (B, 4, 3)
+    assert len(batch["meta"]) == B and {"path", "scene_id", "im_id"} <= set(batch["meta"][0])
+    for i in range(B):
+        W, H = batch["image_size"][i].tolist()
+        assert (W, H) == SIZE
+        for k in range(4):
+            cls = int(batch["targets"][i, k, 0])
+            if cls < 0:
+                assert torch.isnan(batch["R"][i, k]).all()
+                continue
+            points = batch["targets"][i, k, 1:].numpy().reshape(9, 2) * [W, H]
+            R, t = batch["R"][i, k].numpy(), batch["t"][i, k].numpy()
+            expected = project(objects[cls].control_points, batch["K"][i].numpy(), R, t)
+            assert np.abs(points - expected).max() < 1e-3  # float32 targets, PnP poses
+
+
+def test_batches_follow_the_contract(root):
+    dm = _dm(root)
+    assert sorted(dm.objects) == [0, 1] and dm.num_classes == 2
+    assert dm.objects[0].name == "duck" and dm.objects[1].control_points.shape == (9, 3)
+    assert len(dm.records["train"]) == 8 and len(dm.records["val"]) == 4
+    sizes = []
+    for batch in dm.train_dataloader():
+        size = batch["image"].shape[-1]
+        sizes.append(size)
+        assert size in (64, 96, 128)
+        _check_batch(batch, dm.objects, size)
+    assert len(sizes) == 2  # drop_last: 8 images in batches of 3
+    for batch in dm.val_dataloader():
+        _check_batch(batch, dm.objects, 64)
+    assert dm.box_sizes().shape == (8, 2)
+
+
+def test_occlusion_split_and_padding(root):
+    dm = _dm(root, val_split="test_occlusion", test_split="test_occlusion")
+    batch = next(iter(dm.val_dataloader()))
+    assert (batch["targets"][:, :, 0] >= 0).sum(1).tolist() == [2, 2]  # two objects per image, rest padded
+    assert (batch["targets"][:, 2:, 0] == -1).all()
+    _check_batch(batch, dm.objects, 64)
+
+
+def test_multiscale_sampler_one_size_per_batch_and_period():
+    sampler = MultiScaleBatchSampler(50, 4, [320, 352, 384, 416], period=3, seed=1)
+    batches = list(sampler)
+    assert len(batches) == len(sampler) == 13
+    sizes = [{s for _, s, _ in b} for b in batches]
+    assert all(len(s) == 1 for s in sizes)
+    flat = [s.pop() for s in sizes]
+    assert all(flat[i] == flat[i - 1] for i in range(len(flat)) if i % 3)  # changes only every 3 batches
+    assert len(set(flat)) > 1
+    assert sorted(i for b in batches for i, _, _ in b) == list(range(50))
+    assert [b[0][0] for b in MultiScaleBatchSampler(50, 4, [320], seed=1)] == [b[0][0] for b in batches]
+    with pytest.raises(ValueError, match="multiples of 32"):
+        MultiScaleBatchSampler(10, 2, [300])
+
+
+def test_deterministic_by_seed(root):
+    first = [next(iter(_dm(root).train_dataloader())) for _ in range(2)]
+    for key in ("image", "targets"):
+        assert torch.equal(first[0][key], first[1][key])
+    other = next(iter(_dm(root, seed=8).train_dataloader()))
+    assert not torch.equal(first[0]["targets"], other["targets"])
+
+
+@pytest.mark.slow
+def test_workers_give_the_same_batches(root):
+    plain = next(iter(_dm(root).train_dataloader()))
+    loader = _dm(root, num_workers=1).train_dataloader()
+    worker = next(iter(loader))
+    assert torch.equal(plain["image"], worker["image"]) and torch.equal(plain["targets"], worker["targets"])
+
+
+def test_errors(root, tmp_path):
+    with pytest.raises(ValueError, match="layout"):
+        PoseDataModule(layout="kitti")
+    with pytest.raises(FileNotFoundError, match="synthesize"):
+        PoseDataModule(root=str(tmp_path / "none"), layout="linemod", objects=["ape"]).setup()
+    with pytest.raises(ValueError, match="max_objects"):
+        dm = _dm(root, max_objects=1, val_split="test_occlusion")
+        next(iter(dm.val_dataloader()))
+    with pytest.raises(ValueError, match="mixes image sizes"):
+        collate([{"image": torch.zeros(3, 32, 32)}, {"image": torch.zeros(3, 64, 64)}])

@@ -1,0 +1,151 @@
+"""Synthetic generator: layouts, silhouettes vs the renderer, determinism, no-overwrite, caching."""
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from singleshot6d.data.meshes import available_objects, builtin_mesh
+from singleshot6d.data.render import RenderMesh, render
+from singleshot6d.data.synthesize import ensure_synthetic, main, mask_name, synthesize
+from singleshot6d.geometry import diameter, project
+
+SIZE = (160, 120)
+SETTINGS = dict(objects=["duck", "bracket"], num_train=3, num_test=2, seed=3, multi_object=2,
+                num_occlusion=2, image_size=SIZE)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("syn") / "ds"
+    manifest = synthesize(out, progress=False, **SETTINGS)
+    return out, manifest
+
+
+def _gt(scene_dir, im_id):
+    gts = json.loads((scene_dir / "scene_gt.json").read_text())[str(im_id)]
+    K = np.array(json.loads((scene_dir / "scene_camera.json").read_text())[str(im_id)]["cam_K"]).reshape(3, 3)
+    poses = [(np.array(g["cam_R_m2c"]).reshape(3, 3), np.array(g["cam_t_m2c"]) / 1000.0, g["obj_id"]) for g in gts]
+    return K, poses
+
+
+def test_builtin_objects_are_plausible():
+    names = available_objects()
+    assert {"duck", "bracket", "drill", "camera"} <= set(names)
+    for name in names:
+        mesh = builtin_mesh(name)
+        assert 0.08 <= diameter(mesh.vertices) <= 0.2
+        box_centre = (mesh.vertices.min(0) + mesh.vertices.max(0)) / 2
+        np.testing.assert_allclose(box_centre, 0, atol=1e-12)
+        assert mesh.colors is not None and mesh.colors.shape == mesh.vertices.shape
+        assert RenderMesh.from_mesh(mesh).closed
+
+
+def test_silhouette_matches_projected_vertices():
+    mesh = RenderMesh.from_mesh(builtin_mesh("drill"))
+    K = np.array([[300.0, 0, 80], [0, 300, 60], [0, 0, 1]])
+    R = cv2.Rodrigues(np.array([0.3, -1.1, 0.4]))[0]
+    t = np.array([0.01, -0.005, 0.5])
+    r = render([mesh], [(R, t)], K, SIZE)
+    ys, xs = np.nonzero(r.full_masks[0])
+    lo, hi = project(mesh.vertices, K, R, t).min(0), project(mesh.vertices, K, R, t).max(0)
+    np.testing.assert_allclose([xs.min(), ys.min()], lo, atol=1.0)
+    np.testing.assert_allclose([xs.max(), ys.max()], hi, atol=1.0)
+    assert (r.rgb[r.object_index < 0] == 0).all() and (r.rgb[r.object_index == 0].sum(-1) > 0).all()
+
+
+def test_both_layouts_written(dataset):
+    out, manifest = dataset
+    assert [o["name"] for o in manifest["objects"]] == ["duck", "bracket"]
+    lm = out / "linemod"
+    for o in manifest["objects"]:
+        folder = lm / o["name"]
+        train = (folder / "train.txt").read_text().split()
+        test = (folder / "test.txt").read_text().split()
+        assert len(train) == 3 and len(test) == 2
+        assert all((out / line).is_file() for line in train + test)  # relative to linemod's parent
+        for line in train + test:
+            stem = line.split("/")[-1][:-4]
+            assert (folder / "labels" / f"{stem}.txt").is_file()
+            assert (folder / "mask" / f"{mask_name(stem)}.png").is_file()
+        assert (folder / f"{o['name']}.ply").is_file()
+    occ = (lm / "duck" / "test_occlusion.txt").read_text().split()
+    assert len(occ) == 2
+    for line in occ:
+        rows = (lm / "duck" / "labels_occlusion" / (line.split("/")[-1][:-4] + ".txt")).read_text().splitlines()
+        assert len(rows) == 2 and all(len(r.split()) == 21 for r in rows)
+    bop = out / "bop"
+    info = json.loads((bop / "models" / "models_info.json").read_text())
+    assert set(info) == {"1", "2"} and info["1"]["diameter"] > 50  # millimetres
+    assert sorted(p.name for p in (bop / "test").iterdir()) == ["000000", "000001", "000002"]
+    assert len(list((bop / "test" / "000000" / "mask_visib").iterdir())) == 4
+    assert mask_name("000123") == "0123"
+
+
+def test_masks_agree_with_rendered_silhouettes(dataset):
+    out, manifest = dataset
+    meshes = {o["obj_id"]: RenderMesh.from_mesh(builtin_mesh(o["name"])) for o in manifest["objects"]}
+    for scene in ("000001", "000000"):
+        scene_dir = out / "bop" / "test" / scene
+        im_id = int(sorted((scene_dir / "rgb").iterdir())[0].stem)
+        K, poses = _gt(scene_dir, im_id)
+        r = render([meshes[o] for _, _, o in poses], [(R, t) for R, t, _ in poses], K, SIZE)
+        for k in range(len(poses)):
+            visib = cv2.imread(str(scene_dir / "mask_visib" / f"{im_id:06d}_{k:06d}.png"), cv2.IMREAD_GRAYSCALE) > 0
+            full = cv2.imread(str(scene_dir / "mask" / f"{im_id:06d}_{k:06d}.png"), cv2.IMREAD_GRAYSCALE) > 0
+            np.testing.assert_array_equal(visib, r.visible_mask(k))
+            np.testing.assert_array_equal(full, r.full_masks[k])
+            assert visib.any() and not (visib & ~full).any()
+
+
+def test_deterministic_by_seed(dataset, tmp_path):
+    out, _ = dataset
+    again = tmp_path / "again"
+    synthesize(again, progress=False, **SETTINGS)
+    for rel in ("linemod/duck/labels/000001.txt", "linemod/duck/labels_occlusion/000005.txt",
+                "bop/test/000000/scene_gt.json"):
+        assert (out / rel).read_text() == (again / rel).read_text()
+    for rel in ("linemod/bracket/JPEGImages/000004.jpg", "linemod/duck/mask/0002.png"):
+        assert (out / rel).read_bytes() == (again / rel).read_bytes()
+    other = tmp_path / "other"
+    synthesize(other, progress=False, **{**SETTINGS, "seed": 4, "num_occlusion": 0, "multi_object": 0})
+    assert (out / "linemod/duck/labels/000001.txt").read_text() != (other / "linemod/duck/labels/000001.txt").read_text()
+
+
+def test_refuses_to_overwrite(tmp_path):
+    out = tmp_path / "ds"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    small = dict(objects=["camera"], num_train=1, num_test=1, image_size=SIZE, progress=False)
+    with pytest.raises(FileExistsError, match="overwrite"):
+        synthesize(out, **small)
+    with pytest.raises(FileExistsError):
+        main(["--out", str(out), "--objects", "camera", "--num-train", "1", "--num-test", "1",
+              "--width", "160", "--height", "120"])
+    synthesize(out, overwrite=True, **small)
+    assert (out / "keep.txt").read_text() == "mine"  # only our own outputs are replaced
+    assert (out / "linemod" / "camera" / "train.txt").is_file()
+
+
+def test_ensure_synthetic_caches_and_refuses_other_settings(tmp_path):
+    root = tmp_path / "cache"
+    small = dict(objects=["drill"], num_train=1, num_test=1, image_size=SIZE, progress=False)
+    first = ensure_synthetic(root, **small)
+    stamp = (root / "manifest.json").stat().st_mtime_ns
+    assert ensure_synthetic(root, **small) == first
+    assert (root / "manifest.json").stat().st_mtime_ns == stamp
+    with pytest.raises(ValueError, match="num_train"):
+        ensure_synthetic(root, **{**small, "num_train": 2})
+
+
+def test_user_mesh_with_scale(tmp_path):
+    import trimesh
+
+    box = trimesh.creation.box(extents=(80.0, 50.0, 30.0))  # millimetres
+    box.apply_translation((5.0, 0, 0))
+    path = tmp_path / "widget.ply"
+    box.export(path)
+    m = synthesize(tmp_path / "ds", objects=[], meshes={"widget": str(path)}, mesh_scale=0.001,
+                   num_train=1, num_test=1, image_size=SIZE, progress=False)
+    assert m["objects"][0]["name"] == "widget"
+    assert m["objects"][0]["diameter_m"] == pytest.approx(np.sqrt(0.08**2 + 0.05**2 + 0.03**2))
