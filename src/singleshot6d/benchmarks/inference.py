@@ -38,7 +38,9 @@ from tqdm import tqdm
 
 BACKENDS = ("eager", "fast", "onnx")
 BACKEND_LABELS = {"eager": "eager fp32", "fast": "fast path", "onnx": "onnxruntime fp32"}
-SIZES = (416, 480, 544, 608, 688)
+#: The paper's Table 4 sizes, except its 688, which is no multiple of 32 (the fifth max-pool would
+#: halve 43 rows): 672, the released code's test resolution, stands in for it.
+SIZES = (416, 480, 544, 608, 672)
 IMAGE_SIZE = (640, 480)  # (width, height) of the benchmark image, LINEMOD's
 MULTI = dict(num_classes=13, num_anchors=5)
 
@@ -65,7 +67,8 @@ def _posed(detections, object_points, K, rng):
     return out
 
 
-def _median_ms(fn, repeats: int, warmup: int) -> tuple[float, object]:
+def _time_ms(fn, repeats: int, warmup: int) -> tuple[tuple[float, float], object]:
+    """((median, min) ms over ``repeats`` calls after ``warmup`` calls, last result)."""
     for _ in range(warmup):
         result = fn()
     times = []
@@ -73,7 +76,19 @@ def _median_ms(fn, repeats: int, warmup: int) -> tuple[float, object]:
         start = time.perf_counter()
         result = fn()
         times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times), result
+    return (statistics.median(times), min(times)), result
+
+
+def peak_rss_mib() -> float:
+    """Peak resident memory of this process in MiB (``VmHWM``; ``ru_maxrss`` would include the peak
+    of the parent a spawned child was exec'd from)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
 
 
 def _predictor(backend: str, files: dict, variant: str, width: float):
@@ -116,25 +131,27 @@ def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int,
             resized = cv2.resize(image, (size, size), interpolation=cv2.INTER_LINEAR)
             return torch.from_numpy(resized).permute(2, 0, 1).unsqueeze(0).float().div_(255.0)
 
-        prep_ms, x = _median_ms(prep, repeats, warmup)
-        net_ms, raw = _median_ms(lambda: predict(x), repeats, warmup)
+        prep_ms, x = _time_ms(prep, repeats, warmup)
+        net_ms, raw = _time_ms(lambda: predict(x), repeats, warmup)
         return prep_ms, net_ms, raw
 
     def decode_and_pnp(raw, num_classes, num_anchors, counts):
-        dec_ms, dets = _median_ms(lambda: decode(raw, num_classes, num_anchors, IMAGE_SIZE), repeats, warmup)
+        dec_ms, dets = _time_ms(lambda: decode(raw, num_classes, num_anchors, IMAGE_SIZE), repeats, warmup)
         pnp = []
         for n in counts:
             posed = [_posed(dets[0][:n], points, LINEMOD_K, rng)]
             if len(posed[0]) < n:
                 raise RuntimeError(f"decode found {len(posed[0])} objects, {n} needed")
-            pnp.append(_median_ms(lambda: estimate_poses(posed, points, LINEMOD_K), repeats, warmup)[0])
+            pnp.append(_time_ms(lambda: estimate_poses(posed, points, LINEMOD_K), repeats, warmup)[0])
         return dec_ms, pnp
 
-    def row(size, n, prep_ms, net_ms, dec_ms, pnp_ms):
-        total = prep_ms + net_ms + dec_ms + pnp_ms
-        return dict(backend=backend, size=size, objects=n, prep_ms=prep_ms, network_ms=net_ms,
-                    decode_ms=dec_ms, pnp_ms=pnp_ms, pnp_ms_per_object=pnp_ms / n,
-                    end_to_end_ms=total, fps=1e3 / total)
+    def row(size, n, *parts):
+        """Medians (and, with suffix _min, minima) of the parts and of their sum."""
+        (prep, net, dec, pnp), (prep_min, net_min, dec_min, pnp_min) = zip(*parts)
+        total, best = prep + net + dec + pnp, prep_min + net_min + dec_min + pnp_min
+        return dict(backend=backend, size=size, objects=n, prep_ms=prep, network_ms=net,
+                    network_min_ms=net_min, decode_ms=dec, pnp_ms=pnp, pnp_ms_per_object=pnp / n,
+                    end_to_end_ms=total, end_to_end_min_ms=best, fps=1e3 / total, fps_best=1e3 / best)
 
     single = _predictor(backend, files, "single", width)
     extra["dtype"] = str(getattr(single, "dtype", "float32")).replace("torch.", "")
@@ -149,8 +166,8 @@ def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int,
     counts = list(range(1, max_objects + 1))
     dec_ms, pnp = decode_and_pnp(raw, MULTI["num_classes"], MULTI["num_anchors"], counts)
     object_rows = [row(object_size, n, prep_ms, net_ms, dec_ms, p) for n, p in zip(counts, pnp)]
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-    return dict(backend=backend, dtype=extra["dtype"], sizes=rows, objects=object_rows, peak_rss_mib=peak)
+    return dict(backend=backend, dtype=extra["dtype"], sizes=rows, objects=object_rows,
+                peak_rss_mib=peak_rss_mib())
 
 
 def prepare_models(folder: Path, width: float, weights: str | None, export_size: int, seed: int = 0) -> dict:
@@ -179,7 +196,8 @@ def run(sizes=SIZES, width: float = 1.0, repeats: int = 10, warmup: int = 3, bac
     sizes = [int(s) for s in sizes]
     for s in sizes:
         if s <= 0 or s % 32:
-            raise ValueError(f"input sizes must be positive multiples of 32, got {s}")
+            raise ValueError(f"input sizes must be positive multiples of 32, got {s} "
+                             f"(nearest: {max(32, s // 32 * 32)} or {(s // 32 + 1) * 32})")
     if not 1 <= max_objects <= MULTI["num_classes"]:
         raise ValueError(f"max_objects must be in 1..{MULTI['num_classes']}, got {max_objects}")
     unknown = set(backends) - set(BACKENDS)
@@ -212,14 +230,16 @@ def run(sizes=SIZES, width: float = 1.0, repeats: int = 10, warmup: int = 3, bac
 
 def format_tables(result: dict) -> str:
     """The two tables as Markdown."""
-    lines = ["| size | backend | dtype | prep ms | network ms | decode ms | PnP ms/object | end-to-end ms | fps |",
+    lines = ["Medians over the repeats (minimum in brackets: the least disturbed run on a shared machine)", "",
+             "| size | backend | dtype | prep ms | network ms | decode ms | PnP ms/object | end-to-end ms | fps |",
              "|---:|---|---|---:|---:|---:|---:|---:|---:|"]
     by_size = sorted(((r["size"], BACKENDS.index(b["backend"]), b, r) for b in result["backends"]
                       for r in b["sizes"]), key=lambda item: item[:2])
     for size, _, b, r in by_size:
         lines.append(f"| {size} | {BACKEND_LABELS[b['backend']]} | {b['dtype']} | {r['prep_ms']:.2f} | "
-                     f"{r['network_ms']:.1f} | {r['decode_ms']:.2f} | {r['pnp_ms_per_object']:.2f} | "
-                     f"{r['end_to_end_ms']:.1f} | {r['fps']:.1f} |")
+                     f"{r['network_ms']:.1f} ({r['network_min_ms']:.1f}) | {r['decode_ms']:.2f} | "
+                     f"{r['pnp_ms_per_object']:.2f} | {r['end_to_end_ms']:.1f} ({r['end_to_end_min_ms']:.1f}) | "
+                     f"{r['fps']:.1f} ({r['fps_best']:.1f}) |")
     lines += ["", f"13-class 5-anchor model at {result['config']['object_size']}: end-to-end ms "
                   f"(prep + network + decode + PnP; network and decode measured once) by number of "
                   f"objects, PnP ms in brackets", ""]
