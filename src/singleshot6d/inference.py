@@ -20,7 +20,6 @@ from typing import Callable, Iterator, Sequence
 import cv2
 import numpy as np
 import torch
-
 from omegaconf import OmegaConf
 from tqdm import tqdm
 
@@ -840,7 +839,7 @@ def load_model(cfg) -> tuple[torch.nn.Module | None, ModelSpec, object | None]:
         net_cfg = OmegaConf.to_container(cfg.model, resolve=True)
         net, spec = load_darknet_model(cfg.weights, net_cfg, config_objects())
         return net, spec, None
-    runner = OnnxPredictor(cfg.onnx, threads=cfg.get("threads"))
+    runner = make_backend(onnx=cfg.onnx, fast=bool(cfg.get("fast")), threads=cfg.get("threads"))
     sidecar = spec_sidecar(cfg.onnx).is_file()
     return None, onnx_spec(cfg.onnx, runner, None if sidecar else config_objects()), runner
 
