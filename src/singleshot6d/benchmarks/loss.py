@@ -10,7 +10,8 @@ prints a table of median milliseconds:
 
 The raw outputs are random except at the objects' cells, which predict the projections of a 10×8×6 cm
 box under random poses 0.5–0.8 m away (+ 1 px noise), so PnP sees what a trained network gives.
-Timings on a shared machine vary with its load; the table prints the load average.
+Timings on a shared machine vary with its load; the table prints the load average and, beside the
+wall-clock medians, the process CPU-time medians (steadier under load).
 """
 from __future__ import annotations
 
@@ -30,15 +31,18 @@ GRID = 13  # 416 / 32
 BOX = control_points(np.array([[-0.05, -0.04, -0.03], [0.05, 0.04, 0.03]]))
 
 
-def _median_ms(fn, repeats: int, warmup: int = 3) -> float:
+def _median_ms(fn, repeats: int, warmup: int = 3) -> tuple[float, float]:
+    """Median wall-clock and process-CPU milliseconds of ``fn()``. On a busy shared machine the CPU
+    time (what the process itself used) is the steadier of the two."""
     for _ in range(warmup):
         fn()
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fn()
-        times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times)
+        wall.append((time.perf_counter() - start) * 1e3)
+        cpu.append((time.process_time() - start_cpu) * 1e3)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def _object_points(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -130,12 +134,12 @@ def main(argv=None) -> None:
 
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average {load}, "
-          f"median of {args.repeats}")
+          f"medians of {args.repeats}")
     width = max(len(r[0]) for r in rows)
-    print(f"| {'what'.ljust(width)} | median ms | target ms |")
-    print(f"|{'-' * (width + 2)}|----------:|-----------|")
-    for what, ms, target in rows:
-        print(f"| {what.ljust(width)} | {ms:9.2f} | {target} |")
+    print(f"| {'what'.ljust(width)} | wall ms | CPU ms | target ms |")
+    print(f"|{'-' * (width + 2)}|--------:|-------:|-----------|")
+    for what, (wall, cpu), target in rows:
+        print(f"| {what.ljust(width)} | {wall:7.2f} | {cpu:6.2f} | {target} |")
 
 
 if __name__ == "__main__":
