@@ -40,10 +40,11 @@ def test_hsv_jitter_limits():
     rng = np.random.default_rng(0)
     image = rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)
     same = hsv_jitter(image, rng, hue=0.0, saturation=1.0, exposure=1.0)
-    assert np.abs(same.astype(int) - image).max() <= 1  # float HSV round trip only
+    assert np.abs(same.astype(int) - image).max() <= 8  # 8-bit HSV round trip only
+    assert np.abs(same.astype(int) - image).mean() < 1
     for _ in range(20):
         out = hsv_jitter(image, rng, hue=0.1, saturation=1.0, exposure=1.0)
-        np.testing.assert_allclose(out.max(-1), image.max(-1), atol=1)  # value untouched
+        np.testing.assert_allclose(out.max(-1), image.max(-1), atol=2)  # value untouched
         h0 = cv2.cvtColor(image, cv2.COLOR_RGB2HSV_FULL)[..., 0].astype(int)
         h1 = cv2.cvtColor(out, cv2.COLOR_RGB2HSV_FULL)[..., 0].astype(int)
         saturated = cv2.cvtColor(image, cv2.COLOR_RGB2HSV)[..., 1] > 150
@@ -102,9 +103,9 @@ def test_background_replaced_through_mask(samples):
     out = aug(loaded[0], np.random.default_rng(3), 64)
     ann, = out.objects
     outside = out.image[~ann.mask].astype(int)
-    assert np.abs(outside - (10, 200, 30)).max() <= 3
+    assert np.abs(outside - (10, 200, 30)).max() <= 8
     plain = resize_sample(loaded[0], 64)
-    assert np.abs(out.image[ann.mask].astype(int) - plain.image[ann.mask]).max() <= 3
+    assert np.abs(out.image[ann.mask].astype(int) - plain.image[ann.mask]).max() <= 8
 
 
 def test_paste_respects_overlap_and_moves_points(samples):

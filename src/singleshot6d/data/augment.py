@@ -32,17 +32,21 @@ def hsv_jitter(
     exposure: float = 1.5,
 ) -> np.ndarray:
     """Shift hue by up to ±``hue`` of the hue circle, scale saturation and value (exposure) by up to
-    ``saturation`` / ``exposure`` or their inverse. uint8 (H,W,3) RGB in and out."""
-    shift = rng.uniform(-hue, hue) * 360.0  # float HSV: hue in degrees
+    ``saturation`` / ``exposure`` or their inverse. uint8 (H,W,3) RGB in and out.
+
+    Works in OpenCV's 8-bit HSV with lookup tables (fast); the 8-bit round trip alone moves a
+    channel by a few levels at most, as the released code's 8-bit PIL HSV did.
+    """
+    shift = rng.uniform(-hue, hue) * 256.0  # OpenCV "full" uint8 hue: 0..255 is the whole circle
     s_scale = random_scale_factor(rng, saturation)
     v_scale = random_scale_factor(rng, exposure)
-    hsv = cv2.cvtColor(image.astype(np.float32) * np.float32(1 / 255), cv2.COLOR_RGB2HSV)
-    h, s, v = cv2.split(hsv)
-    h = np.mod(h + np.float32(shift), np.float32(360))
-    s = np.minimum(s * np.float32(s_scale), np.float32(1))
-    v = np.minimum(v * np.float32(v_scale), np.float32(1))
-    rgb = cv2.cvtColor(cv2.merge([h, s, v]), cv2.COLOR_HSV2RGB)
-    return cv2.convertScaleAbs(rgb, alpha=255.0)  # rounds and saturates to uint8
+    values = np.arange(256, dtype=np.float64)
+    lut = np.empty((256, 1, 3), dtype=np.uint8)
+    lut[:, 0, 0] = np.mod(np.round(values + shift), 256)
+    lut[:, 0, 1] = np.clip(np.round(values * s_scale), 0, 255)
+    lut[:, 0, 2] = np.clip(np.round(values * v_scale), 0, 255)
+    hsv = cv2.cvtColor(image, cv2.COLOR_RGB2HSV_FULL)
+    return cv2.cvtColor(cv2.LUT(hsv, lut), cv2.COLOR_HSV2RGB_FULL)
 
 
 def random_similarity(
@@ -108,8 +112,10 @@ def union_mask(sample: Sample) -> np.ndarray:
 
 
 def replace_background(image: np.ndarray, mask: np.ndarray, background: np.ndarray) -> np.ndarray:
-    """``image`` where ``mask`` (H,W) bool, else ``background`` (H,W,3)."""
-    return np.where(mask[..., None], image, background)
+    """``image`` where ``mask`` (H,W) bool, else ``background`` (H,W,3) (a new array)."""
+    out = background.copy()
+    cv2.copyTo(image, mask.view(np.uint8), out)
+    return out
 
 
 def paste_object(

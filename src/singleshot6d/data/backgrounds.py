@@ -144,6 +144,4 @@ def random_crop(rng: np.random.Generator, image: np.ndarray, size: tuple[int, in
     x0 = int(rng.integers(0, w - cw + 1))
     y0 = int(rng.integers(0, h - ch + 1))
     crop = cv2.resize(image[y0 : y0 + ch, x0 : x0 + cw], (width, height), interpolation=cv2.INTER_LINEAR)
-    if rng.random() < 0.5:
-        crop = crop[:, ::-1]
-    return np.ascontiguousarray(crop)
+    return cv2.flip(crop, 1) if rng.random() < 0.5 else crop

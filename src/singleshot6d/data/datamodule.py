@@ -119,7 +119,7 @@ def to_item(sample: Sample, original_size: tuple[int, int], max_objects: int) ->
         targets[k, 1:] = (frame / np.array([width, height])).reshape(-1)
         if o.R is not None and o.t is not None:
             R[k], t[k] = o.R, o.t
-    image = torch.from_numpy(np.ascontiguousarray(sample.image)).permute(2, 0, 1).float().div_(255.0)
+    image = torch.from_numpy(np.multiply(sample.image, np.float32(1 / 255), dtype=np.float32)).permute(2, 0, 1)
     return {
         "image": image,
         "targets": torch.from_numpy(targets),
@@ -171,7 +171,7 @@ class PoseDataModule(L.LightningDataModule):
             ``test_occlusion``), BOP split folders (``train``, ``test``, ``train_pbr``);
             None: the layout's default.
         train_scenes, val_scenes, test_scenes: BOP scene ids (None: all).
-        val_max_images: use only the first this many validation images (None: all).
+        val_max_images: validate on this many images, evenly spaced over the split (None: all).
         occlusion_folder: the LINEMOD object folder holding the Occlusion split.
         diameters: {name: metres} overriding the mesh diameters; symmetric: names evaluated with ADD-S
             (default: eggbox, glue for LINEMOD layouts, models_info symmetries for BOP).
@@ -268,8 +268,10 @@ class PoseDataModule(L.LightningDataModule):
         self._objects, self._stored_cls = self._build_objects()
         for name in ("train", "val", "test"):
             self.records[name] = self._read_split(name)
-        if self.hp.val_max_images is not None:
-            self.records["val"] = self.records["val"][: self.hp.val_max_images]
+        limit = self.hp.val_max_images
+        if limit is not None and limit < len(self.records["val"]):  # evenly spaced: every object keeps a share
+            keep = np.linspace(0, len(self.records["val"]) - 1, int(limit)).round().astype(int)
+            self.records["val"] = [self.records["val"][i] for i in np.unique(keep)]
 
     def _names(self) -> list[str]:
         hp = self.hp

@@ -148,7 +148,8 @@ def _link(src: Path, dst: Path) -> None:
 
 
 def _write_png(path: Path, mask: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+    """A 0/255 mask as a 1-bit PNG (reads back as 0/255 grey; 6× faster to write than 8-bit)."""
+    if not cv2.imwrite(str(path), mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_BILEVEL, 1, cv2.IMWRITE_PNG_COMPRESSION, 1]):
         raise OSError(f"cannot write {path}")
 
 
@@ -195,8 +196,13 @@ class _Object:
     control_points: np.ndarray
 
 
+def _clean_meshes(meshes: dict[str, str | None] | None) -> dict[str, str]:
+    """``{name: mesh file}`` without entries whose file is None (a built-in of that name is meant)."""
+    return {str(k): str(v) for k, v in (meshes or {}).items() if v}
+
+
 def _load_objects(objects: list[str], meshes: dict[str, str] | None, mesh_scale: float) -> list[_Object]:
-    meshes = dict(meshes or {})
+    meshes = _clean_meshes(meshes)
     names = list(objects) + [n for n in meshes if n not in objects]
     if not names:
         raise ValueError(f"no objects given; built-in objects: {', '.join(available_objects())}")
@@ -216,7 +222,7 @@ def _settings(**kwargs) -> dict:
     s = dict(kwargs)
     s["objects"] = list(s["objects"])
     s["image_size"] = list(s["image_size"])
-    s["meshes"] = {k: str(Path(v).resolve()) for k, v in (s["meshes"] or {}).items()}
+    s["meshes"] = {k: str(Path(v).resolve()) for k, v in _clean_meshes(s["meshes"]).items()}
     s["backgrounds"] = str(Path(s["backgrounds"]).resolve()) if s["backgrounds"] else None
     s["pose_ranges"] = {k: list(v) if isinstance(v, tuple) else v for k, v in vars(s["pose_ranges"]).items()}
     return s
@@ -249,7 +255,8 @@ def synthesize(
         num_occlusion: frames of that split (default ``num_test``).
         image_size: (width, height) px; the camera is LINEMOD_K scaled to it.
         backgrounds: folder of background images (default: package photos + procedural textures).
-        meshes: extra objects ``{name: mesh file}``, coordinates times ``mesh_scale`` give metres.
+        meshes: ``{name: mesh file}`` for objects that are not built-ins (entries with a None file
+            are ignored); coordinates times ``mesh_scale`` give metres.
         min_visible: least visible fraction of each object in a multi-object frame (best of 30 tries).
         overwrite: replace an earlier run's ``linemod/``, ``bop/`` and manifest in ``out``; without it
             a non-empty ``out`` is refused.
@@ -450,7 +457,7 @@ def _requested_settings(settings: dict) -> dict:
     params = inspect.signature(synthesize).parameters
     full = {k: p.default for k, p in params.items() if k not in ("out", "overwrite", "progress")}
     full.update(settings)
-    objects = list(full["objects"]) + [n for n in (full["meshes"] or {}) if n not in full["objects"]]
+    objects = list(full["objects"]) + [n for n in _clean_meshes(full["meshes"]) if n not in full["objects"]]
     full["objects"] = objects
     multi = full["multi_object"]
     full["num_occlusion"] = (full["num_test"] if full["num_occlusion"] is None else full["num_occlusion"]) if multi >= 1 else 0
