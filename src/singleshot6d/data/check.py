@@ -27,6 +27,7 @@ import argparse
 import itertools
 import json
 import sys
+import warnings
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -311,8 +312,6 @@ def _check_mask_file(report: CheckReport, path: Path, shape: tuple[int, int] | N
 
 
 def _check_mesh(report: CheckReport, path: Path, scale: float, expected_unit: str, limits: CheckLimits) -> Mesh | None:
-    import warnings
-
     if not path.is_file():
         report.add(ERROR, "missing-mesh", f"mesh file not found (expected {expected_unit})", path)
         return None
@@ -351,7 +350,9 @@ class _Model:
 
 @dataclass
 class _Overlay:
-    """What is needed to draw one frame later: image path, K, size, label/reprojected points, masks."""
+    """What is needed to draw one frame later: the image, per annotation the labelled points and
+    the control points reprojected with the pose (each (9,2) px or None), the mask files, and the
+    codes of the frame's findings."""
 
     image_path: Path
     name: str
@@ -371,12 +372,11 @@ class _Checker:
     def camera(self, K: np.ndarray, size: tuple[int, int], where: str | Path) -> bool:
         """Checks intrinsics against the image size once per distinct (K, size); False when unusable."""
         key = (K.tobytes(), tuple(size))
-        problems = intrinsics_problems(K, size)
         if key not in self._checked_cameras:
             self._checked_cameras.add(key)
-            for p in problems:
+            for p in intrinsics_problems(K, size):
                 self.report.add(ERROR, "intrinsics", p, where)
-        return not any("focal" in p for p in problems)
+        return bool(np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0)
 
     def annotation(self, frame: _Overlay, model: _Model, K: np.ndarray, size: tuple[int, int],
                    where: str | Path, line: int | None, points: np.ndarray | None = None,
