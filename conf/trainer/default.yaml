@@ -8,6 +8,7 @@ devices: 1
 precision: 32
 check_val_every_n_epoch: 1
 log_every_n_steps: 10
+enable_progress_bar: true
 num_sanity_val_steps: 0
 gradient_clip_val: null
 deterministic: false
