@@ -82,6 +82,11 @@ def test_multiscale_sampler_one_size_per_batch_and_period():
     assert len(set(flat)) > 1
     assert sorted(i for b in batches for i, _, _ in b) == list(range(50))
     assert [b[0][0] for b in MultiScaleBatchSampler(50, 4, [320], seed=1)] == [b[0][0] for b in batches]
+    resumed = MultiScaleBatchSampler(50, 4, [320, 352, 384, 416], period=3, seed=1)
+    resumed.sampler.set_epoch(2)  # Lightning's hook after a restart
+    fresh = MultiScaleBatchSampler(50, 4, [320, 352, 384, 416], period=3, seed=1)
+    list(fresh), list(fresh)
+    assert list(resumed) == list(fresh) != batches
     with pytest.raises(ValueError, match="multiples of 32"):
         MultiScaleBatchSampler(10, 2, [300])
 

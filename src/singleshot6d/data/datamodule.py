@@ -32,7 +32,9 @@ DEFAULT_TRAIN_SIZES = tuple(range(320, 609, 32))
 class MultiScaleBatchSampler(Sampler):
     """Batches of ``(index, size, item_seed)``: one input ``size`` per batch, drawn from ``sizes`` and
     kept for ``period`` batches; order (if ``shuffle``), sizes and item seeds come from
-    ``default_rng([seed, epoch])``, the epoch counting calls of ``__iter__``."""
+    ``default_rng([seed, epoch])``. The epoch counts calls of ``__iter__`` and is set by
+    :meth:`set_epoch`, which Lightning calls every epoch (through ``.sampler``), so a resumed run
+    sees the same batches as an uninterrupted one."""
 
     def __init__(self, num_items: int, batch_size: int, sizes: Sequence[int], period: int = 10,
                  shuffle: bool = True, drop_last: bool = False, seed: int = 0):
@@ -44,6 +46,14 @@ class MultiScaleBatchSampler(Sampler):
         self.sizes, self.period = [int(s) for s in sizes], max(1, int(period))
         self.shuffle, self.drop_last, self.seed = shuffle, drop_last, seed
         self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    @property
+    def sampler(self) -> "MultiScaleBatchSampler":
+        """Itself: Lightning calls ``batch_sampler.sampler.set_epoch(epoch)``."""
+        return self
 
     def __len__(self) -> int:
         full, rest = divmod(self.num_items, self.batch_size)

@@ -472,7 +472,8 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--out", required=True, help="output folder (must be empty unless --overwrite)")
     parser.add_argument("--objects", default="duck",
-                        help=f"comma-separated built-in objects ({', '.join(available_objects())}); may be empty with --mesh")
+                        help=f"comma-separated built-in objects ({', '.join(available_objects())}); "
+                             "default duck, or none when --mesh is given")
     parser.add_argument("--num-train", type=int, default=1500, help="training frames per object")
     parser.add_argument("--num-test", type=int, default=200, help="test frames per object")
     parser.add_argument("--seed", type=int, default=0)
