@@ -77,6 +77,7 @@ def test_augmented_points_land_on_the_object(samples):
     model, loaded = samples["duck"]
     aug = Augmentation(ConstantBackground())
     rng = np.random.default_rng(2)
+    offsets = []
     for sample in loaded:
         for _ in range(3):
             out = aug(sample, rng, 96)
@@ -86,14 +87,16 @@ def test_augmented_points_land_on_the_object(samples):
             assert np.abs(ann.points - project(model.control_points, out.K, ann.R, ann.t)).max() < 1e-3  # PnP pose
             # ... and match what is in the image: the object's silhouette at the new K is the mask
             sil = _silhouette(model, out.K, ann.R, ann.t, 96)
-            iou = (sil & ann.mask).sum() / (sil | ann.mask).sum()
-            assert iou > 0.8
+            assert (sil & ann.mask).sum() / (sil | ann.mask).sum() > 0.85
             c = np.round(ann.points[0]).astype(int)
             assert 0 <= c[0] < 96 and 0 <= c[1] < 96  # centroid cell stays valid
-            # the mask's own centre moved like the points did (checked by looking the pixels up)
+            # the mask's pixels moved like the points did (centre of the mask vs of the silhouette)
             ys, xs = np.nonzero(ann.mask)
             sil_ys, sil_xs = np.nonzero(sil)
-            assert abs(xs.mean() - sil_xs.mean()) < 1.0 and abs(ys.mean() - sil_ys.mean()) < 1.0
+            offsets.append((xs.mean() - sil_xs.mean(), ys.mean() - sil_ys.mean()))
+    offsets = np.array(offsets)
+    assert np.abs(offsets).max() < 1.0  # nearest-neighbour resampling of a small mask
+    assert np.abs(offsets.mean(axis=0)).max() < 0.25  # no systematic shift (half a pixel would show)
 
 
 def test_background_replaced_through_mask(samples):

@@ -97,6 +97,10 @@ def test_bop_reader(dataset):
             np.testing.assert_allclose(ann.R, R)
             assert np.abs(ann.points - project(m.control_points, sample.K, R, t)).max() < 1e-9
             assert ann.mask is not None and ann.mask.any()
+    targets = [{"scene_id": 0, "im_id": multi[0].im_id, "obj_id": 1, "inst_count": 1}]
+    (out / "bop" / "targets.json").write_text(json.dumps(targets))
+    picked = read_bop(out / "bop", "test", models, targets="targets.json")
+    assert [(r.scene_id, r.im_id) for r in picked] == [(0, multi[0].im_id)]
     only = read_bop(out / "bop", "test", {1: models[1]}, scenes=[0])  # one object kept, one scene
     assert len(only) == 3 and all(len(r.objects) == 1 and r.objects[0].obj_id == 2 for r in only)
 

@@ -78,6 +78,18 @@ def default_class_map(info: dict[int, dict]) -> dict[int, int]:
     return {obj_id: cls for cls, obj_id in enumerate(sorted(info))}
 
 
+def read_targets(path: str | Path) -> dict[int, list[int]]:
+    """Image ids per scene of a BOP targets file (e.g. ``test_targets_bop19.json``)."""
+    entries = _read_json(Path(path))
+    ids: dict[int, set[int]] = {}
+    for n, e in enumerate(entries):
+        try:
+            ids.setdefault(int(e["scene_id"]), set()).add(int(e["im_id"]))
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"{path}, entry {n}: expected scene_id and im_id, got {e!r}") from None
+    return {scene: sorted(v) for scene, v in ids.items()}
+
+
 def read_bop(
     root: str | Path,
     split: str = "test",
@@ -85,8 +97,10 @@ def read_bop(
     scenes: list[int] | None = None,
     mask_dir: str = "mask_visib",
     image_ids: dict[int, list[int]] | None = None,
+    targets: str | None = None,
 ) -> list[FrameRecord]:
-    """Records of ``root/split`` (all scenes, or ``scenes``; all images, or ``image_ids[scene]``).
+    """Records of ``root/split`` (all scenes, or ``scenes``; all images, or ``image_ids[scene]``,
+    or the images listed in the targets file ``root/targets``, e.g. ``test_targets_bop19.json``).
 
     ``models`` (cls → ObjectModel, with ``obj_id`` set) decides which objects are kept and gives
     their control points; default :func:`bop_object_models` of the dataset. Image size comes from
@@ -97,6 +111,9 @@ def read_bop(
     split_dir = root / split
     _require(split_dir, f"BOP split {split!r}")
     models = models if models is not None else bop_object_models(root)
+    if targets is not None:
+        image_ids = read_targets(root / targets)
+        scenes = sorted(image_ids) if scenes is None else scenes
     by_obj_id = {m.obj_id: m for m in models.values()}
     scene_dirs = sorted(p for p in split_dir.iterdir() if p.is_dir() and p.name.isdigit())
     if scenes is not None:
@@ -107,7 +124,8 @@ def read_bop(
         scene_dirs = [p for p in scene_dirs if int(p.name) in wanted]
     records = []
     for scene_dir in scene_dirs:
-        records += _read_scene(scene_dir, by_obj_id, mask_dir, None if image_ids is None else image_ids.get(int(scene_dir.name)))
+        only = None if image_ids is None else image_ids.get(int(scene_dir.name), [])
+        records += _read_scene(scene_dir, by_obj_id, mask_dir, only)
     return records
 
 

@@ -6,7 +6,6 @@ So the batches do not depend on the number of workers.
 """
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -182,6 +181,8 @@ class PoseDataModule(L.LightningDataModule):
             None: the layout's default.
         train_scenes, val_scenes, test_scenes: BOP scene ids (None: all).
         val_max_images: validate on this many images, evenly spaced over the split (None: all).
+        bop_targets: BOP targets file under ``root`` (e.g. ``test_targets_bop19.json``) selecting
+            the val/test images (None: every image of the split).
         occlusion_folder: the LINEMOD object folder holding the Occlusion split.
         diameters: {name: metres} overriding the mesh diameters; symmetric: names evaluated with ADD-S
             (default: eggbox, glue for LINEMOD layouts, models_info symmetries for BOP).
@@ -212,6 +213,7 @@ class PoseDataModule(L.LightningDataModule):
         val_scenes: list[int] | None = None,
         test_scenes: list[int] | None = None,
         val_max_images: int | None = None,
+        bop_targets: str | None = None,
         occlusion_folder: str = "benchvise",
         diameters: dict[str, float] | None = None,
         symmetric: list[str] | None = None,
@@ -348,7 +350,8 @@ class PoseDataModule(L.LightningDataModule):
     def _read_split(self, which: str) -> list[FrameRecord]:
         split = self._split_name(which)
         if self.layout == "bop":
-            return read_bop(self.root, split, self._objects, self.hp[f"{which}_scenes"])
+            targets = self.hp.bop_targets if which != "train" else None
+            return read_bop(self.root, split, self._objects, self.hp[f"{which}_scenes"], targets=targets)
         root = self._linemod_root()
         K = np.array(self._manifest["K"]) if self._manifest else None
         kwargs = {"K": K} if K is not None else {}

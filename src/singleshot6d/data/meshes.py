@@ -13,7 +13,7 @@ import numpy as np
 
 from singleshot6d.geometry import Mesh, load_mesh, rotation_matrix
 
-Part = tuple  # (trimesh.Trimesh, (r, g, b) colour)
+Part = tuple  # (trimesh.Trimesh, (r, g, b) colour) of one primitive
 
 
 def _box(size, centre, colour, rot=None):
@@ -153,38 +153,43 @@ def _assemble(parts: list[Part], seed: int) -> Mesh:
     return Mesh(vertices=v, faces=np.concatenate(faces), path="", colors=c)
 
 
-def builtin_mesh(name: str) -> Mesh:
-    """The built-in object ``name`` (see :data:`BUILTIN_OBJECTS`), metres, with vertex colours."""
-    if name not in BUILTIN_OBJECTS:
-        raise KeyError(f"unknown built-in object {name!r}; choose one of {sorted(available_objects())}")
-    if name in _PACKAGE_MESHES:
-        return _PACKAGE_MESHES[name]()
-    mesh = _assemble(BUILTIN_OBJECTS[name](), seed=sum(map(ord, name)))
-    mesh.path = f"builtin:{name}"
-    return mesh
-
-
 def _pybullet_duck() -> Mesh:
-    """pybullet_data's duck, rescaled to a 12 cm diameter and box-centred, when pybullet is installed."""
+    """pybullet_data's duck, rescaled to 12 cm across and box-centred."""
     import pybullet_data
 
     mesh = load_mesh(Path(pybullet_data.getDataPath()) / "duck.obj")
     return colour_mesh(normalise_mesh(mesh, 0.12), (230, 190, 40), seed=1)
 
 
-_PACKAGE_MESHES: dict[str, Callable[[], Mesh]] = {}
-try:  # optional: meshes shipped by installed packages
-    import pybullet_data  # noqa: F401
+def _package_meshes() -> dict[str, Callable[[], Mesh]]:
+    """Meshes shipped by installed packages (optional): ``pybullet_duck`` with pybullet."""
+    found = {}
+    try:
+        import pybullet_data  # noqa: F401
 
-    _PACKAGE_MESHES["pybullet_duck"] = _pybullet_duck
-    BUILTIN_OBJECTS["pybullet_duck"] = lambda: []
-except ImportError:
-    pass
+        found["pybullet_duck"] = _pybullet_duck
+    except ImportError:
+        pass
+    return found
+
+
+PACKAGE_MESHES = _package_meshes()
 
 
 def available_objects() -> list[str]:
-    """Names accepted by :func:`builtin_mesh`."""
-    return list(BUILTIN_OBJECTS)
+    """Names accepted by :func:`builtin_mesh`: the procedural objects, then package meshes."""
+    return list(BUILTIN_OBJECTS) + list(PACKAGE_MESHES)
+
+
+def builtin_mesh(name: str) -> Mesh:
+    """The built-in object ``name`` (see :func:`available_objects`), metres, with vertex colours."""
+    if name in PACKAGE_MESHES:
+        return PACKAGE_MESHES[name]()
+    if name not in BUILTIN_OBJECTS:
+        raise KeyError(f"unknown built-in object {name!r}; choose one of {available_objects()}")
+    mesh = _assemble(BUILTIN_OBJECTS[name](), seed=sum(map(ord, name)))
+    mesh.path = f"builtin:{name}"
+    return mesh
 
 
 def normalise_mesh(mesh: Mesh, size_m: float) -> Mesh:
@@ -209,7 +214,7 @@ def colour_mesh(mesh: Mesh, base: tuple[int, int, int] | None = None, seed: int 
 
 def get_mesh(name_or_path: str, scale: float = 1.0) -> Mesh:
     """A built-in object by name, or a mesh file (PLY/OBJ/STL) times ``scale`` (to metres), coloured."""
-    if name_or_path in BUILTIN_OBJECTS:
+    if name_or_path in available_objects():
         return builtin_mesh(name_or_path)
     path = Path(name_or_path)
     if not path.is_file():
