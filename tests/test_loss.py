@@ -341,3 +341,26 @@ def test_sparse_silencing_equals_dense_definition(sil_thresh):
     margin = (dense - sil_thresh).abs() > 1e-5  # ignore float ties at the threshold
     assert int(expected.sum()) > 0 and (sil_thresh == 0.0 or int(expected.sum()) < expected.numel())
     assert torch.equal(t.silenced[margin], expected[margin])
+
+
+def test_gradients_of_every_part_and_repeated_backward():
+    """Each returned part is differentiable on its own, and backward with retain_graph can repeat."""
+    loss = RegionLoss(num_classes=3, num_anchors=5)
+    g = torch.Generator().manual_seed(2)
+    raw = torch.randn(2, 5 * 22, 13, 13, generator=g, dtype=torch.float64, requires_grad=True)
+    targets = torch.full((2, 2, 19), -1.0, dtype=torch.float64)
+    targets[0, 0] = torch.tensor(_target_rows(_box_points(0.3, 0.4, 0.2, 0.3), 1))
+    targets[1, 1] = torch.tensor(_target_rows(_box_points(0.6, 0.5, 0.1, 0.4), 2))
+    res = loss(raw, targets, (640, 480))
+    total = torch.autograd.grad(res["loss"], raw, retain_graph=True)[0]
+    parts = [torch.autograd.grad(res[k], raw, retain_graph=True)[0] for k in ("loss_x", "loss_y", "loss_conf", "loss_cls")]
+    torch.testing.assert_close(total, sum(parts))
+    res["loss"].backward(retain_graph=True)
+    first = raw.grad.clone()
+    raw.grad = None
+    res["loss"].backward()
+    torch.testing.assert_close(raw.grad, first)
+    # the same with the loss evaluated in a plain autograd graph (no one-thread wrapper)
+    t = loss.build_targets(raw, targets, (640, 480))
+    plain = loss._terms(raw, t, loss.weights)[0]
+    torch.testing.assert_close(torch.autograd.grad(plain, raw)[0], first)

@@ -62,15 +62,22 @@ def split_head(output: torch.Tensor, num_classes: int, num_anchors: int, num_key
 
 
 def grid_points(raw: torch.Tensor, num_keypoints: int = NUM_KEYPOINTS) -> tuple[torch.Tensor, torch.Tensor]:
-    """Point predictions (B,A,K,H,W) x and y in normalised image coordinates from the split head."""
+    """Point predictions (B,A,K,H,W) x and y in normalised image coordinates from the split head.
+
+    ``x_0 = (σ(t) + i) / W`` for the centroid, ``x_k = (t + i) / W`` for the corners (same for y with
+    the row j and H). The two results are views into one (B,A,K,2,H,W) tensor.
+    """
     B, A, _, H, W = raw.shape
-    xs = raw[:, :, 0 : 2 * num_keypoints : 2]
-    ys = raw[:, :, 1 : 2 * num_keypoints : 2]
-    xs = torch.cat([torch.sigmoid(xs[:, :, :1]), xs[:, :, 1:]], dim=2)
-    ys = torch.cat([torch.sigmoid(ys[:, :, :1]), ys[:, :, 1:]], dim=2)
-    gx = torch.arange(W, device=raw.device, dtype=raw.dtype).view(1, 1, 1, 1, W)
-    gy = torch.arange(H, device=raw.device, dtype=raw.dtype).view(1, 1, 1, H, 1)
-    return (xs + gx) / W, (ys + gy) / H
+    K = num_keypoints
+    t = raw[:, :, : 2 * K].reshape(B, A, K, 2, H, W)
+    offset = torch.stack(
+        torch.meshgrid(torch.arange(W, device=raw.device, dtype=raw.dtype),
+                       torch.arange(H, device=raw.device, dtype=raw.dtype), indexing="xy")
+    )  # (2,H,W): x = column, y = row
+    scale = torch.tensor([1.0 / W, 1.0 / H], device=raw.device, dtype=raw.dtype).view(2, 1, 1)
+    points = (t + offset).mul_(scale)
+    points[:, :, 0] = (torch.sigmoid(t[:, :, 0]) + offset).mul_(scale)
+    return points[:, :, :, 0], points[:, :, :, 1]
 
 
 @torch.no_grad()
@@ -116,7 +123,7 @@ def decode(
     raw = split_head(output, num_classes, num_anchors, num_keypoints)
     if raw.dtype not in (torch.float32, torch.float64):  # half / bfloat16 heads decode in float32
         raw = raw.float()
-    with _one_thread(raw.device):
+    with one_thread(raw.device):
         cols = _select(raw, image_size, detection_threshold, neighbourhood, neighbourhood_threshold,
                        max_per_class, nms_iou, nms_candidates, selection, num_keypoints)
     found, avg, best_score, best_conf, best_prob, a0, j0, i0, n_avg = (c.cpu().numpy() for c in cols)
@@ -205,9 +212,12 @@ def _select(raw, image_size, detection_threshold, neighbourhood, neighbourhood_t
 
 
 @contextmanager
-def _one_thread(device: torch.device):
-    """Run tiny CPU tensor work on one intra-op thread: a parallel region costs more than these
-    ~10k-element ops (milliseconds when the other cores are busy). Restores the setting."""
+def one_thread(device: torch.device):
+    """Run small CPU tensor work (decoding, loss targets) on one intra-op thread; no-op elsewhere.
+
+    For these 10k–200k-element ops a parallel region costs more than it saves, and when other
+    processes keep the cores busy each region can wait milliseconds for a thread (measured: loss
+    targets 5 ms on one thread, ~50 ms on two on the loaded 2-core machine). Restores the setting."""
     if device.type != "cpu" or torch.get_num_threads() == 1:
         yield
         return

@@ -27,10 +27,9 @@ from dataclasses import dataclass, replace
 from typing import Sequence
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
-from singleshot6d.decode import NUM_KEYPOINTS, grid_points, split_head
+from singleshot6d.decode import NUM_KEYPOINTS, grid_points, one_thread, split_head
 
 
 #: Anchor shapes (w, h) in grid cells of the released Occlusion model (DESIGN §1).
@@ -257,6 +256,10 @@ class RegionLoss(nn.Module):
         pixels: a pair, or a (B,2) tensor/array for per-image sizes; it scales the confidence function's
         distances to pixels.
         """
+        with one_thread(output.device):
+            return self._build_targets(output, targets, image_size)
+
+    def _build_targets(self, output: torch.Tensor, targets: torch.Tensor, image_size) -> RegionTargets:
         raw = self._split(output)
         B, A, _, H, W = raw.shape
         K = self.num_keypoints
@@ -333,40 +336,59 @@ class RegionLoss(nn.Module):
     ) -> dict[str, torch.Tensor]:
         """The loss terms for prebuilt targets ``t`` (see :meth:`forward`)."""
         w = weights if weights is not None else self.weights
+
+        def terms(out: torch.Tensor) -> tuple[torch.Tensor, ...]:
+            return self._terms(out, t, w)
+
+        with one_thread(output.device):
+            if output.device.type == "cpu" and output.requires_grad and torch.is_grad_enabled():
+                values = _OneThreadBackward.apply(output, terms)
+            else:
+                values = terms(output)
+        out = dict(zip(("loss", "loss_x", "loss_y", "loss_conf", "loss_cls"), values))
+        with torch.no_grad():
+            keep = t.keep.to(output.dtype)
+            out["n_gt"] = t.valid.sum().to(output.dtype)
+            out["n_correct"] = ((t.tconf > 0.5) & t.valid).sum().to(output.dtype)
+            out["tconf_mean"] = (t.tconf * keep).sum() / keep.sum().clamp(min=1)
+            out["n_proposals"] = (t.conf > 0.25).sum().to(output.dtype)
+            out["n_silenced"] = (t.silenced & ~t.responsible).sum().to(output.dtype)
+        return out
+
+    def _terms(self, output: torch.Tensor, t: RegionTargets, w: LossWeights) -> tuple[torch.Tensor, ...]:
+        """(total, loss_x, loss_y, loss_conf, loss_cls), differentiable in ``output``."""
         raw = self._split(output)
         B, A, D, H, W = raw.shape
         K = self.num_keypoints
         keep = t.keep.to(raw.dtype)
-        bidx = torch.arange(B, device=raw.device).view(B, 1).expand_as(t.anchor)
-        picked = raw[bidx, t.anchor, :, t.row, t.col]  # (B,N,D) predictions at responsible cells
+        # one gather for all the values the loss reads (every conf logit, the responsible cells'
+        # D values): its backward writes the gradient in one pass over the output
+        dev = raw.device
+        cells = torch.arange(H * W, device=dev)
+        ba = torch.arange(B * A, device=dev).view(B * A, 1)
+        conf_index = ((ba * D + 2 * K) * H * W + cells).flatten()  # (B·A·H·W,)
+        b = torch.arange(B, device=dev).view(B, 1, 1)
+        d = torch.arange(D, device=dev).view(1, 1, D)
+        cell = (t.row * W + t.col).unsqueeze(-1)
+        picked_index = (((b * A + t.anchor.unsqueeze(-1)) * D + d) * H * W + cell).flatten()  # (B·N·D,)
+        values = raw.reshape(-1)[torch.cat([conf_index, picked_index])]
+        conf_logit = values[: conf_index.numel()].view(B, A, H, W)
+        picked = values[conf_index.numel() :].view(t.anchor.shape + (D,))  # (B,N,D) at responsible cells
         pred_x = torch.cat([torch.sigmoid(picked[..., 0:1]), picked[..., 2 : 2 * K : 2]], dim=-1)
         pred_y = torch.cat([torch.sigmoid(picked[..., 1:2]), picked[..., 3 : 2 * K : 2]], dim=-1)
         loss_x = w.point * 0.5 * (keep.unsqueeze(-1) * (pred_x - t.tx) ** 2).sum()
         loss_y = w.point * 0.5 * (keep.unsqueeze(-1) * (pred_y - t.ty) ** 2).sum()
 
-        conf = torch.sigmoid(raw[:, :, 2 * K])
+        conf = torch.sigmoid(conf_logit)
         loss_conf = 0.5 * (t.conf_weight(w) * (conf - t.conf_target()) ** 2).sum()
 
-        logits = picked[..., 2 * K + 1 :]
-        ce = F.cross_entropy(logits.reshape(-1, self.num_classes), t.cls.flatten(), reduction="none")
-        loss_cls = w.cls * (keep.flatten() * ce).sum()
+        logits = picked[..., 2 * K + 1 :]  # (B,N,C); cross-entropy = logsumexp − logit of the class
+        ce = torch.logsumexp(logits, dim=-1) - torch.gather(logits, -1, t.cls.unsqueeze(-1)).squeeze(-1)
+        loss_cls = w.cls * (keep * ce).sum()
 
         scale = 1.0 / B if self.reduction == "image_mean" else 1.0
-        parts = {
-            "loss_x": loss_x * scale,
-            "loss_y": loss_y * scale,
-            "loss_conf": loss_conf * scale,
-            "loss_cls": loss_cls * scale,
-        }
-        out = {"loss": parts["loss_x"] + parts["loss_y"] + parts["loss_conf"] + parts["loss_cls"], **parts}
-        with torch.no_grad():
-            n_resp = keep.sum()
-            out["n_gt"] = t.valid.sum().to(raw.dtype)
-            out["n_correct"] = ((t.tconf > 0.5) & t.valid).sum().to(raw.dtype)
-            out["tconf_mean"] = (t.tconf * keep).sum() / n_resp.clamp(min=1)
-            out["n_proposals"] = (t.conf > 0.25).sum().to(raw.dtype)
-            out["n_silenced"] = (t.silenced & ~t.responsible).sum().to(raw.dtype)
-        return out
+        parts = (loss_x * scale, loss_y * scale, loss_conf * scale, loss_cls * scale)
+        return (parts[0] + parts[1] + parts[2] + parts[3], *parts)
 
     # ------------------------------------------------------------------ helpers
     def _split(self, output: torch.Tensor) -> torch.Tensor:
@@ -409,18 +431,15 @@ class RegionLoss(nn.Module):
         if N == 0 or self.sil_thresh >= 1.0:
             return silenced.view(B, A, H, W)
         m = min(K, max(1, math.ceil(K * (1.0 - self.sil_thresh) - 1e-9)))
-        # (B,K,1,L) predictions and (B,K,N,1) objects in px: the long axis L innermost is fastest
-        pxs = (px * size[:, 0].view(B, 1, 1, 1, 1)).transpose(1, 2).reshape(B, K, 1, L)
-        pys = (py * size[:, 1].view(B, 1, 1, 1, 1)).transpose(1, 2).reshape(B, K, 1, L)
-        gxs = (gx * size[:, 0].view(B, 1, 1)).transpose(1, 2).reshape(B, K, N, 1)
-        gys = (gy * size[:, 1].view(B, 1, 1)).transpose(1, 2).reshape(B, K, N, 1)
-        # min over the first m points of the squared distance, one point at a time: each (B,N,L)
-        # slice stays in cache, which makes this loop over <= K points ~4x faster than one broadcast
+        w, h = size[:, 0].view(B, 1, 1), size[:, 1].view(B, 1, 1)
+        gxs, gys = gx * w, gy * h  # (B,N,K) px
+        # min over the first m points of the squared px distance of every (object, prediction) pair,
+        # one point at a time: each (B,N,L) slice stays in cache, ~4x faster than one broadcast
         nearest = None
         for k in range(m):
-            d2 = pxs[:, k] - gxs[:, k]
+            d2 = (px[:, :, k] * w.view(B, 1, 1, 1)).reshape(B, 1, L) - gxs[:, :, k : k + 1]
             d2.square_()
-            dy = pys[:, k] - gys[:, k]
+            dy = (py[:, :, k] * h.view(B, 1, 1, 1)).reshape(B, 1, L) - gys[:, :, k : k + 1]
             d2.addcmul_(dy, dy)
             nearest = d2 if nearest is None else torch.minimum(nearest, d2, out=nearest)
         screen = (self.conf_threshold_px * (1 + 1e-4)) ** 2  # conservative against rounding
@@ -428,8 +447,9 @@ class RegionLoss(nn.Module):
         b, n, l = torch.nonzero(near, as_tuple=True)  # candidate (image, object, prediction) pairs
         if len(b) == 0:
             return silenced.view(B, A, H, W)
-        dx = pxs[b, :, 0, l] - gxs[b, :, n, 0]  # (M,K)
-        dy = pys[b, :, 0, l] - gys[b, :, n, 0]
+        a, j, i = l // (H * W), (l // W) % H, l % W
+        dx = (px[b, a, :, j, i] - gx[b, n]) * size[b, 0:1]  # (M,K) px, computed as for tconf
+        dy = (py[b, a, :, j, i] - gy[b, n]) * size[b, 1:2]
         conf = self._mean_confidence(torch.sqrt(dx * dx + dy * dy), dim=-1)
         score = torch.zeros(B * L, dtype=px.dtype, device=px.device)
         score.scatter_reduce_(0, b * L + l, conf, reduce="amax")
@@ -444,6 +464,34 @@ class RegionLoss(nn.Module):
         bh = (gy[..., first:].amax(-1) - gy[..., first:].amin(-1)) * H
         anchors = self.anchors.to(gx)
         return centred_iou(torch.stack([bw, bh], -1), anchors).argmax(-1)
+
+
+class _OneThreadBackward(torch.autograd.Function):
+    """``fn(output)`` with its backward, too, run on one intra-op thread (CPU).
+
+    The loss's backward is a few small ops (and one fill of the output's gradient); each parallel
+    region costs more than it saves and, when other processes keep the cores busy, can wait
+    milliseconds for a thread (measured 30–80 ms instead of ~2 ms). Gradients are unchanged: the
+    inner graph is differentiated by autograd as usual.
+    """
+
+    @staticmethod
+    def forward(ctx, output: torch.Tensor, fn) -> tuple[torch.Tensor, ...]:
+        with torch.enable_grad():
+            inner = output.detach().requires_grad_(True)
+            values = fn(inner)
+        ctx.inner, ctx.values = inner, values
+        return tuple(v.detach() for v in values)
+
+    @staticmethod
+    def backward(ctx, *grads: torch.Tensor):
+        inner = ctx.inner
+        inner.grad = None
+        with one_thread(inner.device):
+            # retain: the inner graph lives exactly as long as this node (outer retain_graph works)
+            torch.autograd.backward(ctx.values, grads, retain_graph=True)
+        grad, inner.grad = inner.grad, None
+        return grad, None
 
 
 def centred_iou(boxes: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
