@@ -323,3 +323,13 @@ def test_occlusion_split_is_read_in_the_stored_order(tmp_path):
     label.write_text("\n".join(fixed_lines) + "\n")
     f = _one(check_dataset(out / "linemod"), "corner-order")
     assert f.path == str(label) and f.line in (1, 2)
+
+
+def test_bop_visible_masks_only(copy):
+    root, _ = copy
+    scene = root / "bop/train/000001"
+    shutil.rmtree(scene / "mask")  # only mask_visib/ left: the check measures how much of it the pose covers
+    assert check_dataset(root / "bop").ok
+    (scene / "mask_visib/000001_000000.png").unlink()
+    f = _one(check_dataset(root / "bop"), "missing-mask")
+    assert f.path == str(scene / "mask_visib/000001_000000.png")
