@@ -780,7 +780,10 @@ def _check_bop_scene(checker: _Checker, root: Path, scene_dir: Path, info: dict,
         if not checker.camera(K, size, f"{cam_path}, image {key}"):
             continue
         frame = _Overlay(image_path, f"{split}_{scene_dir.name}")
-        entries = gts[key] if isinstance(gts[key], list) else []
+        entries = gts[key]
+        if not isinstance(entries, list):
+            report.add(ERROR, "malformed-pose", f"{where}: expected a list of objects, got {type(entries).__name__}", gt_path)
+            continue
         for gt_index, gt in enumerate(entries):
             at = f"{where}, gt {gt_index}"
             try:
