@@ -201,7 +201,8 @@ def test_two_objects_in_one_cell_use_different_anchors():
     assert sorted(torch.nonzero(t.responsible).tolist()) == [[0, 0, 6, 6], [0, 4, 6, 6]]
     dense = t.dense()
     assert dense["tcls"][0, 0, 6, 6].item() == 1 and dense["tcls"][0, 4, 6, 6].item() == 2
-    assert dense["tx"][1, 0, 4, 6, 6].item() == pytest.approx((0.51 - 3.49 / 26) * 13 - 6, abs=1e-5)  # point 1 = (min x, min y)
+    # point 1 = (min x, min y) of the box
+    assert dense["tx"][1, 0, 4, 6, 6].item() == pytest.approx((0.51 - 3.49 / 26) * 13 - 6, abs=1e-5)
     res = loss(out, targets, (640, 480))
     res["loss"].backward()
     g = out.grad.view(5, 22, 13, 13)
@@ -353,7 +354,8 @@ def test_gradients_of_every_part_and_repeated_backward():
     targets[1, 1] = torch.tensor(_target_rows(_box_points(0.6, 0.5, 0.1, 0.4), 2))
     res = loss(raw, targets, (640, 480))
     total = torch.autograd.grad(res["loss"], raw, retain_graph=True)[0]
-    parts = [torch.autograd.grad(res[k], raw, retain_graph=True)[0] for k in ("loss_x", "loss_y", "loss_conf", "loss_cls")]
+    names = ("loss_x", "loss_y", "loss_conf", "loss_cls")
+    parts = [torch.autograd.grad(res[k], raw, retain_graph=True)[0] for k in names]
     torch.testing.assert_close(total, sum(parts))
     res["loss"].backward(retain_graph=True)
     first = raw.grad.clone()

@@ -125,7 +125,9 @@ def _read_records(root: str, layout: str, split: str | None, objects: Sequence[s
             raise FileNotFoundError(f"LINEMOD root not found: {root}")
         names = list(objects) if objects else sorted(p.name for p in folder.iterdir() if (p / f"{split}.txt").is_file())
         if not names:
-            raise FileNotFoundError(f"{root}: no object folder holds a {split}.txt (LINEMOD layout <root>/<obj>/{split}.txt)")
+            raise FileNotFoundError(
+                f"{root}: no object folder holds a {split}.txt (LINEMOD layout <root>/<obj>/{split}.txt)"
+            )
         records = []
         for name in names:
             records += read_linemod(root, name, split)

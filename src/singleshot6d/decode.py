@@ -244,8 +244,12 @@ def _nms_select(key, points, size, max_keep: int, iou_threshold: float, candidat
     lo = pts.amin(1) * scale  # (B,2,C,T) px
     hi = pts.amax(1) * scale
     x1, y1, x2, y2 = lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]  # (B,C,T)
-    iw = (torch.minimum(x2[..., :, None], x2[..., None, :]) - torch.maximum(x1[..., :, None], x1[..., None, :])).clamp(min=0)
-    ih = (torch.minimum(y2[..., :, None], y2[..., None, :]) - torch.maximum(y1[..., :, None], y1[..., None, :])).clamp(min=0)
+
+    def overlap(lo_, hi_):  # (B,C,T,T) pairwise overlap of intervals [lo_, hi_]
+        return (torch.minimum(hi_[..., :, None], hi_[..., None, :])
+                - torch.maximum(lo_[..., :, None], lo_[..., None, :])).clamp(min=0)
+
+    iw, ih = overlap(x1, x2), overlap(y1, y2)
     inter = iw * ih
     area = (x2 - x1) * (y2 - y1)
     iou = inter / (area[..., :, None] + area[..., None, :] - inter).clamp(min=1e-9)
