@@ -104,7 +104,9 @@ def decode(
     score ``σ(conf)·p_c`` exceeds ``detection_threshold``. With ``neighbourhood`` (the supplement's
     refinement) its 18 coordinates become the score-weighted mean over the predictions of all anchors in
     its 3×3 cell neighbourhood whose score exceeds ``neighbourhood_threshold`` (the best one always
-    counts); ``neighbourhood=False`` is the released code's plain best cell.
+    counts); ``neighbourhood=False`` is the released code's plain best cell. (With
+    ``selection="released"`` a class that no prediction ranks first gets no detection; the released
+    code's fallback box for that case is not reproduced.)
 
     With ``max_per_class`` > 1 up to that many instances per class are kept: the ``nms_candidates`` best
     predictions, greedy non-maximum suppression on the 2D boxes of their 9 points at IoU ``nms_iou``.
