@@ -137,11 +137,12 @@ def test_run_dirs_are_new_per_run():
 
 
 def test_cheap_configs_instantiate(tmp_path):
-    cfg = compose_cfg("train", ["model=tiny", "logger=tensorboard"], tmp=tmp_path)
+    cfg = compose_cfg("train", ["model=tiny"], tmp=tmp_path)
     callbacks = [instantiate(c) for c in cfg.callbacks.values()]
     assert {type(c).__name__ for c in callbacks} == {"ModelCheckpoint", "LearningRateMonitor", "TQDMProgressBar"}
-    loggers = [instantiate(c) for c in cfg.logger.values()]
-    assert {type(lg).__name__ for lg in loggers} == {"CSVLogger", "TensorBoardLogger"}
+    loggers = [instantiate(c) for c in cfg.logger.values()]  # WandbLogger starts no run until used
+    assert {type(lg).__name__ for lg in loggers} == {"CSVLogger", "WandbLogger"}
+    assert cfg.logger.wandb.offline is True
     dm = instantiate(cfg.data)
     assert dm.layout == "synthetic"
     module = instantiate(cfg.module)
@@ -150,3 +151,9 @@ def test_cheap_configs_instantiate(tmp_path):
     assert isinstance(opt["optimizer"], torch.optim.Adam)
     trainer = instantiate(cfg.trainer, logger=False, enable_checkpointing=False)
     assert trainer.precision == "bf16-mixed"
+
+
+def test_tensorboard_logger_instantiates(tmp_path):
+    pytest.importorskip("tensorboard")
+    cfg = compose_cfg("train", ["logger=tensorboard"], tmp=tmp_path)
+    assert {type(instantiate(c)).__name__ for c in cfg.logger.values()} == {"CSVLogger", "TensorBoardLogger"}

@@ -13,4 +13,5 @@ visualization:
   num_images: 16  # overlays (GT green, prediction blue) per validation, saved under <run>/images/
   columns: 4
   every_n_epochs: 1
+  min_score: 0.5  # predictions of classes absent from an image are drawn from this score on
 max_nonfinite_steps: 10  # a NaN/inf loss skips its step; this many in a row stop the run

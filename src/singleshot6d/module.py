@@ -99,7 +99,8 @@ class PoseModule(pl.LightningModule):
         decode: :func:`singleshot6d.decode.decode` keyword arguments plus ``pnp_method``.
         evaluation: :class:`PoseEvaluator` arguments plus ``detection_iou`` and ``gt_pose``
             (``"dataset"``: the batch's R, t where finite, else PnP of the GT points; ``"pnp"``: always PnP).
-        visualization: ``num_images`` (overlays per validation, 0 = none), ``columns``, ``every_n_epochs``.
+        visualization: ``num_images`` (overlays per validation, 0 = none), ``columns``, ``every_n_epochs``,
+            ``min_score`` (predictions of classes absent from the image are drawn from this score on).
         max_nonfinite_steps: a non-finite loss skips its step with a warning; this many in a row stop
             training with an error (:class:`singleshot6d.safety.NonFiniteLossGuard`).
     """
@@ -150,7 +151,8 @@ class PoseModule(pl.LightningModule):
             raise ValueError(f"evaluation.gt_pose must be 'dataset' or 'pnp', got {self.gt_pose!r}")
         self.detection_iou = float(evaluation.pop("detection_iou", 0.5))
         self.evaluator_kwargs = evaluation
-        self.viz_cfg = {"num_images": 16, "columns": 4, "every_n_epochs": 1, **dict(visualization or {})}
+        self.viz_cfg = {"num_images": 16, "columns": 4, "every_n_epochs": 1, "min_score": 0.5,
+                        **dict(visualization or {})}
         self.loss_guard = NonFiniteLossGuard(max_nonfinite_steps)
         self.objects: dict[int, ObjectModel] = {}  # full models (vertices, faces) from the datamodule
         self.metadata: list[dict] | None = None  # per class, from the datamodule or the checkpoint
@@ -327,7 +329,6 @@ class PoseModule(pl.LightningModule):
         metas = batch.get("meta") or [{} for _ in detections]
         for b, dets in enumerate(detections):
             W, H = (int(v) for v in sizes[b])
-            rows = targets[b][targets[b, :, 0] >= 0]
             gt_cls, gt_points = [], []
             meta = metas[b]
             key = meta.get("path") or (meta.get("scene_id"), meta.get("im_id"), b)
@@ -353,8 +354,10 @@ class PoseModule(pl.LightningModule):
                     state["bop"].append(BopResult(
                         int(meta.get("scene_id", 0)), int(meta.get("im_id", b)), int(self.objects[d.cls].obj_id),
                         float(d.score), d.R, d.t, per_image_time))
-            if len(state["overlays"]) < self._num_overlays(stage) and len(rows) + len(dets):
-                state["overlays"].append(self._overlay(images[b], (W, H), gt_points, dets))
+            if len(state["overlays"]) < self._num_overlays(stage):
+                # predictions of the classes in the image, and confident ones of other classes
+                shown = [d for d in dets if d.cls in gt_cls or d.score >= float(self.viz_cfg["min_score"])]
+                state["overlays"].append(self._overlay(images[b], (W, H), gt_points, shown))
 
     def _gt_pose(self, cls, points, K, R_all, t_all, b, n) -> tuple[np.ndarray, np.ndarray]:
         if self.gt_pose == "dataset" and R_all is not None and t_all is not None:

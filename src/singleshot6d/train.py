@@ -73,7 +73,9 @@ DATA_HELP = {
     "occlusion": (
         "LINEMOD-Occlusion in the singleshotpose layout: <root>/<object>/ as for LINEMOD, the Occlusion\n"
         "frames in <root>/benchvise/labels_occlusion/ and test_occlusion.txt.\n"
-        "Pass its folder: data.root=/path/to/LINEMOD."
+        "Pass its folder: data.root=/path/to/LINEMOD.\n"
+        "Without it, experiment=occlusion_synthetic runs the same multi-object pipeline on rendered scenes\n"
+        "of the 4 built-in objects."
     ),
     "bop": (
         "A BOP dataset (lm, lmo, train_pbr or your own, DESIGN §3.2): <root>/models/obj_000001.ply (mm),\n"
@@ -91,7 +93,7 @@ def check_data(cfg: DictConfig) -> None:
     """Raise FileNotFoundError with the expected layout when a real-data config has no data folder."""
     choice = _choice("data")
     root = cfg.data.get("root") if "root" in cfg.data else None
-    if choice not in DATA_HELP or (cfg.data.get("synthetic_fallback") and not root):
+    if choice not in DATA_HELP:
         return
     if not root or not Path(str(root)).is_dir():
         what = "no data folder given (data.root=null)" if not root else f"data folder not found: {root}"
