@@ -168,3 +168,23 @@ def test_missing_real_data_says_where_it_comes_from(tmp_path):
         train(cfg)
     message = str(err.value)
     assert "nowhere" in message and "JPEGImages" in message and "data=synthetic" in message
+
+
+def test_init_weights_loads_a_darknet_trunk_and_is_not_needed_by_the_checkpoint(tmp_path):
+    from hydra.utils import instantiate
+
+    from singleshot6d.model import YoloPose, save_darknet_weights
+
+    source = YoloPose(width=0.125)
+    trunk = tmp_path / "trunk.conv.18"
+    save_darknet_weights(source, trunk, num_layers=18)  # a Darknet-19 style trunk: the first 18 convs
+    cfg = compose_run("train", ["model=tiny", f"model.init_weights={trunk}", f"paths.log_dir={tmp_path}"],
+                      tmp_path / "run")
+    module = instantiate(cfg.module)
+    first = module.net.stage1[0].conv.weight
+    assert torch.equal(first, source.stage1[0].conv.weight)
+    assert not torch.equal(module.net.head.weight, source.head.weight)  # the head is not in the trunk
+    checkpoint = {"hyper_parameters": dict(module.hparams)}
+    module.on_save_checkpoint(checkpoint)
+    assert checkpoint["hyper_parameters"]["net"]["init_weights"] is None
+    assert checkpoint["singleshot6d"]["net"]["init_weights"] is None

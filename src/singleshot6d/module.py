@@ -207,13 +207,17 @@ class PoseModule(pl.LightningModule):
 
     # ------------------------------------------------------------------ checkpoint
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        # the trained weights are in the state dict: a rebuilt network must not need the darknet file
+        hparams = checkpoint.get("hyper_parameters")
+        if hparams is not None and hparams.get("net", {}).get("init_weights"):
+            hparams["net"] = {**hparams["net"], "init_weights": None}
         checkpoint[CHECKPOINT_KEY] = {
             "objects": self.metadata,
             "num_classes": self.num_classes,
             "num_anchors": self.net.num_anchors,
             "anchors": self.criterion.anchors.cpu().tolist(),
             "width": self.net.width,
-            "net": dict(self.hparams["net"]),
+            "net": {**dict(self.hparams["net"]), "init_weights": None},
             "decode": dict(self.hparams.get("decode") or {}),
             "best": dict(self.best),
             "nonfinite": self.loss_guard.state_dict(),
