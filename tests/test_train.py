@@ -188,3 +188,28 @@ def test_init_weights_loads_a_darknet_trunk_and_is_not_needed_by_the_checkpoint(
     module.on_save_checkpoint(checkpoint)
     assert checkpoint["hyper_parameters"]["net"]["init_weights"] is None
     assert checkpoint["singleshot6d"]["net"]["init_weights"] is None
+
+
+def test_oracle_predictions_score_every_pose_correct(trained, tiny_data, tmp_path, monkeypatch):
+    """The evaluation plumbing (points in px of the original image, K, GT pose, metadata): detections
+    that are the ground-truth points must give 100 % on every metric."""
+    from hydra.utils import instantiate
+
+    from singleshot6d.decode import Detection, estimate_poses
+
+    _, metrics, logs = trained
+    cfg = compose_run("eval", [*tiny_overrides(tiny_data, logs, train=False), f"ckpt_path={metrics['best_checkpoint']}"],
+                      tmp_path / "eval")
+    dm = instantiate(cfg.data)
+    dm.setup("test")
+    records = iter(dm.records["test"])  # the test loader keeps this order
+
+    def oracle(self, images, image_size, K):
+        dets = [[Detection(cls=o.cls, score=1.0, points=np.asarray(o.points, dtype=np.float64)) for o in rec.objects]
+                for rec in (next(records) for _ in range(images.shape[0]))]
+        return estimate_poses(dets, self.control_points, K, method=self.pnp_method)
+
+    monkeypatch.setattr(PoseModule, "predict_poses", oracle)
+    result = evaluate(cfg)
+    for key in HEADLINE + ("test/add30", "test/add50"):
+        assert result[key] == 100.0, key
