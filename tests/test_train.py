@@ -213,3 +213,18 @@ def test_oracle_predictions_score_every_pose_correct(trained, tiny_data, tmp_pat
     result = evaluate(cfg)
     for key in HEADLINE + ("test/add30", "test/add50"):
         assert result[key] == 100.0, key
+
+
+def test_eval_of_darknet_weights_matches_the_checkpoint(trained, tiny_data, tmp_path):
+    """weights=<darknet file> with model= giving the architecture: the checkpoint's network saved in
+    darknet format scores exactly what the checkpoint scored."""
+    from singleshot6d.model import save_darknet_weights
+
+    _, metrics, logs = trained
+    module = PoseModule.load_from_checkpoint(metrics["best_checkpoint"], map_location="cpu")
+    weights = tmp_path / "tiny.weights"
+    save_darknet_weights(module.net, weights)
+    cfg = compose_run("eval", [*tiny_overrides(tiny_data, logs, train=False), f"weights={weights}"], tmp_path / "eval")
+    result = evaluate(cfg)
+    for key in HEADLINE:
+        assert result[key] == pytest.approx(metrics[key], abs=1e-9), key
