@@ -20,7 +20,8 @@ def test_reduced_benchmark_writes_tables_json_and_plot(tmp_path, capsys):
     for b in result["backends"]:
         (row,) = b["sizes"]
         assert row["size"] == 160 and row["objects"] == 1
-        for key in ("prep_ms", "network_ms", "decode_ms", "pnp_ms_per_object", "end_to_end_ms", "fps"):
+        for key in ("prep_ms", "network_ms", "network_min_ms", "network_cpu_ms", "decode_ms", "pnp_ms_per_object",
+                    "end_to_end_ms", "end_to_end_min_ms", "fps", "fps_best"):
             assert row[key] > 0, (b["backend"], key)
         assert row["end_to_end_ms"] >= row["network_ms"]
         assert [r["objects"] for r in b["objects"]] == [1, 2, 3]

@@ -136,6 +136,14 @@ def test_wrong_sizes_are_errors_naming_expected_and_actual(tmp_path):
         load_darknet_weights(model, path)
 
 
-def test_save_num_layers_out_of_range(tmp_path):
+def test_save_num_layers_out_of_range_and_no_silent_overwrite(tmp_path):
     with pytest.raises(ValueError, match="num_layers"):
         save_darknet_weights(YoloPose(width=WIDTH), tmp_path / "x.weights", num_layers=24)
+    path = tmp_path / "m.weights"
+    save_darknet_weights(randomised(4), path)
+    before = path.read_bytes()
+    with pytest.raises(FileExistsError, match="m.weights exists"):
+        save_darknet_weights(YoloPose(width=WIDTH), path)
+    assert path.read_bytes() == before
+    save_darknet_weights(YoloPose(width=WIDTH), path, overwrite=True)
+    assert path.read_bytes() != before

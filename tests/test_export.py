@@ -62,6 +62,8 @@ def test_runner_metadata_and_errors(multi_export, tmp_path):
         export_onnx(YoloPose(width=WIDTH), tmp_path / "x.onnx", opset=13)
     with pytest.raises(ValueError, match="multiples of 32"):
         export_onnx(YoloPose(width=WIDTH), tmp_path / "x.onnx", sample_size=100)
+    with pytest.raises(FileExistsError, match="multi.onnx exists"):
+        export_onnx(YoloPose(width=WIDTH), path)
 
 
 def test_onnx_and_fast_path_share_the_call_signature(multi_export):

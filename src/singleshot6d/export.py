@@ -30,7 +30,7 @@ _META_KEYS = ("num_classes", "num_anchors", "width")
 
 def export_onnx(model: YoloPose, path: str | Path, opset: int = 17, sample_size: int = 416,
                 check_sizes: tuple[tuple[int, int, int], ...] = ((1, 416, 416), (2, 320, 384)),
-                atol: float = 1e-4, dynamo: bool = False) -> float:
+                atol: float = 1e-4, dynamo: bool = False, overwrite: bool = False) -> float:
     """Export ``model`` (BatchNorm folded, float32, eval) to ``path`` and check it against PyTorch.
 
     Args:
@@ -41,6 +41,7 @@ def export_onnx(model: YoloPose, path: str | Path, opset: int = 17, sample_size:
         check_sizes: ``(batch, height, width)`` inputs on which onnxruntime is compared with PyTorch.
         atol: largest allowed absolute difference of the raw outputs.
         dynamo: use the torch.export-based exporter instead of the TorchScript one (slower, same graph).
+        overwrite: replace an existing ``path`` (otherwise FileExistsError).
 
     Returns the largest absolute difference over ``check_sizes`` (also logged); raises RuntimeError if it
     exceeds ``atol``.
@@ -48,6 +49,8 @@ def export_onnx(model: YoloPose, path: str | Path, opset: int = 17, sample_size:
     if opset < 17:
         raise ValueError(f"opset must be >= 17, got {opset}")
     path = Path(path)
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; remove it or pass overwrite=True (--overwrite)")
     net = fold_batchnorm(model).cpu()
     model.check_input(torch.zeros(1, 3, sample_size, sample_size))
     sample = torch.rand(1, 3, sample_size, sample_size, generator=torch.Generator().manual_seed(0))
@@ -222,6 +225,7 @@ def main(argv: list[str] | None = None) -> float:
     parser.add_argument("--size", type=int, default=416, help="tracing and check input size (multiple of 32)")
     parser.add_argument("--opset", type=int, default=17)
     parser.add_argument("--dynamo", action="store_true", help="use the torch.export-based exporter")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     if args.weights:
@@ -235,7 +239,8 @@ def main(argv: list[str] | None = None) -> float:
         model = load_checkpoint(args.ckpt, args.num_classes, args.num_anchors, args.width)
     size = args.size
     diff = export_onnx(model.eval(), args.out, opset=args.opset, sample_size=size,
-                       check_sizes=((1, size, size), (2, size - 32 * (size > 32), size)), dynamo=args.dynamo)
+                       check_sizes=((1, size, size), (2, size - 32 * (size > 32), size)), dynamo=args.dynamo,
+                       overwrite=args.overwrite)
     print(f"wrote {args.out}: max |onnxruntime - torch| = {diff:.3g}")
     return diff
 

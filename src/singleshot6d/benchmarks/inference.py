@@ -67,16 +67,18 @@ def _posed(detections, object_points, K, rng):
     return out
 
 
-def _time_ms(fn, repeats: int, warmup: int) -> tuple[tuple[float, float], object]:
-    """((median, min) ms over ``repeats`` calls after ``warmup`` calls, last result)."""
+def _time_ms(fn, repeats: int, warmup: int) -> tuple[tuple[float, float, float], object]:
+    """((median wall, min wall, median process CPU) ms over ``repeats`` calls after ``warmup`` calls,
+    last result). CPU time (all threads) hardly depends on other processes' load; wall time does."""
     for _ in range(warmup):
         result = fn()
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         result = fn()
         times.append((time.perf_counter() - start) * 1e3)
-    return (statistics.median(times), min(times)), result
+        cpu.append((time.process_time() - start_cpu) * 1e3)
+    return (statistics.median(times), min(times), statistics.median(cpu)), result
 
 
 def peak_rss_mib() -> float:
@@ -91,12 +93,12 @@ def peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
 
 
-def _predictor(backend: str, files: dict, variant: str, width: float):
+def _predictor(backend: str, files: dict, variant: str, width: float, threads: int | None):
     """The raw-head callable of ``backend`` for the ``variant`` ("single"/"multi") model in ``files``."""
     if backend == "onnx":
         from singleshot6d.export import OnnxPredictor
 
-        return OnnxPredictor(files[f"{variant}_onnx"])
+        return OnnxPredictor(files[f"{variant}_onnx"], threads=threads)
     from singleshot6d.model import YoloPose, load_darknet_weights
     from singleshot6d.model.fast import FastPredictor
 
@@ -121,6 +123,7 @@ def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int,
 
     if threads:
         torch.set_num_threads(threads)
+        cv2.setNumThreads(threads)
     rng = np.random.default_rng(0)
     image = rng.integers(0, 256, (IMAGE_SIZE[1], IMAGE_SIZE[0], 3), dtype=np.uint8)
     points = {c: _box_control_points() for c in range(MULTI["num_classes"])}
@@ -147,13 +150,13 @@ def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int,
 
     def row(size, n, *parts):
         """Medians (and, with suffix _min, minima) of the parts and of their sum."""
-        (prep, net, dec, pnp), (prep_min, net_min, dec_min, pnp_min) = zip(*parts)
+        (prep, net, dec, pnp), (prep_min, net_min, dec_min, pnp_min), (_, net_cpu, _, _) = zip(*parts)
         total, best = prep + net + dec + pnp, prep_min + net_min + dec_min + pnp_min
         return dict(backend=backend, size=size, objects=n, prep_ms=prep, network_ms=net,
-                    network_min_ms=net_min, decode_ms=dec, pnp_ms=pnp, pnp_ms_per_object=pnp / n,
+                    network_min_ms=net_min, network_cpu_ms=net_cpu, decode_ms=dec, pnp_ms=pnp, pnp_ms_per_object=pnp / n,
                     end_to_end_ms=total, end_to_end_min_ms=best, fps=1e3 / total, fps_best=1e3 / best)
 
-    single = _predictor(backend, files, "single", width)
+    single = _predictor(backend, files, "single", width, threads)
     extra["dtype"] = str(getattr(single, "dtype", "float32")).replace("torch.", "")
     rows = []
     for size in sizes:
@@ -161,7 +164,7 @@ def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int,
         dec_ms, (pnp_ms,) = decode_and_pnp(raw, 1, 1, [1])
         rows.append(row(size, 1, prep_ms, net_ms, dec_ms, pnp_ms))
     del single
-    multi = _predictor(backend, files, "multi", width)
+    multi = _predictor(backend, files, "multi", width, threads)
     prep_ms, net_ms, raw = prep_and_network(multi, object_size)
     counts = list(range(1, max_objects + 1))
     dec_ms, pnp = decode_and_pnp(raw, MULTI["num_classes"], MULTI["num_anchors"], counts)
@@ -230,14 +233,17 @@ def run(sizes=SIZES, width: float = 1.0, repeats: int = 10, warmup: int = 3, bac
 
 def format_tables(result: dict) -> str:
     """The two tables as Markdown."""
-    lines = ["Medians over the repeats (minimum in brackets: the least disturbed run on a shared machine)", "",
-             "| size | backend | dtype | prep ms | network ms | decode ms | PnP ms/object | end-to-end ms | fps |",
-             "|---:|---|---|---:|---:|---:|---:|---:|---:|"]
+    lines = ["Wall-clock medians over the repeats (minimum in brackets: the least disturbed run on a shared "
+             "machine); network CPU ms = CPU time of all threads per call", "",
+             "| size | backend | dtype | prep ms | network ms | network CPU ms | decode ms | PnP ms/object | "
+             "end-to-end ms | fps |",
+             "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     by_size = sorted(((r["size"], BACKENDS.index(b["backend"]), b, r) for b in result["backends"]
                       for r in b["sizes"]), key=lambda item: item[:2])
     for size, _, b, r in by_size:
         lines.append(f"| {size} | {BACKEND_LABELS[b['backend']]} | {b['dtype']} | {r['prep_ms']:.2f} | "
-                     f"{r['network_ms']:.1f} ({r['network_min_ms']:.1f}) | {r['decode_ms']:.2f} | "
+                     f"{r['network_ms']:.1f} ({r['network_min_ms']:.1f}) | {r['network_cpu_ms']:.1f} | "
+                     f"{r['decode_ms']:.2f} | "
                      f"{r['pnp_ms_per_object']:.2f} | {r['end_to_end_ms']:.1f} ({r['end_to_end_min_ms']:.1f}) | "
                      f"{r['fps']:.1f} ({r['fps_best']:.1f}) |")
     lines += ["", f"13-class 5-anchor model at {result['config']['object_size']}: end-to-end ms "
@@ -292,7 +298,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--max-objects", type=int, default=13, help="object counts 1..N for the multi model")
     parser.add_argument("--object-size", type=int, help="input size of the object sweep (default 416)")
     parser.add_argument("--weights", help="darknet weights for the single-object model (default: random)")
-    parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's)")
+    parser.add_argument("--threads", type=int,
+                        help="intra-op threads of torch, onnxruntime and OpenCV (default: theirs)")
     parser.add_argument("--in-process", action="store_true", help="no child process per backend (RSS shared)")
     parser.add_argument("--json", help="write the results here (and the plot beside it as .png)")
     parser.add_argument("--plot", help="PNG of runtime vs number of objects (default: beside --json)")

@@ -155,11 +155,12 @@ def load_darknet_floats(model: YoloPose, floats: np.ndarray, source: str = "weig
 
 
 def save_darknet_weights(model: YoloPose, path: str | Path, num_layers: int | None = None,
-                         header: DarknetHeader = DarknetHeader()) -> int:
+                         header: DarknetHeader = DarknetHeader(), overwrite: bool = False) -> int:
     """Write ``model`` (its first ``num_layers`` conv layers; all by default) as a darknet file.
 
     The default header ``[0, 0, 0, 0]`` is the one the released code reads. Returns the file size in
-    bytes. ``load_darknet_weights`` of the file restores the tensors bit for bit.
+    bytes. ``load_darknet_weights`` of the file restores the tensors bit for bit. An existing file is
+    an error unless ``overwrite``.
     """
     layers = model.darknet_layers()
     n = len(layers) if num_layers is None else int(num_layers)
@@ -167,6 +168,8 @@ def save_darknet_weights(model: YoloPose, path: str | Path, num_layers: int | No
         raise ValueError(f"num_layers must be in 1..{len(layers)}, got {num_layers}")
     tensors = [t for layer in layers[:n] for t in _layer_tensors(layer)]  # raises before writing
     path = Path(path)
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; remove it or pass overwrite=True")
     with open(path, "wb") as fh:
         fh.write(header.to_bytes())
         for t in tensors:
