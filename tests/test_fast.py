@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 import torch
 
+from singleshot6d.decode import decode
 from singleshot6d.model import YoloPose, save_darknet_weights
 from singleshot6d.model.fast import FastPredictor, cpu_supports_bf16, fold_batchnorm, resolve_dtype
 
@@ -28,17 +29,10 @@ def he_init(model, seed):
     return model
 
 
-def best_cell_points(raw, image_size=(640, 480)):
-    """Per image: index of the best-confidence cell (anchor 0) and its 9 decoded points (9,2) px,
-    by the definition of DESIGN §1 (sigmoid centroid, identity corners, + cell, / S)."""
-    b, _, s, _ = raw.shape
-    best = raw[:, 18].reshape(b, -1).argmax(1)
-    row, col = best // s, best % s
-    pts = raw[torch.arange(b), :18, row, col].reshape(b, 9, 2).clone()
-    pts[:, 0] = torch.sigmoid(pts[:, 0])
-    pts[..., 0] = (pts[..., 0] + col[:, None]) / s * image_size[0]
-    pts[..., 1] = (pts[..., 1] + row[:, None]) / s * image_size[1]
-    return best, pts
+def decoded_points(raw):
+    """Per image: (cell, (9,2) px points) of the best detection, by the pipeline's decode (3×3 averaging)."""
+    dets = [found[0] for found in decode(raw, num_classes=1, num_anchors=1, image_size=(640, 480))]
+    return [d.cell for d in dets], torch.from_numpy(np.stack([d.points for d in dets]))
 
 
 def images(shape, seed=1):
@@ -79,22 +73,22 @@ def test_fast_predictor_float32_matches_eager(jit):
         predictor(images((1, 3, 70, 64)))
 
 
-def test_fast_predictor_bfloat16_points_stay_close():
+def test_fast_predictor_bfloat16_points_within_half_a_pixel():
     """bf16 (8-bit mantissa) through 23 layers moves the raw outputs by ~1 %. Decoded at 416 (S = 13,
-    one cell = 49 px of a 640-px image) the best cell is the same and its points move ~0.6 px on
-    average on this random network (measured 0.64 mean / 1.33 max; 0.28 / 0.52 on the full-width
-    fixture network). dtype="float32" is the exact fast path."""
+    one cell = 49 px of a 640-px image) with the pipeline's 3×3 averaging, the best cell is the same
+    and its points stay within 0.5 px of float32 on average (measured 0.40 mean / 0.71 max on this
+    random network). dtype="float32" is the exact fast path."""
     model = he_init(YoloPose(width=0.25), 2).eval()
     x = images((2, 3, 416, 416))
     with torch.no_grad():
         ref = model(x)
     y = FastPredictor(model, "cpu", dtype="bfloat16")(x)
     assert y.dtype == torch.float32
-    cell_ref, pts_ref = best_cell_points(ref)
-    cell, pts = best_cell_points(y)
-    assert torch.equal(cell, cell_ref)
+    cell_ref, pts_ref = decoded_points(ref)
+    cell, pts = decoded_points(y)
+    assert cell == cell_ref
     dist = (pts - pts_ref).norm(dim=-1)
-    assert dist.mean() < 1.0 and dist.max() < 2.5, dist
+    assert dist.mean() < 0.5 and dist.max() < 1.5, dist
     assert (y - ref).abs().max() > 1e-4  # it really ran in reduced precision
 
 
