@@ -10,7 +10,8 @@
    plot beside the JSON).
 
 Each backend runs in its own process, so its peak resident memory (RSS) is its own. Times are medians
-over ``--repeats`` calls after warm-up. Weights are random (timing does not depend on their values)
+(and minima) of the wall clock over ``--repeats`` calls after warm-up, plus the network's process CPU
+time, which depends little on other processes' load (``--threads 1`` makes it one core's time). Weights are random (timing does not depend on their values)
 unless ``--weights`` gives a darknet file. PnP is timed on points projected from a plausible pose with
 1 px noise (a trained network's points; a random network's points are meaningless). CI form:
 ``--sizes 160 --width 0.125 --repeats 2``.
@@ -127,7 +128,6 @@ def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int,
     rng = np.random.default_rng(0)
     image = rng.integers(0, 256, (IMAGE_SIZE[1], IMAGE_SIZE[0], 3), dtype=np.uint8)
     points = {c: _box_control_points() for c in range(MULTI["num_classes"])}
-    extra = {"dtype": None}
 
     def prep_and_network(predict, size):
         def prep():
@@ -153,11 +153,12 @@ def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int,
         (prep, net, dec, pnp), (prep_min, net_min, dec_min, pnp_min), (_, net_cpu, _, _) = zip(*parts)
         total, best = prep + net + dec + pnp, prep_min + net_min + dec_min + pnp_min
         return dict(backend=backend, size=size, objects=n, prep_ms=prep, network_ms=net,
-                    network_min_ms=net_min, network_cpu_ms=net_cpu, decode_ms=dec, pnp_ms=pnp, pnp_ms_per_object=pnp / n,
-                    end_to_end_ms=total, end_to_end_min_ms=best, fps=1e3 / total, fps_best=1e3 / best)
+                    network_min_ms=net_min, network_cpu_ms=net_cpu, decode_ms=dec, pnp_ms=pnp,
+                    pnp_ms_per_object=pnp / n, end_to_end_ms=total, end_to_end_min_ms=best,
+                    fps=1e3 / total, fps_best=1e3 / best)
 
     single = _predictor(backend, files, "single", width, threads)
-    extra["dtype"] = str(getattr(single, "dtype", "float32")).replace("torch.", "")
+    dtype = str(getattr(single, "dtype", "float32")).replace("torch.", "")
     rows = []
     for size in sizes:
         prep_ms, net_ms, raw = prep_and_network(single, size)
@@ -169,7 +170,7 @@ def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int,
     counts = list(range(1, max_objects + 1))
     dec_ms, pnp = decode_and_pnp(raw, MULTI["num_classes"], MULTI["num_anchors"], counts)
     object_rows = [row(object_size, n, prep_ms, net_ms, dec_ms, p) for n, p in zip(counts, pnp)]
-    return dict(backend=backend, dtype=extra["dtype"], sizes=rows, objects=object_rows,
+    return dict(backend=backend, dtype=dtype, sizes=rows, objects=object_rows,
                 peak_rss_mib=peak_rss_mib())
 
 
@@ -276,7 +277,8 @@ def plot_objects(result: dict, path: str | Path) -> None:
         ax2.plot(n, [r["decode_ms"] + r["pnp_ms"] for r in b["objects"]], marker="o",
                  label=BACKEND_LABELS[b["backend"]])
     size = result["config"]["object_size"]
-    ax1.set(xlabel="objects in the image", ylabel="ms per frame", title=f"end to end, 13 classes × 5 anchors, {size}px")
+    ax1.set(xlabel="objects in the image", ylabel="ms per frame",
+            title=f"end to end, 13 classes × 5 anchors, {size}px")
     ax2.set(xlabel="objects in the image", ylabel="ms per frame", title="decode + PnP")
     for ax in (ax1, ax2):
         ax.grid(alpha=0.3)

@@ -49,7 +49,8 @@ class ConvBNLeaky(nn.Sequential):
 class Reorg(nn.Module):
     """Space-to-depth with the released code's channel order (offset-major).
 
-    ``(B, C, H, W) → (B, s²·C, H/s, W/s)`` with ``out[:, (dy·s + dx)·C + c, i, j] = x[:, c, s·i + dy, s·j + dx]``.
+    ``(B, C, H, W) → (B, s²·C, H/s, W/s)`` with
+    ``out[:, (dy·s + dx)·C + c, i, j] = x[:, c, s·i + dy, s·j + dx]``.
     This is *not* ``pixel_unshuffle``'s order (``c·s² + dy·s + dx``); the darknet weights depend on it.
     """
 
