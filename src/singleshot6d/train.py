@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 from pathlib import Path
 from typing import Any
 
@@ -121,7 +120,6 @@ def instantiate_loggers(cfg: DictConfig) -> list:
             continue
         extra: dict[str, Any] = {}
         if name == "wandb":
-            os.environ.setdefault("WANDB_DIR", str(out))
             if lcfg.get("name") is None:
                 extra["name"] = f"{out.parent.name}_{out.name}" if _is_multirun() else out.name
             if lcfg.get("group") is None and _is_multirun():
