@@ -5,6 +5,7 @@ _convert_: all  # plain lists/dicts: the checkpoint stores these hyper-parameter
 layout: linemod
 root: null  # the LINEMOD folder: <root>/<object>/JPEGImages, labels, mask, <object>.ply, train.txt, test.txt
 objects: ${s6d.names:${objects}}
+class_indices: ${s6d.positions:${objects}}  # class index in the model = position in `objects`
 diameters: ${s6d.by_name:${objects},diameter}
 symmetric: ${s6d.where:${objects},symmetric}
 train_split: train

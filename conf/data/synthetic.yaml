@@ -6,6 +6,7 @@ layout: synthetic
 # one cache folder per object set and size; other changed settings make the datamodule ask for a new root
 root: ${paths.data_dir}/synthetic/${s6d.slug:${objects}}_train${.synthetic_num_train}_test${.synthetic_num_test}_seed${.synthetic_seed}_multi${.synthetic_multi_object}
 objects: ${s6d.names:${objects}}
+class_indices: ${s6d.positions:${objects}}  # class index in the model = position in `objects`
 diameters: ${s6d.by_name:${objects},diameter}
 symmetric: ${s6d.where:${objects},symmetric}
 synthetic_meshes: ${s6d.by_name:${objects},mesh}

@@ -170,8 +170,10 @@ class PoseModule(pl.LightningModule):
         dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
         if dm is None:
             return
-        objects = dm.objects
-        models = list(objects.values()) if isinstance(objects, Mapping) else list(objects)
+        objects = dict(dm.objects)
+        if sorted(objects) != list(range(len(objects))):
+            raise ValueError(f"the datamodule's class indices {sorted(objects)} are not 0…{len(objects) - 1}")
+        models = [objects[c] for c in range(len(objects))]
         names = [o.name for o in models]
         if names != self.object_names:
             raise ValueError(

@@ -43,6 +43,11 @@ def _obj_ids(objects) -> list[int] | None:
     return ids if all(ids) else None
 
 
+def _positions(objects) -> list[int]:
+    """Class index of each object: its position in the list."""
+    return list(range(len(objects)))
+
+
 def _slug(objects) -> str:
     return "-".join(_names(objects))
 
@@ -56,6 +61,7 @@ def _as_node(fn):
 
 
 RESOLVERS = {"s6d.names": _names, "s6d.by_name": _by_name, "s6d.where": _where, "s6d.obj_ids": _obj_ids,
+             "s6d.positions": _positions,
              "s6d.slug": _slug}
 for _name, _fn in RESOLVERS.items():
     if not OmegaConf.has_resolver(_name):
