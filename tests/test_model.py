@@ -29,19 +29,13 @@ def generator(reference_dir):
     return module
 
 
-_WEIGHTS_CACHE = {}
-
-
 def reference_weights(generator, variant, seed=0):
-    """(flat float32 body, sha256 of the file it makes) of the generated weights, cached per module run."""
-    key = (variant, seed)
-    if key not in _WEIGHTS_CACHE:
-        arrays = generator.make_weights(variant, seed)
-        digest = hashlib.sha256(np.zeros(4, dtype="<i4").tobytes())
-        for _, _, a in arrays:
-            digest.update(np.ascontiguousarray(a, dtype="<f4").tobytes())
-        _WEIGHTS_CACHE[key] = (np.concatenate([a.reshape(-1) for _, _, a in arrays]), digest.hexdigest())
-    return _WEIGHTS_CACHE[key]
+    """(flat float32 body, sha256 of the .weights file it makes) of the generated weights."""
+    arrays = generator.make_weights(variant, seed)
+    digest = hashlib.sha256(np.zeros(4, dtype="<i4").tobytes())  # the [0, 0, 0, 0] header
+    for _, _, a in arrays:
+        digest.update(np.ascontiguousarray(a, dtype="<f4").tobytes())
+    return np.concatenate([a.reshape(-1) for _, _, a in arrays]), digest.hexdigest()
 
 
 def reference_case(reference_dir, generator, name):
