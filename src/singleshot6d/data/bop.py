@@ -8,6 +8,8 @@ projections of each object's control points with its pose. Objects are mapped to
 from __future__ import annotations
 
 import json
+import logging
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +27,8 @@ No data? Generate a synthetic dataset in this layout:
   python -m singleshot6d.data.synthesize --out DIR --objects duck   (then root = DIR/bop)"""
 
 IMAGE_DIRS = ("rgb", "gray")
+
+log = logging.getLogger(__name__)
 
 
 def _require(path: Path, what: str) -> None:
@@ -62,10 +66,14 @@ def bop_object_models(
     _require(root, "BOP root")
     info = read_models_info(root, models_dir)
     class_map = class_map if class_map is not None else default_class_map(info)
+    unknown = sorted(set(class_map) - set(info))
+    if unknown:
+        raise ValueError(f"obj_id {', '.join(map(str, unknown))} not in {root / models_dir / 'models_info.json'}; "
+                         f"the dataset's obj_ids: {', '.join(map(str, sorted(info)))}")
     models = {}
     for obj_id, cls in class_map.items():
         mesh = load_mesh(root / models_dir / f"obj_{obj_id:06d}.ply", scale=0.001)
-        entry = info.get(obj_id, {})
+        entry = info[obj_id]
         d = entry.get("diameter")
         symmetric = bool(entry.get("symmetries_discrete") or entry.get("symmetries_continuous"))
         name = (names or {}).get(obj_id, f"obj_{obj_id:06d}")
@@ -103,8 +111,9 @@ def read_bop(
     or the images listed in the targets file ``root/targets``, e.g. ``test_targets_bop19.json``).
 
     ``models`` (cls → ObjectModel, with ``obj_id`` set) decides which objects are kept and gives
-    their control points; default :func:`bop_object_models` of the dataset. Image size comes from
-    the first image of each scene (checked again when an image is loaded).
+    their control points; default :func:`bop_object_models` of the dataset. Annotations of other
+    objects are left out, and their number per obj_id is logged (one line for the split). Image
+    size comes from the first image of each scene (checked again when an image is loaded).
     """
     root = Path(root)
     _require(root, "BOP root")
@@ -122,14 +131,20 @@ def read_bop(
         if missing:
             raise FileNotFoundError(f"scenes {sorted(missing)} not found in {split_dir}")
         scene_dirs = [p for p in scene_dirs if int(p.name) in wanted]
-    records = []
+    records, left_out = [], Counter()
     for scene_dir in scene_dirs:
         only = None if image_ids is None else image_ids.get(int(scene_dir.name), [])
-        records += _read_scene(scene_dir, by_obj_id, mask_dir, only)
+        records += _read_scene(scene_dir, by_obj_id, mask_dir, only, left_out)
+    if left_out:
+        counts = ", ".join(f"{n} of obj_id {obj_id}" for obj_id, n in sorted(left_out.items()))
+        log.info("%s: %d annotations left out (objects not among the models %s): %s",
+                 split_dir, sum(left_out.values()), sorted(by_obj_id), counts)
     return records
 
 
-def _read_scene(scene_dir: Path, by_obj_id: dict[int, ObjectModel], mask_dir: str, only: list[int] | None) -> list[FrameRecord]:
+def _read_scene(scene_dir: Path, by_obj_id: dict[int, ObjectModel], mask_dir: str, only: list[int] | None,
+                left_out: Counter) -> list[FrameRecord]:
+    """Records of one scene; ``left_out`` counts (per obj_id) the annotations of other objects."""
     scene_id = int(scene_dir.name)
     cameras = _read_json(scene_dir / "scene_camera.json")
     gts = _read_json(scene_dir / "scene_gt.json")
@@ -154,8 +169,13 @@ def _read_scene(scene_dir: Path, by_obj_id: dict[int, ObjectModel], mask_dir: st
         size = size or read_image_size(images[im_id])
         objects = []
         for gt_index, gt in enumerate(gts[key]):
-            model = by_obj_id.get(int(gt.get("obj_id", -1)))
+            try:
+                obj_id = int(gt["obj_id"])
+            except (KeyError, TypeError, ValueError):
+                raise ValueError(f"{where}, gt {gt_index}: expected an integer obj_id, got {gt!r}") from None
+            model = by_obj_id.get(obj_id)
             if model is None:
+                left_out[obj_id] += 1
                 continue
             R = _matrix(gt.get("cam_R_m2c"), (3, 3), f"{where}, gt {gt_index}, cam_R_m2c")
             t = _matrix(gt.get("cam_t_m2c"), (3,), f"{where}, gt {gt_index}, cam_t_m2c") / 1000.0

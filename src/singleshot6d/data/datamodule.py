@@ -6,6 +6,7 @@ So the batches do not depend on the number of workers.
 """
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -27,23 +28,51 @@ LAYOUTS = ("synthetic", "linemod", "occlusion", "bop")
 #: Input sizes of multi-scale training (paper): 320, 352, …, 608.
 DEFAULT_TRAIN_SIZES = tuple(range(320, 609, 32))
 
+log = logging.getLogger(__name__)
+
+
+def replicas(num_replicas: int | None = None, rank: int | None = None) -> tuple[int, int]:
+    """(num_replicas, rank): the given values, else ``torch.distributed``'s when it is initialised,
+    else (1, 0); ValueError unless 0 <= rank < num_replicas."""
+    initialised = torch.distributed.is_available() and torch.distributed.is_initialized()
+    if num_replicas is None:
+        num_replicas = torch.distributed.get_world_size() if initialised else 1
+    if rank is None:
+        rank = torch.distributed.get_rank() if initialised else 0
+    if num_replicas < 1 or not 0 <= rank < num_replicas:
+        raise ValueError(f"rank {rank} is not in [0, num_replicas={num_replicas})")
+    return int(num_replicas), int(rank)
+
 
 class MultiScaleBatchSampler(Sampler):
     """Batches of ``(index, size, item_seed)``: one input ``size`` per batch, drawn from ``sizes`` and
     kept for ``period`` batches; order (if ``shuffle``), sizes and item seeds come from
     ``default_rng([seed, epoch])``. The epoch counts calls of ``__iter__`` and is set by
     :meth:`set_epoch`, which Lightning calls every epoch (through ``.sampler``), so a resumed run
-    sees the same batches as an uninterrupted one."""
+    sees the same batches as an uninterrupted one.
+
+    Distributed (DDP): every rank draws the same order, sizes and item seeds and takes its share
+    ``order[rank::num_replicas]``, so the ranks' items are disjoint and batch ``b`` has the same size
+    on every rank. ``num_replicas`` / ``rank`` default to ``torch.distributed``'s when it is
+    initialised, else 1 / 0 (then the batches are those of the plain sampler). ``pad`` (training)
+    gives every rank the same number of items, hence of batches, as DDP's gradient all-reduce needs:
+    with ``drop_last`` the last ``num_items % num_replicas`` items of the order are left out, without
+    it the order is wrapped around (a few items seen twice). ``pad=False`` (evaluation) sees every
+    item exactly once over all ranks; the ranks' counts may then differ by one item.
+    """
 
     def __init__(self, num_items: int, batch_size: int, sizes: Sequence[int], period: int = 10,
-                 shuffle: bool = True, drop_last: bool = False, seed: int = 0):
+                 shuffle: bool = True, drop_last: bool = False, seed: int = 0,
+                 num_replicas: int | None = None, rank: int | None = None, pad: bool = True):
         if num_items <= 0:
             raise ValueError("the dataset is empty")
         if any(int(s) % 32 for s in sizes):
             raise ValueError(f"input sizes must be multiples of 32, got {list(sizes)}")
+        num_replicas, rank = replicas(num_replicas, rank)
         self.num_items, self.batch_size = num_items, batch_size
         self.sizes, self.period = [int(s) for s in sizes], max(1, int(period))
         self.shuffle, self.drop_last, self.seed = shuffle, drop_last, seed
+        self.num_replicas, self.rank, self.pad = int(num_replicas), int(rank), pad
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -54,8 +83,17 @@ class MultiScaleBatchSampler(Sampler):
         """Itself: Lightning calls ``batch_sampler.sampler.set_epoch(epoch)``."""
         return self
 
+    @property
+    def num_rank_items(self) -> int:
+        """Items this rank draws per epoch."""
+        if not self.pad:
+            return len(range(self.rank, self.num_items, self.num_replicas))
+        if self.drop_last:
+            return self.num_items // self.num_replicas
+        return -(-self.num_items // self.num_replicas)
+
     def __len__(self) -> int:
-        full, rest = divmod(self.num_items, self.batch_size)
+        full, rest = divmod(self.num_rank_items, self.batch_size)
         return full + (0 if self.drop_last or rest == 0 else 1)
 
     def __iter__(self):
@@ -63,11 +101,13 @@ class MultiScaleBatchSampler(Sampler):
         self.epoch += 1
         order = rng.permutation(self.num_items) if self.shuffle else np.arange(self.num_items)
         item_seeds = rng.integers(0, 2**63 - 1, size=self.num_items)
+        wrapped = np.resize(order, max(self.num_items, self.num_rank_items * self.num_replicas))
+        mine = wrapped[self.rank :: self.num_replicas][: self.num_rank_items]
         size = self.sizes[0]
         for b in range(len(self)):
             if b % self.period == 0:
                 size = self.sizes[int(rng.integers(len(self.sizes)))]
-            idx = order[b * self.batch_size : (b + 1) * self.batch_size]
+            idx = mine[b * self.batch_size : (b + 1) * self.batch_size]
             yield [(int(i), size, int(item_seeds[i])) for i in idx]
 
 
@@ -180,7 +220,10 @@ class PoseDataModule(L.LightningDataModule):
             ``test_occlusion``), BOP split folders (``train``, ``test``, ``train_pbr``);
             None: the layout's default.
         train_scenes, val_scenes, test_scenes: BOP scene ids (None: all).
-        val_max_images: validate on this many images, evenly spaced over the split (None: all).
+        val_max_images: validate on this many images, evenly spaced over the split (None: all);
+            the number kept and left out is logged.
+        allow_missing_masks: linemod layouts: frames without a mask file are an error (False) or
+            used without mask, their number logged (True); see :func:`read_linemod`.
         bop_targets: BOP targets file under ``root`` (e.g. ``test_targets_bop19.json``) selecting
             the val/test images (None: every image of the split).
         occlusion_folder: the LINEMOD object folder holding the Occlusion split.
@@ -213,6 +256,7 @@ class PoseDataModule(L.LightningDataModule):
         val_scenes: list[int] | None = None,
         test_scenes: list[int] | None = None,
         val_max_images: int | None = None,
+        allow_missing_masks: bool = False,
         bop_targets: str | None = None,
         occlusion_folder: str = "benchvise",
         diameters: dict[str, float] | None = None,
@@ -281,9 +325,13 @@ class PoseDataModule(L.LightningDataModule):
         for name in ("train", "val", "test"):
             self.records[name] = self._read_split(name)
         limit = self.hp.val_max_images
-        if limit is not None and limit < len(self.records["val"]):  # evenly spaced: every object keeps a share
-            keep = np.linspace(0, len(self.records["val"]) - 1, int(limit)).round().astype(int)
-            self.records["val"] = [self.records["val"][i] for i in np.unique(keep)]
+        total = len(self.records["val"])
+        if limit is not None and limit < total:  # evenly spaced: every object keeps a share
+            keep = np.unique(np.linspace(0, total - 1, int(limit)).round().astype(int))
+            self.records["val"] = [self.records["val"][i] for i in keep]
+            log.info("validation split %r: %d of %d images kept (val_max_images=%d, evenly spaced), "
+                     "%d left out; the test split is used whole", self._split_name("val"), len(keep), total,
+                     int(limit), total - len(keep))
 
     def _names(self) -> list[str]:
         hp = self.hp
@@ -361,7 +409,7 @@ class PoseDataModule(L.LightningDataModule):
             return read_occlusion(root, models, folder=folder, split=split, **kwargs)
         records = []
         for m in self._objects.values():
-            records += read_linemod(root, m.name, split, m, **kwargs)
+            records += read_linemod(root, m.name, split, m, allow_missing_masks=self.hp.allow_missing_masks, **kwargs)
         return records
 
     # ------------------------------------------------------------------ public properties
@@ -390,7 +438,17 @@ class PoseDataModule(L.LightningDataModule):
         return Augmentation(backgrounds, hp.background_prob, hp.hue, hp.saturation, hp.exposure,
                             hp.scale_jitter, hp.translate_jitter, hp.paste_max, hp.max_overlap)
 
+    def _replicas(self) -> tuple[int, int]:
+        """(world size, global rank) of the attached trainer, else of ``torch.distributed``, else (1, 0)."""
+        trainer = self.trainer
+        if trainer is None:
+            return replicas()
+        return replicas(int(trainer.world_size), int(trainer.global_rank))
+
     def _loader(self, which: str) -> DataLoader:
+        """Every split's loader shards by rank itself (:class:`MultiScaleBatchSampler`), so under DDP
+        the trainer must run with ``use_distributed_sampler=False``: training ranks get equal batch
+        counts, val/test ranks each image exactly once over all ranks."""
         hp = self.hp
         records = self.records[which]
         train = which == "train"
@@ -398,9 +456,11 @@ class PoseDataModule(L.LightningDataModule):
         dataset = RecordDataset(records, hp.image_size, hp.max_objects,
                                 self.augmentation() if train else None,
                                 donors=records if train and hp.paste_max > 0 else None)
+        num_replicas, rank = self._replicas()
+        per_rank = len(records) // num_replicas
         sampler = MultiScaleBatchSampler(len(records), hp.batch_size, sizes, hp.size_period,
-                                         shuffle=train, drop_last=train and len(records) > hp.batch_size,
-                                         seed=hp.seed)
+                                         shuffle=train, drop_last=train and per_rank > hp.batch_size,
+                                         seed=hp.seed, num_replicas=num_replicas, rank=rank, pad=train)
         if hp.num_workers > 0:
             cv2.setNumThreads(1)  # inherited by the forked workers: one core each, no pool to deadlock
         return DataLoader(dataset, batch_sampler=sampler, collate_fn=collate, num_workers=hp.num_workers,

@@ -6,6 +6,7 @@ and reads image headers; images and masks are read by :meth:`FrameRecord.load`.
 """
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,8 @@ import numpy as np
 from singleshot6d.geometry import LINEMOD_K, ObjectModel, load_mesh
 from singleshot6d.data.sample import FrameRecord, ObjectRecord, image_size as read_image_size
 from singleshot6d.data.synthesize import OCCLUSION_ORDER, mask_name
+
+log = logging.getLogger(__name__)
 
 #: The 13 LINEMOD objects in the order of their class index in the multi-object model.
 LINEMOD_OBJECTS = ("ape", "benchvise", "cam", "can", "cat", "driller", "duck", "eggbox", "glue",
@@ -58,7 +61,11 @@ def linemod_object(
     _require_dir(root, "LINEMOD root")
     mesh_path = root / name / f"{name}.ply"
     if not mesh_path.is_file():
-        raise FileNotFoundError(f"mesh of object {name!r} not found: {mesh_path}\n{LAYOUT_HELP}")
+        present = sorted(p.name for p in root.iterdir() if (p / f"{p.name}.ply").is_file())
+        raise FileNotFoundError(
+            f"mesh of object {name!r} not found: {mesh_path}\n"
+            f"object folders with a mesh under {root}: {', '.join(present) or 'none'}\n"
+            f"LINEMOD objects: {', '.join(LINEMOD_OBJECTS)}\n{LAYOUT_HELP}")
     mesh = load_mesh(mesh_path)
     return ObjectModel.from_mesh(
         name, cls, mesh, diameter,
@@ -126,6 +133,7 @@ def read_linemod(
     model: ObjectModel | None = None,
     K: np.ndarray = LINEMOD_K,
     image_size: tuple[int, int] | None = None,
+    allow_missing_masks: bool = False,
 ) -> list[FrameRecord]:
     """Records of ``root/name/{split}.txt`` (one object per image).
 
@@ -135,23 +143,37 @@ def read_linemod(
             The label's own class field is ignored: the image shows this object.
         K: intrinsics (LINEMOD's by default; the layout does not store them).
         image_size: (width, height) the labels are normalised by; None reads each image's header.
+        allow_missing_masks: False (default): a frame without its mask file is a FileNotFoundError
+            naming the first missing mask and how many are missing. True: such frames get
+            ``mask_path=None`` (no background replacement or pasting for them) and their number
+            is logged as a warning.
     """
     root = Path(root)
     _require_dir(root, "LINEMOD root")
     model = model if model is not None else linemod_object(root, name)
     mask_dir = root / name / "mask"
-    records = []
-    for image_path in _list_images(root, name, split):
+    images = _list_images(root, name, split)
+    records, missing = [], []
+    for image_path in images:
         label_path = image_path.parent.parent / "labels" / f"{image_path.stem}.txt"
         size = image_size or read_image_size(image_path)
         mask_path = mask_dir / f"{mask_name(image_path.stem)}.png"
+        if not mask_path.is_file():
+            missing.append(mask_path)
         objects = [
-            ObjectRecord(model.cls, model.obj_id, _pixels(row, size), mask_path=str(mask_path) if mask_path.is_file() else None,
+            ObjectRecord(model.cls, model.obj_id, _pixels(row, size),
+                         mask_path=str(mask_path) if mask_path.is_file() else None,
                          control_points=model.control_points)
             for row in read_label_file(label_path)
         ]
         records.append(FrameRecord(str(image_path), np.asarray(K, dtype=np.float64), size, objects,
                                    scene_id=model.obj_id, im_id=_frame_id(image_path)))
+    if missing:
+        what = f"{len(missing)} of {len(images)} frames of {root / name / f'{split}.txt'} have no mask"
+        if not allow_missing_masks:
+            raise FileNotFoundError(f"{what} (first: {missing[0]}); give allow_missing_masks=True "
+                                    f"to use them without mask (no background replacement)\n{LAYOUT_HELP}")
+        log.warning("%s (first: %s): used without mask (no background replacement)", what, missing[0])
     return records
 
 
