@@ -112,8 +112,6 @@ def test_unknown_builtin_object_lists_the_builtins(tmp_path):
         assert name in message
 
 
-@pytest.mark.xfail(strict=True, reason="gap: singleshot6d/data/linemod.py linemod_object(): an unknown object "
-                   "name gives 'mesh of object ... not found' without listing the object folders that exist")
 def test_unknown_linemod_object_lists_the_known_ones(dataset):
     root, _ = dataset
     with pytest.raises(FileNotFoundError) as info:
@@ -121,8 +119,6 @@ def test_unknown_linemod_object_lists_the_known_ones(dataset):
     assert "duck" in str(info.value).split("expected the singleshotpose")[0]
 
 
-@pytest.mark.xfail(strict=True, reason="gap: singleshot6d/data/bop.py bop_object_models(): an obj_id missing "
-                   "from models_info.json gives 'mesh file not found' without listing the dataset's obj_ids")
 def test_unknown_bop_object_lists_the_known_ids(dataset):
     root, _ = dataset
     with pytest.raises((FileNotFoundError, KeyError, ValueError)) as info:
@@ -213,8 +209,6 @@ def _messages(caplog) -> str:
     return "\n".join(r.getMessage() for r in caplog.records)
 
 
-@pytest.mark.xfail(strict=True, reason="gap: singleshot6d/data/datamodule.py PoseDataModule.setup(): "
-                   "val_max_images truncates the validation split without logging how many images are left out")
 def test_validation_truncation_is_logged(dataset, caplog):
     root, _ = dataset
     dm = PoseDataModule(root=str(root), layout="synthetic", objects=["duck"], synthetic_num_train=3,
@@ -226,8 +220,6 @@ def test_validation_truncation_is_logged(dataset, caplog):
     assert any(re.search(r"\b1\b", m) and re.search(r"\b2\b", m) for m in lines)  # "first 1 of 2 images"
 
 
-@pytest.mark.xfail(strict=True, reason="gap: singleshot6d/data/bop.py _read_scene(): annotations of objects "
-                   "that are not among the models are left out without a log line giving their number")
 def test_bop_objects_left_out_are_counted(copy, caplog):
     root, _ = copy
     path = root / "bop/train/000001/scene_gt.json"
@@ -242,9 +234,6 @@ def test_bop_objects_left_out_are_counted(copy, caplog):
     assert any(re.search(r"\b1\b", m) for m in lines)  # "1 annotation of obj_id 5 left out"
 
 
-@pytest.mark.xfail(strict=True, reason="gap: singleshot6d/data/linemod.py read_linemod(): a missing mask file "
-                   "silently gives mask_path=None (no background replacement for that frame); neither an error "
-                   "nor a count of frames without mask")
 def test_linemod_missing_masks_are_reported(copy, caplog):
     root, K = copy
     (root / "linemod/duck/mask/0001.png").unlink()
