@@ -1,4 +1,6 @@
 """PoseDataModule: batch layout, targets consistent with K/R/t, multi-scale batches, determinism."""
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 import torch
@@ -117,3 +119,72 @@ def test_errors(root, tmp_path):
         next(iter(dm.val_dataloader()))
     with pytest.raises(ValueError, match="mixes image sizes"):
         collate([{"image": torch.zeros(3, 32, 32)}, {"image": torch.zeros(3, 64, 64)}])
+
+
+def _shards(num_items, replicas=2, **kw):
+    return [list(MultiScaleBatchSampler(num_items, 4, [320, 352, 384], period=2, seed=3, num_replicas=replicas,
+                                        rank=r, **kw)) for r in range(replicas)]
+
+
+def _indices(batches):
+    return [i for b in batches for i, _, _ in b]
+
+
+def test_sampler_shards_by_rank():
+    single = {i: seed for b in MultiScaleBatchSampler(51, 4, [320], seed=3) for i, _, seed in b}
+    for kw in (dict(drop_last=True), dict(drop_last=False), dict(pad=False)):
+        shards = _shards(51, **kw)
+        first, second = (_indices(s) for s in shards)
+        if kw.get("pad", True):  # DDP training: the same number of batches on both ranks
+            assert len(shards[0]) == len(shards[1])
+        # the same size for batch b on every rank; the item seeds those of the single-process sampler
+        assert all({s for _, s, _ in a} == {s for _, s, _ in b} and len({s for _, s, _ in a}) == 1
+                   for a, b in zip(*shards))
+        assert all(seed == single[i] for s in shards for b in s for i, _, seed in b)
+        if kw.get("drop_last"):  # 25 items each (one left out), 6 full batches
+            assert len(first) == len(second) == 24 and not set(first) & set(second)
+        elif kw.get("pad", True):  # 26 each: the order wraps around, one item twice
+            assert len(first) == len(second) == 26 and set(first) | set(second) == set(range(51))
+            assert len(set(first) & set(second)) == 1
+        else:  # evaluation: every item exactly once over the ranks
+            assert sorted(first + second) == list(range(51)) and (len(first), len(second)) == (26, 25)
+    assert _indices(_shards(50, 1)[0]) == _indices(MultiScaleBatchSampler(50, 4, [320], seed=3))
+    epochs = []
+    for epoch in (0, 1):
+        samplers = [MultiScaleBatchSampler(48, 4, [320], seed=3, num_replicas=2, rank=r) for r in (0, 1)]
+        for s in samplers:
+            s.sampler.set_epoch(epoch)
+        epochs.append([_indices(list(s)) for s in samplers])
+        assert sorted(epochs[-1][0] + epochs[-1][1]) == list(range(48))
+    assert epochs[0] != epochs[1]
+    with pytest.raises(ValueError, match="rank 2 is not in"):
+        MultiScaleBatchSampler(10, 2, [320], num_replicas=2, rank=2)
+    with pytest.raises(ValueError, match="1 items for 2 ranks"):
+        MultiScaleBatchSampler(1, 2, [320], num_replicas=2, rank=0, pad=False)
+
+
+def test_loaders_shard_by_the_trainers_rank(root):
+    dm = _dm(root, batch_size=2, multiscale=False)
+    paths = {}
+    for rank in (0, 1):
+        dm.trainer = SimpleNamespace(world_size=2, global_rank=rank)
+        for which in ("train", "val"):
+            loader = getattr(dm, f"{which}_dataloader")()
+            sampler = loader.batch_sampler
+            assert (sampler.num_replicas, sampler.rank, sampler.pad) == (2, rank, which == "train")
+            paths[which, rank] = [m["path"] for batch in loader for m in batch["meta"]]
+    train = [r.image_path for r in dm.records["train"]]
+    assert len(paths["train", 0]) == len(paths["train", 1]) == len(train) // 2 // 2 * 2  # drop_last per rank
+    assert not set(paths["train", 0]) & set(paths["train", 1])
+    assert sorted(paths["val", 0] + paths["val", 1]) == sorted(r.image_path for r in dm.records["val"])
+    dm.trainer = None
+    assert dm.train_dataloader().batch_sampler.num_replicas == 1
+
+
+def test_validation_truncation_is_logged(root, caplog):
+    total = len(_dm(root).records["val"])
+    with caplog.at_level("INFO", logger="singleshot6d.data.datamodule"):
+        dm = _dm(root, val_max_images=2)
+    assert len(dm.records["val"]) == 2
+    assert any(f"2 of {total} images kept" in r.getMessage() and f"{total - 2} left out" in r.getMessage()
+               for r in caplog.records)

@@ -135,3 +135,56 @@ def test_missing_roots_explain_the_layout(tmp_path):
     with pytest.raises(FileNotFoundError, match="scene_gt.json"):
         read_bop(tmp_path / "nowhere", "test")
 
+
+
+def test_unknown_objects_list_what_the_dataset_has(dataset):
+    out, _ = dataset
+    with pytest.raises(FileNotFoundError) as err:
+        linemod_object(out / "linemod", "nope")
+    head = str(err.value).split("expected the singleshotpose")[0]
+    assert "'nope'" in head and "camera, drill, duck" in head and "ape, benchvise" in head
+    with pytest.raises(ValueError, match=r"obj_id 7 not in .*models_info\.json; the dataset's obj_ids: 1, 2, 3"):
+        bop_object_models(out / "bop", {7: 0, 1: 1})
+
+
+def test_missing_masks_are_an_error_unless_allowed(dataset, tmp_path, caplog):
+    out, manifest = dataset
+    root = tmp_path / "linemod"
+    shutil.copytree(out / "linemod" / "duck", root / "duck")
+    K = np.array(manifest["K"])
+    assert all(o.mask_path for r in read_linemod(root, "duck", "train", K=K) for o in r.objects)
+    (root / "duck" / "mask" / "0001.png").unlink()
+    with pytest.raises(FileNotFoundError, match=r"1 of 2 frames of .*train\.txt have no mask \(first: .*0001\.png\)"):
+        read_linemod(root, "duck", "train", K=K)
+    with caplog.at_level("WARNING", logger="singleshot6d.data.linemod"):
+        records = read_linemod(root, "duck", "train", K=K, allow_missing_masks=True)
+    assert [r.objects[0].mask_path is None for r in records] == [False, True]
+    assert [r.getMessage() for r in caplog.records if "1 of 2 frames" in r.getMessage()]
+
+
+def test_annotations_of_other_objects_are_counted_once_per_split(dataset, tmp_path, caplog):
+    out, _ = dataset
+    models = bop_object_models(out / "bop")
+    with caplog.at_level("INFO", logger="singleshot6d.data.bop"):
+        records = read_bop(out / "bop", "test", {1: models[1]})  # keeps obj_id 2 only
+    lines = [r.getMessage() for r in caplog.records]
+    left = sum(len(g) for g in _gts(out / "bop" / "test")) - sum(len(r.objects) for r in records)
+    assert left > 0 and len(lines) == 1
+    assert f": {left} annotations left out" in lines[0] and "of obj_id 1" in lines[0] and "of obj_id 3" in lines[0]
+    caplog.clear()
+    with caplog.at_level("INFO", logger="singleshot6d.data.bop"):
+        read_bop(out / "bop", "test", models)
+    assert not caplog.records  # nothing left out, nothing said
+    bop = tmp_path / "bop"
+    shutil.copytree(out / "bop", bop)
+    path = bop / "test" / "000000" / "scene_gt.json"
+    gts = json.loads(path.read_text())
+    key = min(gts, key=int)
+    del gts[key][1]["obj_id"]
+    path.write_text(json.dumps(gts))
+    with pytest.raises(ValueError, match=rf"scene_gt\.json, image {key}, gt 1: expected an integer obj_id"):
+        read_bop(bop, "test", models)
+
+
+def _gts(split_dir):
+    return [g for scene in split_dir.iterdir() for g in json.loads((scene / "scene_gt.json").read_text()).values()]

@@ -58,7 +58,8 @@ class MultiScaleBatchSampler(Sampler):
     gives every rank the same number of items, hence of batches, as DDP's gradient all-reduce needs:
     with ``drop_last`` the last ``num_items % num_replicas`` items of the order are left out, without
     it the order is wrapped around (a few items seen twice). ``pad=False`` (evaluation) sees every
-    item exactly once over all ranks; the ranks' counts may then differ by one item.
+    item exactly once over all ranks; the ranks' counts may then differ by one item (and so their
+    batch counts: no collective operation per evaluation step), and every rank needs one item.
     """
 
     def __init__(self, num_items: int, batch_size: int, sizes: Sequence[int], period: int = 10,
@@ -69,6 +70,9 @@ class MultiScaleBatchSampler(Sampler):
         if any(int(s) % 32 for s in sizes):
             raise ValueError(f"input sizes must be multiples of 32, got {list(sizes)}")
         num_replicas, rank = replicas(num_replicas, rank)
+        if not pad and num_items < num_replicas:
+            raise ValueError(f"{num_items} items for {num_replicas} ranks: every rank needs at least one "
+                             f"(DDP's first evaluation forward syncs buffers on all ranks)")
         self.num_items, self.batch_size = num_items, batch_size
         self.sizes, self.period = [int(s) for s in sizes], max(1, int(period))
         self.shuffle, self.drop_last, self.seed = shuffle, drop_last, seed
