@@ -11,7 +11,8 @@ WIDTH = 0.125
 
 
 def randomised(seed, **kwargs):
-    """A small YoloPose in eval mode with random weights and BN statistics (outputs of order 1)."""
+    """A small YoloPose in eval mode with seeded random weights, biases and BN statistics (outputs of
+    order 1)."""
     model = YoloPose(width=WIDTH, **kwargs)
     g = torch.Generator().manual_seed(seed)
     with torch.no_grad():
@@ -19,7 +20,9 @@ def randomised(seed, **kwargs):
             conv = layer if isinstance(layer, torch.nn.Conv2d) else layer.conv
             gain = 2.0 if conv is model.head else 2.0 ** 0.5
             conv.weight.copy_(torch.randn(conv.weight.shape, generator=g) * gain / conv.weight[0].numel() ** 0.5)
-            if conv is not model.head:
+            if conv is model.head:
+                conv.bias.uniform_(-0.5, 0.5, generator=g)
+            else:
                 layer.bn.running_mean.uniform_(-0.1, 0.1, generator=g)
                 layer.bn.running_var.uniform_(0.8, 1.25, generator=g)
                 layer.bn.weight.uniform_(0.8, 1.2, generator=g)
