@@ -4,7 +4,7 @@ _target_: singleshot6d.data.datamodule.PoseDataModule
 _convert_: all  # plain lists/dicts: the checkpoint stores these hyper-parameters
 layout: synthetic
 # one cache folder per object set and size; other changed settings make the datamodule ask for a new root
-root: ${paths.data_dir}/synthetic/${s6d.slug:${objects}}_train${.synthetic_num_train}_test${.synthetic_num_test}_seed${.synthetic_seed}_multi${.synthetic_multi_object}
+root: ${paths.data_dir}/synthetic/${s6d.slug:${objects}}_${.synthetic_image_size.0}x${.synthetic_image_size.1}_train${.synthetic_num_train}_test${.synthetic_num_test}_seed${.synthetic_seed}_multi${.synthetic_multi_object}
 objects: ${s6d.names:${objects}}
 class_indices: ${s6d.positions:${objects}}  # class index in the model = position in `objects`
 diameters: ${s6d.by_name:${objects},diameter}
@@ -15,7 +15,11 @@ synthetic_num_train: 1500  # frames per object
 synthetic_num_test: 200
 synthetic_seed: 0
 synthetic_multi_object: 0  # >0: also an Occlusion-style split with this many objects per frame
-synthetic_image_size: [640, 480]
+# (width, height) of the rendered images, LINEMOD's camera scaled to it. The CPU demo renders 320×240:
+# a 256 px network input then keeps the full resolution and loading stays cheap on 2 cores. Pixel
+# thresholds (proj5) are in pixels of these images: 5 px here is as strict as 10 px at 640×480.
+# data.synthetic_image_size=[640,480] renders LINEMOD-sized frames.
+synthetic_image_size: [320, 240]
 synthetic_backgrounds: null  # folder of background photos; null: package photos + procedural textures
 val_split: null  # null: the test split (as singleshotpose); test_occlusion for the multi-object split
 test_split: null

@@ -7,7 +7,7 @@ defaults:
   - /trainer: cpu
 
 trainer:
-  max_epochs: 20
+  max_epochs: 16  # 187 steps each (1500 images, batch 8)
   check_val_every_n_epoch: 2
 loss:
-  pretrain_epochs: 4
+  pretrain_epochs: 3  # validation accuracy stays ~0 until the confidence is trained
