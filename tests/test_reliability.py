@@ -256,12 +256,11 @@ def test_nan_loss_is_skipped_with_a_warning_and_the_run_completes(data_dir, tmp_
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="gaps: (1) singleshot6d/data/datamodule.py MultiScaleBatchSampler cannot be "
-                   "re-created by Lightning's distributed sampler injection (TypeError: missing 'sizes'); it needs "
-                   "its own rank sharding (num_replicas, rank) and trainer.use_distributed_sampler=false in "
-                   "conf/trainer/ddp.yaml; (2) singleshot6d/train.py train() writes metrics.json on every rank "
-                   "(FileExistsError on the second); (3) module.py evaluates each rank's shard alone "
-                   "(log_dict sync_dist=False, no gathering of the PoseEvaluator)")
+@pytest.mark.xfail(strict=True, reason="gaps: (1) conf/trainer/ddp.yaml lacks use_distributed_sampler: false, so "
+                   "Lightning tries to re-create the (already rank-sharded) MultiScaleBatchSampler and fails with "
+                   "TypeError: missing 'sizes'; (2) singleshot6d/train.py train() writes metrics.json on every rank "
+                   "(FileExistsError on the second; also test_summary.json, bop_results.csv, plots); (3) module.py "
+                   "evaluates each rank's shard alone (log_dict sync_dist=False, no gathering of the PoseEvaluator)")
 def test_two_process_ddp_on_cpu(data_dir, tmp_path):
     logs = tmp_path / "logs"
     probe = tmp_path / "probe.json"
