@@ -188,3 +188,12 @@ def test_validation_truncation_is_logged(root, caplog):
     assert len(dm.records["val"]) == 2
     assert any(f"2 of {total} images kept" in r.getMessage() and f"{total - 2} left out" in r.getMessage()
                for r in caplog.records)
+
+
+def test_test_size_sets_the_val_and_test_input_only(root):
+    dm = _dm(root, multiscale=False, test_size=96)
+    assert {b["image"].shape[-1] for b in dm.train_dataloader()} == {64}
+    assert {b["image"].shape[-1] for b in dm.val_dataloader()} == {96}
+    assert {b["image"].shape[-1] for b in dm.test_dataloader()} == {96}
+    with pytest.raises(ValueError, match="multiple of 32.*nearest: 672 or 704"):
+        PoseDataModule(root=str(root), test_size=688)

@@ -242,6 +242,8 @@ class PoseDataModule(L.LightningDataModule):
         batch_size, num_workers, pin_memory: DataLoader settings.
         image_size: val/test input side; train_sizes: multi-scale set; size_period: batches per size;
             multiscale False trains at ``image_size``.
+        test_size: val/test input side when given (overrides ``image_size`` for val/test only, e.g.
+            ``data.test_size=544`` to evaluate a model trained at 416 at another resolution).
         max_objects: N, objects per image after padding. seed: order, sizes and augmentation seed.
     """
 
@@ -287,6 +289,7 @@ class PoseDataModule(L.LightningDataModule):
         num_workers: int = 0,
         pin_memory: bool = False,
         image_size: int = 416,
+        test_size: int | None = None,
         train_sizes: Sequence[int] = DEFAULT_TRAIN_SIZES,
         size_period: int = 10,
         multiscale: bool = True,
@@ -296,6 +299,10 @@ class PoseDataModule(L.LightningDataModule):
         super().__init__()
         if layout not in LAYOUTS:
             raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
+        if test_size is not None and test_size % 32:
+            low = test_size // 32 * 32
+            raise ValueError(f"test_size must be a multiple of 32 (the network's stride), got {test_size}; "
+                             f"nearest: {low} or {low + 32}")
         self.save_hyperparameters(logger=False)
         self.root = Path(root)
         self.layout = layout
@@ -456,8 +463,9 @@ class PoseDataModule(L.LightningDataModule):
         hp = self.hp
         records = self.records[which]
         train = which == "train"
-        sizes = list(hp.train_sizes) if train and hp.multiscale else [hp.image_size]
-        dataset = RecordDataset(records, hp.image_size, hp.max_objects,
+        size = hp.image_size if train or not hp.test_size else hp.test_size
+        sizes = list(hp.train_sizes) if train and hp.multiscale else [size]
+        dataset = RecordDataset(records, size, hp.max_objects,
                                 self.augmentation() if train else None,
                                 donors=records if train and hp.paste_max > 0 else None)
         num_replicas, rank = self._replicas()
