@@ -190,9 +190,6 @@ def test_image_listed_but_missing_names_list_file_and_line(copy):
         read_linemod(root / "linemod", "duck", "train")
 
 
-@pytest.mark.xfail(strict=True, reason="gap: singleshot6d/train.py resolve_checkpoint() only checks that the file "
-                   "exists; a truncated checkpoint fails inside torch.load with a zip-archive error that does not "
-                   "name the file")
 def test_truncated_checkpoint_is_named(tmp_path):
     from singleshot6d.train import resolve_checkpoint
 
@@ -201,7 +198,30 @@ def test_truncated_checkpoint_is_named(tmp_path):
     path.write_bytes(path.read_bytes()[:500])
     with pytest.raises(Exception) as info:
         torch.load(resolve_checkpoint(str(path), tmp_path), weights_only=True)
-    assert str(path) in str(info.value)
+    assert str(path) in str(info.value) and "truncated or corrupt" in str(info.value)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "flipped bytes", "not a zip"])
+def test_damaged_checkpoint_is_named_by_resolve_and_by_ckpt_path_last(tmp_path, damage):
+    from singleshot6d.train import resolve_checkpoint
+
+    path = tmp_path / "runs" / "a" / "checkpoints" / "last.ckpt"
+    path.parent.mkdir(parents=True)
+    torch.save({"state_dict": {"w": torch.arange(4000, dtype=torch.float32)}}, path)
+    resolve_checkpoint(str(path), tmp_path)  # intact: accepted
+    data = bytearray(path.read_bytes())
+    if damage == "truncated":
+        data = data[: len(data) - 100]  # cut inside the archive's directory
+    elif damage == "flipped bytes":
+        middle = len(data) // 2  # inside the tensor data: only the CRC check sees it
+        data[middle : middle + 8] = bytes(255 - b for b in data[middle : middle + 8])
+    else:
+        data = b"\0" * len(data)
+    path.write_bytes(bytes(data))
+    for ckpt_path in (str(path), "last"):
+        with pytest.raises(ValueError, match=r"truncated or corrupt|is corrupt") as info:
+            resolve_checkpoint(ckpt_path, tmp_path)
+        assert str(path) in str(info.value)
 
 
 # ------------------------------------------------------------------ nothing skipped silently

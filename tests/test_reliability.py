@@ -134,7 +134,7 @@ def test_sigkill_mid_epoch_then_resume_from_last(data_dir, tmp_path):
     kill_step = STEPS_PER_EPOCH + 2  # the middle of epoch 1, after the switch out of conf pretraining
     first = _overrides(data_dir, logs, "killed", **{
         "trainer.max_epochs": 3,
-        "++callbacks.model_checkpoint.every_n_train_steps": 1,
+        "++callbacks.last_checkpoint.every_n_train_steps": 1,
         "+callbacks.stall._target_": "test_reliability.StallAtStep",
         "+callbacks.stall.step": kill_step,
         "+callbacks.stall.marker": str(marker),
@@ -203,10 +203,6 @@ class _ConstantMetric(pl.LightningModule):
         return torch.optim.SGD(self.parameters(), lr=0.1)
 
 
-@pytest.mark.xfail(strict=True, reason="gap: conf/callbacks/model_checkpoint.yaml relies on save_last: true, but "
-                   "Lightning 2.6 writes last.ckpt only when the monitored val/proj5 improves (top-k saved); on a "
-                   "plateau last.ckpt stays at the best epoch and ckpt_path=last resumes from there. Needs a second, "
-                   "monitor-free ModelCheckpoint(filename=last, save_top_k=1, enable_version_counter=false)")
 def test_last_checkpoint_follows_the_latest_epoch_on_a_plateau(tmp_path):
     from hydra import compose, initialize_config_dir
 
@@ -256,20 +252,20 @@ def test_nan_loss_is_skipped_with_a_warning_and_the_run_completes(data_dir, tmp_
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="gaps: (1) conf/trainer/ddp.yaml lacks use_distributed_sampler: false, so "
-                   "Lightning tries to re-create the (already rank-sharded) MultiScaleBatchSampler and fails with "
-                   "TypeError: missing 'sizes'; (2) singleshot6d/train.py train() writes metrics.json on every rank "
-                   "(FileExistsError on the second; also test_summary.json, bop_results.csv, plots); (3) module.py "
-                   "evaluates each rank's shard alone (log_dict sync_dist=False, no gathering of the PoseEvaluator)")
 def test_two_process_ddp_on_cpu(data_dir, tmp_path):
     logs = tmp_path / "logs"
     probe = tmp_path / "probe.json"
     _train(_overrides(data_dir, logs, "ddp", **{
-        "trainer": "ddp", "trainer.accelerator": "cpu", "trainer.devices": 2, "trainer.sync_batchnorm": "false",
+        "trainer": "ddp_cpu",
         "+callbacks.probe._target_": "test_reliability.Probe", "+callbacks.probe.path": str(probe),
     }), timeout=300)
-    metrics = _metrics(logs / "train/runs/ddp")
+    run = logs / "train/runs/ddp"
+    metrics = _metrics(run)
     assert "test/proj5" in metrics and "val/proj5" in metrics
+    # the ranks' records are gathered (rank 0 writes the files): the 4 test images, 2 per rank, each once
+    summary = json.loads((run / "test_summary.json").read_text())
+    assert summary["poses"]["mean"]["n"] == 4
+    assert (run / "checkpoints/last.ckpt").is_file() and not list(run.glob("checkpoints/*-v*.ckpt"))
     end = json.loads(probe.read_text())["end"]
     # each of the 2 processes takes half of the 10 images: 5 images, 2 batches of 2 (drop_last) per epoch
     assert end["global_step"] == 2 * 2 and end["finite_parameters"]

@@ -126,6 +126,21 @@ def test_fast_dev_run(tiny_data, tmp_path):
     assert (tmp_path / "run" / "metrics.json").is_file()
 
 
+def test_no_validation_run_returns_no_optimized_metric_with_a_warning(tiny_data, tmp_path, caplog):
+    from singleshot6d.train import optimized_value
+
+    cfg = compose_run("train", [*tiny_overrides(tiny_data, tmp_path), "trainer.max_epochs=1",
+                                "trainer.check_val_every_n_epoch=2", "test=false"], tmp_path / "run")
+    metrics = train(cfg)
+    assert "val/proj5_best" not in metrics and "train/loss" in metrics
+    assert optimized_value(metrics, cfg.optimized_metric) is None
+    assert "optimized_metric='val/proj5_best' was not logged" in caplog.text
+    # the monitor-free last.ckpt is written every epoch, validated or not
+    assert torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=True)["epoch"] == 0
+    assert optimized_value({"val/proj5_best": float("nan")}, "val/proj5_best") == -math.inf
+    assert optimized_value({"val/proj5_best": 12.5}, "val/proj5_best") == 12.5
+
+
 def test_resume_last_continues_in_a_new_directory_with_wandb_offline(tiny_data, tmp_path, monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_DIR", str(tmp_path / "wandb"))

@@ -1,4 +1,6 @@
-# The best model by val/proj5 (2D projection accuracy at 5 px) and last.ckpt (for ckpt_path=last).
+# The best model by val/proj5 (2D projection accuracy at 5 px). last.ckpt is last_checkpoint's: with a
+# monitor, Lightning's save_last rewrites last.ckpt only when val/proj5 improves, so on a plateau it
+# would stay at the best epoch and ckpt_path=last would resume from there.
 model_checkpoint:
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
@@ -6,6 +8,6 @@ model_checkpoint:
   monitor: val/proj5
   mode: max
   save_top_k: 1
-  save_last: true
+  save_last: false
   auto_insert_metric_name: false
   save_on_train_epoch_end: false

@@ -394,6 +394,7 @@ class PoseModule(pl.LightningModule):
 
     def _finish(self, stage: str) -> None:
         state = self._stage_state.pop(stage)
+        gather_stage_state(state)
         summary = state["poses"].summary()
         flat = state["poses"].flat_summary(summary)
         metrics = {f"{stage}/{k}": v for k, v in flat.items()}
@@ -412,7 +413,14 @@ class PoseModule(pl.LightningModule):
             if not self.trainer.sanity_checking and math.isfinite(value):
                 self.best[name] = max(self.best.get(name, -math.inf), value)
             metrics[f"{name}_best"] = self.best.get(name, value)
-        self.log_dict(metrics, sync_dist=False)
+        # every rank holds all ranks' records (gather_stage_state), so the values are identical on every
+        # rank and ModelCheckpoint / EarlyStopping see the same val/proj5 everywhere; the max-"sync" of
+        # identical values is exact (a mean need not be) and keeps them equal even if a rank diverged
+        self.log_dict(metrics, sync_dist=True, reduce_fx="max")
+        if stage == "test":
+            self.test_summary = {"metrics": metrics, "poses": summary, "detections": det_summary}
+        if not self.trainer.is_global_zero:  # files and pictures once, from rank 0
+            return
         out = self._output_dir()
         if state["overlays"] and not self.trainer.sanity_checking:
             grid = viz.overlay_grid(state["overlays"], ncols=int(self.viz_cfg["columns"]))
@@ -420,7 +428,6 @@ class PoseModule(pl.LightningModule):
             viz.save_png(out / "images" / f"{name}.png", grid)
             self._log_image(f"{stage}/overlays", grid)
         if stage == "test":
-            self.test_summary = {"metrics": metrics, "poses": summary, "detections": det_summary}
             plots = out / "plots"
             viz.plot_projection_curves(plots / "test_projection_accuracy.png", summary)
             viz.plot_add_curves(plots / "test_add_accuracy.png", summary)
@@ -442,6 +449,37 @@ class PoseModule(pl.LightningModule):
                 logger.log_image(key=key, images=[image], step=self.global_step)
             elif isinstance(logger, TensorBoardLogger):
                 logger.experiment.add_image(key, image, self.global_step, dataformats="HWC")
+
+
+def gather_stage_state(state: dict[str, Any]) -> None:
+    """Under DDP, merge every rank's evaluation records into ``state`` on every rank (in place).
+
+    ``state`` is a validation/test accumulator of :class:`PoseModule` (``poses``: PoseEvaluator,
+    ``detections``: DetectionEvaluator, ``bop``: list of BopResult, ``images``, ``seconds``). Each rank
+    evaluated a disjoint share of the images (the counts may differ by one), so the records are
+    exchanged once per epoch with ``all_gather_object`` (no collective per step) and concatenated in
+    rank order; every rank then computes the same summary. Overlays stay per rank (rank 0 draws its
+    own). No-op in a single process.
+    """
+    dist = torch.distributed
+    if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() < 2:
+        return
+    poses, detections = state["poses"], state["detections"]
+    mine = {
+        "poses": poses._records,
+        "scores": detections._scores, "tp": detections._tp, "num_gt": detections._num_gt,
+        "bop": state["bop"], "images": state["images"], "seconds": state["seconds"],
+    }
+    ranks: list[Any] = [None] * dist.get_world_size()
+    dist.all_gather_object(ranks, mine)
+    poses._records = {cls: [r for rank in ranks for r in rank["poses"].get(cls, [])] for cls in poses._records}
+    classes = sorted({c for rank in ranks for c in rank["num_gt"]})
+    detections._scores = {c: [a for rank in ranks for a in rank["scores"].get(c, [])] for c in classes}
+    detections._tp = {c: [a for rank in ranks for a in rank["tp"].get(c, [])] for c in classes}
+    detections._num_gt = {c: sum(rank["num_gt"].get(c, 0) for rank in ranks) for c in classes}
+    state["bop"] = [b for rank in ranks for b in rank["bop"]]
+    state["images"] = sum(rank["images"] for rank in ranks)
+    state["seconds"] = sum(rank["seconds"] for rank in ranks)
 
 
 def _jsonable(value):

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -148,7 +149,10 @@ def log_config(loggers: list, cfg: DictConfig, module: pl.LightningModule) -> No
 
 
 def resolve_checkpoint(ckpt_path: str | None, search_dir: Path, exclude: Path | None = None) -> str | None:
-    """``"last"`` → the newest ``last.ckpt`` under ``search_dir`` (outside ``exclude``); a path is checked."""
+    """``"last"`` → the newest ``last.ckpt`` under ``search_dir`` (outside ``exclude``); a path is checked.
+
+    Either way the file must be a complete checkpoint (:func:`check_checkpoint_file`).
+    """
     if not ckpt_path:
         return None
     if str(ckpt_path) == "last":
@@ -158,10 +162,31 @@ def resolve_checkpoint(ckpt_path: str | None, search_dir: Path, exclude: Path | 
             raise FileNotFoundError(f"ckpt_path=last: no checkpoints/last.ckpt under {search_dir}")
         newest = max(found, key=lambda p: p.stat().st_mtime)
         log.info("ckpt_path=last → %s", newest)
+        check_checkpoint_file(newest)
         return str(newest)
     if not Path(ckpt_path).is_file():
         raise FileNotFoundError(f"checkpoint not found: {ckpt_path}")
+    check_checkpoint_file(ckpt_path)
     return str(ckpt_path)
+
+
+def check_checkpoint_file(path: str | Path) -> None:
+    """Raise ValueError naming ``path`` unless it is a complete ``torch.save`` zip archive.
+
+    Reads the archive's directory and the CRC of every entry (no unpickling), so a truncated or
+    corrupted file (a copy cut short, a disk full while writing) is named here instead of failing
+    inside ``torch.load`` with a bare zip error.
+    """
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError) as error:  # EOFError: cut inside an entry header
+        raise ValueError(f"checkpoint {path} is truncated or corrupt (not a complete torch.save zip "
+                         f"archive: {error}); use another checkpoint, e.g. best_epochNNN.ckpt of the "
+                         "same run") from error
+    if bad is not None:
+        raise ValueError(f"checkpoint {path} is corrupt: its entry {bad!r} fails the CRC check; "
+                         "use another checkpoint, e.g. best_epochNNN.ckpt of the same run")
 
 
 def scalar_metrics(trainer: pl.Trainer) -> dict[str, float]:
@@ -201,16 +226,23 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         trainer.test(module, datamodule=datamodule, ckpt_path=best or None)
         metrics.update(scalar_metrics(trainer))
     metrics.update(best_checkpoint=best or None, resumed_from=resume, output_dir=str(out))
-    write_json(out / "metrics.json", metrics)
-    log.info("metrics: %s", out / "metrics.json")
+    if trainer.is_global_zero:  # under DDP every rank has the same (gathered) metrics; one writes them
+        write_json(out / "metrics.json", metrics)
+        log.info("metrics: %s", out / "metrics.json")
     return metrics
 
 
 def optimized_value(metrics: dict[str, Any], name: str | None) -> float | None:
-    """``metrics[name]`` for the hparams sweeper (NaN → -inf so a failed trial ranks last)."""
+    """``metrics[name]`` for the hparams sweeper (NaN → -inf so a failed trial ranks last).
+
+    A metric that was never logged (e.g. ``val/proj5_best`` when ``check_val_every_n_epoch`` exceeds
+    ``max_epochs``, so no validation ran) gives a warning and None: the run itself succeeded.
+    """
     if not name:
         return None
     if name not in metrics:
-        raise KeyError(f"optimized_metric={name!r} is not a logged metric; have {sorted(metrics)}")
+        log.warning("optimized_metric=%r was not logged in this run (no validation ran?); returning None. "
+                    "Logged: %s", name, sorted(metrics))
+        return None
     value = float(metrics[name])
     return value if math.isfinite(value) else -math.inf

@@ -1,0 +1,11 @@
+# checkpoints/last.ckpt (for ckpt_path=last): the latest state, rewritten at the end of every training
+# epoch (after that epoch's validation, so it holds its results), whatever val/proj5 did.
+# every_n_train_steps=N also rewrites it every N optimizer steps.
+last_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: last
+  monitor: null
+  save_top_k: 1
+  enable_version_counter: false
+  save_on_train_epoch_end: true
