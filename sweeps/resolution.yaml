@@ -11,7 +11,7 @@ data:
 hydra:
   sweeper:
     params:
-      data.image_size: 416,480,544,608,672  # the paper lists 688, no multiple of 32; 672 = the released code's size
+      data.test_size: 416,480,544,608,672  # the paper lists 688, no multiple of 32; 672 = the released code's size
   callbacks:
     gather:
       _target_: sweeps.gather.GatherMetrics

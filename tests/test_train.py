@@ -185,6 +185,17 @@ def test_missing_real_data_says_where_it_comes_from(tmp_path):
     assert "nowhere" in message and "JPEGImages" in message and "data=synthetic" in message
 
 
+def test_linemod_object_without_data_or_mesh_says_how_to_train_it(tmp_path):
+    cfg = compose_run("train", ["object=cat", f"paths.log_dir={tmp_path}", f"paths.data_dir={tmp_path}/data"],
+                      tmp_path / "run")
+    with pytest.raises(FileNotFoundError) as err:
+        train(cfg)  # the default data=synthetic has no images of the LINEMOD cat
+    message = str(err.value)
+    assert "'cat' has no built-in mesh" in message and "data=linemod data.root=" in message
+    assert "JPEGImages" in message and "object.mesh=" in message
+    assert not (tmp_path / "data").exists()  # nothing rendered or written before the error
+
+
 def test_init_weights_loads_a_darknet_trunk_and_is_not_needed_by_the_checkpoint(tmp_path):
     from hydra.utils import instantiate
 

@@ -26,6 +26,7 @@ batch_size: 16
 num_workers: 4
 pin_memory: true
 image_size: 416  # test input side; data.image_size=544 etc. for the resolution table
+test_size: null  # val/test input side if set (e.g. data.test_size=544: evaluate at another size); null: image_size
 train_sizes: [320, 352, 384, 416, 448, 480, 512, 544, 576, 608]  # multi-scale (paper)
 size_period: 10  # batches per drawn size
 multiscale: true

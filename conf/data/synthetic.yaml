@@ -37,6 +37,7 @@ max_overlap: 0.5
 batch_size: 8
 num_workers: 1
 image_size: 256  # validation / test input side (multiple of 32)
+test_size: null  # val/test input side if set (e.g. data.test_size=544: evaluate at another size); null: image_size
 train_sizes: [224, 256, 288]
 size_period: 10
 multiscale: true

@@ -18,6 +18,8 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from singleshot6d.data.meshes import available_objects
+
 log = logging.getLogger(__name__)
 
 
@@ -96,14 +98,32 @@ SYNTHETIC_HINT = (
 
 
 def check_data(cfg: DictConfig) -> None:
-    """Raise FileNotFoundError with the expected layout when a real-data config has no data folder."""
+    """Raise FileNotFoundError with the expected layout when a real-data config has no data folder,
+    or when a synthetic config names an object that has neither a built-in nor a given mesh."""
     choice = _choice("data")
     root = cfg.data.get("root") if "root" in cfg.data else None
+    if cfg.data.get("layout") == "synthetic":
+        _check_synthetic_objects(cfg.data)
     if choice not in DATA_HELP:
         return
     if not root or not Path(str(root)).is_dir():
         what = "no data folder given (data.root=null)" if not root else f"data folder not found: {root}"
         raise FileNotFoundError(f"data={choice}: {what}.\n{DATA_HELP[choice]}\n{SYNTHETIC_HINT}")
+
+
+def _check_synthetic_objects(data: DictConfig) -> None:
+    meshes = data.get("synthetic_meshes") or {}
+    for name in data.get("objects") or []:
+        if name in available_objects() or meshes.get(name):
+            continue
+        raise FileNotFoundError(
+            f"object {name!r} has no built-in mesh, so data=synthetic cannot render it "
+            f"(built-in: {', '.join(available_objects())}).\n"
+            f"Real data: python train.py object={name} data=linemod data.root=/path/to/LINEMOD\n"
+            f"{DATA_HELP['linemod']}\n"
+            f"A synthetic stand-in from its CAD model: python train.py object={name} object.mesh=/path/to/{name}.ply "
+            "(object.mesh in metres; data.synthetic_mesh_scale=0.001 for millimetres)."
+        )
 
 
 def _choice(group: str) -> str | None:
