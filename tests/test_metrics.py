@@ -487,3 +487,27 @@ def test_bop_csv_reader_checks_the_header(tmp_path):
         read_bop_csv(path)
     with pytest.raises(FileNotFoundError):
         read_bop_csv(tmp_path / "none.csv")
+
+
+def test_evaluators_merged_from_shards_equal_one_evaluator(duck):
+    """What DDP ranks do: each evaluates a share, the states are merged, the summary is unchanged."""
+    v, f = duck
+    objects = {0: ObjectModel("duck", 0, v, f, 0.12), 2: ObjectModel("cup", 2, v, f, 0.1, symmetric=True)}
+    data = [(cls, p) for cls in objects for p in _perturbed_set(np.random.default_rng(cls), 9)]
+    whole, shards = PoseEvaluator(objects), [PoseEvaluator(objects), PoseEvaluator(objects)]
+    for i, (cls, p) in enumerate(data):
+        whole.add(cls, K, *p, image_key=i)
+        shards[i % 2].add(cls, K, *p, image_key=i)
+    merged = PoseEvaluator(objects)
+    merged.merge([s.state() for s in shards])
+    assert len(merged) == len(whole) == len(data)
+    assert merged.flat_summary() == pytest.approx(whole.flat_summary(), nan_ok=True)
+    box = np.array([10, 10, 50, 60])
+    images = [([0, 1], [0.9, 0.4], [box, box + 200], [0], [box]), ([0, 1], [0.8, 0.7], [box + 300, box], [0, 1], [box, box])]
+    det_whole, det_shards = DetectionEvaluator(), [DetectionEvaluator(), DetectionEvaluator()]
+    for i, image in enumerate(images):
+        det_whole.add(*image)
+        det_shards[i].add(*image)
+    det_merged = DetectionEvaluator()
+    det_merged.merge([s.state() for s in det_shards])
+    assert det_merged.summary()["map50"] == pytest.approx(det_whole.summary()["map50"]) == pytest.approx(75.0)

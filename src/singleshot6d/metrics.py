@@ -458,6 +458,14 @@ class PoseEvaluator:
         """Forget all recorded poses (e.g. at the start of a validation epoch)."""
         self._records = {cls: [] for cls in self.objects}
 
+    def state(self) -> dict[int, list]:
+        """The recorded poses (picklable), to send to another process and :meth:`merge` there."""
+        return self._records
+
+    def merge(self, states: Sequence[dict[int, list]]) -> None:
+        """Replace the records by the concatenation of ``states`` (e.g. every DDP rank's, in rank order)."""
+        self._records = {cls: [r for st in states for r in st.get(cls, [])] for cls in self.objects}
+
     # computation --------------------------------------------------------------------------
     def uses_adds(self, cls: int) -> bool:
         return self.adds_for_symmetric and self.objects[cls].symmetric
@@ -650,6 +658,17 @@ class DetectionEvaluator:
         self._scores: dict[int, list[np.ndarray]] = {}
         self._tp: dict[int, list[np.ndarray]] = {}
         self._num_gt: dict[int, int] = {}
+
+    def state(self) -> dict[str, dict]:
+        """The recorded matches (picklable), to send to another process and :meth:`merge` there."""
+        return {"scores": self._scores, "tp": self._tp, "num_gt": self._num_gt}
+
+    def merge(self, states: Sequence[dict[str, dict]]) -> None:
+        """Replace the records by the union of ``states`` (e.g. every DDP rank's, in rank order)."""
+        classes = sorted({c for st in states for c in st["num_gt"]} | {c for st in states for c in st["scores"]})
+        self._scores = {c: [a for st in states for a in st["scores"].get(c, [])] for c in classes}
+        self._tp = {c: [a for st in states for a in st["tp"].get(c, [])] for c in classes}
+        self._num_gt = {c: sum(st["num_gt"].get(c, 0) for st in states) for c in classes}
 
     @property
     def ap_key(self) -> str:

@@ -464,19 +464,12 @@ def gather_stage_state(state: dict[str, Any]) -> None:
     dist = torch.distributed
     if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() < 2:
         return
-    poses, detections = state["poses"], state["detections"]
-    mine = {
-        "poses": poses._records,
-        "scores": detections._scores, "tp": detections._tp, "num_gt": detections._num_gt,
-        "bop": state["bop"], "images": state["images"], "seconds": state["seconds"],
-    }
+    mine = {"poses": state["poses"].state(), "detections": state["detections"].state(),
+            "bop": state["bop"], "images": state["images"], "seconds": state["seconds"]}
     ranks: list[Any] = [None] * dist.get_world_size()
     dist.all_gather_object(ranks, mine)
-    poses._records = {cls: [r for rank in ranks for r in rank["poses"].get(cls, [])] for cls in poses._records}
-    classes = sorted({c for rank in ranks for c in rank["num_gt"]})
-    detections._scores = {c: [a for rank in ranks for a in rank["scores"].get(c, [])] for c in classes}
-    detections._tp = {c: [a for rank in ranks for a in rank["tp"].get(c, [])] for c in classes}
-    detections._num_gt = {c: sum(rank["num_gt"].get(c, 0) for rank in ranks) for c in classes}
+    state["poses"].merge([rank["poses"] for rank in ranks])
+    state["detections"].merge([rank["detections"] for rank in ranks])
     state["bop"] = [b for rank in ranks for b in rank["bop"]]
     state["images"] = sum(rank["images"] for rank in ranks)
     state["seconds"] = sum(rank["seconds"] for rank in ranks)
