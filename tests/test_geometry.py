@@ -120,12 +120,13 @@ def test_rotations_are_proper():
 
 
 # ----------------------------------------------------------------------------- PnP
+@pytest.mark.parametrize("method", ["epnp_lm", "sqpnp"])
 @pytest.mark.parametrize("seed", range(5))
-def test_pnp_recovers_random_pose_from_exact_projections(seed):
+def test_pnp_recovers_random_pose_from_exact_projections(seed, method):
     rng = np.random.default_rng(seed)
     obj = control_points(rng.normal(size=(200, 3)) * [0.04, 0.06, 0.03])
     R, t = random_pose(rng)
-    res = solve_pnp(obj, project(obj, LINEMOD_K, R, t), LINEMOD_K)
+    res = solve_pnp(obj, project(obj, LINEMOD_K, R, t), LINEMOD_K, method=method)
     assert res.ok, res.reason
     R_est, t_est = res  # unpacks like a tuple
     np.testing.assert_allclose(R_est, R, atol=1e-6)
@@ -192,7 +193,7 @@ def _pnp_case():
         (lambda o, i: (o, np.full((9, 2), 320.0)), "collinear"),
     ],
 )
-@pytest.mark.parametrize("method", ["epnp_lm", "iterative"])
+@pytest.mark.parametrize("method", ["epnp_lm", "iterative", "sqpnp"])
 def test_degenerate_pnp_input_is_a_flagged_failure(mutate, reason, method):
     obj, img = mutate(*_pnp_case())
     res = solve_pnp(obj, img, LINEMOD_K, method=method)
