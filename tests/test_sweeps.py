@@ -59,8 +59,8 @@ def test_resolution_sweep_evaluates_one_checkpoint_at_each_size(confidence_sweep
     out = tmp / "resolution"
     run("eval.py", ["-m", "-cd", "sweeps", "-cn", "resolution", f"ckpt_path={ckpt}", *DATA,
                     f"paths.data_dir={tmp}/data", f"paths.log_dir={tmp}/logs", f"hydra.sweep.dir={out}",
-                    "data.image_size=64,96"])
+                    "data.test_size=64,96"])
     rows = list(csv.DictReader((out / "resolution.csv").open()))
-    assert [r["data.image_size"] for r in rows] == ["64", "96"]
+    assert [r["data.test_size"] for r in rows] == ["64", "96"]
     assert all(float(r["test/fps"]) > 0 and 0 <= float(r["test/proj5"]) <= 100 for r in rows)
     assert "test/fps" in (out / "resolution.md").read_text()
