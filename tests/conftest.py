@@ -19,3 +19,26 @@ def _find_reference() -> Path:
 @pytest.fixture(scope="session")
 def reference_dir() -> Path:
     return _find_reference()
+
+
+@pytest.fixture(scope="session")
+def duck_dataset(tmp_path_factory):
+    """(folder with linemod/ and bop/, the LINEMOD-layout camera K) of 3 train + 2 test synthetic 160×120 frames
+    (the SIZE of test_check.py and test_errors.py)."""
+    import numpy as np
+
+    from singleshot6d.data.synthesize import synthesize
+
+    out = tmp_path_factory.mktemp("synthetic")
+    manifest = synthesize(out, objects=("duck",), num_train=3, num_test=2, image_size=(160, 120), progress=False)
+    return out, np.array(manifest["K"])
+
+
+@pytest.fixture
+def duck_dataset_copy(duck_dataset, tmp_path):
+    """A private copy of :func:`duck_dataset` that a test may corrupt."""
+    import shutil
+
+    src, K = duck_dataset
+    shutil.copytree(src, tmp_path / "data")
+    return tmp_path / "data", K

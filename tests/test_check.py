@@ -23,22 +23,6 @@ from singleshot6d.geometry import LINEMOD_K, control_points, load_mesh, project,
 SIZE = (160, 120)
 
 
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory) -> tuple[Path, np.ndarray]:
-    """(folder with linemod/ and bop/, the LINEMOD-layout camera K) of 3 train + 2 test frames."""
-    out = tmp_path_factory.mktemp("synthetic")
-    manifest = synthesize(out, objects=("duck",), num_train=3, num_test=2, image_size=SIZE, progress=False)
-    return out, np.array(manifest["K"])
-
-
-@pytest.fixture
-def copy(dataset, tmp_path) -> tuple[Path, np.ndarray]:
-    src, K = dataset
-    dst = tmp_path / "data"
-    shutil.copytree(src, dst)
-    return dst, K
-
-
 def _codes(report: CheckReport, severity: str = "error") -> set[str]:
     return {f.code for f in report.findings if f.severity == severity}
 
@@ -60,8 +44,8 @@ def _rewrite_label(path: Path, transform) -> None:
 
 
 # ------------------------------------------------------------------------------------- clean data
-def test_clean_dataset_passes_both_layouts(dataset, tmp_path, capsys):
-    root, K = dataset
+def test_clean_dataset_passes_both_layouts(duck_dataset, tmp_path, capsys):
+    root, K = duck_dataset
     report = _lm(root, K, out=tmp_path / "lm", samples=3)
     assert report.ok, report.format()
     assert (report.frames, report.annotations, report.objects) == (5, 5, ["duck"])
@@ -83,23 +67,23 @@ def test_clean_dataset_passes_both_layouts(dataset, tmp_path, capsys):
 
 
 # --------------------------------------------------------------------------------- missing / broken
-def test_missing_image_names_list_file_and_line(copy):
-    root, K = copy
+def test_missing_image_names_list_file_and_line(duck_dataset_copy):
+    root, K = duck_dataset_copy
     (root / "linemod/duck/JPEGImages/000001.jpg").unlink()
     f = _one(_lm(root, K), "missing-image")
     assert f.path.endswith("train.txt") and f.line == 2 and "000001.jpg" in f.message
 
 
-def test_unreadable_image_is_named(copy):
-    root, K = copy
+def test_unreadable_image_is_named(duck_dataset_copy):
+    root, K = duck_dataset_copy
     path = root / "linemod/duck/JPEGImages/000002.jpg"
     path.write_bytes(b"this is not a JPEG")
     f = _one(_lm(root, K), "unreadable-image")
     assert f.path == str(path) and "decode" in f.message
 
 
-def test_truncated_image_is_named(copy):
-    root, K = copy
+def test_truncated_image_is_named(duck_dataset_copy):
+    root, K = duck_dataset_copy
     path = root / "linemod/duck/JPEGImages/000002.jpg"
     data = path.read_bytes()
     path.write_bytes(data[: len(data) * 2 // 3])
@@ -107,16 +91,16 @@ def test_truncated_image_is_named(copy):
     assert f.path == str(path) and "truncated" in f.message
 
 
-def test_missing_mask(copy):
-    root, K = copy
+def test_missing_mask(duck_dataset_copy):
+    root, K = duck_dataset_copy
     path = root / "linemod/duck/mask/0003.png"
     path.unlink()
     f = _one(_lm(root, K), "missing-mask")
     assert f.path == str(path)
 
 
-def test_missing_label(copy):
-    root, K = copy
+def test_missing_label(duck_dataset_copy):
+    root, K = duck_dataset_copy
     path = root / "linemod/duck/labels/000000.txt"
     path.unlink()
     assert _one(_lm(root, K), "missing-label").path == str(path)
@@ -132,16 +116,16 @@ def test_missing_label(copy):
     ],
     ids=["wrong-count", "non-numeric", "non-finite", "class-not-int"],
 )
-def test_malformed_label_line_names_file_and_line(copy, line, expected):
-    root, K = copy
+def test_malformed_label_line_names_file_and_line(duck_dataset_copy, line, expected):
+    root, K = duck_dataset_copy
     path = root / "linemod/duck/labels/000001.txt"
     path.write_text(path.read_text() + line + "\n")  # line 2: the first line is fine
     f = _one(_lm(root, K), "malformed-label")
     assert f.path == str(path) and f.line == 2 and expected in f.message
 
 
-def test_pixel_coordinates_instead_of_normalised(copy):
-    root, K = copy
+def test_pixel_coordinates_instead_of_normalised(duck_dataset_copy):
+    root, K = duck_dataset_copy
     path = root / "linemod/duck/labels/000001.txt"
     _rewrite_label(path, lambda p: p * np.array(SIZE))
     f = _one(_lm(root, K), "malformed-label")
@@ -149,8 +133,8 @@ def test_pixel_coordinates_instead_of_normalised(copy):
 
 
 # ---------------------------------------------------------------------------- geometry and units
-def test_wrong_corner_order_is_named_with_its_repair(copy):
-    root, K = copy
+def test_wrong_corner_order_is_named_with_its_repair(duck_dataset_copy):
+    root, K = duck_dataset_copy
     path = root / "linemod/duck/labels/000002.txt"
     x_fastest = [0] + [1 + ((c & 1) << 2 | (c & 2) | (c >> 2)) for c in range(8)]  # x and z bits swapped
     _rewrite_label(path, lambda p: p[x_fastest])
@@ -178,8 +162,8 @@ def test_corner_order_search_recovers_the_occlusion_order():
     assert len({tuple(o) for o in CORNER_ORDERS}) == 96 and list(CORNER_ORDERS[0]) == list(range(9))
 
 
-def test_points_that_fit_no_order(copy):
-    root, K = copy
+def test_points_that_fit_no_order(duck_dataset_copy):
+    root, K = duck_dataset_copy
     path = root / "linemod/duck/labels/000002.txt"
     rng = np.random.default_rng(0)
     _rewrite_label(path, lambda p: p + rng.normal(0, 0.06, p.shape))
@@ -187,8 +171,8 @@ def test_points_that_fit_no_order(copy):
     assert f.path == str(path) and "reprojection error" in f.message
 
 
-def test_mesh_in_millimetres_where_metres_are_expected(copy):
-    root, K = copy
+def test_mesh_in_millimetres_where_metres_are_expected(duck_dataset_copy):
+    root, K = duck_dataset_copy
     path = root / "linemod/duck/duck.ply"
     mesh = load_mesh(path)
     trimesh.Trimesh(mesh.vertices * 1000, mesh.faces, process=False).export(path)
@@ -199,8 +183,8 @@ def test_mesh_in_millimetres_where_metres_are_expected(copy):
     assert "implausibly far" in t.message
 
 
-def test_bop_mesh_in_metres_where_millimetres_are_expected(copy):
-    root, _ = copy
+def test_bop_mesh_in_metres_where_millimetres_are_expected(duck_dataset_copy):
+    root, _ = duck_dataset_copy
     path = root / "bop/models/obj_000001.ply"
     mesh = load_mesh(path, scale=0.001)  # metres
     trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(path)
@@ -214,8 +198,8 @@ def _edit_json(path: Path, edit) -> None:
     path.write_text(json.dumps(data))
 
 
-def test_translation_of_800_m(copy):
-    root, _ = copy
+def test_translation_of_800_m(duck_dataset_copy):
+    root, _ = duck_dataset_copy
     gt = root / "bop/train/000001/scene_gt.json"
 
     def far(data):
@@ -229,8 +213,8 @@ def test_translation_of_800_m(copy):
     assert "translation-units" not in {x.code for x in report.findings if "image 0" in x.path}
 
 
-def test_off_image_intrinsics_bop(copy):
-    root, _ = copy
+def test_off_image_intrinsics_bop(duck_dataset_copy):
+    root, _ = duck_dataset_copy
     cam = root / "bop/test/000001/scene_camera.json"
     _edit_json(cam, lambda d: d["3"]["cam_K"].__setitem__(2, 1000.0))  # cx far right of a 160 px image
     report = check_dataset(root / "bop")
@@ -239,15 +223,15 @@ def test_off_image_intrinsics_bop(copy):
     assert "outside the 160x120 image" in off.message and "image 3" in off.path
 
 
-def test_off_image_intrinsics_linemod(dataset):
-    root, _ = dataset
+def test_off_image_intrinsics_linemod(duck_dataset):
+    root, _ = duck_dataset
     report = _lm(root, LINEMOD_K)  # the 640x480 camera for 160x120 images
     f = _one(report, "intrinsics")
     assert "principal point (325.3, 242.0) lies outside the 160x120 image" in f.message
 
 
-def test_pose_that_does_not_match_the_mask(copy):
-    root, _ = copy
+def test_pose_that_does_not_match_the_mask(duck_dataset_copy):
+    root, _ = duck_dataset_copy
     masks = root / "bop/train/000001/mask"
     a, b = masks / "000000_000000.png", masks / "000002_000000.png"
     a.unlink()
@@ -256,15 +240,15 @@ def test_pose_that_does_not_match_the_mask(copy):
     assert "image 0, gt 0" in f.path and "IoU" in f.message
 
 
-def test_unknown_bop_object_lists_the_known_ones(copy):
-    root, _ = copy
+def test_unknown_bop_object_lists_the_known_ones(duck_dataset_copy):
+    root, _ = duck_dataset_copy
     _edit_json(root / "bop/train/000001/scene_gt.json", lambda d: d["0"][0].__setitem__("obj_id", 7))
     f = _one(check_dataset(root / "bop"), "unknown-object")
     assert "obj_id 7" in f.message and "known obj_ids: [1]" in f.message
 
 
-def test_malformed_bop_json_and_pose(copy):
-    root, _ = copy
+def test_malformed_bop_json_and_pose(duck_dataset_copy):
+    root, _ = duck_dataset_copy
     gt = root / "bop/test/000001/scene_gt.json"
     _edit_json(gt, lambda d: d["3"][0].__setitem__("cam_R_m2c", [1, 0, 0]))
     cam = root / "bop/train/000001/scene_camera.json"
@@ -291,14 +275,14 @@ def test_unknown_layout_and_exit_status(tmp_path, capsys):
     assert "ERRORS (1)" in out and "[layout]" in out and "result: FAILED" in out
 
 
-def test_synthetic_dataset_folder_points_to_its_layouts(dataset):
-    root, _ = dataset
+def test_synthetic_dataset_folder_points_to_its_layouts(duck_dataset):
+    root, _ = duck_dataset
     f = _one(check_dataset(root), "layout")
     assert f"a synthetic dataset? check {root / 'linemod'}" in f.message
 
 
-def test_report_separates_errors_from_warnings(copy):
-    root, K = copy
+def test_report_separates_errors_from_warnings(duck_dataset_copy):
+    root, K = duck_dataset_copy
     (root / "linemod/duck/JPEGImages/000001.jpg").unlink()
     (root / "linemod/duck/labels/999999.txt").write_text("")  # a label without image: a warning
     text = _lm(root, K).format()
@@ -325,8 +309,8 @@ def test_occlusion_split_is_read_in_the_stored_order(tmp_path):
     assert f.path == str(label) and f.line in (1, 2)
 
 
-def test_bop_visible_masks_only(copy):
-    root, _ = copy
+def test_bop_visible_masks_only(duck_dataset_copy):
+    root, _ = duck_dataset_copy
     scene = root / "bop/train/000001"
     shutil.rmtree(scene / "mask")  # only mask_visib/ left: the check measures how much of it the pose covers
     assert check_dataset(root / "bop").ok

@@ -10,10 +10,8 @@ from __future__ import annotations
 import json
 import logging
 import re
-import shutil
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -24,25 +22,10 @@ from singleshot6d.data.bop import bop_object_models, read_bop
 from singleshot6d.data.datamodule import PoseDataModule, RecordDataset
 from singleshot6d.data.linemod import linemod_object, read_label_file, read_linemod
 from singleshot6d.data.sample import read_mask
-from singleshot6d.data.synthesize import synthesize
 from singleshot6d.geometry import load_mesh
 
 REPO = Path(__file__).resolve().parents[1]
 SIZE = (160, 120)
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory) -> tuple[Path, np.ndarray]:
-    out = tmp_path_factory.mktemp("synthetic")
-    manifest = synthesize(out, objects=("duck",), num_train=3, num_test=2, image_size=SIZE, progress=False)
-    return out, np.array(manifest["K"])
-
-
-@pytest.fixture
-def copy(dataset, tmp_path) -> tuple[Path, np.ndarray]:
-    src, K = dataset
-    shutil.copytree(src, tmp_path / "data")
-    return tmp_path / "data", K
 
 
 # ------------------------------------------------------------------ missing root: the layout is listed
@@ -112,15 +95,15 @@ def test_unknown_builtin_object_lists_the_builtins(tmp_path):
         assert name in message
 
 
-def test_unknown_linemod_object_lists_the_known_ones(dataset):
-    root, _ = dataset
+def test_unknown_linemod_object_lists_the_known_ones(duck_dataset):
+    root, _ = duck_dataset
     with pytest.raises(FileNotFoundError) as info:
         linemod_object(root / "linemod", "nope")
     assert "duck" in str(info.value).split("expected the singleshotpose")[0]
 
 
-def test_unknown_bop_object_lists_the_known_ids(dataset):
-    root, _ = dataset
+def test_unknown_bop_object_lists_the_known_ids(duck_dataset):
+    root, _ = duck_dataset
     with pytest.raises((FileNotFoundError, KeyError, ValueError)) as info:
         bop_object_models(root / "bop", {7: 0})
     message = str(info.value).replace(str(root), "")
@@ -128,8 +111,8 @@ def test_unknown_bop_object_lists_the_known_ids(dataset):
 
 
 # ------------------------------------------------------------------ corrupt files are named
-def test_corrupt_image_is_named_when_a_sample_is_loaded(copy):
-    root, K = copy
+def test_corrupt_image_is_named_when_a_sample_is_loaded(duck_dataset_copy):
+    root, K = duck_dataset_copy
     records = read_linemod(root / "linemod", "duck", "train", K=K)
     bad = Path(records[1].image_path)
     bad.write_bytes(b"\x00not an image")
@@ -139,16 +122,16 @@ def test_corrupt_image_is_named_when_a_sample_is_loaded(copy):
         dataset[1]
 
 
-def test_corrupt_mask_is_named(copy):
-    root, _ = copy
+def test_corrupt_mask_is_named(duck_dataset_copy):
+    root, _ = duck_dataset_copy
     path = root / "linemod/duck/mask/0000.png"
     path.write_bytes(b"garbage")
     with pytest.raises(ValueError, match=f"cannot decode mask {path}"):
         read_mask(path)
 
 
-def test_malformed_label_names_file_and_line(copy):
-    root, _ = copy
+def test_malformed_label_names_file_and_line(duck_dataset_copy):
+    root, _ = duck_dataset_copy
     path = root / "linemod/duck/labels/000000.txt"
     path.write_text(path.read_text() + "0 1 2 3\n")
     with pytest.raises(ValueError, match=r"000000.txt, line 2: expected 21 numbers"):
@@ -157,24 +140,24 @@ def test_malformed_label_names_file_and_line(copy):
         read_linemod(root / "linemod", "duck", "train")
 
 
-def test_corrupt_mesh_is_named(copy):
-    root, _ = copy
+def test_corrupt_mesh_is_named(duck_dataset_copy):
+    root, _ = duck_dataset_copy
     path = root / "linemod/duck/duck.ply"
     path.write_bytes(b"ply\nformat nonsense\n")
     with pytest.raises(ValueError, match=f"cannot read mesh {path}"):
         load_mesh(path)
 
 
-def test_invalid_bop_json_is_named(copy):
-    root, _ = copy
+def test_invalid_bop_json_is_named(duck_dataset_copy):
+    root, _ = duck_dataset_copy
     path = root / "bop/train/000001/scene_gt.json"
     path.write_text(path.read_text()[:-20])
     with pytest.raises(ValueError, match=f"{path}: invalid JSON"):
         read_bop(root / "bop", "train")
 
 
-def test_malformed_bop_pose_names_image_and_field(copy):
-    root, _ = copy
+def test_malformed_bop_pose_names_image_and_field(duck_dataset_copy):
+    root, _ = duck_dataset_copy
     path = root / "bop/train/000001/scene_gt.json"
     data = json.loads(path.read_text())
     data["2"][0]["cam_t_m2c"] = [1.0, "x", 3.0]
@@ -183,8 +166,8 @@ def test_malformed_bop_pose_names_image_and_field(copy):
         read_bop(root / "bop", "train")
 
 
-def test_image_listed_but_missing_names_list_file_and_line(copy):
-    root, _ = copy
+def test_image_listed_but_missing_names_list_file_and_line(duck_dataset_copy):
+    root, _ = duck_dataset_copy
     (root / "linemod/duck/JPEGImages/000002.jpg").unlink()
     with pytest.raises(FileNotFoundError, match=r"train.txt, line 3: image .*000002.jpg"):
         read_linemod(root / "linemod", "duck", "train")
@@ -229,8 +212,8 @@ def _messages(caplog) -> str:
     return "\n".join(r.getMessage() for r in caplog.records)
 
 
-def test_validation_truncation_is_logged(dataset, caplog):
-    root, _ = dataset
+def test_validation_truncation_is_logged(duck_dataset, caplog):
+    root, _ = duck_dataset
     dm = PoseDataModule(root=str(root), layout="synthetic", objects=["duck"], synthetic_num_train=3,
                         synthetic_num_test=2, synthetic_image_size=SIZE, val_max_images=1)
     with caplog.at_level(logging.INFO):
@@ -240,8 +223,8 @@ def test_validation_truncation_is_logged(dataset, caplog):
     assert any(re.search(r"\b1\b", m) and re.search(r"\b2\b", m) for m in lines)  # "first 1 of 2 images"
 
 
-def test_bop_objects_left_out_are_counted(copy, caplog):
-    root, _ = copy
+def test_bop_objects_left_out_are_counted(duck_dataset_copy, caplog):
+    root, _ = duck_dataset_copy
     path = root / "bop/train/000001/scene_gt.json"
     data = json.loads(path.read_text())
     data["0"].append({**data["0"][0], "obj_id": 5})  # a second object that the model does not have
@@ -254,8 +237,8 @@ def test_bop_objects_left_out_are_counted(copy, caplog):
     assert any(re.search(r"\b1\b", m) for m in lines)  # "1 annotation of obj_id 5 left out"
 
 
-def test_linemod_missing_masks_are_reported(copy, caplog):
-    root, K = copy
+def test_linemod_missing_masks_are_reported(duck_dataset_copy, caplog):
+    root, K = duck_dataset_copy
     (root / "linemod/duck/mask/0001.png").unlink()
     with caplog.at_level(logging.INFO):
         try:

@@ -97,25 +97,24 @@ class FrameRecord:
         return Sample(image, self.K.copy(), objects, self.image_path, self.scene_id, self.im_id)
 
 
-def read_rgb(path: str | Path) -> np.ndarray:
-    """uint8 (H,W,3) RGB image; FileNotFoundError / ValueError naming the file."""
-    path = str(path)
-    image = cv2.imread(path, cv2.IMREAD_COLOR)
+def _imread(path: str | Path, flags: int, what: str) -> np.ndarray:
+    """cv2.imread that names the file: FileNotFoundError if missing, ValueError if undecodable."""
+    image = cv2.imread(str(path), flags)
     if image is None:
         if not Path(path).is_file():
-            raise FileNotFoundError(f"image not found: {path}")
-        raise ValueError(f"cannot decode image {path}")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+            raise FileNotFoundError(f"{what} not found: {path}")
+        raise ValueError(f"cannot decode {what} {path}")
+    return image
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """uint8 (H,W,3) RGB image; FileNotFoundError / ValueError naming the file."""
+    return cv2.cvtColor(_imread(path, cv2.IMREAD_COLOR, "image"), cv2.COLOR_BGR2RGB)
 
 
 def read_mask(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
     """bool (H,W) mask from a PNG (any channel count; foreground = value > 127)."""
-    path = str(path)
-    mask = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
-    if mask is None:
-        if not Path(path).is_file():
-            raise FileNotFoundError(f"mask not found: {path}")
-        raise ValueError(f"cannot decode mask {path}")
+    mask = _imread(path, cv2.IMREAD_GRAYSCALE, "mask")
     if shape is not None and mask.shape != tuple(shape):
         raise ValueError(f"mask {path} is {mask.shape[1]}x{mask.shape[0]}, image is {shape[1]}x{shape[0]}")
     return mask > 127
