@@ -366,3 +366,29 @@ def test_gradients_of_every_part_and_repeated_backward():
     t = loss.build_targets(raw, targets, (640, 480))
     plain = loss._terms(raw, t, loss.weights)[0]
     torch.testing.assert_close(torch.autograd.grad(plain, raw)[0], first)
+
+
+def test_silencing_needs_points_beyond_the_first_few_and_works_across_image_chunks():
+    """A prediction whose first 3 points are far off but whose other 6 sit on the object's scores
+    6/9 > 0.6 and must be silenced; with one point fewer on target it must not. The batch is large
+    enough for the screen to run in two chunks of images, and the case sits in the last image."""
+    B, A, C, S, N = 40, 5, 2, 13, 4
+    loss = RegionLoss(num_classes=C, num_anchors=A)
+    g = torch.Generator().manual_seed(3)
+    targets = torch.full((B, N, 19), -1.0)
+    targets[:, :, 0] = 0.0
+    centre = torch.rand(B, N, 1, 2, generator=g) * 0.5 + 0.25
+    targets[:, :, 1:] = (centre + (torch.rand(B, N, 9, 2, generator=g) - 0.5) * 0.1).reshape(B, N, 18)
+    raw = torch.full((B, A, 19 + C, S, S), -20.0)  # every other prediction far away, left and above
+    pts = targets[-1, 0, 1:].view(9, 2) * S  # object 0 of the last image, in grid units
+    row, col = 2, 11  # a cell far from that object's centroid: not its responsible cell
+    on_target = pts - torch.tensor([col, row], dtype=torch.float32)
+    for n_on, expected in ((6, True), (5, False)):
+        pred = on_target.clone()
+        pred[: 9 - n_on] += 3.0  # the first points ~150 px off
+        pred[0] = torch.logit(((pts[0] + (3.0 if n_on < 9 else 0.0)) % 1).clamp(1e-4, 1 - 1e-4))
+        r = raw.clone()
+        r[-1, 1, :18, row, col] = pred.flatten()
+        t = loss.build_targets(r.reshape(B, -1, S, S), targets, (640, 480))
+        assert bool(t.silenced[-1, 1, row, col]) is expected
+        assert not bool(t.responsible[-1, 1, row, col])

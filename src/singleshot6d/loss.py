@@ -29,7 +29,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from singleshot6d.decode import NUM_KEYPOINTS, grid_points, one_thread, split_head
+from singleshot6d.decode import NUM_KEYPOINTS, one_thread, split_head
 
 
 #: Anchor shapes (w, h) in grid cells of the released Occlusion model (DESIGN §1).
@@ -105,8 +105,9 @@ class RegionTargets:
 
     def conf_weight(self, weights: LossWeights) -> torch.Tensor:
         """(B,A,H,W) weight of each cell's confidence error (the released code's ``conf_mask``)."""
-        noobj = torch.where(self.silenced, 0.0, float(weights.conf_noobject))
-        return torch.where(self.responsible, float(weights.conf_object), noobj).to(self.conf.dtype)
+        responsible = self.responsible.to(self.conf.dtype)
+        noobject = (~(self.responsible | self.silenced)).to(self.conf.dtype)
+        return responsible * float(weights.conf_object) + noobject * float(weights.conf_noobject)
 
     def conf_target(self) -> torch.Tensor:
         """(B,A,H,W) target confidence: ``tconf`` at responsible cells, 0 elsewhere."""
@@ -260,16 +261,13 @@ class RegionLoss(nn.Module):
             return self._build_targets(output, targets, image_size)
 
     def _build_targets(self, output: torch.Tensor, targets: torch.Tensor, image_size) -> RegionTargets:
-        raw = self._split(output)
+        raw = self._split(output).detach()
         B, A, _, H, W = raw.shape
         K = self.num_keypoints
         targets = self._check_targets(targets, B, output)
         dtype, device = output.dtype, output.device
         size = _image_size(image_size, B, dtype, device)  # (B,2) px
-
-        # current prediction, normalised image coordinates: (B,A,K,H,W)
-        px, py = grid_points(raw.detach(), K)
-        conf = torch.sigmoid(raw[:, :, 2 * K].detach())  # (B,A,H,W)
+        conf = torch.sigmoid(raw[:, :, 2 * K])  # (B,A,H,W)
 
         N = targets.shape[1]
         valid = targets[..., 0] >= 0  # (B,N)
@@ -280,9 +278,6 @@ class RegionLoss(nn.Module):
         gx[..., 0] = gx[..., 0].clamp(lo, hi)
         gy[..., 0] = gy[..., 0].clamp(lo, hi)
 
-        # cells whose prediction already scores > sil_thresh against some object
-        silenced = self._silenced(px, py, gx, gy, size, valid)
-
         # responsible cell (the centroid's) and anchor of every object
         col = torch.floor(gx[..., 0] * W).long().clamp(0, W - 1)
         row = torch.floor(gy[..., 0] * H).long().clamp(0, H - 1)
@@ -290,20 +285,28 @@ class RegionLoss(nn.Module):
         cls = torch.where(valid, targets[..., 0], 0.0).long()
 
         # a later object with the same cell and anchor overwrites an earlier one (released behaviour)
-        key = (anchor * H + row) * W + col
+        key = (anchor * H + row) * W + col  # (B,N) prediction index a·H·W + cell
         later = torch.triu(torch.ones(N, N, dtype=torch.bool, device=device), diagonal=1)
         clash = (key[:, :, None] == key[:, None, :]) & valid[:, None, :] & later
         keep = valid & ~clash.any(dim=2)
 
-        # confidence target: the assigned anchor's own current prediction in the responsible cell
-        bidx = torch.arange(B, device=device).view(B, 1).expand(B, N)
-        dx = (px[bidx, anchor, :, row, col] - gx) * size[:, 0].view(B, 1, 1)  # (B,N,K) px
-        dy = (py[bidx, anchor, :, row, col] - gy) * size[:, 1].view(B, 1, 1)
-        tconf = self._mean_confidence(torch.sqrt(dx * dx + dy * dy), dim=-1)
+        # one confidence-function evaluation for two sets of (image, object, prediction) pairs: every
+        # object against its assigned anchor's own current prediction in the responsible cell (tconf),
+        # and the pairs the sil_thresh screen lets through
+        cb, cn, cl = self._silence_candidates(raw, gx, gy, size, valid)
+        pb = torch.arange(B, device=device).repeat_interleave(N)
+        pn = torch.arange(N, device=device).repeat(B)
+        scores = self._pair_confidence(raw, torch.cat([pb, cb]), torch.cat([pn, cn]),
+                                       torch.cat([key.flatten(), cl]), gx, gy, size)
+        tconf = scores[: B * N].view(B, N)
+        L = A * H * W
+        best = torch.zeros(B * L, dtype=dtype, device=device)
+        best.scatter_reduce_(0, cb * L + cl, scores[B * N :], reduce="amax")
+        silenced = (best > self.sil_thresh).view(B, A, H, W)
+
         tx = gx * W - col.unsqueeze(-1).to(dtype)
         ty = gy * H - row.unsqueeze(-1).to(dtype)
-
-        responsible = torch.zeros(B * A * H * W + 1, dtype=torch.bool, device=device)
+        responsible = torch.zeros(B * L + 1, dtype=torch.bool, device=device)
         responsible[_flat_cell_index(keep, anchor, row, col, conf.shape)] = True
         responsible = responsible[:-1].view(B, A, H, W)
         return RegionTargets(
@@ -357,37 +360,34 @@ class RegionLoss(nn.Module):
 
     def _terms(self, output: torch.Tensor, t: RegionTargets, w: LossWeights) -> tuple[torch.Tensor, ...]:
         """(total, loss_x, loss_y, loss_conf, loss_cls), differentiable in ``output``."""
-        raw = self._split(output)
-        B, A, D, H, W = raw.shape
+        B, A, D, H, W = self._split(output).shape
         K = self.num_keypoints
-        keep = t.keep.to(raw.dtype)
-        # one gather for all the values the loss reads (every conf logit, the responsible cells'
-        # D values): its backward writes the gradient in one pass over the output
-        dev = raw.device
+        keep = t.keep.to(output.dtype)
+        # one gather for all the values the loss reads (every conf logit; the responsible cells' points
+        # and class logits): its backward writes the gradient in one pass over the output
+        dev = output.device
         cells = torch.arange(H * W, device=dev)
-        ba = torch.arange(B * A, device=dev).view(B * A, 1)
-        conf_index = ((ba * D + 2 * K) * H * W + cells).flatten()  # (B·A·H·W,)
-        b = torch.arange(B, device=dev).view(B, 1, 1)
-        d = torch.arange(D, device=dev).view(1, 1, D)
-        cell = (t.row * W + t.col).unsqueeze(-1)
-        picked_index = (((b * A + t.anchor.unsqueeze(-1)) * D + d) * H * W + cell).flatten()  # (B·N·D,)
-        values = raw.reshape(-1)[torch.cat([conf_index, picked_index])]
-        conf_logit = values[: conf_index.numel()].view(B, A, H, W)
-        picked = values[conf_index.numel() :].view(t.anchor.shape + (D,))  # (B,N,D) at responsible cells
-        pred_x = torch.cat([torch.sigmoid(picked[..., 0:1]), picked[..., 2 : 2 * K : 2]], dim=-1)
-        pred_y = torch.cat([torch.sigmoid(picked[..., 1:2]), picked[..., 3 : 2 * K : 2]], dim=-1)
-        loss_x = w.point * 0.5 * (keep.unsqueeze(-1) * (pred_x - t.tx) ** 2).sum()
-        loss_y = w.point * 0.5 * (keep.unsqueeze(-1) * (pred_y - t.ty) ** 2).sum()
+        conf_index = ((torch.arange(B * A, device=dev).view(B * A, 1) * D + 2 * K) * (H * W) + cells).flatten()
+        d = torch.cat([torch.arange(2 * K, device=dev), torch.arange(2 * K + 1, D, device=dev)])
+        first = ((torch.arange(B, device=dev).view(B, 1) * A + t.anchor) * D) * (H * W) + t.row * W + t.col  # (B,N)
+        picked_index = (first.unsqueeze(-1) + d * (H * W)).flatten()  # (B·N·(D−1),)
+        values = torch.take(output, torch.cat([conf_index, picked_index]))
+        conf = torch.sigmoid(values[: conf_index.numel()]).view(B, A, H, W)
+        picked = values[conf_index.numel() :].view(B, -1, D - 1)  # (B,N,2K+C) at responsible cells
+        # points: σ for the centroid, identity for the corners; (B,N,K,2) squared errors
+        pred = torch.cat([torch.sigmoid(picked[..., :2]), picked[..., 2 : 2 * K]], dim=-1)
+        target = torch.stack([t.tx, t.ty], dim=-1).flatten(-2)
+        sq = (pred - target).square().view(B, -1, K, 2)
+        loss_xy = (w.point * 0.5) * torch.einsum("bnkc,bn->c", sq, keep)
 
-        conf = torch.sigmoid(conf_logit)
-        loss_conf = 0.5 * (t.conf_weight(w) * (conf - t.conf_target()) ** 2).sum()
+        loss_conf = 0.5 * (t.conf_weight(w) * (conf - t.conf_target()).square()).sum()
 
-        logits = picked[..., 2 * K + 1 :]  # (B,N,C); cross-entropy = logsumexp − logit of the class
+        logits = picked[..., 2 * K :]  # (B,N,C); cross-entropy = logsumexp − logit of the class
         ce = torch.logsumexp(logits, dim=-1) - torch.gather(logits, -1, t.cls.unsqueeze(-1)).squeeze(-1)
         loss_cls = w.cls * (keep * ce).sum()
 
         scale = 1.0 / B if self.reduction == "image_mean" else 1.0
-        parts = (loss_x * scale, loss_y * scale, loss_conf * scale, loss_cls * scale)
+        parts = (loss_xy[0] * scale, loss_xy[1] * scale, loss_conf * scale, loss_cls * scale)
         return (parts[0] + parts[1] + parts[2] + parts[3], *parts)
 
     # ------------------------------------------------------------------ helpers
@@ -414,46 +414,85 @@ class RegionLoss(nn.Module):
         """Mean over the points along ``dim`` of the confidence function of their distances (px)."""
         return confidence_function(distance_px, self.conf_threshold_px, self.conf_sharpness).mean(dim=dim)
 
-    def _silenced(self, px, py, gx, gy, size, valid) -> torch.Tensor:
-        """(B,A,H,W) bool: the prediction (B,A,K,H,W) scores > ``sil_thresh`` against some valid object
-        (B,N,K) — the max over objects of the mean confidence, as the released code.
+    def _pair_confidence(self, raw, b, n, l, gx, gy, size) -> torch.Tensor:
+        """(M,) mean over the K points of the confidence function of prediction ``l`` (index a·H·W +
+        cell) of image ``b`` against object ``n`` — index tensors (M,) — from the split head ``raw``
+        (B,A,D,H,W), objects ``gx``, ``gy`` (B,N,K) normalised and image sizes ``size`` (B,2) px."""
+        B, A, D, H, W = raw.shape
+        K = self.num_keypoints
+        a, cell = l // (H * W), l % (H * W)
+        channel = torch.arange(2 * K, device=raw.device)
+        t = torch.take(raw, ((b * A + a).unsqueeze(1) * D + channel) * (H * W) + cell.unsqueeze(1))  # (M,2K)
+        i, j = (cell % W).to(raw.dtype).unsqueeze(1), (cell // W).to(raw.dtype).unsqueeze(1)
+        tx, ty = t[:, 0::2].clone(), t[:, 1::2].clone()
+        tx[:, 0], ty[:, 0] = torch.sigmoid(tx[:, 0]), torch.sigmoid(ty[:, 0])
+        obj = b * gx.shape[1] + n
+        wh = size.index_select(0, b)
+        dx = ((tx + i) * (1.0 / W) - gx.flatten(0, 1).index_select(0, obj)) * wh[:, 0:1]  # (M,K) px
+        dy = ((ty + j) * (1.0 / H) - gy.flatten(0, 1).index_select(0, obj)) * wh[:, 1:2]
+        return self._mean_confidence(torch.sqrt(dx * dx + dy * dy), dim=-1)
 
-        Exact, but computed sparsely: a mean over K points exceeds ``sil_thresh`` only if at least
-        m = ⌈K(1 − sil_thresh)⌉ points lie within d_th (each point contributes at most 1/K), so at least
-        one of any m points does. The first m points screen all (prediction, object) pairs with squared
-        distances only; the pairs that pass get the full K-point confidence. (The dense B·N·A·K·H·W
-        computation is ~10× slower at batch 32 with 8 objects.)
+    def _silence_candidates(self, raw, gx, gy, size, valid) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(image, object, prediction) index triples (M,) that may score > ``sil_thresh``: a superset of
+        the pairs that do, whose exact score :meth:`_pair_confidence` then computes.
+
+        A mean over K points exceeds ``sil_thresh`` only if more than K·sil_thresh of them lie within
+        d_th (each contributes at most 1/K): at least ``need`` = ⌊K·sil_thresh⌋ + 1 points, so at least
+        r = need − (K − s) of any s points. The screen counts, for the first s = min(K, K − need + 2)
+        points (r = 2, or r = 1 when need = 1), those within d_th of every (prediction, object) pair,
+        with squared distances only, one point at a time into reused (B,N,A·H·W) buffers. The dense
+        B·N·A·K·H·W computation is several times slower at batch 32 with 8 objects, and a screen with
+        r = 1 passes ~5× more pairs.
         """
-        B, A, K, H, W = px.shape
-        N = gx.shape[1]
-        L = A * H * W
-        silenced = torch.zeros(B * L, dtype=torch.bool, device=px.device)
-        if N == 0 or self.sil_thresh >= 1.0:
-            return silenced.view(B, A, H, W)
-        m = min(K, max(1, math.ceil(K * (1.0 - self.sil_thresh) - 1e-9)))
-        w, h = size[:, 0].view(B, 1, 1), size[:, 1].view(B, 1, 1)
-        gxs, gys = gx * w, gy * h  # (B,N,K) px
-        # min over the first m points of the squared px distance of every (object, prediction) pair,
-        # one point at a time: each (B,N,L) slice stays in cache, ~4x faster than one broadcast
-        nearest = None
-        for k in range(m):
-            d2 = (px[:, :, k] * w.view(B, 1, 1, 1)).reshape(B, 1, L) - gxs[:, :, k : k + 1]
-            d2.square_()
-            dy = (py[:, :, k] * h.view(B, 1, 1, 1)).reshape(B, 1, L) - gys[:, :, k : k + 1]
-            d2.addcmul_(dy, dy)
-            nearest = d2 if nearest is None else torch.minimum(nearest, d2, out=nearest)
+        B, A, _, H, W = raw.shape
+        K, N = self.num_keypoints, gx.shape[1]
+        need = max(1, math.floor(K * self.sil_thresh - 1e-6) + 1)  # (rounded down: conservative)
+        if N == 0 or need > K:
+            empty = torch.zeros(0, dtype=torch.long, device=raw.device)
+            return empty, empty, empty
+        m = min(K, K - need + 2)  # the s points screened
+        r = need - (K - m)
+        # the first s points of every prediction in px, (B,2,s,A·H·W)
+        t = raw[:, :, : 2 * m].reshape(B, A, m, 2, H, W).permute(0, 3, 2, 1, 4, 5)  # (B,2,m,A,H,W)
+        grid = torch.stack(torch.meshgrid(torch.arange(W, device=raw.device, dtype=raw.dtype),
+                                          torch.arange(H, device=raw.device, dtype=raw.dtype), indexing="xy"))
+        grid = grid.view(1, 2, 1, 1, H, W)  # x = column, y = row
+        scale = (size / torch.tensor([W, H], dtype=raw.dtype, device=raw.device)).view(B, 2, 1, 1, 1, 1)
+        pts = torch.add(t, grid, out=torch.empty(t.shape, dtype=raw.dtype, device=raw.device)).mul_(scale)
+        pts[:, :, 0] = (torch.sigmoid(t[:, :, 0]) + grid[:, :, 0]).mul_(scale[:, :, 0])
+        pts = pts.view(B, 2, m, 1, -1)
+        # (B,N,1) px per point; padding objects infinitely far, so that no pair with them passes
+        far = torch.where(valid, 0.0, float("inf")).unsqueeze(-1)
+        gxs, gys = (gx[..., :m] * size[:, 0:1, None] + far).unsqueeze(-1), (gy[..., :m] * size[:, 1:2, None]).unsqueeze(-1)
+        # the r-th smallest squared distance over the s points, per pair: r = 1 the minimum, r = 2 the
+        # second smallest. Images in chunks of ~2^17 pairs, so that the buffers stay in cache (2× faster
+        # at batch 32), and in-place clamps only: on the CPU here they are several times faster than
+        # minimum/maximum, and comparisons to bool than both.
+        L = pts.shape[-1]
+        chunk = max(1, (1 << 17) // max(1, N * L))
+        d2, dy, tmp, first, second = (torch.empty(min(chunk, B), N, L, dtype=raw.dtype, device=raw.device)
+                                      for _ in range(5))
         screen = (self.conf_threshold_px * (1 + 1e-4)) ** 2  # conservative against rounding
-        near = (nearest < screen) & valid.unsqueeze(-1)  # (B,N,L)
-        b, n, l = torch.nonzero(near, as_tuple=True)  # candidate (image, object, prediction) pairs
-        if len(b) == 0:
-            return silenced.view(B, A, H, W)
-        a, j, i = l // (H * W), (l // W) % H, l % W
-        dx = (px[b, a, :, j, i] - gx[b, n]) * size[b, 0:1]  # (M,K) px, computed as for tconf
-        dy = (py[b, a, :, j, i] - gy[b, n]) * size[b, 1:2]
-        conf = self._mean_confidence(torch.sqrt(dx * dx + dy * dy), dim=-1)
-        score = torch.zeros(B * L, dtype=px.dtype, device=px.device)
-        score.scatter_reduce_(0, b * L + l, conf, reduce="amax")
-        return (score > self.sil_thresh).view(B, A, H, W)
+        found = []
+        for start in range(0, B, chunk):
+            c = slice(start, min(B, start + chunk))
+            n_img = c.stop - c.start
+            d2_, dy_, tmp_, first_, second_ = (x[:n_img] for x in (d2, dy, tmp, first, second))
+            second_.fill_(float("inf"))
+            for k in range(m):
+                out = first_ if k == 0 else d2_
+                torch.sub(pts[c, 0, k], gxs[c, :, k], out=out).square_()
+                out.addcmul_(torch.sub(pts[c, 1, k], gys[c, :, k], out=dy_), dy_)
+                if k:
+                    if r == 2:
+                        second_.clamp_(max=torch.clamp(first_, min=d2_, out=tmp_))
+                    first_.clamp_(max=d2_)
+            score = second_ if r == 2 else first_
+            # predictions near some object first (a (images, A·H·W) test), then their objects
+            b, l = torch.nonzero(score.amin(1) < screen, as_tuple=True)
+            i, n = torch.nonzero(score[b, :, l] < screen, as_tuple=True)
+            found.append((b[i] + start, n, l[i]))
+        return tuple(torch.cat(parts) for parts in zip(*found))
 
     def _assign_anchors(self, gx: torch.Tensor, gy: torch.Tensor, W: int, H: int) -> torch.Tensor:
         """Anchor (B,N) whose shape has the best centre-aligned IoU with each object's 2D box."""
