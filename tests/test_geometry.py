@@ -22,6 +22,7 @@ from singleshot6d.geometry import (
     random_rotation,
     rotation_matrix,
     solve_pnp,
+    solve_pnp_batch,
 )
 
 
@@ -143,6 +144,39 @@ def test_pnp_recovers_poses_of_coplanar_points(num_points):
     assert res.ok
     np.testing.assert_allclose(res.R, R, atol=1e-6)
     np.testing.assert_allclose(res.t, t, atol=1e-6)
+
+
+@pytest.mark.parametrize("method", ["epnp_lm", "sqpnp", "iterative"])
+def test_batched_pnp_equals_one_problem_at_a_time(method):
+    """solve_pnp_batch on good and degenerate problems with per-problem K gives, problem by problem,
+    what solve_pnp gives alone (same poses, flags and reasons)."""
+    rng = np.random.default_rng(11)
+    obj, img = [], []
+    for _ in range(4):
+        o = control_points(rng.normal(size=(50, 3)) * [0.04, 0.06, 0.03])
+        R, t = random_pose(rng)
+        obj.append(o)
+        img.append(project(o, LINEMOD_K, R, t) + rng.normal(size=(9, 2)))
+    line = np.outer(np.linspace(0, 1, 9), [0.1, 0.05, 0.02])
+    obj.append(line)  # collinear object points
+    img.append(project(line, LINEMOD_K, np.eye(3), np.array([0, 0, 0.7])))
+    obj.append(obj[0])  # a non-finite image point
+    img.append(np.where(np.arange(9)[:, None] == 3, np.nan, img[0]))
+    obj.append(obj[1])  # a pose behind the camera: the points mirrored through the centre
+    img.append(2 * LINEMOD_K[:2, 2] - img[1])
+    Ks = np.stack([LINEMOD_K * [[1 + 0.1 * i], [1 + 0.1 * i], [1]] for i in range(len(obj))])
+    Ks[:, 2] = [0, 0, 1]
+    batch = solve_pnp_batch(np.stack(obj), np.stack(img), Ks, method=method)
+    single = [solve_pnp(o, u, k, method=method) for o, u, k in zip(obj, img, Ks)]
+    assert [r.ok for r in batch] == [r.ok for r in single]
+    assert [r.reason for r in batch] == [r.reason for r in single]
+    assert all(r.ok for r in batch[:4]) and not any(r.ok for r in batch[4:6])
+    for b, s in zip(batch, single):
+        np.testing.assert_allclose(b.R, s.R, atol=1e-12)
+        np.testing.assert_allclose(b.t, s.t, atol=1e-12)
+        np.testing.assert_allclose(b.reprojection_px, s.reprojection_px, atol=1e-9)
+    with pytest.raises(ValueError, match=r"\(7,3,3\)"):
+        solve_pnp_batch(np.stack(obj), np.stack(img), Ks[:2], method=method)
 
 
 def test_pnp_reports_its_reprojection_error():

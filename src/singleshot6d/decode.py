@@ -15,7 +15,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import torch
 
-from singleshot6d.geometry import solve_pnp
+from singleshot6d.geometry import solve_pnp_batch
 
 NUM_KEYPOINTS = 9
 SELECTIONS = ("score", "released")
@@ -276,7 +276,8 @@ def estimate_poses(
         detections: per image, a list of :class:`Detection`.
         object_points: class index → (9,3) control points in metres (``ObjectModel.control_points``).
         K: (3,3) intrinsics for all images, or one (3,3) per image ((B,3,3) array / tensor / list).
-        method: :func:`singleshot6d.geometry.solve_pnp` method (``"epnp_lm"`` or ``"iterative"``).
+        method: :func:`singleshot6d.geometry.solve_pnp` method (``"epnp_lm"``, ``"iterative"`` or
+            ``"sqpnp"``); all detections are solved in one :func:`~singleshot6d.geometry.solve_pnp_batch`.
     Returns:
         The same structure with new detections carrying ``R``, ``t``, ``pnp_ok`` (and ``pnp_reason``).
         A failed PnP gives R = I, t = 0, ``pnp_ok = False``; poses are never NaN.
@@ -286,15 +287,25 @@ def estimate_poses(
         Ks = np.broadcast_to(Ks, (len(detections), 3, 3))
     if Ks.shape != (len(detections), 3, 3):
         raise ValueError(f"K must be (3,3) or ({len(detections)},3,3), got shape {Ks.shape}")
+    flat = [(i, d) for i, dets in enumerate(detections) for d in dets]
+    for _, d in flat:
+        if d.cls not in object_points:
+            raise ValueError(
+                f"no control points for detected class {d.cls}; object_points has classes {sorted(object_points)}"
+            )
+    results = iter(())
+    if flat:  # all detections of all images in one batched solve
+        results = iter(solve_pnp_batch(
+            np.stack([np.asarray(object_points[d.cls], dtype=np.float64) for _, d in flat]),
+            np.stack([np.asarray(d.points, dtype=np.float64) for _, d in flat]),
+            np.stack([Ks[i] for i, _ in flat]),
+            method=method,
+        ))
     out = []
-    for dets, k in zip(detections, Ks):
+    for dets in detections:
         posed = []
         for d in dets:
-            if d.cls not in object_points:
-                raise ValueError(
-                    f"no control points for detected class {d.cls}; object_points has classes {sorted(object_points)}"
-                )
-            res = solve_pnp(object_points[d.cls], d.points, k, method=method)
+            res = next(results)
             posed.append(replace(d, R=res.R, t=res.t, pnp_ok=bool(res.ok), pnp_reason=res.reason))
         out.append(posed)
     return out

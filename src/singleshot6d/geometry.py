@@ -151,69 +151,115 @@ def solve_pnp(
         object_points: (N,3) model points, metres.
         image_points: (N,2) their pixels.
         K: (3,3) intrinsics.
-        method: ``"epnp_lm"`` (EPnP then Levenberg–Marquardt refinement; default; for coplanar
-            object points IPPE replaces EPnP, which is inaccurate there) or ``"iterative"``
-            (OpenCV SOLVEPNP_ITERATIVE without a guess, as the released code; it needs ≥ 6
-            points unless they are coplanar) or ``"sqpnp"`` (OpenCV SQPnP, a globally optimal
-            solver without refinement: ~5× faster than EPnP + LM on the 9 control points).
+        method: ``"epnp_lm"`` (EPnP then OpenCV's Levenberg–Marquardt refinement of the reprojection
+            error; default; for coplanar object points IPPE replaces EPnP, which is inaccurate there) or ``"iterative"`` (OpenCV SOLVEPNP_ITERATIVE without a guess, as the
+            released code; it needs ≥ 6 points unless they are coplanar) or ``"sqpnp"`` (OpenCV SQPnP,
+            a globally optimal solver without refinement).
 
     Returns:
         :class:`PnPResult`; degenerate input (non-finite values, < 4 points, collinear points,
         OpenCV failure, a solution behind the camera) gives ``ok = False`` and a reason.
     """
-    if method not in PNP_METHODS:
-        raise ValueError(f"unknown PnP method {method!r}; choose one of {PNP_METHODS}")
     obj = np.asarray(object_points, dtype=np.float64)
     img = np.asarray(image_points, dtype=np.float64)
     if obj.ndim != 2 or obj.shape[1] != 3 or img.ndim != 2 or img.shape[1] != 2 or len(obj) != len(img):
         raise ValueError(
             f"solve_pnp needs object_points (N,3) and image_points (N,2), got {obj.shape} and {img.shape}"
         )
-    if len(obj) < 4:
-        return PnPResult.failure(f"PnP needs at least 4 points, got {len(obj)}")
-    if not (np.isfinite(obj).all() and np.isfinite(img).all()):
-        return PnPResult.failure("non-finite object or image points")
-    obj_rank = _rank(obj)
-    if obj_rank < 2 or _rank(img) < 2:
-        return PnPResult.failure("points are collinear (degenerate configuration)")
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3):
-        raise ValueError(f"solve_pnp needs K (3,3), got {K.shape}")
-    if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
-        return PnPResult.failure("camera matrix K is not finite or has a non-positive focal length")
+    return solve_pnp_batch(obj[None], img[None], K, method=method)[0]
+
+
+def solve_pnp_batch(
+    object_points: np.ndarray,
+    image_points: np.ndarray,
+    K: np.ndarray,
+    method: str = "epnp_lm",
+) -> list[PnPResult]:
+    """:func:`solve_pnp` of n problems at once: ``object_points`` (n,N,3) m, ``image_points`` (n,N,2)
+    px, ``K`` (3,3) or (n,3,3). The checks (finite values, affine ranks by one batched SVD, K) and the
+    residuals run batched, the OpenCV solve per problem. Returns n :class:`PnPResult`."""
+    if method not in PNP_METHODS:
+        raise ValueError(f"unknown PnP method {method!r}; choose one of {PNP_METHODS}")
+    obj = np.asarray(object_points, dtype=np.float64)
+    img = np.asarray(image_points, dtype=np.float64)
+    if obj.ndim != 3 or obj.shape[2] != 3 or img.ndim != 3 or img.shape[2] != 2 or obj.shape[:2] != img.shape[:2]:
+        raise ValueError(
+            f"solve_pnp_batch needs object_points (n,N,3) and image_points (n,N,2), got {obj.shape} and {img.shape}"
+        )
+    n, N = obj.shape[:2]
+    Ks = np.asarray(K, dtype=np.float64)
+    if Ks.shape == (3, 3):
+        Ks = np.broadcast_to(Ks, (n, 3, 3))
+    if Ks.shape != (n, 3, 3):
+        raise ValueError(f"solve_pnp needs K (3,3){f' or ({n},3,3)' if n > 1 else ''}, got {Ks.shape}")
+    reasons: list[str | None] = [None] * n
+    if N < 4:
+        return [PnPResult.failure(f"PnP needs at least 4 points, got {N}") for _ in range(n)]
+    finite = np.isfinite(obj).all(axis=(1, 2)) & np.isfinite(img).all(axis=(1, 2))
+    obj_rank = np.zeros(n, dtype=int)
+    img_rank = np.zeros(n, dtype=int)
+    obj_rank[finite], img_rank[finite] = _rank(obj[finite]), _rank(img[finite])
+    good_K = np.isfinite(Ks).all(axis=(1, 2)) & (Ks[:, 0, 0] > 0) & (Ks[:, 1, 1] > 0)
+    for i in range(n):
+        if not finite[i]:
+            reasons[i] = "non-finite object or image points"
+        elif obj_rank[i] < 2 or img_rank[i] < 2:
+            reasons[i] = "points are collinear (degenerate configuration)"
+        elif not good_K[i]:
+            reasons[i] = "camera matrix K is not finite or has a non-positive focal length"
+    R = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    t = np.zeros((n, 3))
     dist = np.zeros(8)
-    try:
-        if method == "iterative":
-            ok, rvec, tvec = cv2.solvePnP(
-                obj.astype(np.float32), img.astype(np.float32), K, dist, flags=cv2.SOLVEPNP_ITERATIVE
-            )
-        elif method == "sqpnp":
-            ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_SQPNP)
+    flags = {"iterative": cv2.SOLVEPNP_ITERATIVE, "sqpnp": cv2.SOLVEPNP_SQPNP}
+    for i in np.flatnonzero([r is None for r in reasons]):
+        if method == "iterative":  # as the released code: float32 points
+            args = (obj[i].astype(np.float32), img[i].astype(np.float32))
         else:
-            flags = cv2.SOLVEPNP_IPPE if obj_rank == 2 else cv2.SOLVEPNP_EPNP
-            ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=flags)
-            if ok:
-                rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, dist, rvec, tvec)
-    except cv2.error as err:
-        message = " ".join(line.strip("> ").strip() for line in str(getattr(err, "err", None) or err).splitlines())
-        return PnPResult.failure(f"OpenCV solvePnP failed: {message}")
-    if not ok or not (np.isfinite(rvec).all() and np.isfinite(tvec).all()):
-        return PnPResult.failure("OpenCV solvePnP found no solution")
-    R, _ = cv2.Rodrigues(rvec)
-    t = tvec.reshape(3)
-    if t[2] <= 0:
-        return PnPResult.failure(f"solution lies behind the camera (t_z = {t[2]:.4g})")
-    with np.errstate(divide="ignore", invalid="ignore"):
-        residual = float(np.linalg.norm(project(obj, K, R, t) - img, axis=1).mean())
-    return PnPResult(R, t, ok=True, reprojection_px=residual)
+            args = (obj[i], img[i])
+        flag = flags.get(method, cv2.SOLVEPNP_IPPE if obj_rank[i] == 2 else cv2.SOLVEPNP_EPNP)
+        try:
+            ok, rvec, tvec = cv2.solvePnP(*args, Ks[i], dist, flags=flag)
+            if ok and method == "epnp_lm":
+                rvec, tvec = cv2.solvePnPRefineLM(*args, Ks[i], dist, rvec, tvec)
+        except cv2.error as err:
+            message = " ".join(line.strip("> ").strip() for line in str(getattr(err, "err", None) or err).splitlines())
+            reasons[i] = f"OpenCV solvePnP failed: {message}"
+            continue
+        if not ok or not (np.isfinite(rvec).all() and np.isfinite(tvec).all()):
+            reasons[i] = "OpenCV solvePnP found no solution"
+            continue
+        R[i], t[i] = cv2.Rodrigues(rvec)[0], tvec.reshape(3)
+    solved = np.array([r is None for r in reasons])
+    residual = np.full(n, np.nan)
+    if solved.any():
+        with np.errstate(divide="ignore", invalid="ignore"):
+            err = _reprojection(obj[solved], img[solved], Ks[solved], R[solved], t[solved])
+            residual[solved] = np.linalg.norm(err, axis=-1).mean(axis=-1)
+    out = []
+    for i in range(n):
+        if reasons[i] is None and t[i, 2] <= 0:
+            reasons[i] = f"solution lies behind the camera (t_z = {t[i, 2]:.4g})"
+        if reasons[i] is None:
+            out.append(PnPResult(R[i], t[i], ok=True, reprojection_px=float(residual[i])))
+        else:
+            out.append(PnPResult.failure(reasons[i]))
+    return out
 
 
-def _rank(points: np.ndarray, rel_tol: float = 1e-9) -> int:
-    """Affine rank of a point set (N,D): 0 for one point, 1 for a line, 2 for a plane, …"""
-    centred = points - points.mean(axis=0)
+def _reprojection(obj, img, K, R, t) -> np.ndarray:
+    """Reprojection errors (n,N,2) px of n poses: :func:`project` of ``obj`` (n,N,3) minus ``img``."""
+    uvw = (obj @ R.transpose(0, 2, 1) + t[:, None, :]) @ K.transpose(0, 2, 1)
+    return uvw[..., :2] / uvw[..., 2:3] - img
+
+
+def _rank(points: np.ndarray, rel_tol: float = 1e-9) -> np.ndarray:
+    """Affine ranks (n,) of point sets (n,N,D): 0 for one point, 1 for a line, 2 for a plane, …"""
+    if len(points) == 0:
+        return np.zeros(0, dtype=int)
+    centred = points - points.mean(axis=1, keepdims=True)
     s = np.linalg.svd(centred, compute_uv=False)
-    scale = max(float(np.abs(points).max()), 1e-12)
-    return int((s > rel_tol * scale * np.sqrt(len(points))).sum())
+    scale = np.maximum(np.abs(points).max(axis=(1, 2)), 1e-12)
+    return (s > (rel_tol * scale * np.sqrt(points.shape[1]))[:, None]).sum(axis=1)
 
 
 def _as_points(points: np.ndarray, dim: int, name: str) -> np.ndarray:
