@@ -25,10 +25,8 @@ import multiprocessing
 import os
 import platform
 import resource
-import statistics
 import sys
 import tempfile
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -36,6 +34,8 @@ import cv2
 import numpy as np
 import torch
 from tqdm import tqdm
+
+from singleshot6d.benchmarks.timing import time_ms
 
 BACKENDS = ("eager", "fast", "onnx")
 BACKEND_LABELS = {"eager": "eager fp32", "fast": "fast path", "onnx": "onnxruntime fp32"}
@@ -66,20 +66,6 @@ def _posed(detections, object_points, K, rng):
         pts = project(object_points[d.cls], K, random_rotation(rng), t) + rng.normal(0, 1, (9, 2))
         out.append(replace(d, points=pts))
     return out
-
-
-def _time_ms(fn, repeats: int, warmup: int) -> tuple[tuple[float, float, float], object]:
-    """((median wall, min wall, median process CPU) ms over ``repeats`` calls after ``warmup`` calls,
-    last result). CPU time (all threads) hardly depends on other processes' load; wall time does."""
-    for _ in range(warmup):
-        result = fn()
-    times, cpu = [], []
-    for _ in range(repeats):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        result = fn()
-        times.append((time.perf_counter() - start) * 1e3)
-        cpu.append((time.process_time() - start_cpu) * 1e3)
-    return (statistics.median(times), min(times), statistics.median(cpu)), result
 
 
 def peak_rss_mib() -> float:
@@ -134,18 +120,18 @@ def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int,
             resized = cv2.resize(image, (size, size), interpolation=cv2.INTER_LINEAR)
             return torch.from_numpy(resized).permute(2, 0, 1).unsqueeze(0).float().div_(255.0)
 
-        prep_ms, x = _time_ms(prep, repeats, warmup)
-        net_ms, raw = _time_ms(lambda: predict(x), repeats, warmup)
+        prep_ms, x = time_ms(prep, repeats, warmup)
+        net_ms, raw = time_ms(lambda: predict(x), repeats, warmup)
         return prep_ms, net_ms, raw
 
     def decode_and_pnp(raw, num_classes, num_anchors, counts):
-        dec_ms, dets = _time_ms(lambda: decode(raw, num_classes, num_anchors, IMAGE_SIZE), repeats, warmup)
+        dec_ms, dets = time_ms(lambda: decode(raw, num_classes, num_anchors, IMAGE_SIZE), repeats, warmup)
         pnp = []
         for n in counts:
             posed = [_posed(dets[0][:n], points, LINEMOD_K, rng)]
             if len(posed[0]) < n:
                 raise RuntimeError(f"decode found {len(posed[0])} objects, {n} needed")
-            pnp.append(_time_ms(lambda: estimate_poses(posed, points, LINEMOD_K), repeats, warmup)[0])
+            pnp.append(time_ms(lambda: estimate_poses(posed, points, LINEMOD_K), repeats, warmup)[0])
         return dec_ms, pnp
 
     def row(size, n, *parts):

@@ -11,18 +11,17 @@ prints a table of median milliseconds:
 The raw outputs are random except at the objects' cells, which predict the projections of a 10×8×6 cm
 box under random poses 0.5–0.8 m away (+ 1 px noise), so PnP sees what a trained network gives.
 Timings on a shared machine vary with its load; the table prints the load average and, beside the
-wall-clock medians, the process CPU-time medians (steadier under load).
+wall-clock medians, the process CPU-time medians and the fastest run (steadier under load).
 """
 from __future__ import annotations
 
 import argparse
 import os
-import statistics
-import time
 
 import numpy as np
 import torch
 
+from singleshot6d.benchmarks.timing import Timing, time_ms
 from singleshot6d.decode import decode, estimate_poses
 from singleshot6d.geometry import LINEMOD_IMAGE_SIZE, LINEMOD_K, PNP_METHODS, control_points, project, random_rotation
 from singleshot6d.loss import LossWeights, RegionLoss
@@ -31,18 +30,8 @@ GRID = 13  # 416 / 32
 BOX = control_points(np.array([[-0.05, -0.04, -0.03], [0.05, 0.04, 0.03]]))
 
 
-def _median_ms(fn, repeats: int, warmup: int = 3) -> tuple[float, float]:
-    """Median wall-clock and process-CPU milliseconds of ``fn()``. On a busy shared machine the CPU
-    time (what the process itself used) is the steadier of the two."""
-    for _ in range(warmup):
-        fn()
-    wall, cpu = [], []
-    for _ in range(repeats):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        fn()
-        wall.append((time.perf_counter() - start) * 1e3)
-        cpu.append((time.process_time() - start_cpu) * 1e3)
-    return statistics.median(wall), statistics.median(cpu)
+def _timing(fn, repeats: int) -> Timing:
+    return time_ms(fn, repeats, warmup=3)[0]
 
 
 def _object_points(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -112,9 +101,9 @@ def main(argv=None) -> None:
             loss(raw, targets, LINEMOD_IMAGE_SIZE, LossWeights())["loss"].backward()
 
         rows.append((f"targets only, {label}, batch {args.batch} x {n_obj} obj, 416",
-                     _median_ms(lambda: loss.build_targets(raw, targets, LINEMOD_IMAGE_SIZE), args.repeats), "—"))
+                     _timing(lambda: loss.build_targets(raw, targets, LINEMOD_IMAGE_SIZE), args.repeats), "—"))
         rows.append((f"targets + loss fwd+bwd, {label}, batch {args.batch} x {n_obj} obj, 416",
-                     _median_ms(step, args.repeats), "≤ 5" if A > 1 else "—"))
+                     _timing(step, args.repeats), "≤ 5" if A > 1 else "—"))
 
     out = _multi_output_with_objects(rng)
     dets = decode(out, 13, 5, LINEMOD_IMAGE_SIZE)
@@ -122,10 +111,10 @@ def main(argv=None) -> None:
     object_points = {c: BOX for c in range(13)}
     for nb in (True, False):
         rows.append((f"decode, 13 classes, 3x3 averaging {'on' if nb else 'off'} ({n} objects)",
-                     _median_ms(lambda: decode(out, 13, 5, LINEMOD_IMAGE_SIZE, neighbourhood=nb), args.repeats), "—"))
+                     _timing(lambda: decode(out, 13, 5, LINEMOD_IMAGE_SIZE, neighbourhood=nb), args.repeats), "—"))
     for method in PNP_METHODS:
-        pnp = _median_ms(lambda: estimate_poses(dets, object_points, LINEMOD_K, method=method), args.repeats)
-        total = _median_ms(
+        pnp = _timing(lambda: estimate_poses(dets, object_points, LINEMOD_K, method=method), args.repeats)
+        total = _timing(
             lambda: estimate_poses(decode(out, 13, 5, LINEMOD_IMAGE_SIZE), object_points, LINEMOD_K, method=method),
             args.repeats,
         )
@@ -136,10 +125,10 @@ def main(argv=None) -> None:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average {load}, "
           f"medians of {args.repeats}")
     width = max(len(r[0]) for r in rows)
-    print(f"| {'what'.ljust(width)} | wall ms | CPU ms | target ms |")
-    print(f"|{'-' * (width + 2)}|--------:|-------:|-----------|")
-    for what, (wall, cpu), target in rows:
-        print(f"| {what.ljust(width)} | {wall:7.2f} | {cpu:6.2f} | {target} |")
+    print(f"| {'what'.ljust(width)} | wall ms | CPU ms | min wall ms | target ms |")
+    print(f"|{'-' * (width + 2)}|--------:|-------:|------------:|-----------|")
+    for what, t, target in rows:
+        print(f"| {what.ljust(width)} | {t.median:7.2f} | {t.cpu:6.2f} | {t.best:11.2f} | {target} |")
 
 
 if __name__ == "__main__":

@@ -7,10 +7,10 @@ the evaluator uses, and the silhouette IoU at 640×480 (target < 5 ms).
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 
+from singleshot6d.benchmarks.timing import time_ms
 from singleshot6d.geometry import LINEMOD_K, ObjectModel, random_rotation, rotation_matrix
 from singleshot6d.metrics import (
     PoseEvaluator,
@@ -38,18 +38,6 @@ def benchmark_mesh(num_vertices: int = 5000) -> tuple[np.ndarray, np.ndarray]:
     v = np.asarray(m.vertices) * [1.4, 1.0, 0.7]
     v *= (1 + 0.15 * np.sin(8 * np.arctan2(v[:, 1], v[:, 0])))[:, None]
     return v, np.asarray(m.faces)
-
-
-def _median_ms(fn, repeats: int, per: int = 1) -> tuple[float, float]:
-    """(median, best) milliseconds per item of ``repeats`` runs of ``fn`` over ``per`` items; the
-    best is the steadier figure on a machine shared with other jobs."""
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times)) / per, 1e3 * float(np.min(times)) / per
 
 
 def main(argv: list[str] | None = None) -> list[tuple[str, tuple[float, float], str]]:
@@ -107,21 +95,21 @@ def main(argv: list[str] | None = None) -> list[tuple[str, tuple[float, float], 
 
     r = args.repeats
     rows = [
-        ("projection_error", _median_ms(lambda: projection_error(v, K, *pose), r), ""),
-        ("add_error", _median_ms(lambda: add_error(v, *pose), r), ""),
-        ("adds_error (builds its k-d tree)", _median_ms(lambda: adds_error(v, *pose), r), ""),
-        ("rotation_error_deg + translation_error", _median_ms(lambda: (rotation_error_deg(R_gt, R_est), translation_error(t_gt, t_est)), r), ""),
-        ("all per-pose metrics except IoU", _median_ms(all_but_iou, r), "< 1 ms"),
-        ("all per-pose metrics except IoU and ADD-S (asymmetric object)", _median_ms(all_but_iou_adds, r), "< 1 ms"),
-        (f"batched, all except IoU (B={B}, cached tree), per pose", _median_ms(batched, max(3, r // 10), B), "< 1 ms"),
-        (f"PoseEvaluator add+summary without IoU (B={B}), per pose", _median_ms(evaluate, max(3, r // 10), B), ""),
-        ("mask_iou 640x480 (all faces)", _median_ms(lambda: mask_iou(v, f, K, *pose), r), "< 5 ms"),
-        ("mask_iou 640x480 (closed mesh: front faces, as the evaluator)", _median_ms(lambda: mask_iou(v, f, K, *pose, closed=True), r), "< 5 ms"),
+        ("projection_error", time_ms(lambda: projection_error(v, K, *pose), r)[0], ""),
+        ("add_error", time_ms(lambda: add_error(v, *pose), r)[0], ""),
+        ("adds_error (builds its k-d tree)", time_ms(lambda: adds_error(v, *pose), r)[0], ""),
+        ("rotation_error_deg + translation_error", time_ms(lambda: (rotation_error_deg(R_gt, R_est), translation_error(t_gt, t_est)), r)[0], ""),
+        ("all per-pose metrics except IoU", time_ms(all_but_iou, r)[0], "< 1 ms"),
+        ("all per-pose metrics except IoU and ADD-S (asymmetric object)", time_ms(all_but_iou_adds, r)[0], "< 1 ms"),
+        (f"batched, all except IoU (B={B}, cached tree), per pose", time_ms(batched, max(3, r // 10), per=B)[0], "< 1 ms"),
+        (f"PoseEvaluator add+summary without IoU (B={B}), per pose", time_ms(evaluate, max(3, r // 10), per=B)[0], ""),
+        ("mask_iou 640x480 (all faces)", time_ms(lambda: mask_iou(v, f, K, *pose), r)[0], "< 5 ms"),
+        ("mask_iou 640x480 (closed mesh: front faces, as the evaluator)", time_ms(lambda: mask_iou(v, f, K, *pose, closed=True), r)[0], "< 5 ms"),
     ]
     print(f"pose metrics, mesh {len(v)} vertices / {len(f)} faces at 0.5 m, {r} runs")
     print(f"{'what':64s} {'median ms':>10s} {'best ms':>9s}  target")
-    for name, (median, best), target in rows:
-        print(f"{name:64s} {median:10.3f} {best:9.3f}  {target}")
+    for name, timing, target in rows:
+        print(f"{name:64s} {timing.median:10.3f} {timing.best:9.3f}  {target}")
     return rows
 
 
