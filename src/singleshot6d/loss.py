@@ -452,25 +452,25 @@ class RegionLoss(nn.Module):
             return empty, empty, empty
         m = min(K, K - need + 2)  # the s points screened
         r = need - (K - m)
-        # the first s points of every prediction in px, (B,2,s,A·H·W)
-        t = raw[:, :, : 2 * m].reshape(B, A, m, 2, H, W).permute(0, 3, 2, 1, 4, 5)  # (B,2,m,A,H,W)
+        # the first s points of every prediction in px, (B,A,s,2,H·W), in the head's own layout
+        t = raw[:, :, : 2 * m].reshape(B, A, m, 2, H * W)
         grid = torch.stack(torch.meshgrid(torch.arange(W, device=raw.device, dtype=raw.dtype),
                                           torch.arange(H, device=raw.device, dtype=raw.dtype), indexing="xy"))
-        grid = grid.view(1, 2, 1, 1, H, W)  # x = column, y = row
-        scale = (size / torch.tensor([W, H], dtype=raw.dtype, device=raw.device)).view(B, 2, 1, 1, 1, 1)
-        pts = torch.add(t, grid, out=torch.empty(t.shape, dtype=raw.dtype, device=raw.device)).mul_(scale)
-        pts[:, :, 0] = (torch.sigmoid(t[:, :, 0]) + grid[:, :, 0]).mul_(scale[:, :, 0])
-        pts = pts.view(B, 2, m, 1, -1)
-        # (B,N,1) px per point; padding objects infinitely far, so that no pair with them passes
+        grid = grid.view(2, H * W)  # x = column, y = row
+        scale = (size / torch.tensor([W, H], dtype=raw.dtype, device=raw.device)).view(B, 1, 1, 2, 1)
+        pts = (t + grid).mul_(scale)
+        pts[:, :, 0] = (torch.sigmoid(t[:, :, 0]) + grid).mul_(scale[:, :, 0])
+        # (B,N,1,1) px per point; padding objects infinitely far, so that no pair with them passes
         far = torch.where(valid, 0.0, float("inf")).unsqueeze(-1)
-        gxs, gys = (gx[..., :m] * size[:, 0:1, None] + far).unsqueeze(-1), (gy[..., :m] * size[:, 1:2, None]).unsqueeze(-1)
+        gxs = (gx[..., :m] * size[:, 0:1, None] + far).view(B, N, 1, m, 1)
+        gys = (gy[..., :m] * size[:, 1:2, None]).view(B, N, 1, m, 1)
         # the r-th smallest squared distance over the s points, per pair: r = 1 the minimum, r = 2 the
         # second smallest. Images in chunks of ~2^17 pairs, so that the buffers stay in cache (2× faster
         # at batch 32), and in-place clamps only: on the CPU here they are several times faster than
         # minimum/maximum, and comparisons to bool than both.
-        L = pts.shape[-1]
+        L = A * H * W
         chunk = max(1, (1 << 17) // max(1, N * L))
-        d2, dy, tmp, first, second = (torch.empty(min(chunk, B), N, L, dtype=raw.dtype, device=raw.device)
+        d2, dy, tmp, first, second = (torch.empty(min(chunk, B), N, A, H * W, dtype=raw.dtype, device=raw.device)
                                       for _ in range(5))
         screen = (self.conf_threshold_px * (1 + 1e-4)) ** 2  # conservative against rounding
         found = []
@@ -481,13 +481,13 @@ class RegionLoss(nn.Module):
             second_.fill_(float("inf"))
             for k in range(m):
                 out = first_ if k == 0 else d2_
-                torch.sub(pts[c, 0, k], gxs[c, :, k], out=out).square_()
-                out.addcmul_(torch.sub(pts[c, 1, k], gys[c, :, k], out=dy_), dy_)
+                torch.sub(pts[c, None, :, k, 0], gxs[c, :, :, k], out=out).square_()
+                out.addcmul_(torch.sub(pts[c, None, :, k, 1], gys[c, :, :, k], out=dy_), dy_)
                 if k:
                     if r == 2:
                         second_.clamp_(max=torch.clamp(first_, min=d2_, out=tmp_))
                     first_.clamp_(max=d2_)
-            score = second_ if r == 2 else first_
+            score = (second_ if r == 2 else first_).view(n_img, N, L)
             # predictions near some object first (a (images, A·H·W) test), then their objects
             b, l = torch.nonzero(score.amin(1) < screen, as_tuple=True)
             i, n = torch.nonzero(score[b, :, l] < screen, as_tuple=True)
