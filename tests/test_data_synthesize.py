@@ -7,7 +7,7 @@ import pytest
 
 from singleshot6d.data.meshes import available_objects, builtin_mesh
 from singleshot6d.data.render import RenderMesh, render
-from singleshot6d.data.synthesize import ensure_synthetic, main, mask_name, synthesize
+from singleshot6d.data.synthesize import PoseRanges, ensure_synthetic, main, mask_name, pose_ranges, synthesize
 from singleshot6d.geometry import diameter, project
 
 SIZE = (160, 120)
@@ -136,6 +136,28 @@ def test_ensure_synthetic_caches_and_refuses_other_settings(tmp_path):
     assert (root / "manifest.json").stat().st_mtime_ns == stamp
     with pytest.raises(ValueError, match="num_train"):
         ensure_synthetic(root, **{**small, "num_train": 2})
+
+
+def test_pose_ranges_set_the_object_size_in_frame_and_are_part_of_the_cache_key(tmp_path):
+    """The projected diameter of every frame lies in span_px (scaled from a 640-wide image); another
+    range is another dataset; the config mapping is checked."""
+    from singleshot6d.data.linemod import read_linemod
+
+    narrow = pose_ranges({"span_px": [100, 110], "inplane_deg": 10})
+    assert narrow == PoseRanges(span_px=(100.0, 110.0), inplane_deg=10.0) and pose_ranges(None) == PoseRanges()
+    with pytest.raises(ValueError, match="unknown synthetic pose setting.*spn_px.*known"):
+        pose_ranges({"spn_px": [1, 2]})
+    root = tmp_path / "narrow"
+    small = dict(objects=["duck"], num_train=6, num_test=1, image_size=SIZE, progress=False)
+    manifest = ensure_synthetic(root, pose_ranges=narrow, **small)
+    scale = SIZE[0] / 640
+    d = manifest["objects"][0]["diameter_m"]
+    for rec in read_linemod(root / "linemod", "duck", "train", K=np.array(manifest["K"])):
+        t = rec.load(masks=False).objects[0].t  # by PnP of the labelled points
+        span = rec.K[0, 0] * d / t[2]  # px, as sample_pose sets the depth
+        assert 100 * scale - 1e-3 <= span <= 110 * scale + 1e-3
+    with pytest.raises(ValueError, match="pose_ranges"):
+        ensure_synthetic(root, **small)
 
 
 def test_user_mesh_with_scale(tmp_path):

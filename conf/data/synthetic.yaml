@@ -4,7 +4,7 @@ _target_: singleshot6d.data.datamodule.PoseDataModule
 _convert_: all  # plain lists/dicts: the checkpoint stores these hyper-parameters
 layout: synthetic
 # one cache folder per object set and size; other changed settings make the datamodule ask for a new root
-root: ${paths.data_dir}/synthetic/${s6d.slug:${objects}}_${.synthetic_image_size.0}x${.synthetic_image_size.1}_train${.synthetic_num_train}_test${.synthetic_num_test}_seed${.synthetic_seed}_multi${.synthetic_multi_object}
+root: ${paths.data_dir}/synthetic/${s6d.slug:${objects}}_${.synthetic_image_size.0}x${.synthetic_image_size.1}_train${.synthetic_num_train}_test${.synthetic_num_test}_seed${.synthetic_seed}_multi${.synthetic_multi_object}_span${.synthetic_pose.span_px.0}-${.synthetic_pose.span_px.1}_elev${.synthetic_pose.elevation_deg.0}-${.synthetic_pose.elevation_deg.1}_inplane${.synthetic_pose.inplane_deg}
 objects: ${s6d.names:${objects}}
 class_indices: ${s6d.positions:${objects}}  # class index in the model = position in `objects`
 diameters: ${s6d.by_name:${objects},diameter}
@@ -21,6 +21,11 @@ synthetic_multi_object: 0  # >0: also an Occlusion-style split with this many ob
 # data.synthetic_image_size=[640,480] renders LINEMOD-sized frames.
 synthetic_image_size: [320, 240]
 synthetic_backgrounds: null  # folder of background photos; null: package photos + procedural textures
+synthetic_pose:  # random poses (singleshot6d.data.synthesize.PoseRanges)
+  span_px: [60, 200]  # projected object diameter, px of a 640-wide image (the size in frame)
+  elevation_deg: [5, 85]  # viewpoint above the object's xy plane (upper hemisphere, as LINEMOD)
+  inplane_deg: 45  # ± rotation about the optical axis
+  margin: 0.3  # fraction of the span kept between the projected origin and the image border
 val_split: null  # null: the test split (as singleshotpose); test_occlusion for the multi-object split
 test_split: null
 val_max_images: 64  # validation on the first images only (the final test uses the whole split)

@@ -22,7 +22,7 @@ from singleshot6d.data.backgrounds import BackgroundSource
 from singleshot6d.data.bop import bop_object_models, read_bop, read_models_info
 from singleshot6d.data.linemod import LINEMOD_BOP_IDS, LINEMOD_OBJECTS, linemod_object, read_linemod, read_occlusion
 from singleshot6d.data.sample import FrameRecord, Sample
-from singleshot6d.data.synthesize import ensure_synthetic
+from singleshot6d.data.synthesize import ensure_synthetic, pose_ranges
 
 LAYOUTS = ("synthetic", "linemod", "occlusion", "bop")
 #: Input sizes of multi-scale training (paper): 320, 352, …, 608.
@@ -234,7 +234,8 @@ class PoseDataModule(L.LightningDataModule):
         diameters: {name: metres} overriding the mesh diameters; symmetric: names evaluated with ADD-S
             (default: eggbox, glue for LINEMOD layouts, models_info symmetries for BOP).
         synthetic_*: settings of :func:`synthesize.ensure_synthetic` (the cache is reused only with
-            identical settings; otherwise an error asks for another root).
+            identical settings; otherwise an error asks for another root); ``synthetic_pose`` holds
+            the :class:`synthesize.PoseRanges` fields (None: their defaults).
         background_dir: folder of background images for augmentation (e.g. VOC JPEGImages);
             None: package photos + procedural textures.
         augment: train-time augmentation on/off; background_prob, hue, saturation, exposure,
@@ -275,6 +276,7 @@ class PoseDataModule(L.LightningDataModule):
         synthetic_mesh_scale: float = 1.0,
         synthetic_image_size: tuple[int, int] = (640, 480),
         synthetic_backgrounds: str | None = None,
+        synthetic_pose: dict | None = None,
         background_dir: str | None = None,
         augment: bool = True,
         background_prob: float = 1.0,
@@ -319,6 +321,7 @@ class PoseDataModule(L.LightningDataModule):
             seed=hp.synthetic_seed, multi_object=hp.synthetic_multi_object,
             image_size=tuple(hp.synthetic_image_size), backgrounds=hp.synthetic_backgrounds,
             meshes=dict(hp.synthetic_meshes) if hp.synthetic_meshes else None, mesh_scale=hp.synthetic_mesh_scale,
+            pose_ranges=pose_ranges(hp.synthetic_pose),
         )
 
     def prepare_data(self) -> None:

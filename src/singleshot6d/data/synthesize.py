@@ -77,6 +77,17 @@ class PoseRanges:
     margin: float = 0.3
 
 
+def pose_ranges(values: dict | None) -> PoseRanges:
+    """:class:`PoseRanges` from a mapping of its fields (lists for the ranges; None: the defaults); an
+    unknown key is an error that lists the known ones."""
+    values = dict(values or {})
+    known = PoseRanges.__dataclass_fields__
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise ValueError(f"unknown synthetic pose setting(s) {unknown}; known: {sorted(known)}")
+    return PoseRanges(**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in values.items()})
+
+
 def look_at_rotation(azimuth: float, elevation: float, inplane: float) -> np.ndarray:
     """(3,3) model→camera rotation of a camera on the viewing sphere at ``azimuth``/``elevation``
     (radians) looking at the origin, object +z up in the image, then rotated ``inplane`` about the
@@ -485,6 +496,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--mesh-scale", type=float, default=1.0, help="multiplies mesh coordinates to metres (mm: 0.001)")
     parser.add_argument("--width", type=int, default=LINEMOD_IMAGE_SIZE[0])
     parser.add_argument("--height", type=int, default=LINEMOD_IMAGE_SIZE[1])
+    default = PoseRanges()
+    parser.add_argument("--span-px", type=float, nargs=2, default=default.span_px, metavar=("MIN", "MAX"),
+                        help="projected object diameter in px of a 640-wide image")
+    parser.add_argument("--elevation-deg", type=float, nargs=2, default=default.elevation_deg, metavar=("MIN", "MAX"),
+                        help="viewpoint elevation above the object's xy plane")
+    parser.add_argument("--inplane-deg", type=float, default=default.inplane_deg, help="± in-plane rotation")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier run in --out")
     args = parser.parse_args(argv)
     meshes = {}
@@ -497,6 +514,8 @@ def main(argv: list[str] | None = None) -> None:
     manifest = synthesize(
         args.out, objects, args.num_train, args.num_test, args.seed, args.multi_object, args.num_occlusion,
         (args.width, args.height), args.backgrounds, meshes, args.mesh_scale, overwrite=args.overwrite,
+        pose_ranges=PoseRanges(span_px=tuple(args.span_px), elevation_deg=tuple(args.elevation_deg),
+                               inplane_deg=args.inplane_deg),
     )
     names = ", ".join(f"{o['name']} (cls {o['cls']}, obj_id {o['obj_id']}, {o['diameter_m'] * 100:.1f} cm)"
                       for o in manifest["objects"])
