@@ -22,7 +22,7 @@ synthetic_multi_object: 0  # >0: also an Occlusion-style split with this many ob
 synthetic_image_size: [320, 240]
 synthetic_backgrounds: null  # folder of background photos; null: package photos + procedural textures
 synthetic_pose:  # random poses (singleshot6d.data.synthesize.PoseRanges)
-  span_px: [60, 200]  # projected object diameter, px of a 640-wide image (the size in frame)
+  span_px: [65, 120]  # projected diameter, px of a 640-wide image: a 13 cm object at LINEMOD's 0.65–1.15 m
   elevation_deg: [5, 85]  # viewpoint above the object's xy plane (upper hemisphere, as LINEMOD)
   inplane_deg: 45  # ± rotation about the optical axis
   margin: 0.3  # fraction of the span kept between the projected origin and the image border

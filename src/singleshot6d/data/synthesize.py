@@ -69,9 +69,12 @@ def scaled_camera(image_size: tuple[int, int]) -> np.ndarray:
 class PoseRanges:
     """Ranges of the random poses: ``span_px`` projected diameter in px of a 640-wide image,
     ``elevation_deg`` of the viewpoint above the object's xy plane, ``inplane_deg`` ± in-plane
-    rotation, ``margin`` fraction of the span kept between the centroid and the image border."""
+    rotation, ``margin`` fraction of the span kept between the centroid and the image border.
 
-    span_px: tuple[float, float] = (60.0, 200.0)
+    The default span is what a 13 cm object spans at LINEMOD's distances (0.65–1.15 m) with its
+    camera; a wider range (e.g. 60–200 px) makes a harder dataset that needs longer training."""
+
+    span_px: tuple[float, float] = (65.0, 120.0)
     elevation_deg: tuple[float, float] = (5.0, 85.0)
     inplane_deg: float = 45.0
     margin: float = 0.3
