@@ -14,7 +14,7 @@ from singleshot6d.data.augment import (
 from singleshot6d.data.linemod import linemod_object, read_linemod
 from singleshot6d.data.meshes import builtin_mesh
 from singleshot6d.data.render import RenderMesh, render
-from singleshot6d.data.synthesize import scaled_camera, synthesize
+from singleshot6d.data.synthesize import PoseRanges, scaled_camera, synthesize
 from singleshot6d.geometry import project
 
 SIZE = (160, 120)
@@ -28,7 +28,9 @@ class ConstantBackground:
 @pytest.fixture(scope="module")
 def samples(tmp_path_factory):
     out = tmp_path_factory.mktemp("aug") / "ds"
-    synthesize(out, objects=["duck", "camera"], num_train=4, num_test=0, seed=5, image_size=SIZE, progress=False)
+    # objects 25–50 px across in these 160×120 images, so that silhouettes compare well at 96 px
+    synthesize(out, objects=["duck", "camera"], num_train=4, num_test=0, seed=5, image_size=SIZE, progress=False,
+               pose_ranges=PoseRanges(span_px=(100.0, 200.0)))
     result = {}
     for cls, name in enumerate(["duck", "camera"]):
         model = linemod_object(out / "linemod", name, cls)
