@@ -7,7 +7,7 @@ defaults:
   - /trainer: cpu
 
 trainer:
-  max_epochs: 18  # 187 steps each (1500 images, batch 8); 16 epochs: test proj5 61.5 %, 18: 73.5 %
+  max_epochs: 18  # 187 steps each (1500 images, batch 8); 16 epochs: test proj5 61.5 %, 18: 73.5 % (~50 s more)
   check_val_every_n_epoch: 2
 loss:
   pretrain_epochs: 3  # validation accuracy stays ~0 until the confidence is trained
