@@ -111,6 +111,21 @@ def test_bbox_2d():
     np.testing.assert_array_equal(bbox_2d(np.array([[3.0, 4.0], [-1.0, 10.0], [2.0, 2.0]])), [-1, 2, 3, 10])
 
 
+def test_project_of_several_poses_equals_one_at_a_time():
+    rng = np.random.default_rng(4)
+    obj = rng.normal(size=(3, 9, 3)) * 0.05
+    poses = [random_pose(rng) for _ in range(3)]
+    R, t = np.stack([p[0] for p in poses]), np.stack([p[1] for p in poses])
+    Ks = np.stack([LINEMOD_K * [[1 + 0.1 * i], [1 + 0.1 * i], [1]] for i in range(3)])
+    Ks[:, 2] = [0, 0, 1]
+    batch = project(obj, Ks, R, t)
+    assert batch.shape == (3, 9, 2)
+    for i in range(3):
+        np.testing.assert_allclose(batch[i], project(obj[i], Ks[i], R[i], t[i]), rtol=1e-12, atol=1e-9)
+    shared = project(obj[0], LINEMOD_K, R, t)  # one point set, one camera, n poses
+    np.testing.assert_allclose(shared[2], project(obj[0], LINEMOD_K, R[2], t[2]), rtol=1e-12, atol=1e-9)
+
+
 def test_rotations_are_proper():
     rng = np.random.default_rng(0)
     for R in [random_rotation(rng) for _ in range(5)] + [rotation_matrix([1, 2, 3], 0.7)]:

@@ -82,11 +82,20 @@ def diameter(vertices: np.ndarray) -> float:
 
 
 def project(points: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Pinhole projection of model points (N,3) under pose (R (3,3), t (3,)) to pixels (N,2)."""
-    p = _as_points(points, 3, "points")
-    cam = p @ np.asarray(R, dtype=np.float64).T + np.asarray(t, dtype=np.float64).reshape(1, 3)
-    uvw = cam @ np.asarray(K, dtype=np.float64).T
-    return uvw[:, :2] / uvw[:, 2:3]
+    """Pinhole projection of model points (N,3) under pose (R (3,3), t (3,)) to pixels (N,2).
+
+    Also for n poses at once: points (n,N,3) or (N,3), K (n,3,3) or (3,3), R (n,3,3), t (n,3) →
+    (n,N,2)."""
+    R = np.asarray(R, dtype=np.float64)
+    if R.ndim == 2:
+        p = _as_points(points, 3, "points")
+        t = np.asarray(t, dtype=np.float64).reshape(1, 3)
+    else:
+        p = np.asarray(points, dtype=np.float64)
+        t = np.asarray(t, dtype=np.float64)[..., None, :]
+    cam = p @ np.swapaxes(R, -1, -2) + t
+    uvw = cam @ np.swapaxes(np.asarray(K, dtype=np.float64), -1, -2)
+    return uvw[..., :2] / uvw[..., 2:3]
 
 
 def bbox_2d(points: np.ndarray) -> np.ndarray:
@@ -233,7 +242,7 @@ def solve_pnp_batch(
     residual = np.full(n, np.nan)
     if solved.any():
         with np.errstate(divide="ignore", invalid="ignore"):
-            err = _reprojection(obj[solved], img[solved], Ks[solved], R[solved], t[solved])
+            err = project(obj[solved], Ks[solved], R[solved], t[solved]) - img[solved]
             residual[solved] = np.linalg.norm(err, axis=-1).mean(axis=-1)
     out = []
     for i in range(n):
@@ -244,12 +253,6 @@ def solve_pnp_batch(
         else:
             out.append(PnPResult.failure(reasons[i]))
     return out
-
-
-def _reprojection(obj, img, K, R, t) -> np.ndarray:
-    """Reprojection errors (n,N,2) px of n poses: :func:`project` of ``obj`` (n,N,3) minus ``img``."""
-    uvw = (obj @ R.transpose(0, 2, 1) + t[:, None, :]) @ K.transpose(0, 2, 1)
-    return uvw[..., :2] / uvw[..., 2:3] - img
 
 
 def _rank(points: np.ndarray, rel_tol: float = 1e-9) -> np.ndarray:
