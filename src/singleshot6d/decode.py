@@ -61,6 +61,12 @@ def split_head(output: torch.Tensor, num_classes: int, num_anchors: int, num_key
     return output.view(B, num_anchors, per_anchor, H, W)
 
 
+def cell_offsets(H: int, W: int, like: torch.Tensor) -> torch.Tensor:
+    """(2,H,W) grid-cell offsets in ``like``'s dtype and device: column i (x) and row j (y) of each cell."""
+    return torch.stack(torch.meshgrid(torch.arange(W, device=like.device, dtype=like.dtype),
+                                      torch.arange(H, device=like.device, dtype=like.dtype), indexing="xy"))
+
+
 def grid_points(raw: torch.Tensor, num_keypoints: int = NUM_KEYPOINTS) -> tuple[torch.Tensor, torch.Tensor]:
     """Point predictions (B,A,K,H,W) x and y in normalised image coordinates from the split head.
 
@@ -70,10 +76,7 @@ def grid_points(raw: torch.Tensor, num_keypoints: int = NUM_KEYPOINTS) -> tuple[
     B, A, _, H, W = raw.shape
     K = num_keypoints
     t = raw[:, :, : 2 * K].reshape(B, A, K, 2, H, W)
-    offset = torch.stack(
-        torch.meshgrid(torch.arange(W, device=raw.device, dtype=raw.dtype),
-                       torch.arange(H, device=raw.device, dtype=raw.dtype), indexing="xy")
-    )  # (2,H,W): x = column, y = row
+    offset = cell_offsets(H, W, raw)
     scale = torch.tensor([1.0 / W, 1.0 / H], device=raw.device, dtype=raw.dtype).view(2, 1, 1)
     points = (t + offset).mul_(scale)
     points[:, :, 0] = (torch.sigmoid(t[:, :, 0]) + offset).mul_(scale)

@@ -29,7 +29,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from singleshot6d.decode import NUM_KEYPOINTS, one_thread, split_head
+from singleshot6d.decode import NUM_KEYPOINTS, cell_offsets, one_thread, split_head
 
 
 #: Anchor shapes (w, h) in grid cells of the released Occlusion model (DESIGN §1).
@@ -450,20 +450,18 @@ class RegionLoss(nn.Module):
         if N == 0 or need > K:
             empty = torch.zeros(0, dtype=torch.long, device=raw.device)
             return empty, empty, empty
-        m = min(K, K - need + 2)  # the s points screened
-        r = need - (K - m)
+        s = min(K, K - need + 2)  # the points screened
+        r = need - (K - s)
         # the first s points of every prediction in px, (B,A,s,2,H·W), in the head's own layout
-        t = raw[:, :, : 2 * m].reshape(B, A, m, 2, H * W)
-        grid = torch.stack(torch.meshgrid(torch.arange(W, device=raw.device, dtype=raw.dtype),
-                                          torch.arange(H, device=raw.device, dtype=raw.dtype), indexing="xy"))
-        grid = grid.view(2, H * W)  # x = column, y = row
+        t = raw[:, :, : 2 * s].reshape(B, A, s, 2, H * W)
+        grid = cell_offsets(H, W, raw).view(2, H * W)
         scale = (size / torch.tensor([W, H], dtype=raw.dtype, device=raw.device)).view(B, 1, 1, 2, 1)
         pts = (t + grid).mul_(scale)
         pts[:, :, 0] = (torch.sigmoid(t[:, :, 0]) + grid).mul_(scale[:, :, 0])
         # (B,N,1,1) px per point; padding objects infinitely far, so that no pair with them passes
         far = torch.where(valid, 0.0, float("inf")).unsqueeze(-1)
-        gxs = (gx[..., :m] * size[:, 0:1, None] + far).view(B, N, 1, m, 1)
-        gys = (gy[..., :m] * size[:, 1:2, None]).view(B, N, 1, m, 1)
+        gxs = (gx[..., :s] * size[:, 0:1, None] + far).view(B, N, 1, s, 1)
+        gys = (gy[..., :s] * size[:, 1:2, None]).view(B, N, 1, s, 1)
         # the r-th smallest squared distance over the s points, per pair: r = 1 the minimum, r = 2 the
         # second smallest. Images in chunks of ~2^17 pairs, so that the buffers stay in cache (2× faster
         # at batch 32), and in-place clamps only: on the CPU here they are several times faster than
@@ -479,7 +477,7 @@ class RegionLoss(nn.Module):
             n_img = c.stop - c.start
             d2_, dy_, tmp_, first_, second_ = (x[:n_img] for x in (d2, dy, tmp, first, second))
             second_.fill_(float("inf"))
-            for k in range(m):
+            for k in range(s):
                 out = first_ if k == 0 else d2_
                 torch.sub(pts[c, None, :, k, 0], gxs[c, :, :, k], out=out).square_()
                 out.addcmul_(torch.sub(pts[c, None, :, k, 1], gys[c, :, :, k], out=dy_), dy_)
