@@ -158,6 +158,12 @@ def test_pose_ranges_set_the_object_size_in_frame_and_are_part_of_the_cache_key(
         assert 100 * scale - 1e-3 <= span <= 110 * scale + 1e-3
     with pytest.raises(ValueError, match="pose_ranges"):
         ensure_synthetic(root, **small)
+    cli = tmp_path / "cli"  # the command line records the same settings
+    main(["--out", str(cli), "--objects", "duck", "--num-train", "1", "--num-test", "1", "--width", "160",
+          "--height", "120", "--span-px", "100", "110", "--elevation-deg", "10", "20", "--inplane-deg", "5",
+          "--margin", "0.2"])
+    stored = json.loads((cli / "manifest.json").read_text())["settings"]["pose_ranges"]
+    assert stored == {"span_px": [100, 110], "elevation_deg": [10, 20], "inplane_deg": 5, "margin": 0.2}
 
 
 def test_user_mesh_with_scale(tmp_path):

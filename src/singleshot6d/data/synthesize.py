@@ -505,6 +505,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--elevation-deg", type=float, nargs=2, default=default.elevation_deg, metavar=("MIN", "MAX"),
                         help="viewpoint elevation above the object's xy plane")
     parser.add_argument("--inplane-deg", type=float, default=default.inplane_deg, help="± in-plane rotation")
+    parser.add_argument("--margin", type=float, default=default.margin,
+                        help="fraction of the span kept between the projected origin and the image border")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier run in --out")
     args = parser.parse_args(argv)
     meshes = {}
@@ -518,7 +520,7 @@ def main(argv: list[str] | None = None) -> None:
         args.out, objects, args.num_train, args.num_test, args.seed, args.multi_object, args.num_occlusion,
         (args.width, args.height), args.backgrounds, meshes, args.mesh_scale, overwrite=args.overwrite,
         pose_ranges=PoseRanges(span_px=tuple(args.span_px), elevation_deg=tuple(args.elevation_deg),
-                               inplane_deg=args.inplane_deg),
+                               inplane_deg=args.inplane_deg, margin=args.margin),
     )
     names = ", ".join(f"{o['name']} (cls {o['cls']}, obj_id {o['obj_id']}, {o['diameter_m'] * 100:.1f} cm)"
                       for o in manifest["objects"])
