@@ -9,6 +9,7 @@ import torch
 from singleshot6d.loss import (
     OCCLUSION_ANCHORS,
     LossWeights,
+    REDUCTIONS,
     RegionLoss,
     centred_iou,
     confidence_function,
@@ -362,17 +363,69 @@ def test_gradients_of_every_part_and_repeated_backward():
     raw.grad = None
     res["loss"].backward()
     torch.testing.assert_close(raw.grad, first)
-    # the same with the loss evaluated in a plain autograd graph (no one-thread wrapper)
+
+
+def _loss_by_definition(out, t, w, scale):
+    """The loss terms of the module docstring, written densely in the released code's layout with
+    autograd: (total, x, y, conf, cls)."""
+    B, _, H, W = out.shape
+    A = t.conf.shape[1]
+    head = out.view(B, A, -1, H, W)
+    maps = t.dense()
+    mask = maps["coord_mask"]
+    x = torch.cat([torch.sigmoid(head[:, :, 0:1]), head[:, :, 2:18:2]], 2).movedim(2, 0)  # (K,B,A,H,W)
+    y = torch.cat([torch.sigmoid(head[:, :, 1:2]), head[:, :, 3:18:2]], 2).movedim(2, 0)
+    loss_x = w.point * 0.5 * (mask * (x - maps["tx"]) ** 2).sum() * scale
+    loss_y = w.point * 0.5 * (mask * (y - maps["ty"]) ** 2).sum() * scale
+    conf = torch.sigmoid(head[:, :, 18])
+    loss_conf = 0.5 * (t.conf_weight(w) * (conf - t.conf_target()) ** 2).sum() * scale
+    logits = head[:, :, 19:].movedim(2, -1)[maps["cls_mask"] > 0]
+    loss_cls = w.cls * torch.nn.functional.cross_entropy(
+        logits, maps["tcls"][maps["cls_mask"] > 0].long(), reduction="sum") * scale
+    return loss_x + loss_y + loss_conf + loss_cls, loss_x, loss_y, loss_conf, loss_cls
+
+
+@pytest.mark.parametrize("reduction", REDUCTIONS)
+def test_analytic_gradient_of_every_part_equals_autograd_of_the_definition(reduction):
+    """The values and analytic derivatives of all five returned terms equal autograd's of the loss
+    written out by definition, on a head with kept objects, a dropped duplicate (same cell and
+    anchor), padding, silenced cells and a prediction near its object (so that tconf > 0)."""
+    B, A, C, S = 2, 2, 3, 4
+    w = LossWeights(point=1.3, conf_object=5.0, conf_noobject=0.1, cls=0.7)
+    loss = RegionLoss(num_classes=C, num_anchors=A, anchors=[[1, 1], [2, 3]], reduction=reduction, weights=w)
+    g = torch.Generator().manual_seed(5)
+    raw = torch.randn(B, A, 19 + C, S, S, generator=g, dtype=torch.float64)
+    targets = torch.full((B, 4, 19), -1.0, dtype=torch.float64)
+    targets[0, 0] = torch.tensor(_target_rows(_box_points(0.3, 0.4, 0.2, 0.3), 1))
+    targets[0, 1] = torch.tensor(_target_rows(_box_points(0.32, 0.41, 0.2, 0.3), 2))  # same cell + anchor
+    targets[0, 2] = torch.tensor(_target_rows(_box_points(0.7, 0.6, 0.4, 0.5), 0))
+    targets[1, 0] = torch.tensor(_target_rows(_box_points(0.6, 0.5, 0.1, 0.4), 2))
+    # anchor 0 of image 1's object cell predicts it to ~5 px (tconf > 0), and so does its right neighbour
+    pts = targets[1, 0, 1:].view(9, 2) * S
+    col, row = int(pts[0, 0]), int(pts[0, 1])
+    off = pts - torch.tensor([col, row], dtype=torch.float64) + 0.02
+    off[0] = torch.logit(off[0])
+    raw[1, :, :18, row, col] = off.flatten()
+    raw[1, 0, :18, row, col + 1] = (off - torch.tensor([1.0, 0.0], dtype=torch.float64)).flatten()
+    raw[1, 0, 0, row, col + 1] = raw[1, 0, 0, row, col]  # centroid: the same offset in its own cell
+    raw = raw.reshape(B, -1, S, S)
     t = loss.build_targets(raw, targets, (640, 480))
-    plain = loss._terms(raw, t, loss.weights)[0]
-    torch.testing.assert_close(torch.autograd.grad(plain, raw)[0], first)
+    assert t.keep.sum() == 3 and t.valid.sum() == 4 and (t.tconf > 0.3).any() and (t.silenced & ~t.responsible).any()
+    x = raw.clone().requires_grad_(True)
+    ours = loss.loss_from_targets(x, t)
+    expected = _loss_by_definition(x, t, w, 1 / B if reduction == "image_mean" else 1.0)
+    for k, e in zip(("loss", "loss_x", "loss_y", "loss_conf", "loss_cls"), expected):
+        torch.testing.assert_close(ours[k], e, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(torch.autograd.grad(ours[k], x, retain_graph=True)[0],
+                                   torch.autograd.grad(e, x, retain_graph=True)[0], rtol=1e-12, atol=1e-12)
 
 
 def test_silencing_needs_points_beyond_the_first_few_and_works_across_image_chunks():
     """A prediction whose first 3 points are far off but whose other 6 sit on the object's scores
     6/9 > 0.6 and must be silenced; with one point fewer on target it must not. The batch is large
-    enough for the screen to run in two chunks of images, and the case sits in the last image."""
-    B, A, C, S, N = 40, 5, 2, 13, 4
+    enough for the screen to run in two chunks of images (40 × 16 objects × 845 predictions × 5 points
+    > 2^21 distances), and the case sits in the last image."""
+    B, A, C, S, N = 40, 5, 2, 13, 16
     loss = RegionLoss(num_classes=C, num_anchors=A)
     g = torch.Generator().manual_seed(3)
     targets = torch.full((B, N, 19), -1.0)

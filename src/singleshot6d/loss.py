@@ -28,6 +28,7 @@ from typing import Sequence
 
 import torch
 from torch import nn
+from torch.autograd.function import once_differentiable
 
 from singleshot6d.decode import NUM_KEYPOINTS, cell_offsets, one_thread, split_head
 
@@ -213,6 +214,12 @@ class RegionLoss(nn.Module):
         self.reduction = reduction
         self.weights = weights if weights is not None else LossWeights()
         self.register_buffer("anchors", parse_anchors(anchors, self.num_anchors), persistent=False)
+        # the channels the loss reads at an object's cell (all but conf), and the term each one feeds:
+        # 0 loss_x, 1 loss_y, 2 loss_cls
+        K, C = self.num_keypoints, self.num_classes
+        self.register_buffer("_object_channels", torch.cat([torch.arange(2 * K), torch.arange(2 * K + 1, 2 * K + 1 + C)]),
+                             persistent=False)
+        self.register_buffer("_channel_term", torch.tensor([0, 1] * K + [2] * C), persistent=False)
 
     @classmethod
     def reference(
@@ -293,11 +300,12 @@ class RegionLoss(nn.Module):
         # one confidence-function evaluation for two sets of (image, object, prediction) pairs: every
         # object against its assigned anchor's own current prediction in the responsible cell (tconf),
         # and the pairs the sil_thresh screen lets through
-        cb, cn, cl = self._silence_candidates(raw, gx, gy, size, valid)
+        points = torch.stack([gx, gy], -1).mul_(size.view(B, 1, 1, 2))  # (B,N,K,2) px
+        cb, cn, cl = self._silence_candidates(raw, points, size, valid)
         pb = torch.arange(B, device=device).repeat_interleave(N)
         pn = torch.arange(N, device=device).repeat(B)
         scores = self._pair_confidence(raw, torch.cat([pb, cb]), torch.cat([pn, cn]),
-                                       torch.cat([key.flatten(), cl]), gx, gy, size)
+                                       torch.cat([key.flatten(), cl]), points, size)
         tconf = scores[: B * N].view(B, N)
         L = A * H * W
         best = torch.zeros(B * L, dtype=dtype, device=device)
@@ -337,17 +345,18 @@ class RegionLoss(nn.Module):
     def loss_from_targets(
         self, output: torch.Tensor, t: RegionTargets, weights: LossWeights | None = None
     ) -> dict[str, torch.Tensor]:
-        """The loss terms for prebuilt targets ``t`` (see :meth:`forward`)."""
+        """The loss terms for prebuilt targets ``t`` (see :meth:`forward`).
+
+        The gradient is analytic: the terms are computed once, without an autograd graph, together with
+        their derivatives in the head's channels, and :class:`_AnalyticGradient` writes those into the
+        output's gradient in backward.
+        """
         w = weights if weights is not None else self.weights
-
-        def terms(out: torch.Tensor) -> tuple[torch.Tensor, ...]:
-            return self._terms(out, t, w)
-
         with one_thread(output.device):
-            if output.device.type == "cpu" and output.requires_grad and torch.is_grad_enabled():
-                values = _OneThreadBackward.apply(output, terms)
+            if output.requires_grad and torch.is_grad_enabled():
+                values = _AnalyticGradient.apply(output, lambda out: self._terms(out, t, w))
             else:
-                values = terms(output)
+                values = self._terms(output.detach(), t, w)[0]
         out = dict(zip(("loss", "loss_x", "loss_y", "loss_conf", "loss_cls"), values))
         with torch.no_grad():
             keep = t.keep.to(output.dtype)
@@ -358,37 +367,53 @@ class RegionLoss(nn.Module):
             out["n_silenced"] = (t.silenced & ~t.responsible).sum().to(output.dtype)
         return out
 
-    def _terms(self, output: torch.Tensor, t: RegionTargets, w: LossWeights) -> tuple[torch.Tensor, ...]:
-        """(total, loss_x, loss_y, loss_conf, loss_cls), differentiable in ``output``."""
+    @torch.no_grad()
+    def _terms(self, output: torch.Tensor, t: RegionTargets, w: LossWeights):
+        """The loss terms (total, loss_x, loss_y, loss_conf, loss_cls) of raw ``output`` and their
+        :class:`_HeadGradient`.
+
+        Derivatives with respect to the raw channels (s = 1/B for ``image_mean``, else 1; σ' = σ(1 − σ)):
+        a confidence logit  s·w_conf·(σ(c) − tconf)·σ'(c); a centroid coordinate at a kept object's cell
+        s·λ_pt·(σ(t) − target)·σ'(t); a corner coordinate  s·λ_pt·(t − target); the class logits
+        s·λ_id·(softmax − one-hot). All other channels get 0.
+        """
         B, A, D, H, W = self._split(output).shape
         K = self.num_keypoints
-        keep = t.keep.to(output.dtype)
-        # one gather for all the values the loss reads (every conf logit; the responsible cells' points
-        # and class logits): its backward writes the gradient in one pass over the output
         dev = output.device
-        cells = torch.arange(H * W, device=dev)
-        conf_index = ((torch.arange(B * A, device=dev).view(B * A, 1) * D + 2 * K) * (H * W) + cells).flatten()
-        d = torch.cat([torch.arange(2 * K, device=dev), torch.arange(2 * K + 1, D, device=dev)])
-        first = ((torch.arange(B, device=dev).view(B, 1) * A + t.anchor) * D) * (H * W) + t.row * W + t.col  # (B,N)
-        picked_index = (first.unsqueeze(-1) + d * (H * W)).flatten()  # (B·N·(D−1),)
-        values = torch.take(output, torch.cat([conf_index, picked_index]))
-        conf = torch.sigmoid(values[: conf_index.numel()]).view(B, A, H, W)
-        picked = values[conf_index.numel() :].view(B, -1, D - 1)  # (B,N,2K+C) at responsible cells
-        # points: σ for the centroid, identity for the corners; (B,N,K,2) squared errors
-        pred = torch.cat([torch.sigmoid(picked[..., :2]), picked[..., 2 : 2 * K]], dim=-1)
-        target = torch.stack([t.tx, t.ty], dim=-1).flatten(-2)
-        sq = (pred - target).square().view(B, -1, K, 2)
-        loss_xy = (w.point * 0.5) * torch.einsum("bnkc,bn->c", sq, keep)
+        scale = 1.0 / B if self.reduction == "image_mean" else 1.0
+        keep = t.keep.to(output.dtype).unsqueeze(-1)  # (B,N,1)
 
-        loss_conf = 0.5 * (t.conf_weight(w) * (conf - t.conf_target()).square()).sum()
+        # confidence of every cell
+        conf = torch.sigmoid(output.view(B, A, D, H, W)[:, :, 2 * K])  # (B,A,H,W)
+        err = conf - t.conf_target()
+        conf_grad = t.conf_weight(w).mul_(err)  # w·(σ − tconf)
+        loss_conf = (0.5 * scale) * torch.dot(conf_grad.flatten(), err.flatten())
+        conf_grad.mul_(conf).mul_(1.0 - conf).mul_(scale)
+
+        # points and class logits at the responsible cells: (B,N,2K+C) read with one take
+        first = ((torch.arange(B, device=dev).view(B, 1) * A + t.anchor) * D) * (H * W) + t.row * W + t.col
+        index = (first.unsqueeze(-1) + self._object_channels * (H * W)).flatten()
+        picked = torch.take(output, index).view(B, -1, D - 1)
+        centroid = torch.sigmoid(picked[..., :2])
+        diff = torch.cat([centroid, picked[..., 2 : 2 * K]], -1)  # x̂0, ŷ0, x̂1, … (B,N,2K)
+        diff.sub_(torch.stack([t.tx, t.ty], dim=-1).flatten(-2)).mul_(keep)
+        sq = diff.square().sum((0, 1)).view(K, 2).sum(0)  # (2,) Σ over x and over y
+        loss_x, loss_y = (0.5 * w.point * scale) * sq
+        diff.mul_(w.point * scale)
+        diff[..., :2].mul_(centroid * (1.0 - centroid))
 
         logits = picked[..., 2 * K :]  # (B,N,C); cross-entropy = logsumexp − logit of the class
-        ce = torch.logsumexp(logits, dim=-1) - torch.gather(logits, -1, t.cls.unsqueeze(-1)).squeeze(-1)
-        loss_cls = w.cls * (keep * ce).sum()
+        log_p = torch.log_softmax(logits, dim=-1)
+        loss_cls = -(w.cls * scale) * (torch.gather(log_p, -1, t.cls.unsqueeze(-1)) * keep).sum()
+        cls_grad = log_p.exp_().scatter_add_(-1, t.cls.unsqueeze(-1), torch.full_like(keep, -1.0))
+        cls_grad.mul_(keep * (w.cls * scale))
 
-        scale = 1.0 / B if self.reduction == "image_mean" else 1.0
-        parts = (loss_xy[0] * scale, loss_xy[1] * scale, loss_conf * scale, loss_cls * scale)
-        return (parts[0] + parts[1] + parts[2] + parts[3], *parts)
+        total = loss_x + loss_y + loss_conf + loss_cls
+        gradient = _HeadGradient(
+            shape=output.shape, conf_channel=2 * K, conf=conf_grad, index=index,
+            picked=torch.cat([diff, cls_grad], -1), term=self._channel_term,
+        )
+        return (total, loss_x, loss_y, loss_conf, loss_cls), gradient
 
     # ------------------------------------------------------------------ helpers
     def _split(self, output: torch.Tensor) -> torch.Tensor:
@@ -410,86 +435,72 @@ class RegionLoss(nn.Module):
             )
         return targets
 
-    def _mean_confidence(self, distance_px: torch.Tensor, dim: int) -> torch.Tensor:
-        """Mean over the points along ``dim`` of the confidence function of their distances (px)."""
-        return confidence_function(distance_px, self.conf_threshold_px, self.conf_sharpness).mean(dim=dim)
-
-    def _pair_confidence(self, raw, b, n, l, gx, gy, size) -> torch.Tensor:
+    def _pair_confidence(self, raw, b, n, l, points, size) -> torch.Tensor:
         """(M,) mean over the K points of the confidence function of prediction ``l`` (index a·H·W +
         cell) of image ``b`` against object ``n`` — index tensors (M,) — from the split head ``raw``
-        (B,A,D,H,W), objects ``gx``, ``gy`` (B,N,K) normalised and image sizes ``size`` (B,2) px."""
+        (B,A,D,H,W), the objects' ``points`` (B,N,K,2) px and image sizes ``size`` (B,2) px."""
         B, A, D, H, W = raw.shape
         K = self.num_keypoints
-        a, cell = l // (H * W), l % (H * W)
-        channel = torch.arange(2 * K, device=raw.device)
-        t = torch.take(raw, ((b * A + a).unsqueeze(1) * D + channel) * (H * W) + cell.unsqueeze(1))  # (M,2K)
-        i, j = (cell % W).to(raw.dtype).unsqueeze(1), (cell // W).to(raw.dtype).unsqueeze(1)
-        tx, ty = t[:, 0::2].clone(), t[:, 1::2].clone()
-        tx[:, 0], ty[:, 0] = torch.sigmoid(tx[:, 0]), torch.sigmoid(ty[:, 0])
-        obj = b * gx.shape[1] + n
-        wh = size.index_select(0, b)
-        dx = ((tx + i) * (1.0 / W) - gx.flatten(0, 1).index_select(0, obj)) * wh[:, 0:1]  # (M,K) px
-        dy = ((ty + j) * (1.0 / H) - gy.flatten(0, 1).index_select(0, obj)) * wh[:, 1:2]
-        return self._mean_confidence(torch.sqrt(dx * dx + dy * dy), dim=-1)
+        cell = l % (H * W)
+        first = (b * A + l // (H * W)) * (D * H * W) + cell  # x0 of the prediction
+        channels = torch.arange(2 * K, device=raw.device).view(K, 2).T * (H * W)  # (2,K): x and y rows
+        p = torch.take(raw, first.view(-1, 1, 1) + channels)  # (M,2,K)
+        p[:, :, 0].sigmoid_()
+        p.add_(torch.stack([cell % W, cell // W], -1).to(raw.dtype).unsqueeze(-1))  # + the cell: grid units
+        p.mul_((size / torch.tensor([W, H], dtype=raw.dtype, device=raw.device)).index_select(0, b).unsqueeze(-1))
+        p.sub_(points.transpose(-1, -2).flatten(0, 1).index_select(0, b * points.shape[1] + n))  # px from the object
+        distance = torch.mul(p[:, 0], p[:, 0]).addcmul_(p[:, 1], p[:, 1]).sqrt_()  # (M,K)
+        return confidence_function(distance, self.conf_threshold_px, self.conf_sharpness).mean(dim=-1)
 
-    def _silence_candidates(self, raw, gx, gy, size, valid) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _silence_candidates(self, raw, points, size, valid) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(image, object, prediction) index triples (M,) that may score > ``sil_thresh``: a superset of
         the pairs that do, whose exact score :meth:`_pair_confidence` then computes.
 
         A mean over K points exceeds ``sil_thresh`` only if more than K·sil_thresh of them lie within
         d_th (each contributes at most 1/K): at least ``need`` = ⌊K·sil_thresh⌋ + 1 points, so at least
         r = need − (K − s) of any s points. The screen counts, for the first s = min(K, K − need + 2)
-        points (r = 2, or r = 1 when need = 1), those within d_th of every (prediction, object) pair,
-        with squared distances only, one point at a time into reused (B,N,A·H·W) buffers. The dense
-        B·N·A·K·H·W computation is several times slower at batch 32 with 8 objects, and a screen with
-        r = 1 passes ~5× more pairs.
+        points (r = 2, or r = 1 when need = 1), those within d_th of every (prediction, object) pair.
+        The squared distances of all pairs and points come from one batched matrix product,
+        |p − g|² − d_th² = [px, py, |p|², 1] · [−2gx, −2gy, 1, |g|² − d_th²], images in chunks of ~2^21
+        distances. A screen with r = 1 would pass ~5× more pairs.
         """
         B, A, _, H, W = raw.shape
-        K, N = self.num_keypoints, gx.shape[1]
+        K, N = self.num_keypoints, points.shape[1]
         need = max(1, math.floor(K * self.sil_thresh - 1e-6) + 1)  # (rounded down: conservative)
         if N == 0 or need > K:
             empty = torch.zeros(0, dtype=torch.long, device=raw.device)
             return empty, empty, empty
         s = min(K, K - need + 2)  # the points screened
         r = need - (K - s)
-        # the first s points of every prediction in px, (B,A,s,2,H·W), in the head's own layout
-        t = raw[:, :, : 2 * s].reshape(B, A, s, 2, H * W)
-        grid = cell_offsets(H, W, raw).view(2, H * W)
-        scale = (size / torch.tensor([W, H], dtype=raw.dtype, device=raw.device)).view(B, 1, 1, 2, 1)
-        pts = (t + grid).mul_(scale)
-        pts[:, :, 0] = (torch.sigmoid(t[:, :, 0]) + grid).mul_(scale[:, :, 0])
-        # (B,N,1,1) px per point; padding objects infinitely far, so that no pair with them passes
-        far = torch.where(valid, 0.0, float("inf")).unsqueeze(-1)
-        gxs = (gx[..., :s] * size[:, 0:1, None] + far).view(B, N, 1, s, 1)
-        gys = (gy[..., :s] * size[:, 1:2, None]).view(B, N, 1, s, 1)
-        # the r-th smallest squared distance over the s points, per pair: r = 1 the minimum, r = 2 the
-        # second smallest. Images in chunks of ~2^17 pairs, so that the buffers stay in cache (2× faster
-        # at batch 32), and in-place clamps only: on the CPU here they are several times faster than
-        # minimum/maximum, and comparisons to bool than both.
-        L = A * H * W
-        chunk = max(1, (1 << 17) // max(1, N * L))
-        d2, dy, tmp, first, second = (torch.empty(min(chunk, B), N, A, H * W, dtype=raw.dtype, device=raw.device)
-                                      for _ in range(5))
-        screen = (self.conf_threshold_px * (1 + 1e-4)) ** 2  # conservative against rounding
+        HW, L = H * W, A * H * W
+        # per prediction and point (B,s,4,A·H·W): [px, py, |p|², 1], p in px
+        pred = raw.new_empty(B, s, 4, A, HW)
+        xy = pred[:, :, :2]
+        t = raw[:, :, : 2 * s].reshape(B, A, s, 2, HW).permute(0, 2, 3, 1, 4)  # (B,s,2,A,H·W)
+        grid = cell_offsets(H, W, raw).view(1, 2, 1, HW)
+        torch.add(t, grid, out=xy)
+        torch.sigmoid(t[:, 0], out=xy[:, 0]).add_(grid)
+        xy.mul_((size / torch.tensor([W, H], dtype=raw.dtype, device=raw.device)).view(B, 1, 2, 1, 1))
+        torch.mul(xy[:, :, 0], xy[:, :, 0], out=pred[:, :, 2]).addcmul_(xy[:, :, 1], xy[:, :, 1])
+        pred[:, :, 3] = 1.0
+        # per object and point (B,s,N,4): [−2gx, −2gy, 1, |g|² − d_th²]. The threshold is widened by a
+        # bound on the product's rounding error (|p| < |g| + d_th for a pair within d_th); padding
+        # objects are infinitely far, so that no pair with them passes.
+        g = points[:, :, :s]  # (B,N,s,2)
+        g_norm2 = g.square().sum(-1, keepdim=True)
+        slack = 16 * torch.finfo(raw.dtype).eps * (2 * g_norm2.sqrt() + self.conf_threshold_px) ** 2
+        offset = g_norm2 - self.conf_threshold_px ** 2 * (1 + 1e-4) - slack
+        obj = torch.cat([g * -2.0, torch.ones_like(offset), offset.masked_fill_(~valid[:, :, None, None], float("inf"))], -1)
+        obj = obj.transpose(1, 2)  # (B,s,N,4)
+        pred = pred.view(B, s, 4, L)
+        chunk = max(1, (1 << 21) // (s * N * L))
         found = []
         for start in range(0, B, chunk):
             c = slice(start, min(B, start + chunk))
-            n_img = c.stop - c.start
-            d2_, dy_, tmp_, first_, second_ = (x[:n_img] for x in (d2, dy, tmp, first, second))
-            second_.fill_(float("inf"))
-            for k in range(s):
-                out = first_ if k == 0 else d2_
-                torch.sub(pts[c, None, :, k, 0], gxs[c, :, :, k], out=out).square_()
-                out.addcmul_(torch.sub(pts[c, None, :, k, 1], gys[c, :, :, k], out=dy_), dy_)
-                if k:
-                    if r == 2:
-                        second_.clamp_(max=torch.clamp(first_, min=d2_, out=tmp_))
-                    first_.clamp_(max=d2_)
-            score = (second_ if r == 2 else first_).view(n_img, N, L)
-            # predictions near some object first (a (images, A·H·W) test), then their objects
-            b, l = torch.nonzero(score.amin(1) < screen, as_tuple=True)
-            i, n = torch.nonzero(score[b, :, l] < screen, as_tuple=True)
-            found.append((b[i] + start, n, l[i]))
+            inside = torch.matmul(obj[c], pred[c]).lt_(0)  # (b,s,N,L) 1 where within d_th
+            count = inside.view(inside.shape[0], s, N * L).sum(1)
+            b, nl = torch.nonzero(count > r - 0.5, as_tuple=True)
+            found.append((b + start, nl // L, nl % L))
         return tuple(torch.cat(parts) for parts in zip(*found))
 
     def _assign_anchors(self, gx: torch.Tensor, gy: torch.Tensor, W: int, H: int) -> torch.Tensor:
@@ -503,32 +514,47 @@ class RegionLoss(nn.Module):
         return centred_iou(torch.stack([bw, bh], -1), anchors).argmax(-1)
 
 
-class _OneThreadBackward(torch.autograd.Function):
-    """``fn(output)`` with its backward, too, run on one intra-op thread (CPU).
+@dataclass
+class _HeadGradient:
+    """The derivatives of the loss terms in the raw head (B, A·D, H, W): ``conf`` (B,A,H,W) of loss_conf
+    in channel ``conf_channel`` of every anchor, and ``picked`` (B,N,2K+C) at the flat indices
+    ``index`` (B·N·(2K+C),) of the objects' cells, column c the derivative of term ``term[c]``
+    (0 loss_x, 1 loss_y, 2 loss_cls). The terms touch disjoint channels."""
 
-    The loss's backward is a few small ops (and one fill of the output's gradient); each parallel
-    region costs more than it saves and, when other processes keep the cores busy, can wait
-    milliseconds for a thread (measured 30–80 ms instead of ~2 ms). Gradients are unchanged: the
-    inner graph is differentiated by autograd as usual.
-    """
+    shape: torch.Size
+    conf_channel: int
+    conf: torch.Tensor
+    index: torch.Tensor
+    picked: torch.Tensor
+    term: torch.Tensor
+
+    def dense(self, g_total, g_x, g_y, g_conf, g_cls) -> torch.Tensor:
+        """d(Σ g_i · term_i)/d(head) for the upstream gradients of (total, x, y, conf, cls)."""
+        B, _, H, W = self.shape
+        A = self.conf.shape[1]
+        grad = self.conf.new_zeros(self.shape)
+        grad.view(B, A, -1, H, W)[:, :, self.conf_channel] = self.conf * (g_total + g_conf)
+        upstream = torch.stack([g_total + g_x, g_total + g_y, g_total + g_cls])[self.term]  # (2K+C,)
+        # dropped object slots (zero gradient) may share a kept slot's cell: accumulate
+        grad.view(-1).index_add_(0, self.index, (self.picked * upstream).flatten())
+        return grad
+
+
+class _AnalyticGradient(torch.autograd.Function):
+    """The loss terms of ``terms(output)`` → ((total, x, y, conf, cls), :class:`_HeadGradient`), whose
+    backward writes the precomputed derivatives (no autograd graph: a few ops on one thread instead of
+    the graph's many small ones)."""
 
     @staticmethod
-    def forward(ctx, output: torch.Tensor, fn) -> tuple[torch.Tensor, ...]:
-        with torch.enable_grad():
-            inner = output.detach().requires_grad_(True)
-            values = fn(inner)
-        ctx.inner, ctx.values = inner, values
-        return tuple(v.detach() for v in values)
+    def forward(ctx, output: torch.Tensor, terms) -> tuple[torch.Tensor, ...]:
+        values, ctx.gradient = terms(output.detach())
+        return values
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, *grads: torch.Tensor):
-        inner = ctx.inner
-        inner.grad = None
-        with one_thread(inner.device):
-            # retain: the inner graph lives exactly as long as this node (outer retain_graph works)
-            torch.autograd.backward(ctx.values, grads, retain_graph=True)
-        grad, inner.grad = inner.grad, None
-        return grad, None
+        with one_thread(grads[0].device):
+            return ctx.gradient.dense(*grads), None
 
 
 def centred_iou(boxes: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
