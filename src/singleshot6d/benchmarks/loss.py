@@ -1,7 +1,7 @@
 """Speed of the loss (targets + forward + backward) and of decoding + PnP.
 
-``python -m singleshot6d.benchmarks.loss [--repeats 50] [--batch 32] [--objects 8] [--threads N]``
-prints a table of median milliseconds:
+``python -m singleshot6d.benchmarks.loss [--repeats 50] [--warmup 20] [--batch 32] [--objects 8]
+[--threads N]`` prints a table of median milliseconds after ``warmup`` untimed calls:
 
 * targets + loss of a batch of raw multi-object outputs at 416 (13×13, 5 anchors, 13 classes; and the
   single-object head), the loss only — no network. Target: ≤ 5 ms for batch 32.
@@ -28,10 +28,6 @@ from singleshot6d.loss import LossWeights, RegionLoss
 
 GRID = 13  # 416 / 32
 BOX = control_points(np.array([[-0.05, -0.04, -0.03], [0.05, 0.04, 0.03]]))
-
-
-def _timing(fn, repeats: int) -> Timing:
-    return time_ms(fn, repeats, warmup=3)[0]
 
 
 def _object_points(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -81,6 +77,9 @@ def _multi_output_with_objects(rng, num_objects: int = 13, num_anchors: int = 5,
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="python -m singleshot6d.benchmarks.loss", description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=50)
+    parser.add_argument("--warmup", type=int, default=20,
+                        help="untimed calls before timing each row: a training loop's steady state (the first "
+                             "~20 calls of a fresh process are up to 1.5x slower)")
     parser.add_argument("--batch", type=int, default=32)
     parser.add_argument("--objects", type=int, default=8, help="objects per image in the loss batch")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
@@ -89,6 +88,9 @@ def main(argv=None) -> None:
         torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)
     rows = []
+
+    def timing(fn) -> Timing:
+        return time_ms(fn, args.repeats, args.warmup)[0]
 
     for label, A, C, n_obj in (("multi A=5 C=13", 5, 13, args.objects), ("single A=1 C=1", 1, 1, 1)):
         loss = RegionLoss(num_classes=C, num_anchors=A)
@@ -101,9 +103,9 @@ def main(argv=None) -> None:
             loss(raw, targets, LINEMOD_IMAGE_SIZE, LossWeights())["loss"].backward()
 
         rows.append((f"targets only, {label}, batch {args.batch} x {n_obj} obj, 416",
-                     _timing(lambda: loss.build_targets(raw, targets, LINEMOD_IMAGE_SIZE), args.repeats), "—"))
+                     timing(lambda: loss.build_targets(raw, targets, LINEMOD_IMAGE_SIZE)), "—"))
         rows.append((f"targets + loss fwd+bwd, {label}, batch {args.batch} x {n_obj} obj, 416",
-                     _timing(step, args.repeats), "≤ 5" if A > 1 else "—"))
+                     timing(step), "≤ 5" if A > 1 else "—"))
 
     out = _multi_output_with_objects(rng)
     dets = decode(out, 13, 5, LINEMOD_IMAGE_SIZE)
@@ -111,19 +113,17 @@ def main(argv=None) -> None:
     object_points = {c: BOX for c in range(13)}
     for nb in (True, False):
         rows.append((f"decode, 13 classes, 3x3 averaging {'on' if nb else 'off'} ({n} objects)",
-                     _timing(lambda: decode(out, 13, 5, LINEMOD_IMAGE_SIZE, neighbourhood=nb), args.repeats), "—"))
+                     timing(lambda: decode(out, 13, 5, LINEMOD_IMAGE_SIZE, neighbourhood=nb)), "—"))
     for method in PNP_METHODS:
-        pnp = _timing(lambda: estimate_poses(dets, object_points, LINEMOD_K, method=method), args.repeats)
-        total = _timing(
-            lambda: estimate_poses(decode(out, 13, 5, LINEMOD_IMAGE_SIZE), object_points, LINEMOD_K, method=method),
-            args.repeats,
-        )
+        pnp = timing(lambda: estimate_poses(dets, object_points, LINEMOD_K, method=method))
+        total = timing(lambda: estimate_poses(decode(out, 13, 5, LINEMOD_IMAGE_SIZE), object_points, LINEMOD_K,
+                                              method=method))
         rows.append((f"PnP ({method}) of {n} objects", pnp, "—"))
         rows.append((f"decode + PnP ({method}), {n} objects", total, "≤ 2 (released decoder alone ~89)"))
 
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average {load}, "
-          f"medians of {args.repeats}")
+          f"medians of {args.repeats} after {args.warmup} warm-up calls")
     width = max(len(r[0]) for r in rows)
     print(f"| {'what'.ljust(width)} | wall ms | CPU ms | min wall ms | target ms |")
     print(f"|{'-' * (width + 2)}|--------:|-------:|------------:|-----------|")
