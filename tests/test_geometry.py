@@ -2,6 +2,7 @@
 import pickle
 import warnings
 
+import cv2
 import numpy as np
 import pytest
 import trimesh
@@ -11,6 +12,7 @@ from singleshot6d.geometry import (
     LINEMOD_K,
     Mesh,
     ObjectModel,
+    PNP_METHODS,
     PnPResult,
     bbox_2d,
     bbox_corners,
@@ -20,6 +22,8 @@ from singleshot6d.geometry import (
     load_mesh,
     project,
     random_rotation,
+    refine_pose_lm,
+    rotation_from_vectors,
     rotation_matrix,
     solve_pnp,
     solve_pnp_batch,
@@ -161,10 +165,12 @@ def test_pnp_recovers_poses_of_coplanar_points(num_points):
     np.testing.assert_allclose(res.t, t, atol=1e-6)
 
 
-@pytest.mark.parametrize("method", ["epnp_lm", "sqpnp", "iterative"])
+@pytest.mark.parametrize("method", PNP_METHODS)
 def test_batched_pnp_equals_one_problem_at_a_time(method):
     """solve_pnp_batch on good and degenerate problems with per-problem K gives, problem by problem,
-    what solve_pnp gives alone (same poses, flags and reasons)."""
+    what solve_pnp gives alone (same flags and reasons, same poses; to 1e-5 for the ``_lm`` methods,
+    which refine a batch of 7 with refine_pose_lm and one problem with OpenCV's LM: both stop within
+    ~1e-9 of the least-squares error, where the pose is determined to ~1e-6)."""
     rng = np.random.default_rng(11)
     obj, img = [], []
     for _ in range(4):
@@ -186,12 +192,82 @@ def test_batched_pnp_equals_one_problem_at_a_time(method):
     assert [r.ok for r in batch] == [r.ok for r in single]
     assert [r.reason for r in batch] == [r.reason for r in single]
     assert all(r.ok for r in batch[:4]) and not any(r.ok for r in batch[4:6])
+    tol = 1e-5 if method.endswith("_lm") else 1e-12
     for b, s in zip(batch, single):
-        np.testing.assert_allclose(b.R, s.R, atol=1e-12)
-        np.testing.assert_allclose(b.t, s.t, atol=1e-12)
-        np.testing.assert_allclose(b.reprojection_px, s.reprojection_px, atol=1e-9)
+        np.testing.assert_allclose(b.R, s.R, atol=tol)
+        np.testing.assert_allclose(b.t, s.t, atol=tol)
+        np.testing.assert_allclose(b.reprojection_px, s.reprojection_px, atol=1e-4 if method.endswith("_lm") else 1e-9)
     with pytest.raises(ValueError, match=r"\(7,3,3\)"):
         solve_pnp_batch(np.stack(obj), np.stack(img), Ks[:2], method=method)
+
+
+def _lm_problems(rng, n, noise_px):
+    """n noisy problems (object (n,9,3), image (n,9,2)) and OpenCV's EPnP poses (R (n,3,3), t (n,3))."""
+    obj = np.stack([control_points(rng.normal(size=(50, 3)) * [0.04, 0.06, 0.03]) for _ in range(n)])
+    poses = [random_pose(rng) for _ in range(n)]
+    img = np.stack([project(o, LINEMOD_K, R, t) for o, (R, t) in zip(obj, poses)]) + rng.normal(size=(n, 9, 2)) * noise_px
+    R0, t0 = [], []
+    for o, u in zip(obj, img):
+        _, rvec, tvec = cv2.solvePnP(o, u, LINEMOD_K, None, flags=cv2.SOLVEPNP_EPNP)
+        R0.append(cv2.Rodrigues(rvec)[0])
+        t0.append(tvec.ravel())
+    return obj, img, np.stack(R0), np.stack(t0)
+
+
+def _sq_error(obj, img, R, t):
+    return ((project(obj, np.broadcast_to(LINEMOD_K, (len(obj), 3, 3)), R, t) - img) ** 2).sum((1, 2))
+
+
+@pytest.mark.parametrize("noise_px", [0.5, 3.0, 8.0])
+def test_batched_lm_reaches_the_optimum_of_opencvs_lm(noise_px):
+    """From EPnP's poses, refine_pose_lm (all problems at once) ends where cv2.solvePnPRefineLM does
+    (one at a time): no higher squared reprojection error (to 1e-8 relative), the same pose to OpenCV's
+    own convergence (~1e-5), and within 5e-6 of the pose a run to 1e-10 steps finds."""
+    rng = np.random.default_rng(int(noise_px * 10))
+    obj, img, R0, t0 = _lm_problems(rng, 12, noise_px)
+    Ks = np.broadcast_to(LINEMOD_K, (12, 3, 3))
+    R, t = refine_pose_lm(obj, img, Ks, R0, t0)
+    R_tight, t_tight = refine_pose_lm(obj, img, Ks, R0, t0, max_iterations=100, rtol=1e-15, xtol=1e-10)
+    np.testing.assert_allclose(R, R_tight, atol=5e-6)
+    np.testing.assert_allclose(t, t_tight, atol=5e-7)
+    for i in range(12):
+        rvec, tvec = cv2.solvePnPRefineLM(obj[i], img[i], LINEMOD_K, None, cv2.Rodrigues(R0[i])[0], t0[i].reshape(3, 1))
+        R_cv, t_cv = cv2.Rodrigues(rvec)[0], tvec.ravel()
+        np.testing.assert_allclose(R[i], R_cv, atol=5e-5)
+        np.testing.assert_allclose(t[i], t_cv, atol=5e-6)
+        assert _sq_error(obj[i : i + 1], img[i : i + 1], R[i : i + 1], t[i : i + 1])[0] <= (
+            _sq_error(obj[i : i + 1], img[i : i + 1], R_cv[None], t_cv[None])[0] * (1 + 1e-8))
+    np.testing.assert_allclose(R @ np.swapaxes(R, 1, 2), np.broadcast_to(np.eye(3), (12, 3, 3)), atol=1e-12)
+    assert (_sq_error(obj, img, R, t) < _sq_error(obj, img, R0, t0)).all()
+
+
+def test_batched_lm_converges_from_far_and_leaves_non_finite_problems_alone():
+    """Starting 20° and 5 cm off, the refinement reaches the pose it reaches from the truth; a problem
+    with a non-finite image point in the same batch comes back unchanged, without warnings."""
+    rng = np.random.default_rng(4)
+    obj, img, R0, t0 = _lm_problems(rng, 5, 1.0)
+    Ks = np.broadcast_to(LINEMOD_K, (5, 3, 3))
+    R_ref, t_ref = refine_pose_lm(obj, img, Ks, R0, t0)
+    R_far = np.stack([rotation_matrix(rng.normal(size=3), np.radians(20)) @ r for r in R0])
+    t_far = t0 + rng.normal(size=(5, 3)) * 0.05 / np.sqrt(3)
+    img_bad = img.copy()
+    img_bad[2, 4] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        R, t = refine_pose_lm(obj, img_bad, Ks, R_far, t_far)
+    ok = [0, 1, 3, 4]
+    np.testing.assert_allclose(R[ok], R_ref[ok], atol=1e-7)
+    np.testing.assert_allclose(t[ok], t_ref[ok], atol=1e-8)
+    np.testing.assert_array_equal(R[2], R_far[2])
+    np.testing.assert_array_equal(t[2], t_far[2])
+
+
+def test_rotation_from_vectors_is_rodrigues():
+    rng = np.random.default_rng(0)
+    w = np.concatenate([rng.normal(size=(20, 3)) * 2, [[1e-12, 0, 0], [0, 0, 0], [np.pi, 0, 0]]])
+    expected = np.stack([cv2.Rodrigues(v)[0] for v in w])
+    np.testing.assert_allclose(rotation_from_vectors(w), expected, atol=1e-12)
+    np.testing.assert_allclose(rotation_matrix([0, 0, 2], np.pi / 2) @ [1, 0, 0], [0, 1, 0], atol=1e-15)
 
 
 def test_pnp_reports_its_reprojection_error():

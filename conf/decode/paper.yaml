@@ -6,4 +6,4 @@ max_per_class: 1  # >1: several instances per class, by NMS on the 2D boxes
 nms_iou: 0.5
 nms_candidates: 100
 selection: score  # score = σ(conf)·p_c (paper) | released (σ(conf) among cells whose best class is c)
-pnp_method: epnp_lm  # epnp_lm | sqpnp (globally optimal, ~5x faster, no refinement) | iterative (the released code's SOLVEPNP_ITERATIVE)
+pnp_method: sqpnp_lm  # sqpnp_lm (SQPnP + Levenberg–Marquardt on the reprojection error) | epnp_lm (EPnP + the same LM) | sqpnp (no refinement) | iterative (the released code's SOLVEPNP_ITERATIVE)

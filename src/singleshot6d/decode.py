@@ -9,13 +9,14 @@ cells or anchors).
 from __future__ import annotations
 
 from contextlib import contextmanager
+from functools import lru_cache
 from dataclasses import dataclass, replace
 from typing import Mapping, Sequence
 
 import numpy as np
 import torch
 
-from singleshot6d.geometry import solve_pnp_batch
+from singleshot6d.geometry import DEFAULT_PNP_METHOD, solve_pnp_batch
 
 NUM_KEYPOINTS = 9
 SELECTIONS = ("score", "released")
@@ -182,21 +183,13 @@ def _select(raw, image_size, detection_threshold, neighbourhood, neighbourhood_t
         best, found = _nms_select(key, points, size, max_per_class, nms_iou, nms_candidates)
     M = best.shape[2]
 
-    # 3×3 neighbourhood over all anchors: (B,C,M,A·9) candidate predictions
+    # 3×3 neighbourhood over all anchors: (B,C,M·A·9) candidate predictions
     a0, rem = best // (H * W), best % (H * W)
     j0, i0 = rem // W, rem % W
-    offs = torch.tensor([-1, 0, 1], device=raw.device)
-    dj = offs.view(1, 1, 1, 1, 3, 1)
-    di = offs.view(1, 1, 1, 1, 1, 3)
-    aa = torch.arange(A, device=raw.device).view(1, 1, 1, A, 1, 1)
-    jj = j0.view(B, C, M, 1, 1, 1) + dj
-    ii = i0.view(B, C, M, 1, 1, 1) + di
-    inside = (jj >= 0) & (jj < H) & (ii >= 0) & (ii < W)
-    flat = (aa * H + jj.clamp(0, H - 1)) * W + ii.clamp(0, W - 1)  # (B,C,M,A,3,3)
-    is_best = (aa == a0.view(B, C, M, 1, 1, 1)) & (dj == 0) & (di == 0)
-    flat = flat.reshape(B, C, M * A * 9)
-    inside = inside.expand(B, C, M, A, 3, 3).reshape(B, C, M * A * 9)
-    is_best = is_best.expand(B, C, M, A, 3, 3).reshape(B, C, M * A * 9)
+    table, table_inside, table_is_best = _neighbourhoods(A, H, W, raw.device)
+    flat = table[best].reshape(B, C, M * A * 9)
+    inside = table_inside[best].reshape(B, C, M * A * 9)
+    is_best = table_is_best[best].reshape(B, C, M * A * 9)
     s = torch.gather(score, 2, flat)
     if neighbourhood:
         weight = torch.where(inside & (s > neighbourhood_threshold), s, torch.zeros_like(s))
@@ -214,6 +207,25 @@ def _select(raw, image_size, detection_threshold, neighbourhood, neighbourhood_t
     best_prob = torch.gather(probs, 2, best)
     n_avg = (weight > 0).sum(-1)
     return [found, avg.double(), best_score, best_conf, best_prob, a0, j0, i0, n_avg]
+
+
+@lru_cache(maxsize=16)
+def _neighbourhoods(A: int, H: int, W: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """For every prediction l = (a·H + j)·W + i: the flat indices (L, A·9) of all anchors' predictions
+    in its 3×3 cell neighbourhood (order a, dj, di; cells beyond the grid clamped to it), whether each
+    lies inside the grid, and which one is l itself."""
+    a = torch.arange(A, device=device).view(A, 1, 1, 1, 1, 1)
+    j = torch.arange(H, device=device).view(1, H, 1, 1, 1, 1)
+    i = torch.arange(W, device=device).view(1, 1, W, 1, 1, 1)
+    aa = torch.arange(A, device=device).view(1, 1, 1, A, 1, 1)
+    offs = torch.tensor([-1, 0, 1], device=device)
+    dj, di = offs.view(1, 1, 1, 1, 3, 1), offs.view(1, 1, 1, 1, 1, 3)
+    jj, ii = j + dj, i + di
+    inside = ((jj >= 0) & (jj < H) & (ii >= 0) & (ii < W)).expand(A, H, W, A, 3, 3)
+    flat = ((aa * H + jj.clamp(0, H - 1)) * W + ii.clamp(0, W - 1)).expand(A, H, W, A, 3, 3)
+    is_best = ((aa == a) & (dj == 0) & (di == 0)).expand(A, H, W, A, 3, 3)
+    L = A * H * W
+    return flat.reshape(L, A * 9), inside.reshape(L, A * 9), is_best.reshape(L, A * 9)
 
 
 @contextmanager
@@ -271,7 +283,7 @@ def estimate_poses(
     detections: Sequence[Sequence[Detection]],
     object_points: Mapping[int, np.ndarray],
     K,
-    method: str = "epnp_lm",
+    method: str = DEFAULT_PNP_METHOD,
 ) -> list[list[Detection]]:
     """Poses for :func:`decode`'s output by PnP on the 9 control points.
 
@@ -279,8 +291,9 @@ def estimate_poses(
         detections: per image, a list of :class:`Detection`.
         object_points: class index → (9,3) control points in metres (``ObjectModel.control_points``).
         K: (3,3) intrinsics for all images, or one (3,3) per image ((B,3,3) array / tensor / list).
-        method: :func:`singleshot6d.geometry.solve_pnp` method (``"epnp_lm"``, ``"iterative"`` or
-            ``"sqpnp"``); all detections are solved in one :func:`~singleshot6d.geometry.solve_pnp_batch`.
+        method: a :func:`singleshot6d.geometry.solve_pnp` method (``PNP_METHODS``; default SQPnP +
+            Levenberg–Marquardt); all detections are solved in one
+            :func:`~singleshot6d.geometry.solve_pnp_batch`.
     Returns:
         The same structure with new detections carrying ``R``, ``t``, ``pnp_ok`` (and ``pnp_reason``).
         A failed PnP gives R = I, t = 0, ``pnp_ok = False``; poses are never NaN.

@@ -145,14 +145,20 @@ class PnPResult(tuple):
         return f"PnPResult(ok={self.ok}, reason={self.reason!r}, t={self.t}, reprojection_px={self.reprojection_px:.3g})"
 
 
-PNP_METHODS = ("epnp_lm", "iterative", "sqpnp")
+PNP_METHODS = ("sqpnp_lm", "epnp_lm", "iterative", "sqpnp")
+#: The default PnP: SQPnP's globally optimal start, then the least-squares reprojection pose.
+DEFAULT_PNP_METHOD = "sqpnp_lm"
+#: Up to this many problems the ``_lm`` methods refine with OpenCV's ``solvePnPRefineLM`` one at a
+#: time (~55 µs each on the development CPU); more go to the batched :func:`refine_pose_lm` (~0.25 ms
+#: for 1–20). Both reach the same least-squares pose (to ~1e-7).
+OPENCV_LM_MAX_PROBLEMS = 4
 
 
 def solve_pnp(
     object_points: np.ndarray,
     image_points: np.ndarray,
     K: np.ndarray,
-    method: str = "epnp_lm",
+    method: str = DEFAULT_PNP_METHOD,
 ) -> PnPResult:
     """Pose (R, t) from 3D–2D correspondences, no lens distortion.
 
@@ -160,10 +166,12 @@ def solve_pnp(
         object_points: (N,3) model points, metres.
         image_points: (N,2) their pixels.
         K: (3,3) intrinsics.
-        method: ``"epnp_lm"`` (EPnP then OpenCV's Levenberg–Marquardt refinement of the reprojection
-            error; default; for coplanar object points IPPE replaces EPnP, which is inaccurate there) or ``"iterative"`` (OpenCV SOLVEPNP_ITERATIVE without a guess, as the
-            released code; it needs ≥ 6 points unless they are coplanar) or ``"sqpnp"`` (OpenCV SQPnP,
-            a globally optimal solver without refinement).
+        method: ``"sqpnp_lm"`` (default: OpenCV's SQPnP, globally optimal for its object-space error,
+            then the Levenberg–Marquardt refinement of the reprojection error of
+            :func:`refine_pose_lm`), ``"epnp_lm"`` (the same refinement from OpenCV's EPnP; for coplanar
+            object points IPPE replaces EPnP, which is inaccurate there), ``"iterative"`` (OpenCV
+            SOLVEPNP_ITERATIVE without a guess, as the released code; it needs ≥ 6 points unless they
+            are coplanar) or ``"sqpnp"`` (SQPnP without refinement).
 
     Returns:
         :class:`PnPResult`; degenerate input (non-finite values, < 4 points, collinear points,
@@ -182,11 +190,12 @@ def solve_pnp_batch(
     object_points: np.ndarray,
     image_points: np.ndarray,
     K: np.ndarray,
-    method: str = "epnp_lm",
+    method: str = DEFAULT_PNP_METHOD,
 ) -> list[PnPResult]:
     """:func:`solve_pnp` of n problems at once: ``object_points`` (n,N,3) m, ``image_points`` (n,N,2)
     px, ``K`` (3,3) or (n,3,3). The checks (finite values, affine ranks by one batched SVD, K) and the
-    residuals run batched, the OpenCV solve per problem. Returns n :class:`PnPResult`."""
+    residuals run batched, the OpenCV solve per problem, and the refinement of the ``_lm`` methods
+    batched for more than :data:`OPENCV_LM_MAX_PROBLEMS` problems. Returns n :class:`PnPResult`."""
     if method not in PNP_METHODS:
         raise ValueError(f"unknown PnP method {method!r}; choose one of {PNP_METHODS}")
     obj = np.asarray(object_points, dtype=np.float64)
@@ -207,7 +216,9 @@ def solve_pnp_batch(
     finite = np.isfinite(obj).all(axis=(1, 2)) & np.isfinite(img).all(axis=(1, 2))
     obj_rank = np.zeros(n, dtype=int)
     img_rank = np.zeros(n, dtype=int)
-    obj_rank[finite], img_rank[finite] = _rank(obj[finite]), _rank(img[finite])
+    # one batched SVD for both: the image points as 3D points with z = 0
+    ranks = _rank(np.concatenate([obj[finite], np.pad(img[finite], ((0, 0), (0, 0), (0, 1)))]))
+    obj_rank[finite], img_rank[finite] = np.split(ranks, 2)
     good_K = np.isfinite(Ks).all(axis=(1, 2)) & (Ks[:, 0, 0] > 0) & (Ks[:, 1, 1] > 0)
     for i in range(n):
         if not finite[i]:
@@ -216,10 +227,9 @@ def solve_pnp_batch(
             reasons[i] = "points are collinear (degenerate configuration)"
         elif not good_K[i]:
             reasons[i] = "camera matrix K is not finite or has a non-positive focal length"
-    R = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
-    t = np.zeros((n, 3))
+    rvec, t = np.zeros((n, 3)), np.zeros((n, 3))
     dist = np.zeros(8)
-    flags = {"iterative": cv2.SOLVEPNP_ITERATIVE, "sqpnp": cv2.SOLVEPNP_SQPNP}
+    flags = {"iterative": cv2.SOLVEPNP_ITERATIVE, "sqpnp": cv2.SOLVEPNP_SQPNP, "sqpnp_lm": cv2.SOLVEPNP_SQPNP}
     for i in np.flatnonzero([r is None for r in reasons]):
         if method == "iterative":  # as the released code: float32 points
             args = (obj[i].astype(np.float32), img[i].astype(np.float32))
@@ -227,23 +237,34 @@ def solve_pnp_batch(
             args = (obj[i], img[i])
         flag = flags.get(method, cv2.SOLVEPNP_IPPE if obj_rank[i] == 2 else cv2.SOLVEPNP_EPNP)
         try:
-            ok, rvec, tvec = cv2.solvePnP(*args, Ks[i], dist, flags=flag)
-            if ok and method == "epnp_lm":
-                rvec, tvec = cv2.solvePnPRefineLM(*args, Ks[i], dist, rvec, tvec)
+            ok, r, tv = cv2.solvePnP(*args, Ks[i], dist, flags=flag)
         except cv2.error as err:
             message = " ".join(line.strip("> ").strip() for line in str(getattr(err, "err", None) or err).splitlines())
             reasons[i] = f"OpenCV solvePnP failed: {message}"
             continue
-        if not ok or not (np.isfinite(rvec).all() and np.isfinite(tvec).all()):
+        if ok:
+            rvec[i], t[i] = r.ravel(), tv.ravel()
+        else:
+            rvec[i] = np.nan
+    for i in np.flatnonzero(~(np.isfinite(rvec).all(1) & np.isfinite(t).all(1))):
+        if reasons[i] is None:
             reasons[i] = "OpenCV solvePnP found no solution"
-            continue
-        R[i], t[i] = cv2.Rodrigues(rvec)[0], tvec.reshape(3)
     solved = np.array([r is None for r in reasons])
+    rvec[~solved], t[~solved] = 0.0, 0.0  # failures: R = I, t = 0
+    R = rotation_from_vectors(rvec)
     residual = np.full(n, np.nan)
     if solved.any():
-        with np.errstate(divide="ignore", invalid="ignore"):
-            err = project(obj[solved], Ks[solved], R[solved], t[solved]) - img[solved]
-            residual[solved] = np.linalg.norm(err, axis=-1).mean(axis=-1)
+        if method.endswith("_lm") and solved.sum() > OPENCV_LM_MAX_PROBLEMS:
+            R[solved], t[solved] = refine_pose_lm(obj[solved], img[solved], Ks[solved], R[solved], t[solved])
+        elif method.endswith("_lm"):  # few problems: OpenCV's LM costs less than numpy's call overheads
+            for i in np.flatnonzero(solved):
+                # (3,1) vectors: given (3,) ones, OpenCV 5.1 returns them unrefined
+                r, tv = cv2.solvePnPRefineLM(obj[i], img[i], Ks[i], dist, rvec[i].reshape(3, 1), t[i].reshape(3, 1))
+                rvec[i], t[i] = r.ravel(), tv.ravel()
+            R[solved] = rotation_from_vectors(rvec[solved])
+        pose = np.concatenate([R[solved].reshape(-1, 9), t[solved]], 1)
+        err = _reprojection(obj[solved], img[solved], Ks[solved], pose)[0][..., 6:8]
+        residual[solved] = np.sqrt((err * err).sum(-1)).mean(-1)
     out = []
     for i in range(n):
         if reasons[i] is None and t[i, 2] <= 0:
@@ -253,6 +274,99 @@ def solve_pnp_batch(
         else:
             out.append(PnPResult.failure(reasons[i]))
     return out
+
+
+def refine_pose_lm(
+    object_points: np.ndarray,
+    image_points: np.ndarray,
+    K: np.ndarray,
+    R: np.ndarray,
+    t: np.ndarray,
+    max_iterations: int = 20,
+    rtol: float = 1e-10,
+    xtol: float = 1e-4,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Levenberg–Marquardt refinement of n poses at once, each minimising its sum of squared
+    reprojection errors (px²) — what OpenCV's ``solvePnPRefineLM`` does one problem at a time.
+
+    ``object_points`` (n,N,3) m, ``image_points`` (n,N,2) px, ``K`` (n,3,3), initial ``R`` (n,3,3) and
+    ``t`` (n,3) m. Per problem: Gauss–Newton steps damped by Marquardt's λ·diag(JᵀJ) (λ from 1e-6,
+    ÷10 after a step that lowers the error, ×10 and the step undone otherwise), the rotation updated
+    on the left by the exponential map of a rotation vector; a problem stops after an accepted step
+    below ``xtol`` (rad for the rotation, relative to ‖t‖ for the translation: Gauss–Newton converges
+    quadratically, so the error left is far smaller), when a step changes its error by less than
+    ``rtol`` relative (either way: rounding), when λ exceeds 1e8 or after ``max_iterations``. All problems
+    advance together in batched numpy (no Python loop over problems). Returns refined (R, t); a
+    problem's error never increases (non-finite problems come back unchanged).
+    """
+    obj = np.asarray(object_points, dtype=np.float64)
+    img = np.asarray(image_points, dtype=np.float64)
+    K = np.asarray(K, dtype=np.float64)
+    n, N = obj.shape[:2]
+    pose = np.concatenate([np.reshape(R, (n, 9)), np.reshape(t, (n, 3))], 1).astype(np.float64)  # (n,12)
+    state, cost = _reprojection(obj, img, K, pose)
+    lam = np.full(n, 1e-6)
+    done = ~np.isfinite(cost)
+    for _ in range(max_iterations):
+        if done.all():
+            break
+        q, uvw, e = state[..., 0:3], state[..., 3:6], state[..., 6:8]
+        # d(u,v)/d(camera point) (n,N,2,3); the rotation columns are those times −[q]× (δ × q = −[q]×δ)
+        duv = (K[:, None, :2, :] - (e + img)[..., None] * K[:, None, None, 2, :]) / uvw[..., 2:, None]
+        J = np.concatenate([duv @ _skew(-q), duv], -1).reshape(n, 2 * N, 6)
+        Jt = np.swapaxes(J, 1, 2)
+        A = Jt @ J
+        A[done] = np.eye(6)  # (finished problems: any regular system)
+        np.einsum("nii->ni", A)[...] *= 1.0 + lam[:, None]  # Marquardt: λ·diag(JᵀJ)
+        step = -np.linalg.solve(A, Jt @ e.reshape(n, 2 * N, 1))[..., 0]
+        R_new = rotation_from_vectors(step[:, :3]) @ pose[:, :9].reshape(n, 3, 3)
+        pose_new = np.concatenate([R_new.reshape(n, 9), pose[:, 9:] + step[:, 3:]], 1)
+        state_new, cost_new = _reprojection(obj, img, K, pose_new)
+        better = (cost_new < cost) & ~done
+        size = np.maximum(np.abs(step[:, :3]).max(1), np.abs(step[:, 3:]).max(1) / np.abs(pose[:, 9:]).max(1))
+        done |= (better & (size < xtol)) | ((cost_new >= (1.0 - rtol) * cost) & (cost_new <= (1.0 + rtol) * cost))
+        pose = np.where(better[:, None], pose_new, pose)
+        state = np.where(better[:, None, None], state_new, state)
+        cost = np.where(better, cost_new, cost)
+        lam = np.where(better, lam * 0.1, lam * 10.0)
+        done |= lam > 1e8
+    return pose[:, :9].reshape(n, 3, 3), pose[:, 9:]
+
+
+def _reprojection(obj: np.ndarray, img: np.ndarray, K: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For :func:`refine_pose_lm`: per point (n,N,8) the rotated model point q = R·X, the homogeneous
+    pixel K·(q + t) and the error against ``img`` (px), and per problem (n,) the squared error — inf
+    where not finite (such a state is never accepted, so its warnings are silenced). ``pose`` (n,12):
+    R row-major, then t."""
+    out = np.empty(obj.shape[:2] + (8,))
+    q, uvw, e = out[..., 0:3], out[..., 3:6], out[..., 6:8]
+    np.matmul(obj, np.swapaxes(pose[:, :9].reshape(-1, 3, 3), -1, -2), out=q)
+    np.matmul(q + pose[:, None, 9:], np.swapaxes(K, -1, -2), out=uvw)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        np.subtract(uvw[..., :2] / uvw[..., 2:], img, out=e)
+        cost = np.einsum("nij,nij->n", e, e)
+    return out, np.where(np.isfinite(cost), cost, np.inf)
+
+
+_SKEW_AT = np.array([1, 2, 3, 5, 6, 7])  # the flat (3,3) entries of [w]×, from w[_SKEW_FROM] × _SKEW_SIGN
+_SKEW_FROM = np.array([2, 1, 2, 0, 1, 0])
+_SKEW_SIGN = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
+
+
+def _skew(w: np.ndarray) -> np.ndarray:
+    """Cross-product matrices [w]× (…,3,3) of vectors (…,3): [w]× v = w × v."""
+    out = np.zeros(w.shape[:-1] + (9,))
+    out[..., _SKEW_AT] = w[..., _SKEW_FROM] * _SKEW_SIGN
+    return out.reshape(w.shape[:-1] + (3, 3))
+
+
+def rotation_from_vectors(w: np.ndarray) -> np.ndarray:
+    """Rotations (n,3,3) of rotation vectors ``w`` (n,3) (axis × angle in rad; Rodrigues' formula)."""
+    w = np.asarray(w, dtype=np.float64)
+    theta = np.sqrt((w * w).sum(-1))
+    k = w / np.where(theta > 0, theta, 1.0)[:, None]
+    c, s = np.cos(theta)[:, None, None], np.sin(theta)[:, None, None]
+    return c * np.eye(3) + s * _skew(k) + (1.0 - c) * (k[:, :, None] * k[:, None, :])
 
 
 def _rank(points: np.ndarray, rel_tol: float = 1e-9) -> np.ndarray:
@@ -368,9 +482,7 @@ class ObjectModel:
 def rotation_matrix(axis: np.ndarray, angle_rad: float) -> np.ndarray:
     """(3,3) rotation by ``angle_rad`` about ``axis`` (3,) (Rodrigues)."""
     a = np.asarray(axis, dtype=np.float64)
-    a = a / np.linalg.norm(a)
-    R, _ = cv2.Rodrigues(a * angle_rad)
-    return R
+    return rotation_from_vectors((a / np.linalg.norm(a) * angle_rad)[None])[0]
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:

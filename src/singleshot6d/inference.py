@@ -32,7 +32,7 @@ from .data.meshes import available_objects, get_mesh
 from .data.sample import Sample
 from .decode import Detection, decode, estimate_poses
 from .export import OnnxPredictor, export_onnx
-from .geometry import LINEMOD_IMAGE_SIZE, LINEMOD_K, camera_matrix, control_points
+from .geometry import DEFAULT_PNP_METHOD, LINEMOD_IMAGE_SIZE, LINEMOD_K, camera_matrix, control_points
 from .metrics import BopResult, write_bop_csv
 from .model import load_darknet_weights
 from .model.fast import FastPredictor
@@ -610,7 +610,7 @@ class Predictor:
     """
 
     def __init__(self, backend: Callable[[torch.Tensor], torch.Tensor], spec: ModelSpec, K: np.ndarray,
-                 input_size: int, decode_options: dict | None = None, pnp_method: str = "epnp_lm"):
+                 input_size: int, decode_options: dict | None = None, pnp_method: str = DEFAULT_PNP_METHOD):
         check_input_size(input_size)
         self.backend = backend
         self.spec = spec

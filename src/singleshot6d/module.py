@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from singleshot6d.decode import decode, estimate_poses
-from singleshot6d.geometry import ObjectModel, solve_pnp
+from singleshot6d.geometry import DEFAULT_PNP_METHOD, ObjectModel, solve_pnp
 from singleshot6d.loss import LossWeights, RegionLoss
 from singleshot6d.metrics import BopResult, DetectionEvaluator, PoseEvaluator, detection_box, write_bop_csv
 from singleshot6d.model import YoloPose
@@ -144,7 +144,7 @@ class PoseModule(pl.LightningModule):
         ]
         self.criterion = self._make_criterion(self.anchors)
         self.decode_cfg = dict(decode or {})
-        self.pnp_method = self.decode_cfg.pop("pnp_method", "epnp_lm")
+        self.pnp_method = self.decode_cfg.pop("pnp_method", DEFAULT_PNP_METHOD)
         evaluation = dict(evaluation or {})
         self.gt_pose = evaluation.pop("gt_pose", "dataset")
         if self.gt_pose not in ("dataset", "pnp"):
