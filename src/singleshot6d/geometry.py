@@ -216,9 +216,11 @@ def solve_pnp_batch(
     finite = np.isfinite(obj).all(axis=(1, 2)) & np.isfinite(img).all(axis=(1, 2))
     obj_rank = np.zeros(n, dtype=int)
     img_rank = np.zeros(n, dtype=int)
-    # one batched SVD for both: the image points as 3D points with z = 0
-    ranks = _rank(np.concatenate([obj[finite], np.pad(img[finite], ((0, 0), (0, 0), (0, 1)))]))
-    obj_rank[finite], img_rank[finite] = np.split(ranks, 2)
+    m = int(finite.sum())
+    both = np.zeros((2 * m, N, 3))  # one batched SVD for both: the image points as 3D points, z = 0
+    both[:m], both[m:, :, :2] = obj[finite], img[finite]
+    ranks = _rank(both)
+    obj_rank[finite], img_rank[finite] = ranks[:m], ranks[m:]
     good_K = np.isfinite(Ks).all(axis=(1, 2)) & (Ks[:, 0, 0] > 0) & (Ks[:, 1, 1] > 0)
     for i in range(n):
         if not finite[i]:
@@ -251,20 +253,20 @@ def solve_pnp_batch(
             reasons[i] = "OpenCV solvePnP found no solution"
     solved = np.array([r is None for r in reasons])
     rvec[~solved], t[~solved] = 0.0, 0.0  # failures: R = I, t = 0
+    batched_lm = method.endswith("_lm") and solved.sum() > OPENCV_LM_MAX_PROBLEMS
+    if method.endswith("_lm") and not batched_lm:  # few problems: OpenCV's LM costs less than numpy's overheads
+        for i in np.flatnonzero(solved):
+            # (3,1) vectors: given (3,) ones, OpenCV 5.1 returns them unrefined
+            r, tv = cv2.solvePnPRefineLM(obj[i], img[i], Ks[i], dist, rvec[i].reshape(3, 1), t[i].reshape(3, 1))
+            rvec[i], t[i] = r.ravel(), tv.ravel()
     R = rotation_from_vectors(rvec)
+    if batched_lm:
+        R[solved], t[solved] = refine_pose_lm(obj[solved], img[solved], Ks[solved], R[solved], t[solved])
     residual = np.full(n, np.nan)
     if solved.any():
-        if method.endswith("_lm") and solved.sum() > OPENCV_LM_MAX_PROBLEMS:
-            R[solved], t[solved] = refine_pose_lm(obj[solved], img[solved], Ks[solved], R[solved], t[solved])
-        elif method.endswith("_lm"):  # few problems: OpenCV's LM costs less than numpy's call overheads
-            for i in np.flatnonzero(solved):
-                # (3,1) vectors: given (3,) ones, OpenCV 5.1 returns them unrefined
-                r, tv = cv2.solvePnPRefineLM(obj[i], img[i], Ks[i], dist, rvec[i].reshape(3, 1), t[i].reshape(3, 1))
-                rvec[i], t[i] = r.ravel(), tv.ravel()
-            R[solved] = rotation_from_vectors(rvec[solved])
-        pose = np.concatenate([R[solved].reshape(-1, 9), t[solved]], 1)
-        err = _reprojection(obj[solved], img[solved], Ks[solved], pose)[0][..., 6:8]
-        residual[solved] = np.sqrt((err * err).sum(-1)).mean(-1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            err = project(obj[solved], Ks[solved], R[solved], t[solved]) - img[solved]
+            residual[solved] = np.linalg.norm(err, axis=-1).mean(axis=-1)
     out = []
     for i in range(n):
         if reasons[i] is None and t[i, 2] <= 0:
@@ -276,6 +278,7 @@ def solve_pnp_batch(
     return out
 
 
+@np.errstate(divide="ignore", invalid="ignore", over="ignore")  # non-finite states are never accepted
 def refine_pose_lm(
     object_points: np.ndarray,
     image_points: np.ndarray,
@@ -336,15 +339,13 @@ def refine_pose_lm(
 def _reprojection(obj: np.ndarray, img: np.ndarray, K: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For :func:`refine_pose_lm`: per point (n,N,8) the rotated model point q = R·X, the homogeneous
     pixel K·(q + t) and the error against ``img`` (px), and per problem (n,) the squared error — inf
-    where not finite (such a state is never accepted, so its warnings are silenced). ``pose`` (n,12):
-    R row-major, then t."""
+    where not finite. ``pose`` (n,12): R row-major, then t."""
     out = np.empty(obj.shape[:2] + (8,))
     q, uvw, e = out[..., 0:3], out[..., 3:6], out[..., 6:8]
     np.matmul(obj, np.swapaxes(pose[:, :9].reshape(-1, 3, 3), -1, -2), out=q)
     np.matmul(q + pose[:, None, 9:], np.swapaxes(K, -1, -2), out=uvw)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        np.subtract(uvw[..., :2] / uvw[..., 2:], img, out=e)
-        cost = np.einsum("nij,nij->n", e, e)
+    np.subtract(uvw[..., :2] / uvw[..., 2:], img, out=e)
+    cost = np.einsum("nij,nij->n", e, e)
     return out, np.where(np.isfinite(cost), cost, np.inf)
 
 
