@@ -423,7 +423,7 @@ def test_analytic_gradient_of_every_part_equals_autograd_of_the_definition(reduc
 def test_silencing_needs_points_beyond_the_first_few_and_works_across_image_chunks():
     """A prediction whose first 3 points are far off but whose other 6 sit on the object's scores
     6/9 > 0.6 and must be silenced; with one point fewer on target it must not. The batch is large
-    enough for the screen to run in two chunks of images (40 × 16 objects × 845 predictions × 5 points
+    enough for the screen to run in two chunks of images (40 × 16 objects × 845 predictions × 6 points
     > 2^21 distances), and the case sits in the last image."""
     B, A, C, S, N = 40, 5, 2, 13, 16
     loss = RegionLoss(num_classes=C, num_anchors=A)

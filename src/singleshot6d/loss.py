@@ -458,11 +458,12 @@ class RegionLoss(nn.Module):
 
         A mean over K points exceeds ``sil_thresh`` only if more than K·sil_thresh of them lie within
         d_th (each contributes at most 1/K): at least ``need`` = ⌊K·sil_thresh⌋ + 1 points, so at least
-        r = need − (K − s) of any s points. The screen counts, for the first s = min(K, K − need + 2)
-        points (r = 2, or r = 1 when need = 1), those within d_th of every (prediction, object) pair.
+        r = need − (K − s) of any s points. The screen counts, for the first s = min(K, K − need + 3)
+        points (r = 3, or need when need < 3), those within d_th of every (prediction, object) pair.
         The squared distances of all pairs and points come from one batched matrix product,
         |p − g|² − d_th² = [px, py, |p|², 1] · [−2gx, −2gy, 1, |g|² − d_th²], images in chunks of ~2^21
-        distances. A screen with r = 1 would pass ~5× more pairs.
+        distances. At sil_thresh 0.6 (need 6, s 6) on the benchmark's batch, r = 3 passes 5× fewer pairs
+        than r = 2 (s 5) and 30× fewer than r = 1 (s 4), for 20 % more distances than r = 2.
         """
         B, A, _, H, W = raw.shape
         K, N = self.num_keypoints, points.shape[1]
@@ -470,7 +471,7 @@ class RegionLoss(nn.Module):
         if N == 0 or need > K:
             empty = torch.zeros(0, dtype=torch.long, device=raw.device)
             return empty, empty, empty
-        s = min(K, K - need + 2)  # the points screened
+        s = min(K, K - need + 3)  # the points screened
         r = need - (K - s)
         HW, L = H * W, A * H * W
         # per prediction and point (B,s,4,A·H·W): [px, py, |p|², 1], p in px
@@ -491,14 +492,14 @@ class RegionLoss(nn.Module):
         slack = 16 * torch.finfo(raw.dtype).eps * (2 * g_norm2.sqrt() + self.conf_threshold_px) ** 2
         offset = g_norm2 - self.conf_threshold_px ** 2 * (1 + 1e-4) - slack
         obj = torch.cat([g * -2.0, torch.ones_like(offset), offset.masked_fill_(~valid[:, :, None, None], float("inf"))], -1)
-        obj = obj.transpose(1, 2)  # (B,s,N,4)
-        pred = pred.view(B, s, 4, L)
+        obj = obj.transpose(1, 2).reshape(B * s, N, 4)
+        pred = pred.view(B * s, 4, L)
         chunk = max(1, (1 << 21) // (s * N * L))
         found = []
         for start in range(0, B, chunk):
-            c = slice(start, min(B, start + chunk))
-            inside = torch.matmul(obj[c], pred[c]).lt_(0)  # (b,s,N,L) 1 where within d_th
-            count = inside.view(inside.shape[0], s, N * L).sum(1)
+            c = slice(start * s, min(B, start + chunk) * s)
+            inside = torch.bmm(obj[c], pred[c]).lt_(0)  # (b·s,N,L) 1 where within d_th
+            count = inside.view(-1, s, N * L).sum(1)
             b, nl = torch.nonzero(count > r - 0.5, as_tuple=True)
             found.append((b + start, nl // L, nl % L))
         return tuple(torch.cat(parts) for parts in zip(*found))
