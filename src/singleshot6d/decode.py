@@ -63,9 +63,15 @@ def split_head(output: torch.Tensor, num_classes: int, num_anchors: int, num_key
 
 
 def cell_offsets(H: int, W: int, like: torch.Tensor) -> torch.Tensor:
-    """(2,H,W) grid-cell offsets in ``like``'s dtype and device: column i (x) and row j (y) of each cell."""
-    return torch.stack(torch.meshgrid(torch.arange(W, device=like.device, dtype=like.dtype),
-                                      torch.arange(H, device=like.device, dtype=like.dtype), indexing="xy"))
+    """(2,H,W) grid-cell offsets in ``like``'s dtype and device: column i (x) and row j (y) of each cell.
+    A cached tensor shared by all callers: read it, never write it."""
+    return _cell_offsets(H, W, like.dtype, like.device)
+
+
+@lru_cache(maxsize=32)
+def _cell_offsets(H: int, W: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    return torch.stack(torch.meshgrid(torch.arange(W, device=device, dtype=dtype),
+                                      torch.arange(H, device=device, dtype=dtype), indexing="xy"))
 
 
 def grid_points(raw: torch.Tensor, num_keypoints: int = NUM_KEYPOINTS) -> tuple[torch.Tensor, torch.Tensor]:
@@ -78,10 +84,10 @@ def grid_points(raw: torch.Tensor, num_keypoints: int = NUM_KEYPOINTS) -> tuple[
     K = num_keypoints
     t = raw[:, :, : 2 * K].reshape(B, A, K, 2, H, W)
     offset = cell_offsets(H, W, raw)
-    scale = torch.tensor([1.0 / W, 1.0 / H], device=raw.device, dtype=raw.dtype).view(2, 1, 1)
-    points = (t + offset).mul_(scale)
-    points[:, :, 0] = (torch.sigmoid(t[:, :, 0]) + offset).mul_(scale)
-    return points[:, :, :, 0], points[:, :, :, 1]
+    points = t + offset
+    torch.sigmoid(t[:, :, 0], out=points[:, :, 0]).add_(offset)
+    px, py = points[:, :, :, 0], points[:, :, :, 1]
+    return px.mul_(1.0 / W), py.mul_(1.0 / H)
 
 
 @torch.no_grad()
