@@ -162,6 +162,23 @@ def test_missing_masks_are_an_error_unless_allowed(dataset, tmp_path, caplog):
     assert [r.getMessage() for r in caplog.records if "1 of 2 frames" in r.getMessage()]
 
 
+def test_missing_bop_masks_are_an_error_unless_allowed(dataset, tmp_path, caplog):
+    out, _ = dataset
+    root = tmp_path / "bop"
+    shutil.copytree(out / "bop", root)
+    models = bop_object_models(root)
+    scene = root / "test" / "000000"
+    masks = sorted((scene / "mask_visib").iterdir())
+    masks[1].unlink()
+    with pytest.raises(FileNotFoundError, match=rf"1 of \d+ annotations of .*test have no mask file .*\(first: .*{masks[1].name}\)"):
+        read_bop(root, "test", models)
+    with caplog.at_level("WARNING", logger="singleshot6d.data.bop"):
+        records = read_bop(root, "test", models, allow_missing_masks=True)
+    without = [o for r in records for o in r.objects if o.mask_path is None]
+    assert len(without) == 1
+    assert [r.getMessage() for r in caplog.records if "1 of" in r.getMessage() and "without mask" in r.getMessage()]
+
+
 def test_annotations_of_other_objects_are_counted_once_per_split(dataset, tmp_path, caplog):
     out, _ = dataset
     models = bop_object_models(out / "bop")

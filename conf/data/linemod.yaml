@@ -13,6 +13,7 @@ val_split: test  # as singleshotpose; val_max_images limits it
 test_split: test
 val_max_images: null
 background_dir: null  # background photos for the masked background replacement (VOC JPEGImages in the paper)
+allow_missing_masks: false  # true: objects without a mask file are used without (no background replacement), their number logged
 augment: true
 background_prob: 1.0
 hue: 0.1  # darknet hue shift

@@ -130,11 +130,11 @@ def _read_records(root: str, layout: str, split: str | None, objects: Sequence[s
             )
         records = []
         for name in names:
-            records += read_linemod(root, name, split)
+            records += read_linemod(root, name, split, allow_missing_masks=True)  # the boxes need no masks
         return records
     from singleshot6d.data.bop import read_bop
 
-    return read_bop(root, split or "train")
+    return read_bop(root, split or "train", allow_missing_masks=True)  # the boxes need no masks
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -106,6 +106,7 @@ def read_bop(
     mask_dir: str = "mask_visib",
     image_ids: dict[int, list[int]] | None = None,
     targets: str | None = None,
+    allow_missing_masks: bool = False,
 ) -> list[FrameRecord]:
     """Records of ``root/split`` (all scenes, or ``scenes``; all images, or ``image_ids[scene]``,
     or the images listed in the targets file ``root/targets``, e.g. ``test_targets_bop19.json``).
@@ -114,6 +115,10 @@ def read_bop(
     their control points; default :func:`bop_object_models` of the dataset. Annotations of other
     objects are left out, and their number per obj_id is logged (one line for the split). Image
     size comes from the first image of each scene (checked again when an image is loaded).
+    An annotation without its mask file ``<scene>/<mask_dir>/<im>_<gt>.png`` is a FileNotFoundError
+    naming the first missing file and how many are missing, unless ``allow_missing_masks``: then it
+    gets ``mask_path=None`` (no background replacement or pasting for it) and the number is logged
+    as a warning.
     """
     root = Path(root)
     _require(root, "BOP root")
@@ -131,10 +136,17 @@ def read_bop(
         if missing:
             raise FileNotFoundError(f"scenes {sorted(missing)} not found in {split_dir}")
         scene_dirs = [p for p in scene_dirs if int(p.name) in wanted]
-    records, left_out = [], Counter()
+    records, left_out, missing = [], Counter(), []
     for scene_dir in scene_dirs:
         only = None if image_ids is None else image_ids.get(int(scene_dir.name), [])
-        records += _read_scene(scene_dir, by_obj_id, mask_dir, only, left_out)
+        records += _read_scene(scene_dir, by_obj_id, mask_dir, only, left_out, missing)
+    if missing:
+        what = (f"{len(missing)} of {sum(len(r.objects) for r in records)} annotations of {split_dir} have no "
+                f"mask file {mask_dir}/<im>_<gt>.png (first: {missing[0]})")
+        if not allow_missing_masks:
+            raise FileNotFoundError(f"{what}; give allow_missing_masks=True (data.allow_missing_masks=true) to "
+                                    f"use them without mask (no background replacement)\n{LAYOUT_HELP}")
+        log.warning("%s: used without mask (no background replacement)", what)
     if left_out:
         counts = ", ".join(f"{n} of obj_id {obj_id}" for obj_id, n in sorted(left_out.items()))
         log.info("%s: %d annotations left out (objects not among the models %s): %s",
@@ -143,8 +155,9 @@ def read_bop(
 
 
 def _read_scene(scene_dir: Path, by_obj_id: dict[int, ObjectModel], mask_dir: str, only: list[int] | None,
-                left_out: Counter) -> list[FrameRecord]:
-    """Records of one scene; ``left_out`` counts (per obj_id) the annotations of other objects."""
+                left_out: Counter, missing: list[Path]) -> list[FrameRecord]:
+    """Records of one scene; ``left_out`` counts (per obj_id) the annotations of other objects and
+    ``missing`` collects the mask files that do not exist."""
     scene_id = int(scene_dir.name)
     cameras = _read_json(scene_dir / "scene_camera.json")
     gts = _read_json(scene_dir / "scene_gt.json")
@@ -180,6 +193,8 @@ def _read_scene(scene_dir: Path, by_obj_id: dict[int, ObjectModel], mask_dir: st
             R = _matrix(gt.get("cam_R_m2c"), (3, 3), f"{where}, gt {gt_index}, cam_R_m2c")
             t = _matrix(gt.get("cam_t_m2c"), (3,), f"{where}, gt {gt_index}, cam_t_m2c") / 1000.0
             mask = scene_dir / mask_dir / f"{im_id:06d}_{gt_index:06d}.png"
+            if not mask.is_file():
+                missing.append(mask)
             objects.append(ObjectRecord(model.cls, model.obj_id, project(model.control_points, K, R, t), R, t,
                                         str(mask) if mask.is_file() else None))
         records.append(FrameRecord(str(images[im_id]), K, size, objects, scene_id=scene_id, im_id=im_id))

@@ -226,8 +226,9 @@ class PoseDataModule(L.LightningDataModule):
         train_scenes, val_scenes, test_scenes: BOP scene ids (None: all).
         val_max_images: validate on this many images, evenly spaced over the split (None: all);
             the number kept and left out is logged.
-        allow_missing_masks: linemod layouts: frames without a mask file are an error (False) or
-            used without mask, their number logged (True); see :func:`read_linemod`.
+        allow_missing_masks: linemod and BOP layouts: objects without a mask file are an error
+            (False) or used without mask, their number logged (True); see :func:`read_linemod`,
+            :func:`read_bop`.
         bop_targets: BOP targets file under ``root`` (e.g. ``test_targets_bop19.json``) selecting
             the val/test images (None: every image of the split).
         occlusion_folder: the LINEMOD object folder holding the Occlusion split.
@@ -413,7 +414,8 @@ class PoseDataModule(L.LightningDataModule):
         split = self._split_name(which)
         if self.layout == "bop":
             targets = self.hp.bop_targets if which != "train" else None
-            return read_bop(self.root, split, self._objects, self.hp[f"{which}_scenes"], targets=targets)
+            return read_bop(self.root, split, self._objects, self.hp[f"{which}_scenes"], targets=targets,
+                            allow_missing_masks=self.hp.allow_missing_masks)
         root = self._linemod_root()
         K = np.array(self._manifest["K"]) if self._manifest else None
         kwargs = {"K": K} if K is not None else {}
