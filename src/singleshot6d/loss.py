@@ -499,9 +499,11 @@ class RegionLoss(nn.Module):
         for start in range(0, B, chunk):
             c = slice(start * s, min(B, start + chunk) * s)
             inside = torch.bmm(obj[c], pred[c]).lt_(0)  # (b·s,N,L) 1 where within d_th
-            count = inside.view(-1, s, N * L).sum(1)
-            b, nl = torch.nonzero(count > r - 0.5, as_tuple=True)
-            found.append((b + start, nl // L, nl % L))
+            count = inside.view(-1, s, N * L).sum(1).view(-1, N, L)
+            # predictions near some object first (a (b, L) test), then their objects
+            b, l = torch.nonzero(count.amax(1) > r - 0.5, as_tuple=True)
+            i, n = torch.nonzero(count[b, :, l] > r - 0.5, as_tuple=True)
+            found.append((b[i] + start, n, l[i]))
         return tuple(torch.cat(parts) for parts in zip(*found))
 
     def _assign_anchors(self, gx: torch.Tensor, gy: torch.Tensor, W: int, H: int) -> torch.Tensor:
