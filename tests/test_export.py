@@ -94,6 +94,16 @@ def test_checkpoint_loading_with_net_prefix(tmp_path):
     ckpt = {"state_dict": ckpt["state_dict"], "singleshot6d": {"num_classes": 13, "num_anchors": 5, "width": WIDTH}}
     torch.save(ckpt, tmp_path / "meta.ckpt")
     assert load_checkpoint(tmp_path / "meta.ckpt").num_outputs == 160
+    # the architecture the weights do not store comes from the checkpoint's model config
+    other = YoloPose(num_classes=13, num_anchors=5, width=WIDTH, leaky_slope=0.3, bn_eps=1e-2).eval()
+    other.load_state_dict(model.state_dict())
+    net_cfg = {"width": WIDTH, "num_anchors": 5, "leaky_slope": 0.3, "bn_eps": 1e-2}
+    torch.save({"state_dict": ckpt["state_dict"], "singleshot6d": {"num_classes": 13, "num_anchors": 5, "net": net_cfg}},
+               tmp_path / "arch.ckpt")
+    loaded = load_checkpoint(tmp_path / "arch.ckpt").eval()
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(x), other(x), rtol=0, atol=0)
+        assert not torch.allclose(loaded(x), model(x))
     torch.save({"state_dict": {"net.foo": torch.zeros(1)}}, tmp_path / "bad.ckpt")
     with pytest.raises(ValueError, match="bad.ckpt.*not a YoloPose"):
         load_checkpoint(tmp_path / "bad.ckpt")

@@ -164,12 +164,17 @@ def _find_key(tree, key):
     return None
 
 
+#: YoloPose arguments beyond A, C and width that a checkpoint's model config may set (not in the weights)
+ARCHITECTURE_KEYS = ("leaky_slope", "bn_eps", "bn_momentum")
+
+
 def model_from_state_dict(state_dict: Mapping[str, torch.Tensor], num_classes: int | None = None,
                           num_anchors: int | None = None, width: float | None = None,
-                          prefix: str = "net.") -> YoloPose:
+                          prefix: str = "net.", **architecture) -> YoloPose:
     """Build a YoloPose and load ``state_dict`` (keys optionally prefixed with ``prefix``, as in a
     PoseModule checkpoint). Width defaults to what the first conv implies; A and C must be given unless
-    the head has 20 channels (single object: A = C = 1)."""
+    the head has 20 channels (single object: A = C = 1); ``architecture``: other YoloPose arguments
+    (:data:`ARCHITECTURE_KEYS`, e.g. ``leaky_slope``)."""
     if any(k.startswith(prefix) for k in state_dict):
         state_dict = {k[len(prefix):]: v for k, v in state_dict.items() if k.startswith(prefix)}
     try:
@@ -182,7 +187,7 @@ def model_from_state_dict(state_dict: Mapping[str, torch.Tensor], num_classes: i
         num_classes, num_anchors = 1, 1
     if num_classes is None or num_anchors is None:
         raise ValueError(f"the head has {head.shape[0]} channels = A·(19 + C); give num_classes and num_anchors")
-    model = YoloPose(num_classes=num_classes, num_anchors=num_anchors, width=width)
+    model = YoloPose(num_classes=num_classes, num_anchors=num_anchors, width=width, **architecture)
     model.load_state_dict(state_dict, strict=True)
     return model
 
@@ -191,7 +196,8 @@ def load_checkpoint(path: str | Path, num_classes: int | None = None, num_anchor
                     width: float | None = None) -> YoloPose:
     """The YoloPose of a Lightning checkpoint (``state_dict`` keys ``net.*``) or of a plain state_dict
     file; A, C and width are taken from the checkpoint (its ``singleshot6d`` metadata, else its
-    hyper-parameters) when not given."""
+    hyper-parameters) when not given, and so are :data:`ARCHITECTURE_KEYS` (the leaky slope, the
+    BatchNorm epsilon …: not stored in the weights, they change the outputs)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
@@ -207,8 +213,9 @@ def load_checkpoint(path: str | Path, num_classes: int | None = None, num_anchor
     num_classes = num_classes if num_classes is not None else _find_key(meta, "num_classes")
     num_anchors = num_anchors if num_anchors is not None else _find_key(meta, "num_anchors")
     width = width if width is not None else _find_key(meta, "width")
+    architecture = {k: v for k in ARCHITECTURE_KEYS if (v := _find_key(meta, k)) is not None}
     try:
-        return model_from_state_dict(state, num_classes, num_anchors, width)
+        return model_from_state_dict(state, num_classes, num_anchors, width, **architecture)
     except (ValueError, RuntimeError) as err:
         raise ValueError(f"{path}: {err}") from err
 
