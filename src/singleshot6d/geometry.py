@@ -244,13 +244,10 @@ def solve_pnp_batch(
             message = " ".join(line.strip("> ").strip() for line in str(getattr(err, "err", None) or err).splitlines())
             reasons[i] = f"OpenCV solvePnP failed: {message}"
             continue
-        if ok:
-            rvec[i], t[i] = r.ravel(), tv.ravel()
-        else:
-            rvec[i] = np.nan
-    for i in np.flatnonzero(~(np.isfinite(rvec).all(1) & np.isfinite(t).all(1))):
-        if reasons[i] is None:
+        if not ok or not (np.isfinite(r).all() and np.isfinite(tv).all()):
             reasons[i] = "OpenCV solvePnP found no solution"
+            continue
+        rvec[i], t[i] = r.ravel(), tv.ravel()
     solved = np.array([r is None for r in reasons])
     rvec[~solved], t[~solved] = 0.0, 0.0  # failures: R = I, t = 0
     batched_lm = method.endswith("_lm") and solved.sum() > OPENCV_LM_MAX_PROBLEMS

@@ -377,14 +377,15 @@ class RegionLoss(nn.Module):
         s·λ_pt·(σ(t) − target)·σ'(t); a corner coordinate  s·λ_pt·(t − target); the class logits
         s·λ_id·(softmax − one-hot). All other channels get 0.
         """
-        B, A, D, H, W = self._split(output).shape
+        raw = self._split(output)
+        B, A, D, H, W = raw.shape
         K = self.num_keypoints
         dev = output.device
         scale = 1.0 / B if self.reduction == "image_mean" else 1.0
         keep = t.keep.to(output.dtype).unsqueeze(-1)  # (B,N,1)
 
         # confidence of every cell
-        conf = torch.sigmoid(output.view(B, A, D, H, W)[:, :, 2 * K])  # (B,A,H,W)
+        conf = torch.sigmoid(raw[:, :, 2 * K])  # (B,A,H,W)
         err = conf - t.conf_target()
         conf_grad = t.conf_weight(w).mul_(err)  # w·(σ − tconf)
         loss_conf = (0.5 * scale) * torch.dot(conf_grad.flatten(), err.flatten())
