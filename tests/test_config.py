@@ -13,6 +13,7 @@ from omegaconf import OmegaConf, open_dict
 
 import singleshot6d.train  # noqa: F401  (registers the config resolvers)
 from singleshot6d.module import PoseModule
+from singleshot6d.trainer import make_trainer
 
 REPO = Path(__file__).resolve().parents[1]
 CONF = REPO / "conf"
@@ -61,7 +62,7 @@ def test_defaults_compose_and_resolve(config_name, tmp_path):
     assert container["objects"][0]["name"] == "duck"
     assert container["data"]["objects"] == ["duck"]
     assert container["module"]["optimizer"]["_target_"] == "torch.optim.Adam"  # the CPU demo recipe
-    assert container["trainer"]["precision"] == "bf16-mixed"
+    assert container["trainer"]["precision"] == "auto"  # by the hardware probe (test_hardware.py)
 
 
 @pytest.mark.parametrize("group_option", [f"{g}={o}" for g in GROUPS for o in options(g)])
@@ -149,8 +150,8 @@ def test_cheap_configs_instantiate(tmp_path):
     assert isinstance(module, PoseModule) and module.net.width == 0.125
     opt = module.configure_optimizers()
     assert isinstance(opt["optimizer"], torch.optim.Adam)
-    trainer = instantiate(cfg.trainer, logger=False, enable_checkpointing=False)
-    assert trainer.precision == "bf16-mixed"
+    trainer = make_trainer(cfg.trainer, callbacks=[], logger=False)
+    assert trainer.precision in ("bf16-mixed", "32-true")  # auto: which one is test_hardware.py's
 
 
 def test_tensorboard_logger_instantiates(tmp_path):

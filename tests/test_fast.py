@@ -5,7 +5,8 @@ import torch
 
 from singleshot6d.decode import decode
 from singleshot6d.model import YoloPose, save_darknet_weights
-from singleshot6d.model.fast import FastPredictor, cpu_supports_bf16, fold_batchnorm, resolve_dtype
+from singleshot6d.hardware import FAKE_ENV
+from singleshot6d.model.fast import FastPredictor, fold_batchnorm, resolve_dtype
 
 
 def he_init(model, seed):
@@ -92,11 +93,13 @@ def test_fast_predictor_bfloat16_points_within_half_a_pixel():
     assert (y - ref).abs().max() > 1e-4  # it really ran in reduced precision
 
 
-def test_resolve_dtype():
+@pytest.mark.parametrize("kind, expected", [("amx", torch.bfloat16), ("avx2", torch.float32)])
+def test_resolve_dtype(monkeypatch, kind, expected):
+    """auto follows the one hardware probe: bf16 on a CPU with native bf16, float32 where it is emulated."""
+    monkeypatch.setenv(FAKE_ENV, kind)
     cpu, cuda = torch.device("cpu"), torch.device("cuda")
-    assert resolve_dtype(cpu, "auto") == (torch.bfloat16 if cpu_supports_bf16() else torch.float32)
+    assert resolve_dtype(cpu, "auto") == expected
     assert resolve_dtype(cuda, "auto") == torch.float16
     assert resolve_dtype(cpu, "fp32") == torch.float32 and resolve_dtype(cpu, torch.bfloat16) == torch.bfloat16
     with pytest.raises(ValueError, match="dtype"):
         resolve_dtype(cpu, "int8")
-    assert isinstance(cpu_supports_bf16(), bool)

@@ -5,20 +5,26 @@ import csv
 import json
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
+import lightning.pytorch as pl
 import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate
 from omegaconf import open_dict
+
+from singleshot6d import budget
 
 from singleshot6d.evaluate import evaluate
 from singleshot6d.loss import RegionLoss
 from singleshot6d.module import PoseModule, checkpoint_metadata
 from singleshot6d.safety import NonFiniteLossError
 from singleshot6d.train import train
+from singleshot6d.trainer import make_trainer
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 HEADLINE = ("test/proj5", "test/add10", "test/5cm5deg", "test/iou50")
@@ -35,7 +41,7 @@ def tiny_overrides(data_dir: Path, log_dir: Path, train: bool = True) -> list[st
         "model=tiny", "logger=csv", f"paths.data_dir={data_dir}", f"paths.log_dir={log_dir}",
         "data.synthetic_num_train=8", "data.synthetic_num_test=4", "data.synthetic_image_size=[160,120]",
         "data.image_size=64", "data.train_sizes=[64]", "data.batch_size=4", "data.num_workers=0",
-        "data.val_max_images=4", "trainer.max_epochs=2", "trainer.check_val_every_n_epoch=1",
+        "data.val_max_images=4", "trainer.precision=32", "trainer.max_epochs=2", "trainer.check_val_every_n_epoch=1",
         "trainer.log_every_n_steps=1", "trainer.enable_progress_bar=false",
         "loss.pretrain_epochs=1", "module.visualization.num_images=4",
     ]
@@ -55,11 +61,10 @@ def compose_run(config: str, overrides: list[str], out_dir: Path):
 
 @pytest.fixture(scope="module")
 def trained(tiny_data, tmp_path_factory):
-    """One short training run (2 epochs, confidence off in epoch 0, bf16 autocast) and its metrics."""
+    """One short training run (2 epochs, confidence off in epoch 0, float32 on every CPU) and its metrics."""
     logs = tmp_path_factory.mktemp("logs")
     out = logs / "run"
     cfg = compose_run("train", tiny_overrides(tiny_data, logs), out)
-    assert cfg.trainer.precision == "bf16-mixed"
     metrics = train(cfg)
     return out, metrics, logs
 
@@ -254,3 +259,95 @@ def test_eval_of_darknet_weights_matches_the_checkpoint(trained, tiny_data, tmp_
     result = evaluate(cfg)
     for key in HEADLINE:
         assert result[key] == pytest.approx(metrics[key], abs=1e-9), key
+
+
+class _Ticks(pl.Callback):
+    """Advances the budget's fake clock: 1 s per training step, 0.5 s per validation batch."""
+
+    def __init__(self, clock):
+        self.clock = clock
+
+    def on_train_batch_start(self, *args):
+        self.clock.now += 1.0
+
+    def on_validation_batch_start(self, *args):
+        self.clock.now += 0.5
+
+
+class _FakeClock:
+    now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_time_budget_plans_epochs_schedule_and_pretraining(tiny_data, tmp_path, monkeypatch):
+    """A 40 s budget at a (faked) 1 step/s: 2 steps an epoch, validation (1 batch) 0.5 s, every epoch.
+
+    The plan is made after 5 warm-up and 4 timed steps (validations in between are not counted as
+    training time): floor(40 s / (2 s + 0.5 s)) = 16 of the 40 configured epochs; T_max and the
+    pretraining phase (10 of 40 configured epochs) scale with it, and the run ends within the budget.
+    """
+    clock = _FakeClock()
+    monkeypatch.setattr(budget, "clock", clock)
+    cfg = compose_run("train", [*tiny_overrides(tiny_data, tmp_path), "trainer.budget_minutes=0.6667",
+                                "trainer.budget_calibration_steps=4", "trainer.max_epochs=40",
+                                "loss.pretrain_epochs=10"], tmp_path / "run")
+    datamodule, module = instantiate(cfg.data), instantiate(cfg.module)
+    trainer = make_trainer(cfg.trainer, callbacks=[_Ticks(clock)], logger=False)
+    plan_cb = next(c for c in trainer.callbacks if isinstance(c, budget.TimeBudget))
+    trainer.fit(module, datamodule=datamodule)
+    assert trainer.num_training_batches == 2
+    plan = plan_cb.plan
+    assert plan.steps_per_second == pytest.approx(1.0) and plan.seconds_per_validation == pytest.approx(0.5)
+    assert plan.measured_validation and plan.epochs == 16 and trainer.current_epoch == 16
+    assert plan.pretrain_epochs == 4 and module.pretrain_epochs == 4  # 10 of 40 → 4 of 16
+    assert trainer.lr_scheduler_configs[0].scheduler.T_max == 16
+    assert clock.now <= 40.0 + 1e-9  # within the budget
+
+
+def test_time_budget_plan_is_kept_on_resume(monkeypatch):
+    """The plan and the time spent travel in the checkpoint; a resumed run applies them and does not re-plan."""
+    first = budget.TimeBudget(10.0)
+    first.plan = budget.Plan(epochs=12, pretrain_epochs=2, steps_per_second=3.0, seconds_per_validation=4.0,
+                             measured_validation=True)
+    clock = _FakeClock()
+    monkeypatch.setattr(budget, "clock", clock)
+    first._start, clock.now = 0.0, 250.0
+    state = first.state_dict()
+    resumed = budget.TimeBudget(10.0)
+    resumed.load_state_dict(state)
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(torch.optim.SGD([torch.zeros(1, requires_grad=True)]), 99)
+    trainer = SimpleNamespace(max_epochs=99, fit_loop=SimpleNamespace(max_epochs=99), num_training_batches=5,
+                              lr_scheduler_configs=[SimpleNamespace(scheduler=scheduler, interval="step")])
+    module = SimpleNamespace(pretrain_epochs=7)
+    clock.now = 1000.0
+    resumed.on_train_start(trainer, module)
+    assert trainer.fit_loop.max_epochs == 12 and module.pretrain_epochs == 2 and scheduler.T_max == 60
+    clock.now = 1010.0
+    assert resumed.elapsed() == pytest.approx(260.0)  # 250 s before the crash + 10 s since
+
+
+def test_plan_arithmetic():
+    # 100 s left, nothing done, 10 steps an epoch at 2 steps/s (5 s), validation 5 s every 2 epochs:
+    # a period is 15 s → 6 periods → 12 epochs
+    assert budget.plan_epochs(100, 0, 0, 10, 2.0, 5.0, 2) == 12
+    # work already done counts: 40 s spent on 20 steps (10 s) + 1 validation (5 s) of the same 12 epochs
+    assert budget.plan_epochs(100 - 15, 20, 1, 10, 2.0, 5.0, 2) == 12
+    assert budget.plan_epochs(1, 0, 0, 10, 2.0, 5.0, 2) == 2  # at least one validated period
+    assert budget.scaled_pretrain(3, 36, 18) == 6 and budget.scaled_pretrain(0, 36, 18) == 0
+    assert budget.scaled_pretrain(3, 2, 18) == 1
+
+
+def test_time_budget_never_trains_longer_than_max_epochs(tiny_data, tmp_path, monkeypatch):
+    """max_epochs stays the most a run trains: a budget that would allow 16 epochs leaves 6 at 6."""
+    clock = _FakeClock()
+    monkeypatch.setattr(budget, "clock", clock)
+    cfg = compose_run("train", [*tiny_overrides(tiny_data, tmp_path), "trainer.budget_minutes=0.6667",
+                                "trainer.budget_calibration_steps=4", "trainer.max_epochs=6"], tmp_path / "run")
+    trainer = make_trainer(cfg.trainer, callbacks=[_Ticks(clock)], logger=False)
+    callback = next(c for c in trainer.callbacks if isinstance(c, budget.TimeBudget))
+    trainer.fit(instantiate(cfg.module), datamodule=instantiate(cfg.data))
+    assert callback.plan.epochs == 6 and trainer.current_epoch == 6 and clock.now == pytest.approx(15.0)
+    with pytest.raises(ValueError):
+        budget.plan_epochs(100, 0, 0, 10, 0.0, 5.0, 2)

@@ -1,16 +1,20 @@
 # @package _global_
-# The CPU demo recipe (DESIGN §6): a quarter-width network, bf16 autocast, Adam + cosine decay, short
-# confidence pretraining. Sized for ~15 minutes on 2 CPU cores (data sizes in conf/data/synthetic.yaml).
+# The CPU demo recipe: a quarter-width network, precision by the hardware (bf16 autocast where the CPU
+# has it), Adam + cosine decay, short confidence pretraining, fitted into a 10-minute training budget so
+# that README command 1 takes at most 15 minutes on 2 CPU cores of either kind (docs/training.md).
 defaults:
   - /model: cpu
   - /optim: adam_cosine
   - /trainer: cpu
 
 trainer:
-  max_epochs: 18  # 187 steps each (1500 images, batch 8); 16 epochs: test proj5 61.5 %, 18: 73.5 % (~50 s more)
+  # the run plans its epochs to fit the budget on this machine (singleshot6d.budget); max_epochs and
+  # loss.pretrain_epochs give the proportions (pretraining = 1/6 of the run). budget_minutes=null: 30 epochs.
+  budget_minutes: 10
+  max_epochs: 30
   check_val_every_n_epoch: 2
 loss:
-  pretrain_epochs: 3  # validation accuracy stays ~0 until the confidence is trained
+  pretrain_epochs: 5  # 1/6 of max_epochs: validation accuracy stays ~0 until the confidence is trained
 data:
   # no colour or geometric jitter (backgrounds are still replaced every time): in 16 epochs the
   # jitter costs more than it gives (measured on the duck: test proj5 39.5 % without, 20 % with)

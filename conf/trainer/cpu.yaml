@@ -1,8 +1,7 @@
-# CPU training. bf16 autocast is about 3× faster than fp32 on a CPU with AMX (DESIGN §6); loss and
-# decoding always run in float32. Use trainer.precision=32 on a CPU without bf16 support.
+# CPU training. precision: auto (conf/trainer/default.yaml) takes bf16 autocast where the CPU computes
+# bf16 natively (AMX, AVX512-BF16) and float32 elsewhere; loss and decoding always run in float32.
 defaults:
   - default
   - _self_
 
 accelerator: cpu
-precision: bf16-mixed

@@ -12,4 +12,3 @@ num_nodes: 1
 strategy: ddp
 use_distributed_sampler: false
 sync_batchnorm: true
-precision: 32

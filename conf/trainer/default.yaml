@@ -5,7 +5,13 @@ max_epochs: 300  # the paper divides the lr by 10 every 100 epochs; it gives no 
 min_epochs: 1
 accelerator: auto
 devices: 1
-precision: 32
+# auto: bf16-mixed on a GPU with bf16 or a CPU with native bf16 (AMX, AVX512-BF16), else 32 (bf16 is
+# emulated and ~10x slower there); 32, 16-mixed, bf16-mixed: as given (singleshot6d.hardware)
+precision: auto
+# minutes of training (validations included) to fit the schedule into; null: train for max_epochs
+# (singleshot6d.budget: max_epochs, the cosine T_max and loss.pretrain_epochs are scaled to fit)
+budget_minutes: null
+budget_calibration_steps: 30  # timed steps (after 5 untimed) before the plan is made
 check_val_every_n_epoch: 1
 log_every_n_steps: 10
 enable_progress_bar: true

@@ -4,4 +4,3 @@ defaults:
 
 accelerator: gpu
 devices: 1
-precision: 32

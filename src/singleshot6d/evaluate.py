@@ -18,6 +18,7 @@ import lightning.pytorch as pl
 
 from singleshot6d.model import load_darknet_weights
 from singleshot6d.module import HEADLINE_METRICS, PoseModule
+from singleshot6d.trainer import make_trainer
 from singleshot6d.train import (check_data, instantiate_loggers, log_config, resolve_checkpoint,
                                 scalar_metrics, write_json)
 
@@ -70,7 +71,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     check_data(cfg)
     datamodule = instantiate(cfg.data)
     loggers = instantiate_loggers(cfg)
-    trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=[])
+    trainer = make_trainer(cfg.trainer, callbacks=[], logger=loggers or False, budget=False)
     log_config(loggers, cfg, module)
     trainer.test(module, datamodule=datamodule)
     metrics: dict[str, Any] = scalar_metrics(trainer)

@@ -433,8 +433,11 @@ class PoseModule(pl.LightningModule):
             viz.plot_add_curves(plots / "test_add_accuracy.png", summary)
             if det_summary is not None and det_summary["classes"]:
                 viz.plot_pr_curves(plots / "test_precision_recall.png", det_summary)
-            if state["bop"]:
-                write_bop_csv(out / "bop_results.csv", state["bop"], overwrite=True)
+            # an empty result is a valid result: the CSV is always written (header only without detections)
+            write_bop_csv(out / "bop_results.csv", state["bop"], overwrite=True)
+            if not state["bop"]:
+                log.warning("test: no pose estimated on %d images; bop_results.csv holds only its header "
+                            "and every accuracy is 0 %%", state["images"])
             (out / "test_summary.json").write_text(json.dumps(self.test_summary, indent=1, default=_jsonable))
 
     def _output_dir(self) -> Path:

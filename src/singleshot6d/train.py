@@ -19,6 +19,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from singleshot6d.data.meshes import available_objects
+from singleshot6d.trainer import make_trainer
 
 log = logging.getLogger(__name__)
 
@@ -235,8 +236,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     datamodule = instantiate(cfg.data)
     module = instantiate(cfg.module)
     loggers = instantiate_loggers(cfg)
-    trainer = instantiate(cfg.trainer, callbacks=instantiate_callbacks(cfg.get("callbacks")),
-                          logger=loggers or False)
+    trainer = make_trainer(cfg.trainer, callbacks=instantiate_callbacks(cfg.get("callbacks")), logger=loggers or False)
     log_config(loggers, cfg, module)
     if cfg.get("train", True):
         trainer.fit(module, datamodule=datamodule, ckpt_path=resume)

@@ -9,13 +9,12 @@
 from __future__ import annotations
 
 import copy
-import functools
 import logging
-from pathlib import Path
 
 import torch
 from torch import nn
 
+from ..hardware import cpu_native_bf16
 from .yolo import ConvBNLeaky, YoloPose
 
 log = logging.getLogger(__name__)
@@ -46,24 +45,6 @@ def fold_batchnorm(model: YoloPose) -> YoloPose:
     return folded
 
 
-@functools.lru_cache(maxsize=None)
-def cpu_supports_bf16() -> bool:
-    """True when this CPU runs bfloat16 convolutions natively (oneDNN with AVX512-BF16 or AMX).
-
-    Without native support bf16 is emulated and slower than float32, so the fast path stays in float32.
-    """
-    try:
-        if not torch.backends.mkldnn.is_available() or not torch.ops.mkldnn._is_mkldnn_bf16_supported():
-            return False
-        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
-    except (AttributeError, RuntimeError):  # private probes missing in this torch build: read the flags
-        try:
-            flags = Path("/proc/cpuinfo").read_text()
-        except OSError:
-            return False
-        return any(f in flags.split() for f in ("avx512_bf16", "amx_bf16"))
-
-
 def resolve_dtype(device: torch.device, dtype: str | torch.dtype = "auto") -> torch.dtype:
     """The compute dtype for ``device``: ``"auto"`` = float16 on CUDA, bfloat16 on a CPU with native
     bf16, float32 otherwise; names (``"bf16"``, ``"float32"``, …) and torch dtypes are accepted."""
@@ -72,7 +53,7 @@ def resolve_dtype(device: torch.device, dtype: str | torch.dtype = "auto") -> to
     if dtype == "auto":
         if device.type == "cuda":
             return torch.float16
-        return torch.bfloat16 if device.type == "cpu" and cpu_supports_bf16() else torch.float32
+        return torch.bfloat16 if device.type == "cpu" and cpu_native_bf16() else torch.float32
     if dtype not in _DTYPES:
         raise ValueError(f"dtype must be 'auto' or one of {sorted(_DTYPES)}, got {dtype!r}")
     return _DTYPES[dtype]
