@@ -262,13 +262,15 @@ def test_eval_of_darknet_weights_matches_the_checkpoint(trained, tiny_data, tmp_
 
 
 class _Ticks(pl.Callback):
-    """Advances the budget's fake clock: 1 s per training step, 0.5 s per validation batch."""
+    """Advances the budget's fake clock: 1 s per training step (``slow`` s from step ``slow_from`` on),
+    0.5 s per validation batch."""
 
-    def __init__(self, clock):
-        self.clock = clock
+    def __init__(self, clock, slow: float = 1.0, slow_from: int = 0):
+        self.clock, self.slow, self.slow_from, self.steps = clock, slow, slow_from, 0
 
     def on_train_batch_start(self, *args):
-        self.clock.now += 1.0
+        self.steps += 1
+        self.clock.now += self.slow if self.slow_from and self.steps >= self.slow_from else 1.0
 
     def on_validation_batch_start(self, *args):
         self.clock.now += 0.5
@@ -300,23 +302,50 @@ def test_time_budget_plans_epochs_schedule_and_pretraining(tiny_data, tmp_path, 
     assert trainer.num_training_batches == 2
     plan = plan_cb.plan
     assert plan.steps_per_second == pytest.approx(1.0) and plan.seconds_per_validation == pytest.approx(0.5)
-    assert plan.measured_validation and plan.epochs == 16 and trainer.current_epoch == 16
+    assert plan.epochs == 16 and trainer.current_epoch == 16
     assert plan.pretrain_epochs == 4 and module.pretrain_epochs == 4  # 10 of 40 → 4 of 16
     assert trainer.lr_scheduler_configs[0].scheduler.T_max == 16
     assert clock.now <= 40.0 + 1e-9  # within the budget
 
 
+def test_time_budget_shortens_the_plan_when_the_machine_slows_down(tiny_data, tmp_path, monkeypatch):
+    """Steps take 3 s instead of 1 from step 13 on: the re-plans after each validation cut the run so
+    that it still ends within the budget (and T_max follows), where the first plan would overrun."""
+    clock = _FakeClock()
+    monkeypatch.setattr(budget, "clock", clock)
+    cfg = compose_run("train", [*tiny_overrides(tiny_data, tmp_path), "trainer.budget_minutes=0.6667",
+                                "trainer.budget_calibration_steps=4", "trainer.max_epochs=40"], tmp_path / "run")
+    trainer = make_trainer(cfg.trainer, callbacks=[_Ticks(clock, slow=3.0, slow_from=13)], logger=False)
+    callback = next(c for c in trainer.callbacks if isinstance(c, budget.TimeBudget))
+    trainer.fit(instantiate(cfg.module), datamodule=instantiate(cfg.data))
+    assert callback.plan.epochs < 16 and trainer.current_epoch == callback.plan.epochs
+    assert trainer.lr_scheduler_configs[0].scheduler.T_max == callback.plan.epochs
+    assert clock.now <= 40.0 + 1e-9 and not callback._stopped  # ended by the plan, not by the backstop
+
+
+def test_time_budget_stops_a_run_that_overruns(tiny_data, tmp_path, monkeypatch):
+    """A budget spent before the plan exists stops training at once, even inside epoch 0 (min_epochs 1)."""
+    clock = _FakeClock()
+    monkeypatch.setattr(budget, "clock", clock)
+    cfg = compose_run("train", [*tiny_overrides(tiny_data, tmp_path), "trainer.budget_minutes=0.03",
+                                "trainer.max_epochs=40"], tmp_path / "run")
+    trainer = make_trainer(cfg.trainer, callbacks=[_Ticks(clock, slow=2.0, slow_from=1)], logger=False)
+    trainer.fit(instantiate(cfg.module), datamodule=instantiate(cfg.data))
+    # 1.8 s budget: stopped after step 1 of epoch 0, then Lightning validates the weights once (0.5 s)
+    assert trainer.global_step == 1 and clock.now == pytest.approx(2.5)
+
+
 def test_time_budget_plan_is_kept_on_resume(monkeypatch):
     """The plan and the time spent travel in the checkpoint; a resumed run applies them and does not re-plan."""
     first = budget.TimeBudget(10.0)
-    first.plan = budget.Plan(epochs=12, pretrain_epochs=2, steps_per_second=3.0, seconds_per_validation=4.0,
-                             measured_validation=True)
+    first.plan = budget.Plan(epochs=12, pretrain_epochs=2, steps_per_second=3.0, seconds_per_validation=4.0)
     clock = _FakeClock()
     monkeypatch.setattr(budget, "clock", clock)
     first._start, clock.now = 0.0, 250.0
     state = first.state_dict()
     resumed = budget.TimeBudget(10.0)
     resumed.load_state_dict(state)
+    assert resumed.resumed and resumed.plan == first.plan
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(torch.optim.SGD([torch.zeros(1, requires_grad=True)]), 99)
     trainer = SimpleNamespace(max_epochs=99, fit_loop=SimpleNamespace(max_epochs=99), num_training_batches=5,
                               lr_scheduler_configs=[SimpleNamespace(scheduler=scheduler, interval="step")])

@@ -12,9 +12,12 @@ would not fit. The plan sets, in proportion to the configured ``trainer.max_epoc
 * the cosine schedule's ``T_max`` (``CosineAnnealingLR``; other schedulers are left as they are);
 * the confidence-pretraining phase ``loss.pretrain_epochs`` (the same fraction of the run).
 
-The plan is made again once after the first validation, whose measured duration replaces the estimate.
-It is stored in checkpoints, so a run resumed with ``ckpt_path=last`` keeps it and the time already
-spent. If the machine slows down later (another job), training stops when the budget is spent.
+After every validation the plan is made again with the step rate measured since the last plan and
+the mean validation time (the
+cosine then ends at the new last epoch; the pretraining phase stays), so a machine that slows down
+(another job) shortens the run instead of overrunning. Should it still run over, training stops when
+the budget is spent. The plan and the time spent are stored in checkpoints: a run resumed with
+``ckpt_path=last`` keeps both.
 """
 from __future__ import annotations
 
@@ -45,7 +48,6 @@ class Plan:
     pretrain_epochs: int
     steps_per_second: float
     seconds_per_validation: float
-    measured_validation: bool = False
 
 
 def plan_epochs(remaining_s: float, steps_done: int, validations_done: int, steps_per_epoch: int,
@@ -87,11 +89,12 @@ class TimeBudget(pl.Callback):
         self.budget_s = 60.0 * float(minutes)
         self.calibration_steps, self.warmup_steps = int(calibration_steps), int(warmup_steps)
         self.plan: Plan | None = None
+        self.resumed = False  # a resumed run keeps the plan of its checkpoint
         self._spent_before = 0.0  # seconds of training before a resume
         self._start: float | None = None
         self._steps = 0  # training steps of this process
-        self._calibration: tuple[float, float] | None = None  # (clock, validation seconds) at its start
-        self._validations, self._validation_s, self._last_validation_s = 0, 0.0, None
+        self._timed: tuple[float, int, float] | None = None  # (clock, steps, validation s) when timing began
+        self._validations, self._validation_s = 0, 0.0
         self._validation_start: float | None = None
         self._reference: tuple[int, int] = (1, 0)
         self._stopped = False
@@ -101,31 +104,36 @@ class TimeBudget(pl.Callback):
         """Seconds of the budget spent (including before a resume)."""
         return self._spent_before + (clock() - self._start if self._start is not None else 0.0)
 
+    def _step_rate(self) -> float:
+        """Training steps per second since timing (re)started, validations excluded."""
+        start, steps, validation_s = self._timed
+        training_s = clock() - start - (self._validation_s - validation_s)
+        return (self._steps - steps) / max(training_s, 1e-9)
+
     # -------------------------------------------------------------------- hooks
     def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         self._reference = (int(trainer.max_epochs or 1), int(getattr(pl_module, "pretrain_epochs", 0)))
         self._start = clock()
-        if self.plan is not None:  # resumed: keep the plan
+        if self.resumed:
             self._apply(trainer, pl_module, self.plan, pretrain=True)
             log.info("time budget: resumed with the plan of %d epochs, %.1f of %.1f min spent",
                      self.plan.epochs, self._spent_before / 60, self.budget_s / 60)
 
     def on_train_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, *args: Any) -> None:
         self._steps += 1
-        if self._steps == self.warmup_steps:
-            self._calibration = (clock(), self._validation_s)
+        if self._steps == self.warmup_steps and not self.resumed:
+            self._timed = (clock(), self._steps, self._validation_s)
         elif self.plan is None and self._steps == self.warmup_steps + self.calibration_steps:
-            start, validation_before = self._calibration
-            training_s = clock() - start - (self._validation_s - validation_before)
-            rate = self.calibration_steps / max(training_s, 1e-9)
-            measured = self._last_validation_s is not None
-            val_s = self._last_validation_s if measured else VALIDATION_STEP_COST * _validation_batches(trainer) / rate
-            self._replan(trainer, pl_module, rate, val_s, measured)
+            rate = self._step_rate()
+            val_s = (self._validation_s / self._validations if self._validations
+                     else VALIDATION_STEP_COST * _validation_batches(trainer) / rate)
+            self._replan(trainer, pl_module, rate, val_s)
         if not self._stopped and self.elapsed() > self.budget_s:
             self._stopped = trainer.should_stop = True
+            trainer.fit_loop.min_epochs = 0  # Lightning would otherwise finish min_epochs first
             log.warning("time budget of %.1f min spent at epoch %d step %d: training stops here "
-                        "(the machine ran slower than when the plan was made)",
-                        self.budget_s / 60, trainer.current_epoch, trainer.global_step)
+                        "(the machine ran slower than planned)", self.budget_s / 60, trainer.current_epoch,
+                        trainer.global_step)
 
     def on_validation_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         self._validation_start = clock()
@@ -133,11 +141,13 @@ class TimeBudget(pl.Callback):
     def on_validation_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         if trainer.sanity_checking or self._validation_start is None:
             return
-        self._last_validation_s = clock() - self._validation_start
-        self._validation_s += self._last_validation_s
+        self._validation_s += clock() - self._validation_start
         self._validations += 1
-        if self.plan is not None and not self.plan.measured_validation:
-            self._replan(trainer, pl_module, self.plan.steps_per_second, self._last_validation_s, measured=True)
+        if self.plan is not None and not self.resumed and self._steps > self._timed[1]:
+            # the rate of the period since the last plan: a machine that slowed down shows at once
+            rate = self._step_rate()
+            self._timed = (clock(), self._steps, self._validation_s)
+            self._replan(trainer, pl_module, rate, self._validation_s / self._validations)
 
     def state_dict(self) -> dict[str, Any]:
         return {"budget_s": self.budget_s, "spent_s": self.elapsed(),
@@ -147,24 +157,25 @@ class TimeBudget(pl.Callback):
         self._spent_before = float(state_dict.get("spent_s", 0.0))
         plan = state_dict.get("plan")
         self.plan = Plan(**plan) if plan else None
-        if self.plan is not None:
-            self.plan.measured_validation = True  # a resumed run does not re-plan
+        self.resumed = self.plan is not None
 
     # -------------------------------------------------------------------- planning
-    def _replan(self, trainer: pl.Trainer, pl_module: pl.LightningModule, rate: float, val_s: float,
-                measured: bool) -> None:
-        epochs = plan_epochs(self.budget_s - self.elapsed(), self._steps, self._validations,
-                             int(trainer.num_training_batches), rate, val_s, int(trainer.check_val_every_n_epoch or 1))
+    def _replan(self, trainer: pl.Trainer, pl_module: pl.LightningModule, rate: float, val_s: float) -> None:
+        steps_per_epoch = int(trainer.num_training_batches)
+        epochs = plan_epochs(self.budget_s - self.elapsed(), self._steps, self._validations, steps_per_epoch,
+                             rate, val_s, int(trainer.check_val_every_n_epoch or 1))
         ref_epochs, ref_pretrain = self._reference
         epochs = max(min(epochs, ref_epochs), trainer.current_epoch + 1)
         first = self.plan is None
+        if not first and epochs == self.plan.epochs:
+            self.plan = Plan(epochs, self.plan.pretrain_epochs, rate, val_s)
+            return
         pretrain = scaled_pretrain(ref_pretrain, epochs, ref_epochs) if first else self.plan.pretrain_epochs
-        self.plan = Plan(epochs, pretrain, rate, val_s, measured)
+        self.plan = Plan(epochs, pretrain, rate, val_s)
         self._apply(trainer, pl_module, self.plan, pretrain=first)
-        steps = epochs * int(trainer.num_training_batches)
-        log.info("time budget %.1f min: ≈ %d steps in %d epochs (confidence loss from epoch %d) at %.2f steps/s, "
-                 "%.1f s per validation (%s)", self.budget_s / 60, steps, epochs, pretrain, rate, val_s,
-                 "measured" if measured else "estimated")
+        log.info("time budget %.1f min (%.1f spent): ≈ %d steps in %d epochs (confidence loss from epoch %d) at "
+                 "%.2f steps/s, %.1f s per validation", self.budget_s / 60, self.elapsed() / 60,
+                 epochs * steps_per_epoch, epochs, pretrain, rate, val_s)
 
     @staticmethod
     def _apply(trainer: pl.Trainer, pl_module: pl.LightningModule, plan: Plan, pretrain: bool) -> None:
