@@ -2,8 +2,8 @@
 import hydra
 from omegaconf import DictConfig
 
-from singleshot6d.evaluate import evaluate
-from singleshot6d.train import optimized_value  # also registers the config resolvers
+from singleshot6d.tasks.common import optimized_value
+from singleshot6d.tasks.evaluate import evaluate  # also registers the config resolvers
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="eval")

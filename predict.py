@@ -3,8 +3,7 @@
 import hydra
 from omegaconf import DictConfig
 
-import singleshot6d.train  # noqa: F401 - registers the config resolvers the object configs use
-from singleshot6d.inference import run_predict
+from singleshot6d.predict.cli import run_predict  # also registers the config resolvers
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="predict")

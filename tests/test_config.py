@@ -11,7 +11,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import OmegaConf, open_dict
 
-import singleshot6d.train  # noqa: F401  (registers the config resolvers)
+import singleshot6d.config  # noqa: F401  (registers the config resolvers)
 from singleshot6d.module import PoseModule
 
 REPO = Path(__file__).resolve().parents[1]

@@ -60,7 +60,7 @@ def _compose(overrides: list[str]):
 
 
 def test_train_config_with_missing_data_root_explains_layout_and_synthetic_fallback(tmp_path):
-    from singleshot6d.train import check_data
+    from singleshot6d.config import check_data
 
     cfg = _compose(["data=linemod", f"data.root={tmp_path / 'nope'}"])
     HydraConfig.instance().set_config(cfg)
@@ -174,7 +174,7 @@ def test_image_listed_but_missing_names_list_file_and_line(duck_dataset_copy):
 
 
 def test_truncated_checkpoint_is_named(tmp_path):
-    from singleshot6d.train import resolve_checkpoint
+    from singleshot6d.checkpoint import resolve_checkpoint
 
     path = tmp_path / "last.ckpt"
     torch.save({"state_dict": {"w": torch.zeros(1000)}}, path)
@@ -186,7 +186,7 @@ def test_truncated_checkpoint_is_named(tmp_path):
 
 @pytest.mark.parametrize("damage", ["truncated", "flipped bytes", "not a zip"])
 def test_damaged_checkpoint_is_named_by_resolve_and_by_ckpt_path_last(tmp_path, damage):
-    from singleshot6d.train import resolve_checkpoint
+    from singleshot6d.checkpoint import resolve_checkpoint
 
     path = tmp_path / "runs" / "a" / "checkpoints" / "last.ckpt"
     path.parent.mkdir(parents=True)

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 import torch
 
-from singleshot6d.export import OnnxPredictor, export_onnx, load_checkpoint, main, model_from_state_dict
+from singleshot6d.checkpoint import load_checkpoint, model_from_state_dict
+from singleshot6d.export import OnnxPredictor, export_onnx, main
 from singleshot6d.model import YoloPose, save_darknet_weights
 from singleshot6d.model.fast import FastPredictor
 

@@ -330,7 +330,7 @@ def test_sparse_silencing_equals_dense_definition(sil_thresh):
     raw = raw.reshape(B, A * (19 + C), S, S)
     t = loss.build_targets(raw, targets, (640, 480))
 
-    from singleshot6d.decode import grid_points, split_head
+    from singleshot6d.model.head import grid_points, split_head
 
     px, py = grid_points(split_head(raw, C, A))
     gx, gy = targets[:, :, 1::2].clone(), targets[:, :, 2::2].clone()

@@ -1,4 +1,4 @@
-"""predict.py / singleshot6d.inference: unlabelled images, video, camera files, backends, outputs.
+"""predict.py / singleshot6d.predict: unlabelled images, video, camera files, backends, outputs.
 
 A tiny random width-1/8 network (a PoseModule checkpoint, and the same weights as a darknet file)
 on a few synthetic images (D's generator, 160×120); nothing is trained. With detection_threshold 0
@@ -19,17 +19,19 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-import singleshot6d.train  # noqa: F401 - registers the config resolvers
-from singleshot6d import inference
+import singleshot6d.config  # noqa: F401 - registers the config resolvers
+from singleshot6d import predict
+from singleshot6d.predict import cli as predict_cli, sources as predict_sources
 from singleshot6d.data.meshes import builtin_mesh
 from singleshot6d.data.synthesize import synthesize
 from singleshot6d.geometry import LINEMOD_K, ObjectModel, camera_matrix, project
-from singleshot6d.inference import (Camera, CameraFileError, Predictor, TorchBackend, UnreadableImageError,
+from singleshot6d.predict import (Camera, CameraFileError, Predictor, TorchBackend, UnreadableImageError,
                                     camera_from_dict, load_camera, load_checkpoint_model, open_source,
                                     preprocess, read_image, run_predict)
 from singleshot6d.metrics import read_bop_csv
 from singleshot6d.model import save_darknet_weights
-from singleshot6d.module import PoseModule, object_metadata
+from singleshot6d.checkpoint import object_metadata
+from singleshot6d.module import PoseModule
 
 REPO = Path(__file__).resolve().parents[1]
 SIZE = (160, 120)
@@ -101,10 +103,10 @@ def test_camera_file_formats(tmp_path, data):
     assert cam.image_size == SIZE
     # the camera as a config mapping: camera="{fx: 500, fy: 510, cx: 320.5, cy: 240.25}"
     cfg = predict_cfg(tmp_path / "run", "camera={fx: 500, fy: 510, cx: 320.5, cy: 240.25}")
-    np.testing.assert_array_equal(inference.camera_from_config(cfg.camera).K, K)
+    np.testing.assert_array_equal(predict.camera_from_config(cfg.camera).K, K)
     with pytest.raises(CameraFileError, match="camera= in the config: .*missing cy"):
-        inference.camera_from_config({"fx": 1, "fy": 1, "cx": 0})
-    np.testing.assert_array_equal(inference.camera_from_config(None).K, LINEMOD_K)
+        predict.camera_from_config({"fx": 1, "fy": 1, "cx": 0})
+    np.testing.assert_array_equal(predict.camera_from_config(None).K, LINEMOD_K)
 
 
 @pytest.mark.parametrize("content, message", [
@@ -133,8 +135,8 @@ def test_camera_missing_file_and_size_mismatch(tmp_path):
     cam.check_image((640, 480), "a.png")
     with pytest.raises(ValueError, match=r"b.png: image is 320×240 px but the camera \(cam.json\)"):
         cam.check_image((320, 240), "b.png")
-    assert inference.camera_size_warning(inference.default_camera(), (320, 240))
-    assert inference.camera_size_warning(inference.default_camera(), (640, 480)) is None
+    assert predict.camera_size_warning(predict.default_camera(), (320, 240))
+    assert predict.camera_size_warning(predict.default_camera(), (640, 480)) is None
 
 
 # ------------------------------------------------------------------------------------------ sources
@@ -144,7 +146,7 @@ def test_directory_source_is_sorted_and_lists_other_files(tmp_path, data, caplog
     for name in ("img10.png", "img2.png", "img1.jpg", "img1.png"):
         cv2.imwrite(str(tmp_path / name), image[..., ::-1])
     (tmp_path / "notes.txt").write_text("x")
-    with caplog.at_level(logging.INFO, logger="singleshot6d.inference"):
+    with caplog.at_level(logging.INFO, logger="singleshot6d.predict"):
         source = open_source(tmp_path)
     assert "notes.txt" in caplog.text
     frames = list(source)
@@ -267,7 +269,7 @@ def test_known_pose_comes_out_in_json_and_csv(tmp_path, data, tiny, monkeypatch)
     t = np.array([0.02, -0.015, 0.6])
     points = project(points3d, cam.K, R, t)
     head = _head_for(points, SIZE, INPUT // 32)
-    monkeypatch.setattr(inference, "make_backend", lambda *a, **k: lambda x: head.expand(len(x), -1, -1, -1))
+    monkeypatch.setattr(predict_cli, "make_backend", lambda *a, **k: lambda x: head.expand(len(x), -1, -1, -1))
     out = tmp_path / "run"
     run_predict(predict_cfg(out, f"ckpt_path={tiny['ckpt']}", f"input={data['images']}",
                             f"camera={data['camera']}"))
@@ -302,21 +304,21 @@ def test_darknet_weights_give_the_checkpoint_predictions(tmp_path, data, tiny):
 
 
 def test_control_points_from_config(data):
-    builtin = inference.objects_from_config([{"name": "duck"}])[0].control_points
+    builtin = predict.objects_from_config([{"name": "duck"}])[0].control_points
     manifest = json.loads((data["root"] / "manifest.json").read_text())
     obj_id = manifest["objects"][0]["obj_id"]
-    linemod = inference.objects_from_config([{"name": "duck"}], meshes_from=data["root"] / "linemod")[0]
-    bop = inference.objects_from_config([{"name": "duck", "obj_id": obj_id}], meshes_from=data["root"] / "bop")[0]
-    mesh = inference.objects_from_config([{"name": "x", "mesh": str(data["root"] / "linemod/duck/duck.ply")}])[0]
+    linemod = predict.objects_from_config([{"name": "duck"}], meshes_from=data["root"] / "linemod")[0]
+    bop = predict.objects_from_config([{"name": "duck", "obj_id": obj_id}], meshes_from=data["root"] / "bop")[0]
+    mesh = predict.objects_from_config([{"name": "x", "mesh": str(data["root"] / "linemod/duck/duck.ply")}])[0]
     for got in (linemod.control_points, bop.control_points, mesh.control_points):
         np.testing.assert_allclose(got, builtin, atol=1e-5)  # meshes written as PLY (BOP in mm)
     assert bop.obj_id == obj_id and mesh.name == "x"
-    given = inference.objects_from_config([{"name": "y", "control_points": builtin.tolist()}])[0]
+    given = predict.objects_from_config([{"name": "y", "control_points": builtin.tolist()}])[0]
     np.testing.assert_array_equal(given.control_points, builtin)
     with pytest.raises(ValueError, match="object y: control_points must be 9×3"):
-        inference.objects_from_config([{"name": "y", "control_points": [[0, 0, 0]]}])
+        predict.objects_from_config([{"name": "y", "control_points": [[0, 0, 0]]}])
     with pytest.raises(ValueError, match="object cat: no mesh"):
-        inference.objects_from_config([{"name": "cat"}])
+        predict.objects_from_config([{"name": "cat"}])
 
 
 def test_exactly_one_model_source(tmp_path, tiny, data):
@@ -395,7 +397,7 @@ class FakeWebcam:
 @pytest.mark.parametrize("stop", ["max_frames", "ctrl_c"])
 def test_webcam_stops_at_max_frames_or_ctrl_c(tmp_path, data, tiny, monkeypatch, stop):
     fake = FakeWebcam(cv2.imread(str(data["files"][0])), interrupt_at=3 if stop == "ctrl_c" else None)
-    monkeypatch.setattr(inference.cv2, "VideoCapture", fake)
+    monkeypatch.setattr(predict_sources.cv2, "VideoCapture", fake)
     extra = ["max_frames=2"] if stop == "max_frames" else []
     out = tmp_path / "run"
     summary = run_predict(predict_cfg(out, f"ckpt_path={tiny['ckpt']}", "input=webcam:0", *extra))
@@ -405,10 +407,10 @@ def test_webcam_stops_at_max_frames_or_ctrl_c(tmp_path, data, tiny, monkeypatch,
 
 
 def test_show_without_gui_says_so(tmp_path, data, tiny, caplog, monkeypatch):
-    reason = inference.gui_unavailable_reason()
+    reason = predict.gui_unavailable_reason()
     if reason is None:
         pytest.skip("this OpenCV has a GUI and a display")
-    with caplog.at_level(logging.WARNING, logger="singleshot6d.inference"):
+    with caplog.at_level(logging.WARNING, logger="singleshot6d.predict"):
         summary = run_predict(predict_cfg(tmp_path / "run", f"ckpt_path={tiny['ckpt']}",
                                           f"input={data['files'][0]}", "show=true"))
     assert summary["frames"] == 1
@@ -416,7 +418,7 @@ def test_show_without_gui_says_so(tmp_path, data, tiny, caplog, monkeypatch):
 
 
 def test_default_camera_warns_on_other_image_sizes(tmp_path, data, tiny, caplog):
-    with caplog.at_level(logging.WARNING, logger="singleshot6d.inference"):
+    with caplog.at_level(logging.WARNING, logger="singleshot6d.predict"):
         run_predict(predict_cfg(tmp_path / "run", f"ckpt_path={tiny['ckpt']}", f"input={data['images']}"))
     assert caplog.text.count("default LINEMOD_K") == 1  # once per image size
     rec = next(iter(load_records(tmp_path / "run").values()))
@@ -438,7 +440,7 @@ def test_onnx_export_and_backend_match_pytorch(tmp_path, data, tiny):
     # a lower neighbourhood threshold makes the 3×3 averaging mix several cells: a stricter comparison
     options = {"detection_threshold": 0.0, "neighbourhood_threshold": 0.05}
     torch_dets = Predictor(TorchBackend(net), spec, cam.K, INPUT, options)(images)
-    onnx_backend = inference.make_backend(onnx=onnx)
+    onnx_backend = predict.make_backend(onnx=onnx)
     onnx_dets = Predictor(onnx_backend, spec, cam.K, INPUT, options)(images)
     assert any(d[0].num_averaged > 1 for d in torch_dets)
     for a, b in zip(torch_dets, onnx_dets):
@@ -462,7 +464,7 @@ def test_fast_backend_matches_eager(tmp_path, data, tiny):
     images = [read_image(p) for p in data["files"]]
     net, spec = load_checkpoint_model(tiny["ckpt"])
     eager = Predictor(TorchBackend(net), spec, LINEMOD_K, INPUT)(images)
-    fast_backend = inference.make_backend(net, fast=True, fast_dtype="float32")
+    fast_backend = predict.make_backend(net, fast=True, fast_dtype="float32")
     fast = Predictor(fast_backend, spec, LINEMOD_K, INPUT)(images)
     for a, b in zip(eager, fast):
         assert a[0].cls == b[0].cls and np.abs(a[0].points - b[0].points).max() < 0.1

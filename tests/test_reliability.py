@@ -207,7 +207,7 @@ def test_last_checkpoint_follows_the_latest_epoch_on_a_plateau(tmp_path):
     from hydra import compose, initialize_config_dir
 
     from singleshot6d.safety import AtomicCheckpointIO
-    from singleshot6d.train import instantiate_callbacks
+    from singleshot6d.config import instantiate_callbacks
 
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=[f"paths.output_dir={tmp_path}", f"paths.root_dir={tmp_path}"])

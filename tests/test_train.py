@@ -14,11 +14,12 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import open_dict
 
-from singleshot6d.evaluate import evaluate
+from singleshot6d.checkpoint import checkpoint_metadata
 from singleshot6d.loss import RegionLoss
-from singleshot6d.module import PoseModule, checkpoint_metadata
+from singleshot6d.module import PoseModule
 from singleshot6d.safety import NonFiniteLossError
-from singleshot6d.train import train
+from singleshot6d.tasks.evaluate import evaluate
+from singleshot6d.tasks.train import train
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 HEADLINE = ("test/proj5", "test/add10", "test/5cm5deg", "test/iou50")
@@ -127,7 +128,7 @@ def test_fast_dev_run(tiny_data, tmp_path):
 
 
 def test_no_validation_run_returns_no_optimized_metric_with_a_warning(tiny_data, tmp_path, caplog):
-    from singleshot6d.train import optimized_value
+    from singleshot6d.tasks.common import optimized_value
 
     cfg = compose_run("train", [*tiny_overrides(tiny_data, tmp_path), "trainer.max_epochs=1",
                                 "trainer.check_val_every_n_epoch=2", "test=false"], tmp_path / "run")

@@ -16,9 +16,54 @@ from typing import Iterable, Sequence
 import numpy as np
 import torch
 
-from singleshot6d.loss import centred_iou
-
 BOX_POINTS = ("corners", "all")
+
+#: Anchor shapes (w, h) in grid cells of the released Occlusion model (docs/method.md).
+OCCLUSION_ANCHORS: tuple[tuple[float, float], ...] = (
+    (1.4820, 2.2412),
+    (2.0501, 3.1265),
+    (2.3946, 4.6891),
+    (3.1018, 3.9910),
+    (3.4879, 5.8851),
+)
+
+
+def centred_iou(boxes: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
+    """IoU of centre-aligned boxes: ``boxes`` (..., 2) and ``anchors`` (A, 2) as (w, h) → (..., A)."""
+    w, h = boxes[..., 0:1], boxes[..., 1:2]
+    aw, ah = anchors[:, 0], anchors[:, 1]
+    inter = torch.minimum(w, aw) * torch.minimum(h, ah)
+    union = w * h + aw * ah - inter
+    return torch.where(union > 0, inter / union.clamp(min=1e-12), torch.zeros_like(inter))
+
+
+def parse_anchors(anchors, num_anchors: int) -> torch.Tensor:
+    """(A,2) float tensor of anchor (w, h) in grid cells from pairs or a flat list.
+
+    ``None`` gives :data:`OCCLUSION_ANCHORS` for A = 5 and a unit placeholder for A = 1 (one anchor
+    needs no shape); any other A needs explicit anchors.
+    """
+    if anchors is None or (hasattr(anchors, "__len__") and len(anchors) == 0):
+        if num_anchors == 1:
+            return torch.ones(1, 2)
+        if num_anchors == len(OCCLUSION_ANCHORS):
+            return torch.tensor(OCCLUSION_ANCHORS, dtype=torch.float32)
+        raise ValueError(f"{num_anchors} anchors need explicit (w, h) anchors (e.g. from singleshot6d.anchors)")
+    a = torch.as_tensor([list(p) for p in anchors] if _is_nested(anchors) else list(anchors), dtype=torch.float32)
+    a = a.reshape(-1, 2)
+    if len(a) != num_anchors:
+        raise ValueError(f"got {len(a)} anchors (w, h) but num_anchors = {num_anchors}")
+    if not bool((a > 0).all()):
+        raise ValueError(f"anchor sizes must be positive, got {a.tolist()}")
+    return a
+
+
+def _is_nested(seq) -> bool:
+    try:
+        return len(seq) > 0 and hasattr(seq[0], "__len__")
+    except TypeError:
+        return False
+
 
 
 def _iou(boxes: np.ndarray, centres: np.ndarray) -> np.ndarray:

@@ -8,7 +8,6 @@ cells or anchors).
 """
 from __future__ import annotations
 
-from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Mapping, Sequence
@@ -17,8 +16,9 @@ import numpy as np
 import torch
 
 from singleshot6d.geometry import DEFAULT_PNP_METHOD, solve_pnp_batch
+from singleshot6d.model.head import NUM_KEYPOINTS, grid_points, split_head
+from singleshot6d.threads import one_thread
 
-NUM_KEYPOINTS = 9
 SELECTIONS = ("score", "released")
 
 
@@ -46,48 +46,6 @@ class Detection:
     cell: tuple[int, int] = (0, 0)
     anchor: int = 0
     num_averaged: int = 1
-
-
-def split_head(output: torch.Tensor, num_classes: int, num_anchors: int, num_keypoints: int = NUM_KEYPOINTS):
-    """View the raw head (B, A·(2K+1+C), H, W) as (B, A, 2K+1+C, H, W); clear error on a wrong size."""
-    if output.ndim != 4:
-        raise ValueError(f"raw output must be (B, A*(19+C), H, W), got shape {tuple(output.shape)}")
-    B, ch, H, W = output.shape
-    per_anchor = 2 * num_keypoints + 1 + num_classes
-    if ch != num_anchors * per_anchor:
-        raise ValueError(
-            f"raw output has {ch} channels; {num_anchors} anchors x {per_anchor} "
-            f"(2*{num_keypoints}+1+{num_classes} classes) = {num_anchors * per_anchor} expected"
-        )
-    return output.view(B, num_anchors, per_anchor, H, W)
-
-
-def cell_offsets(H: int, W: int, like: torch.Tensor) -> torch.Tensor:
-    """(2,H,W) grid-cell offsets in ``like``'s dtype and device: column i (x) and row j (y) of each cell.
-    A cached tensor shared by all callers: read it, never write it."""
-    return _cell_offsets(H, W, like.dtype, like.device)
-
-
-@lru_cache(maxsize=32)
-def _cell_offsets(H: int, W: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    return torch.stack(torch.meshgrid(torch.arange(W, device=device, dtype=dtype),
-                                      torch.arange(H, device=device, dtype=dtype), indexing="xy"))
-
-
-def grid_points(raw: torch.Tensor, num_keypoints: int = NUM_KEYPOINTS) -> tuple[torch.Tensor, torch.Tensor]:
-    """Point predictions (B,A,K,H,W) x and y in normalised image coordinates from the split head.
-
-    ``x_0 = (σ(t) + i) / W`` for the centroid, ``x_k = (t + i) / W`` for the corners (same for y with
-    the row j and H). The two results are views into one (B,A,K,2,H,W) tensor.
-    """
-    B, A, _, H, W = raw.shape
-    K = num_keypoints
-    t = raw[:, :, : 2 * K].reshape(B, A, K, 2, H, W)
-    offset = cell_offsets(H, W, raw)
-    points = t + offset
-    torch.sigmoid(t[:, :, 0], out=points[:, :, 0]).add_(offset)
-    px, py = points[:, :, :, 0], points[:, :, :, 1]
-    return px.mul_(1.0 / W), py.mul_(1.0 / H)
 
 
 @torch.no_grad()
@@ -232,24 +190,6 @@ def _neighbourhoods(A: int, H: int, W: int, device: torch.device) -> tuple[torch
     is_best = ((aa == a) & (dj == 0) & (di == 0)).expand(A, H, W, A, 3, 3)
     L = A * H * W
     return flat.reshape(L, A * 9), inside.reshape(L, A * 9), is_best.reshape(L, A * 9)
-
-
-@contextmanager
-def one_thread(device: torch.device):
-    """Run small CPU tensor work (decoding, loss targets) on one intra-op thread; no-op elsewhere.
-
-    For these 10k–200k-element ops a parallel region costs more than it saves, and when other
-    processes keep the cores busy each region can wait milliseconds for a thread (measured: loss
-    targets 5 ms on one thread, ~50 ms on two on the loaded 2-core machine). Restores the setting."""
-    if device.type != "cpu" or torch.get_num_threads() == 1:
-        yield
-        return
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
 
 
 def _nms_select(key, points, size, max_keep: int, iou_threshold: float, candidates: int):

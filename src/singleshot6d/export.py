@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import pickle
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .checkpoint import load_checkpoint
 from .model import YoloPose, load_darknet_weights
 from .model.fast import fold_batchnorm
 
@@ -145,79 +145,6 @@ class OnnxPredictor:
                              f"of {self.stride}, got shape {x.shape}")
         out = self.session.run(None, {self.input_name: np.ascontiguousarray(x, dtype=np.float32)})[0]
         return torch.from_numpy(out)
-
-
-def _find_key(tree, key):
-    """First value of ``key`` in a nested dict/list (e.g. Lightning ``hyper_parameters``), else None."""
-    if isinstance(tree, Mapping):
-        if key in tree:
-            return tree[key]
-        children = tree.values()
-    elif isinstance(tree, (list, tuple)):
-        children = tree
-    else:
-        return None
-    for child in children:
-        found = _find_key(child, key)
-        if found is not None:
-            return found
-    return None
-
-
-#: YoloPose arguments beyond A, C and width that a checkpoint's model config may set (not in the weights)
-ARCHITECTURE_KEYS = ("leaky_slope", "bn_eps", "bn_momentum")
-
-
-def model_from_state_dict(state_dict: Mapping[str, torch.Tensor], num_classes: int | None = None,
-                          num_anchors: int | None = None, width: float | None = None,
-                          prefix: str = "net.", **architecture) -> YoloPose:
-    """Build a YoloPose and load ``state_dict`` (keys optionally prefixed with ``prefix``, as in a
-    PoseModule checkpoint). Width defaults to what the first conv implies; A and C must be given unless
-    the head has 20 channels (single object: A = C = 1); ``architecture``: other YoloPose arguments
-    (:data:`ARCHITECTURE_KEYS`, e.g. ``leaky_slope``)."""
-    if any(k.startswith(prefix) for k in state_dict):
-        state_dict = {k[len(prefix):]: v for k, v in state_dict.items() if k.startswith(prefix)}
-    try:
-        first, head = state_dict["stage1.0.conv.weight"], state_dict["head.weight"]
-    except KeyError as err:
-        raise ValueError(f"not a YoloPose state_dict: no {err} (keys start {sorted(state_dict)[:3]})") from None
-    if width is None:
-        width = first.shape[0] / 32
-    if num_classes is None and num_anchors is None and head.shape[0] == 20:
-        num_classes, num_anchors = 1, 1
-    if num_classes is None or num_anchors is None:
-        raise ValueError(f"the head has {head.shape[0]} channels = A·(19 + C); give num_classes and num_anchors")
-    model = YoloPose(num_classes=num_classes, num_anchors=num_anchors, width=width, **architecture)
-    model.load_state_dict(state_dict, strict=True)
-    return model
-
-
-def load_checkpoint(path: str | Path, num_classes: int | None = None, num_anchors: int | None = None,
-                    width: float | None = None) -> YoloPose:
-    """The YoloPose of a Lightning checkpoint (``state_dict`` keys ``net.*``) or of a plain state_dict
-    file; A, C and width are taken from the checkpoint (its ``singleshot6d`` metadata, else its
-    hyper-parameters) when not given, and so are :data:`ARCHITECTURE_KEYS` (the leaky slope, the
-    BatchNorm epsilon …: not stored in the weights, they change the outputs)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError:  # Lightning checkpoints may pickle config objects in hyper-parameters
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    state = ckpt.get("state_dict", ckpt) if isinstance(ckpt, Mapping) else None
-    if not isinstance(state, Mapping):
-        raise ValueError(f"{path}: no state_dict in the checkpoint")
-    # PoseModule writes its architecture under "singleshot6d"; Lightning keeps "hyper_parameters"
-    meta = [ckpt.get("singleshot6d", {}), ckpt.get("hyper_parameters", {})]
-    num_classes = num_classes if num_classes is not None else _find_key(meta, "num_classes")
-    num_anchors = num_anchors if num_anchors is not None else _find_key(meta, "num_anchors")
-    width = width if width is not None else _find_key(meta, "width")
-    architecture = {k: v for k in ARCHITECTURE_KEYS if (v := _find_key(meta, k)) is not None}
-    try:
-        return model_from_state_dict(state, num_classes, num_anchors, width, **architecture)
-    except (ValueError, RuntimeError) as err:
-        raise ValueError(f"{path}: {err}") from err
 
 
 def main(argv: list[str] | None = None) -> float:

@@ -30,19 +30,12 @@ import torch
 from torch import nn
 from torch.autograd.function import once_differentiable
 
-from singleshot6d.decode import NUM_KEYPOINTS, cell_offsets, one_thread, split_head
+from singleshot6d.anchors import BOX_POINTS, OCCLUSION_ANCHORS, centred_iou, parse_anchors  # noqa: F401 - OCCLUSION_ANCHORS re-exported
+from singleshot6d.model.head import NUM_KEYPOINTS, cell_offsets, split_head
+from singleshot6d.threads import one_thread
 
 
-#: Anchor shapes (w, h) in grid cells of the released Occlusion model (DESIGN §1).
-OCCLUSION_ANCHORS: tuple[tuple[float, float], ...] = (
-    (1.4820, 2.2412),
-    (2.0501, 3.1265),
-    (2.3946, 4.6891),
-    (3.1018, 3.9910),
-    (3.4879, 5.8851),
-)
-
-ANCHOR_BOX_POINTS = ("corners", "all")
+ANCHOR_BOX_POINTS = BOX_POINTS
 REDUCTIONS = ("image_mean", "sum")
 
 
@@ -559,43 +552,6 @@ class _AnalyticGradient(torch.autograd.Function):
     def backward(ctx, *grads: torch.Tensor):
         with one_thread(grads[0].device):
             return ctx.gradient.dense(*grads), None
-
-
-def centred_iou(boxes: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
-    """IoU of centre-aligned boxes: ``boxes`` (..., 2) and ``anchors`` (A, 2) as (w, h) → (..., A)."""
-    w, h = boxes[..., 0:1], boxes[..., 1:2]
-    aw, ah = anchors[:, 0], anchors[:, 1]
-    inter = torch.minimum(w, aw) * torch.minimum(h, ah)
-    union = w * h + aw * ah - inter
-    return torch.where(union > 0, inter / union.clamp(min=1e-12), torch.zeros_like(inter))
-
-
-def parse_anchors(anchors, num_anchors: int) -> torch.Tensor:
-    """(A,2) float tensor of anchor (w, h) in grid cells from pairs or a flat list.
-
-    ``None`` gives :data:`OCCLUSION_ANCHORS` for A = 5 and a unit placeholder for A = 1 (one anchor
-    needs no shape); any other A needs explicit anchors.
-    """
-    if anchors is None or (hasattr(anchors, "__len__") and len(anchors) == 0):
-        if num_anchors == 1:
-            return torch.ones(1, 2)
-        if num_anchors == len(OCCLUSION_ANCHORS):
-            return torch.tensor(OCCLUSION_ANCHORS, dtype=torch.float32)
-        raise ValueError(f"{num_anchors} anchors need explicit (w, h) anchors (e.g. from singleshot6d.anchors)")
-    a = torch.as_tensor([list(p) for p in anchors] if _is_nested(anchors) else list(anchors), dtype=torch.float32)
-    a = a.reshape(-1, 2)
-    if len(a) != num_anchors:
-        raise ValueError(f"got {len(a)} anchors (w, h) but num_anchors = {num_anchors}")
-    if not bool((a > 0).all()):
-        raise ValueError(f"anchor sizes must be positive, got {a.tolist()}")
-    return a
-
-
-def _is_nested(seq) -> bool:
-    try:
-        return len(seq) > 0 and hasattr(seq[0], "__len__")
-    except TypeError:
-        return False
 
 
 def _image_size(image_size, batch: int, dtype, device) -> torch.Tensor:

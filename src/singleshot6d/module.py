@@ -4,7 +4,7 @@
 ``decode/``, ``evaluation/``) and two factories (optimizer and scheduler, ``_partial_: true``), so a
 checkpoint alone rebuilds it: ``PoseModule.load_from_checkpoint(path)``. The checkpoint also holds the
 object metadata the network was trained for (name, class, BOP id, control points, diameter, symmetry,
-anchors; key ``"singleshot6d"``, see :func:`checkpoint_metadata`), so inference can decode and run PnP
+anchors; key ``"singleshot6d"``, see :mod:`singleshot6d.checkpoint`), so inference can decode and run PnP
 without the dataset.
 
 Logged metric names (stable): ``train/loss`` and its parts ``train/loss_x`` … , the loss weights in use
@@ -28,11 +28,13 @@ import lightning.pytorch as pl
 import numpy as np
 import torch
 
-from singleshot6d.decode import decode, estimate_poses
-from singleshot6d.geometry import DEFAULT_PNP_METHOD, ObjectModel, solve_pnp
+from singleshot6d.checkpoint import (CHECKPOINT_KEY, build_net, checkpoint_metadata,  # noqa: F401 - re-exported
+                                     metadata_entry, object_metadata, read_entry)
+from singleshot6d.geometry import ObjectModel, solve_pnp
 from singleshot6d.loss import LossWeights, RegionLoss
 from singleshot6d.metrics import BopResult, DetectionEvaluator, PoseEvaluator, detection_box, write_bop_csv
-from singleshot6d.model import YoloPose
+from singleshot6d.model.head import LABEL_CLASS, label_points
+from singleshot6d.pipeline import PosePipeline
 from singleshot6d.safety import NonFiniteLossGuard
 from singleshot6d import viz
 
@@ -41,45 +43,6 @@ log = logging.getLogger(__name__)
 #: Metrics always logged under ``<stage>/<name>`` (and ``<stage>/<name>_best``) with the default thresholds.
 HEADLINE_METRICS = ("proj5", "add10", "iou50", "5cm5deg")
 LOSS_PARTS = ("loss_x", "loss_y", "loss_conf", "loss_cls")
-#: Keys of the ``model`` config that are not :class:`YoloPose` arguments.
-_NET_EXTRA_KEYS = ("anchors",)
-CHECKPOINT_KEY = "singleshot6d"
-
-
-def build_net(net: Mapping[str, Any], num_classes: int) -> YoloPose:
-    """A :class:`YoloPose` from a ``model/`` config (``width``, ``num_anchors``, ``init_weights`` …)."""
-    kwargs = {k: v for k, v in net.items() if k not in _NET_EXTRA_KEYS}
-    return YoloPose(num_classes=num_classes, **kwargs)
-
-
-def object_metadata(obj: ObjectModel) -> dict:
-    """What inference needs of an object without its mesh: plain, JSON-able values (metres)."""
-    return {
-        "name": obj.name,
-        "cls": int(obj.cls),
-        "obj_id": int(obj.obj_id),
-        "diameter": float(obj.diameter),
-        "symmetric": bool(obj.symmetric),
-        "control_points": np.asarray(obj.control_points, dtype=np.float64).tolist(),
-    }
-
-
-def checkpoint_metadata(path: str | Path) -> dict:
-    """The ``"singleshot6d"`` entry of a checkpoint written by :class:`PoseModule`.
-
-    Keys: ``objects`` (list of :func:`object_metadata` dicts, in class order), ``num_classes``,
-    ``num_anchors``, ``anchors`` ((A,2) list of grid-cell sizes, or None), ``width``, ``net`` (the
-    ``model/`` config), ``decode`` (the decoding config it was validated with).
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    if CHECKPOINT_KEY not in ckpt:
-        raise ValueError(f"{path} was not written by singleshot6d's PoseModule (no {CHECKPOINT_KEY!r} entry)")
-    return ckpt[CHECKPOINT_KEY]
-
-
 class PoseModule(pl.LightningModule):
     """Single-shot 6D pose training, validation and test.
 
@@ -143,8 +106,7 @@ class PoseModule(pl.LightningModule):
             [float(v) for v in a] for a in anchors
         ]
         self.criterion = self._make_criterion(self.anchors)
-        self.decode_cfg = dict(decode or {})
-        self.pnp_method = self.decode_cfg.pop("pnp_method", DEFAULT_PNP_METHOD)
+        self.pipeline = PosePipeline(self.num_classes, self.net.num_anchors, decode)
         evaluation = dict(evaluation or {})
         self.gt_pose = evaluation.pop("gt_pose", "dataset")
         if self.gt_pose not in ("dataset", "pnp"):
@@ -213,22 +175,13 @@ class PoseModule(pl.LightningModule):
         hparams = checkpoint.get("hyper_parameters")
         if hparams is not None and hparams.get("net", {}).get("init_weights"):
             hparams["net"] = {**hparams["net"], "init_weights": None}
-        checkpoint[CHECKPOINT_KEY] = {
-            "objects": self.metadata,
-            "num_classes": self.num_classes,
-            "num_anchors": self.net.num_anchors,
-            "anchors": self.criterion.anchors.cpu().tolist(),
-            "width": self.net.width,
-            "net": {**dict(self.hparams["net"]), "init_weights": None},
-            "decode": dict(self.hparams.get("decode") or {}),
-            "best": dict(self.best),
-            "nonfinite": self.loss_guard.state_dict(),
-        }
+        checkpoint[CHECKPOINT_KEY] = metadata_entry(
+            self.metadata, self.num_classes, self.net.num_anchors, self.criterion.anchors.cpu().tolist(),
+            self.net.width, self.hparams["net"], self.hparams.get("decode"), self.best,
+            self.loss_guard.state_dict())
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        meta = checkpoint.get(CHECKPOINT_KEY)
-        if meta is None:
-            raise ValueError("checkpoint has no singleshot6d metadata (not written by PoseModule)")
+        meta = read_entry(checkpoint)
         self.metadata = meta["objects"]
         if meta.get("anchors") is not None:
             self.anchors = meta["anchors"]
@@ -297,11 +250,12 @@ class PoseModule(pl.LightningModule):
     def predict_poses(self, images: torch.Tensor, image_size, K) -> list[list]:
         """Decoded detections with poses for a batch: per image a list of
         :class:`~singleshot6d.decode.Detection` (points in px of the original image, R, t)."""
-        output = self.net(images)
-        with torch.autocast(device_type=output.device.type, enabled=False):  # decode in float32
-            detections = decode(output.float(), self.num_classes, self.net.num_anchors, image_size,
-                                **self.decode_cfg)
-        return estimate_poses(detections, self.control_points, K, method=self.pnp_method)
+        return self.pipeline(self.net(images), image_size, self.control_points, K)
+
+    @property
+    def pnp_method(self) -> str:
+        """The PnP method of the decoding config (:attr:`pipeline`)."""
+        return self.pipeline.pnp_method
 
     def _start(self, stage: str) -> None:
         if not self.objects:
@@ -339,10 +293,10 @@ class PoseModule(pl.LightningModule):
             meta = metas[b]
             key = meta.get("path") or (meta.get("scene_id"), meta.get("im_id"), b)
             for n, row in enumerate(targets[b]):
-                if row[0] < 0:
+                if row[LABEL_CLASS] < 0:
                     continue
-                cls = int(row[0])
-                points = row[1:19].reshape(9, 2) * np.array([W, H], dtype=np.float64)
+                cls = int(row[LABEL_CLASS])
+                points = label_points(row) * np.array([W, H], dtype=np.float64)
                 R_gt, t_gt = self._gt_pose(cls, points, Ks[b], R_all, t_all, b, n)
                 det = next((d for d in dets if d.cls == cls), None)
                 has = det is not None and det.pnp_ok

@@ -9,9 +9,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-#: Values per anchor that are not class scores: 9 control points × (x, y) + confidence.
-POINT_CHANNELS = 18
-BOX_CHANNELS = POINT_CHANNELS + 1
+from .head import channels_per_anchor
+
 
 # (out_channels, kernel) of the conv layers of the two trunk stages; "M" = 2×2 max-pool, stride 2.
 # Stage 1 ends at stride 16 (the passthrough source, cfg layer 16); stage 2 continues to stride 32 and
@@ -126,7 +125,7 @@ class YoloPose(nn.Module):
     @property
     def num_outputs(self) -> int:
         """Head channels ``A·(19 + C)``."""
-        return self.num_anchors * (BOX_CHANNELS + self.num_classes)
+        return self.num_anchors * channels_per_anchor(self.num_classes)
 
     def darknet_layers(self) -> list[nn.Module]:
         """The 23 conv layers in darknet file order: ``ConvBNLeaky`` blocks, then the head ``Conv2d``."""

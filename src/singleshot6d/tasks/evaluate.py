@@ -18,8 +18,9 @@ import lightning.pytorch as pl
 
 from singleshot6d.model import load_darknet_weights
 from singleshot6d.module import HEADLINE_METRICS, PoseModule
-from singleshot6d.train import (check_data, instantiate_loggers, log_config, resolve_checkpoint,
-                                scalar_metrics, write_json)
+from singleshot6d.checkpoint import resolve_checkpoint
+from singleshot6d.config import check_data, instantiate_loggers, log_config
+from singleshot6d.tasks.common import scalar_metrics, write_json
 
 log = logging.getLogger(__name__)
 

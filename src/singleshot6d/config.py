@@ -1,19 +1,13 @@
-"""The training task behind ``python train.py``: compose → instantiate → fit → test → metrics JSON.
-
-Helpers shared with :mod:`singleshot6d.evaluate` (logger/callback instantiation, resuming, the
-missing-data message, metrics files) live here too.
+"""Configuration support shared by the tasks and ``predict.py``: the config resolvers (registered on
+import), the missing-data messages, and the logger and callback set-up.
 """
 from __future__ import annotations
 
-import json
 import logging
-import math
-import zipfile
 from pathlib import Path
 from typing import Any
 
 import lightning.pytorch as pl
-import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
@@ -73,7 +67,7 @@ for _name, _fn in RESOLVERS.items():
 #: Shown when a real-data config finds no data (keyed by the `data=` choice).
 DATA_HELP = {
     "linemod": (
-        "LINEMOD in the singleshotpose layout (the paper's preprocessed download, DESIGN §3.1):\n"
+        "LINEMOD in the singleshotpose layout (the paper's preprocessed download, docs/data.md):\n"
         "  <root>/<object>/JPEGImages/000123.jpg, labels/000123.txt (21 numbers a line), mask/0123.png,\n"
         "  <object>.ply (metres), train.txt, test.txt\n"
         "Pass its folder: data.root=/path/to/LINEMOD (and object=cat or object=custom object.name=…)."
@@ -86,7 +80,7 @@ DATA_HELP = {
         "of the 4 built-in objects."
     ),
     "bop": (
-        "A BOP dataset (lm, lmo, train_pbr or your own, DESIGN §3.2): <root>/models/obj_000001.ply (mm),\n"
+        "A BOP dataset (lm, lmo, train_pbr or your own, docs/data.md): <root>/models/obj_000001.ply (mm),\n"
         "models/models_info.json, <root>/<split>/<scene>/rgb/, scene_camera.json, scene_gt.json, ...\n"
         "Pass its folder: data.root=/path/to/lm (and object=… with its obj_id)."
     ),
@@ -166,103 +160,3 @@ def log_config(loggers: list, cfg: DictConfig, module: pl.LightningModule) -> No
     params["num_parameters"] = sum(p.numel() for p in module.parameters())
     for logger in loggers:
         logger.log_hyperparams(params)
-
-
-def resolve_checkpoint(ckpt_path: str | None, search_dir: Path, exclude: Path | None = None) -> str | None:
-    """``"last"`` → the newest ``last.ckpt`` under ``search_dir`` (outside ``exclude``); a path is checked.
-
-    Either way the file must be a complete checkpoint (:func:`check_checkpoint_file`).
-    """
-    if not ckpt_path:
-        return None
-    if str(ckpt_path) == "last":
-        found = [p for p in Path(search_dir).glob("**/checkpoints/last.ckpt")
-                 if exclude is None or Path(exclude).resolve() not in p.resolve().parents]
-        if not found:
-            raise FileNotFoundError(f"ckpt_path=last: no checkpoints/last.ckpt under {search_dir}")
-        newest = max(found, key=lambda p: p.stat().st_mtime)
-        log.info("ckpt_path=last → %s", newest)
-        check_checkpoint_file(newest)
-        return str(newest)
-    if not Path(ckpt_path).is_file():
-        raise FileNotFoundError(f"checkpoint not found: {ckpt_path}")
-    check_checkpoint_file(ckpt_path)
-    return str(ckpt_path)
-
-
-def check_checkpoint_file(path: str | Path) -> None:
-    """Raise ValueError naming ``path`` unless it is a complete ``torch.save`` zip archive.
-
-    Reads the archive's directory and the CRC of every entry (no unpickling), so a truncated or
-    corrupted file (a copy cut short, a disk full while writing) is named here instead of failing
-    inside ``torch.load`` with a bare zip error.
-    """
-    try:
-        with zipfile.ZipFile(path) as archive:
-            bad = archive.testzip()
-    except (zipfile.BadZipFile, OSError, EOFError) as error:  # EOFError: cut inside an entry header
-        raise ValueError(f"checkpoint {path} is truncated or corrupt (not a complete torch.save zip "
-                         f"archive: {error}); use another checkpoint, e.g. best_epochNNN.ckpt of the "
-                         "same run") from error
-    if bad is not None:
-        raise ValueError(f"checkpoint {path} is corrupt: its entry {bad!r} fails the CRC check; "
-                         "use another checkpoint, e.g. best_epochNNN.ckpt of the same run")
-
-
-def scalar_metrics(trainer: pl.Trainer) -> dict[str, float]:
-    return {k: float(v) for k, v in trainer.callback_metrics.items() if torch.as_tensor(v).numel() == 1}
-
-
-def write_json(path: Path, data: dict) -> Path:
-    """Write ``data`` as JSON; refuses to overwrite an existing file."""
-    path = Path(path)
-    if path.exists():
-        raise FileExistsError(f"{path} exists: every run writes into a new directory")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
-    return path
-
-
-def train(cfg: DictConfig) -> dict[str, Any]:
-    """Train (unless ``train=false``) and test the best checkpoint; returns the metrics written to
-    ``<run dir>/metrics.json`` (plus ``best_checkpoint`` and ``resumed_from``)."""
-    out = Path(cfg.paths.output_dir)
-    if (out / "checkpoints").exists() and any((out / "checkpoints").iterdir()):
-        raise FileExistsError(f"{out} already holds checkpoints of another run; choose a new hydra.run.dir")
-    pl.seed_everything(cfg.seed, workers=True)
-    resume = resolve_checkpoint(cfg.get("ckpt_path"), Path(cfg.paths.log_dir) / cfg.task_name, exclude=out)
-    check_data(cfg)
-    datamodule = instantiate(cfg.data)
-    module = instantiate(cfg.module)
-    loggers = instantiate_loggers(cfg)
-    trainer = instantiate(cfg.trainer, callbacks=instantiate_callbacks(cfg.get("callbacks")),
-                          logger=loggers or False)
-    log_config(loggers, cfg, module)
-    if cfg.get("train", True):
-        trainer.fit(module, datamodule=datamodule, ckpt_path=resume)
-    metrics: dict[str, Any] = scalar_metrics(trainer)
-    best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
-    if cfg.get("test", True):
-        trainer.test(module, datamodule=datamodule, ckpt_path=best or None)
-        metrics.update(scalar_metrics(trainer))
-    metrics.update(best_checkpoint=best or None, resumed_from=resume, output_dir=str(out))
-    if trainer.is_global_zero:  # under DDP every rank has the same (gathered) metrics; one writes them
-        write_json(out / "metrics.json", metrics)
-        log.info("metrics: %s", out / "metrics.json")
-    return metrics
-
-
-def optimized_value(metrics: dict[str, Any], name: str | None) -> float | None:
-    """``metrics[name]`` for the hparams sweeper (NaN → -inf so a failed trial ranks last).
-
-    A metric that was never logged (e.g. ``val/proj5_best`` when ``check_val_every_n_epoch`` exceeds
-    ``max_epochs``, so no validation ran) gives a warning and None: the run itself succeeded.
-    """
-    if not name:
-        return None
-    if name not in metrics:
-        log.warning("optimized_metric=%r was not logged in this run (no validation ran?); returning None. "
-                    "Logged: %s", name, sorted(metrics))
-        return None
-    value = float(metrics[name])
-    return value if math.isfinite(value) else -math.inf

@@ -1,0 +1,335 @@
+"""Checkpoints: the one place that writes and reads them.
+
+A :class:`~singleshot6d.module.PoseModule` checkpoint is a Lightning ``torch.save`` zip archive whose
+``state_dict`` holds the network under ``net.*`` and whose entry ``"singleshot6d"`` (:data:`CHECKPOINT_KEY`)
+holds what inference needs without the dataset (:func:`metadata_entry`): the objects (name, class, BOP
+id, control points in metres, diameter, symmetry), the class and anchor counts, the anchors (grid
+cells), the width, the ``model/`` config and the ``decode/`` config it was validated with.
+
+Readers: :func:`checkpoint_metadata` (the entry only), :func:`load_checkpoint` (the network of any
+PoseModule checkpoint or plain YoloPose state dict), :func:`load_checkpoint_model` (network and
+:class:`ModelSpec` of a PoseModule checkpoint). :func:`resolve_checkpoint` turns ``ckpt_path=`` (a file
+or ``last``) into a verified file (:func:`check_checkpoint_file`).
+"""
+from __future__ import annotations
+
+import logging
+import pickle
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from singleshot6d.geometry import ObjectModel
+from singleshot6d.model import YoloPose
+from singleshot6d.model.head import BOX_CHANNELS, NUM_KEYPOINTS, channels_per_anchor
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_KEY = "singleshot6d"
+#: Keys of the ``model`` config that are not :class:`YoloPose` arguments.
+_NET_EXTRA_KEYS = ("anchors",)
+#: YoloPose arguments beyond A, C and width that a checkpoint's model config may set (not in the weights)
+ARCHITECTURE_KEYS = ("leaky_slope", "bn_eps", "bn_momentum")
+#: State-dict prefix of the network inside a PoseModule checkpoint.
+NET_PREFIX = "net."
+
+
+# ---------------------------------------------------------------------- object metadata
+@dataclass
+class ObjectInfo:
+    """One class of a model: index ``cls``, ``name``, BOP ``obj_id`` (0 if none) and its 9 control
+    points (9,3) in metres (the PnP object points)."""
+
+    cls: int
+    name: str
+    control_points: np.ndarray
+    obj_id: int = 0
+
+    def __post_init__(self) -> None:
+        self.control_points = np.asarray(self.control_points, dtype=np.float64).reshape(NUM_KEYPOINTS, 3)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "ObjectInfo":
+        """From an :func:`object_metadata` dict (``cls``, ``name``, ``control_points``, ``obj_id``)."""
+        return cls(int(data["cls"]), str(data["name"]), data["control_points"], int(data.get("obj_id") or 0))
+
+
+def object_metadata(obj: ObjectModel) -> dict:
+    """What inference needs of an object without its mesh: plain, JSON-able values (metres)."""
+    return {
+        "name": obj.name,
+        "cls": int(obj.cls),
+        "obj_id": int(obj.obj_id),
+        "diameter": float(obj.diameter),
+        "symmetric": bool(obj.symmetric),
+        "control_points": np.asarray(obj.control_points, dtype=np.float64).tolist(),
+    }
+
+
+@dataclass
+class ModelSpec:
+    """The architecture and object metadata a backend needs besides its weights.
+
+    ``num_classes`` C, ``num_anchors`` A, ``width`` channel multiplier, ``anchors`` A (w, h) pairs in
+    grid cells (empty for A = 1), ``objects`` one :class:`ObjectInfo` per class index 0..C-1,
+    ``input_size`` the square network input side the model was trained at (a default for ``input_size=``).
+    """
+
+    num_classes: int
+    num_anchors: int
+    width: float
+    objects: list[ObjectInfo]
+    anchors: list[tuple[float, float]] = field(default_factory=list)
+    input_size: int | None = None
+
+    def __post_init__(self) -> None:
+        classes = sorted(o.cls for o in self.objects)
+        if classes != list(range(self.num_classes)):
+            raise ValueError(f"model has {self.num_classes} classes but object metadata covers classes "
+                             f"{classes}; every class 0..{self.num_classes - 1} needs control points")
+
+    @property
+    def object_points(self) -> dict[int, np.ndarray]:
+        """class → control points (9,3) metres, for :func:`singleshot6d.decode.estimate_poses`."""
+        return {o.cls: o.control_points for o in self.objects}
+
+    def object(self, cls: int) -> ObjectInfo:
+        return next(o for o in self.objects if o.cls == cls)
+
+    def to_dict(self) -> dict:
+        """JSON-ready form (written beside an exported ONNX model as ``<model>.json``)."""
+        return {
+            "num_classes": self.num_classes, "num_anchors": self.num_anchors, "width": self.width,
+            "anchors": [list(map(float, a)) for a in self.anchors], "input_size": self.input_size,
+            "objects": [{"cls": o.cls, "name": o.name, "obj_id": o.obj_id,
+                         "control_points": o.control_points.tolist()} for o in self.objects],
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "metadata") -> "ModelSpec":
+        try:
+            objects = [ObjectInfo.from_dict(o) for o in data["objects"]]
+            return cls(int(data["num_classes"]), int(data["num_anchors"]), float(data.get("width", 1.0)),
+                       objects, [tuple(map(float, a)) for a in data.get("anchors") or []],
+                       int(data["input_size"]) if data.get("input_size") else None)
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"{source}: malformed model metadata ({type(err).__name__}: {err})") from err
+
+
+# ---------------------------------------------------------------------- the network
+def build_net(net: Mapping[str, Any], num_classes: int) -> YoloPose:
+    """A :class:`YoloPose` from a ``model/`` config (``width``, ``num_anchors``, ``init_weights`` …)."""
+    kwargs = {k: v for k, v in net.items() if k not in _NET_EXTRA_KEYS}
+    return YoloPose(num_classes=num_classes, **kwargs)
+
+
+def model_from_state_dict(state_dict: Mapping[str, torch.Tensor], num_classes: int | None = None,
+                          num_anchors: int | None = None, width: float | None = None,
+                          prefix: str = NET_PREFIX, **architecture) -> YoloPose:
+    """Build a YoloPose and load ``state_dict`` (keys optionally prefixed with ``prefix``, as in a
+    PoseModule checkpoint). Width defaults to what the first conv implies; A and C must be given unless
+    the head has one anchor's channels for one class (A = C = 1); ``architecture``: other YoloPose
+    arguments (:data:`ARCHITECTURE_KEYS`, e.g. ``leaky_slope``)."""
+    state_dict = _strip_prefix(state_dict, prefix)
+    try:
+        first, head = state_dict["stage1.0.conv.weight"], state_dict["head.weight"]
+    except KeyError as err:
+        raise ValueError(f"not a YoloPose state_dict: no {err} (keys start {sorted(state_dict)[:3]})") from None
+    if width is None:
+        width = first.shape[0] / 32
+    if num_classes is None and num_anchors is None and head.shape[0] == channels_per_anchor(1):
+        num_classes, num_anchors = 1, 1
+    if num_classes is None or num_anchors is None:
+        raise ValueError(f"the head has {head.shape[0]} channels = A·({BOX_CHANNELS} + C); "
+                         "give num_classes and num_anchors")
+    model = YoloPose(num_classes=num_classes, num_anchors=num_anchors, width=width, **architecture)
+    model.load_state_dict(state_dict, strict=True)
+    return model
+
+
+def _strip_prefix(state_dict: Mapping[str, torch.Tensor], prefix: str) -> Mapping[str, torch.Tensor]:
+    if any(k.startswith(prefix) for k in state_dict):
+        return {k[len(prefix):]: v for k, v in state_dict.items() if k.startswith(prefix)}
+    return state_dict
+
+
+def _find_key(tree, key):
+    """First value of ``key`` in a nested dict/list (e.g. Lightning ``hyper_parameters``), else None."""
+    if isinstance(tree, Mapping):
+        if key in tree:
+            return tree[key]
+        children = tree.values()
+    elif isinstance(tree, (list, tuple)):
+        children = tree
+    else:
+        return None
+    for child in children:
+        found = _find_key(child, key)
+        if found is not None:
+            return found
+    return None
+
+
+# ---------------------------------------------------------------------- writing
+def metadata_entry(objects: list[dict] | None, num_classes: int, num_anchors: int, anchors: list | None,
+                   width: float, net: Mapping[str, Any], decode: Mapping[str, Any] | None,
+                   best: Mapping[str, float], nonfinite: Mapping[str, Any]) -> dict:
+    """The ``"singleshot6d"`` entry :class:`PoseModule` writes into every checkpoint.
+
+    ``objects``: :func:`object_metadata` dicts in class order; ``anchors``: (A,2) grid cells; ``net``:
+    the ``model/`` config (``init_weights`` is dropped: the weights are in the state dict); ``best``
+    and ``nonfinite``: the module's running state, restored on resume.
+    """
+    return {
+        "objects": objects,
+        "num_classes": int(num_classes),
+        "num_anchors": int(num_anchors),
+        "anchors": anchors,
+        "width": width,
+        "net": {**dict(net), "init_weights": None},
+        "decode": dict(decode or {}),
+        "best": dict(best),
+        "nonfinite": dict(nonfinite),
+    }
+
+
+def read_entry(checkpoint: Mapping[str, Any]) -> dict:
+    """The ``"singleshot6d"`` entry of a loaded checkpoint dict; ValueError if it has none."""
+    meta = checkpoint.get(CHECKPOINT_KEY)
+    if meta is None:
+        raise ValueError("checkpoint has no singleshot6d metadata (not written by PoseModule)")
+    return meta
+
+
+# ---------------------------------------------------------------------- reading
+def _require_file(path: str | Path) -> Path:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    return path
+
+
+def checkpoint_metadata(path: str | Path) -> dict:
+    """The ``"singleshot6d"`` entry of a checkpoint written by :class:`PoseModule`.
+
+    Keys: ``objects`` (list of :func:`object_metadata` dicts, in class order), ``num_classes``,
+    ``num_anchors``, ``anchors`` ((A,2) list of grid-cell sizes, or None), ``width``, ``net`` (the
+    ``model/`` config), ``decode`` (the decoding config it was validated with).
+    """
+    path = _require_file(path)
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    if CHECKPOINT_KEY not in ckpt:
+        raise ValueError(f"{path} was not written by singleshot6d's PoseModule (no {CHECKPOINT_KEY!r} entry)")
+    return ckpt[CHECKPOINT_KEY]
+
+
+def load_checkpoint(path: str | Path, num_classes: int | None = None, num_anchors: int | None = None,
+                    width: float | None = None) -> YoloPose:
+    """The YoloPose of a Lightning checkpoint (``state_dict`` keys ``net.*``) or of a plain state_dict
+    file; A, C and width are taken from the checkpoint (its ``singleshot6d`` metadata, else its
+    hyper-parameters) when not given, and so are :data:`ARCHITECTURE_KEYS` (the leaky slope, the
+    BatchNorm epsilon …: not stored in the weights, they change the outputs)."""
+    path = _require_file(path)
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:  # Lightning checkpoints may pickle config objects in hyper-parameters
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    state = ckpt.get("state_dict", ckpt) if isinstance(ckpt, Mapping) else None
+    if not isinstance(state, Mapping):
+        raise ValueError(f"{path}: no state_dict in the checkpoint")
+    # PoseModule writes its architecture under "singleshot6d"; Lightning keeps "hyper_parameters"
+    meta = [ckpt.get(CHECKPOINT_KEY, {}), ckpt.get("hyper_parameters", {})]
+    num_classes = num_classes if num_classes is not None else _find_key(meta, "num_classes")
+    num_anchors = num_anchors if num_anchors is not None else _find_key(meta, "num_anchors")
+    width = width if width is not None else _find_key(meta, "width")
+    architecture = {k: v for k in ARCHITECTURE_KEYS if (v := _find_key(meta, k)) is not None}
+    try:
+        return model_from_state_dict(state, num_classes, num_anchors, width, **architecture)
+    except (ValueError, RuntimeError) as err:
+        raise ValueError(f"{path}: {err}") from err
+
+
+def load_checkpoint_model(path: str | Path) -> tuple[torch.nn.Module, ModelSpec]:
+    """The network (eval mode) and metadata of a :class:`singleshot6d.module.PoseModule` checkpoint.
+
+    The network is rebuilt from the checkpoint's ``model/`` config (every :class:`YoloPose` argument,
+    e.g. ``leaky_slope``) and its ``net.*`` weights; classes, names, BOP ids and control points come
+    from the checkpoint's ``"singleshot6d"`` entry, the default input size from the datamodule's
+    ``input_size`` when stored. Raises ValueError naming the file when it is not such a checkpoint.
+    """
+    path = _require_file(path)
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises several types for a non-checkpoint file
+        raise ValueError(f"cannot read checkpoint {path}: {type(err).__name__}: {err}") from err
+    meta = ckpt.get(CHECKPOINT_KEY) if isinstance(ckpt, dict) else None
+    if meta is None or not meta.get("objects"):
+        raise ValueError(f"{path} is not a singleshot6d PoseModule checkpoint with object metadata "
+                         f"(no {CHECKPOINT_KEY!r} entry with objects); for darknet files use weights=")
+    net_cfg = {k: v for k, v in dict(meta.get("net") or {}).items() if k != "init_weights"}
+    net_cfg.setdefault("width", meta.get("width", 1.0))
+    net_cfg.setdefault("num_anchors", meta.get("num_anchors", 1))
+    net = build_net(net_cfg, int(meta["num_classes"]))
+    state = {k[len(NET_PREFIX):]: v for k, v in ckpt["state_dict"].items() if k.startswith(NET_PREFIX)}
+    try:
+        net.load_state_dict(state, strict=True)
+    except RuntimeError as err:
+        raise ValueError(f"{path}: network weights do not fit the stored architecture: {err}") from err
+    objects = [ObjectInfo.from_dict(o) for o in meta["objects"]]
+    spec = ModelSpec(int(meta["num_classes"]), net.num_anchors, net.width, objects,
+                     [tuple(a) for a in meta.get("anchors") or []], _stored_input_size(ckpt))
+    return net.eval(), spec
+
+
+def _stored_input_size(ckpt: Mapping[str, Any]) -> int | None:
+    """The datamodule's network input side, if the checkpoint stored its hyper-parameters."""
+    hparams = ckpt.get("datamodule_hyper_parameters") or {}
+    size = hparams.get("input_size", hparams.get("image_size"))  # image_size: checkpoints before the rename
+    return int(size) if size else None
+
+
+# ---------------------------------------------------------------------- finding and verifying
+def resolve_checkpoint(ckpt_path: str | None, search_dir: Path, exclude: Path | None = None) -> str | None:
+    """``"last"`` → the newest ``last.ckpt`` under ``search_dir`` (outside ``exclude``); a path is checked.
+
+    Either way the file must be a complete checkpoint (:func:`check_checkpoint_file`).
+    """
+    if not ckpt_path:
+        return None
+    if str(ckpt_path) == "last":
+        found = [p for p in Path(search_dir).glob("**/checkpoints/last.ckpt")
+                 if exclude is None or Path(exclude).resolve() not in p.resolve().parents]
+        if not found:
+            raise FileNotFoundError(f"ckpt_path=last: no checkpoints/last.ckpt under {search_dir}")
+        newest = max(found, key=lambda p: p.stat().st_mtime)
+        log.info("ckpt_path=last → %s", newest)
+        check_checkpoint_file(newest)
+        return str(newest)
+    if not Path(ckpt_path).is_file():
+        raise FileNotFoundError(f"checkpoint not found: {ckpt_path}")
+    check_checkpoint_file(ckpt_path)
+    return str(ckpt_path)
+
+
+def check_checkpoint_file(path: str | Path) -> None:
+    """Raise ValueError naming ``path`` unless it is a complete ``torch.save`` zip archive.
+
+    Reads the archive's directory and the CRC of every entry (no unpickling), so a truncated or
+    corrupted file (a copy cut short, a disk full while writing) is named here instead of failing
+    inside ``torch.load`` with a bare zip error.
+    """
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError) as error:  # EOFError: cut inside an entry header
+        raise ValueError(f"checkpoint {path} is truncated or corrupt (not a complete torch.save zip "
+                         f"archive: {error}); use another checkpoint, e.g. best_epochNNN.ckpt of the "
+                         "same run") from error
+    if bad is not None:
+        raise ValueError(f"checkpoint {path} is corrupt: its entry {bad!r} fails the CRC check; "
+                         "use another checkpoint, e.g. best_epochNNN.ckpt of the same run")

@@ -1,0 +1,119 @@
+"""The task behind ``python predict.py``: model → source → predictor → writer (conf/predict.yaml)."""
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Iterator
+
+import torch
+from omegaconf import OmegaConf
+from tqdm import tqdm
+
+import singleshot6d.config  # noqa: F401 - registers the config resolvers the object configs use
+from singleshot6d.camera import camera_from_config, camera_size_warning
+from singleshot6d.predict.backends import DEFAULT_INPUT_SIZE, export_model, load_model, make_backend
+from singleshot6d.predict.predictor import Predictor, check_input_size
+from singleshot6d.predict.sources import Frame, open_source
+from singleshot6d.predict.writers import Display, ResultWriter, gui_unavailable_reason
+
+log = logging.getLogger(__name__)
+
+
+def _batches(frames: Iterator[Frame], size: int) -> Iterator[list[Frame]]:
+    batch: list[Frame] = []
+    for frame in frames:
+        batch.append(frame)
+        if len(batch) == size:
+            yield batch
+            batch = []
+    if batch:
+        yield batch
+
+
+def run_predict(cfg) -> dict:
+    """Predict poses on ``cfg.input`` and write the outputs into ``cfg.paths.output_dir`` (see
+    :class:`ResultWriter`), or with ``export=onnx`` write the ONNX model there and stop.
+
+    Returns the run summary (``frames``, ``detections``, ``pnp_failed``, ``skipped_unreadable``,
+    ``outputs`` …; for an export ``{"onnx": path}``).
+    """
+    out_dir = Path(cfg.paths.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
+    net, spec, runner = load_model(cfg)
+    input_size = int(cfg.get("input_size") or spec.input_size or DEFAULT_INPUT_SIZE)
+    check_input_size(input_size)
+    if cfg.get("export"):
+        if cfg.export != "onnx":
+            raise ValueError(f"export={cfg.export!r}: the only export format is onnx")
+        if net is None:
+            raise ValueError("export=onnx needs a PyTorch model (ckpt_path= or weights=), not onnx=")
+        return {"onnx": str(export_model(net, spec, out_dir, input_size))}
+    if cfg.get("input") is None:
+        raise ValueError("predict.py needs input=<directory | image | video | webcam:N>")
+    camera = camera_from_config(cfg.get("camera"))
+    backend = runner if runner is not None else make_backend(
+        net, fast=bool(cfg.get("fast")), device=str(cfg.get("device", "cpu")),
+        fast_dtype=str(cfg.get("fast_dtype", "auto")))
+    decode_options = OmegaConf.to_container(cfg.decode, resolve=True) if cfg.get("decode") else {}
+    predictor = Predictor(backend, spec, camera.K, input_size, decode_options)
+    source = open_source(cfg.input, skip_unreadable=bool(cfg.get("skip_unreadable")),
+                         max_frames=cfg.get("max_frames"))
+    display = None
+    if cfg.get("show"):
+        reason = gui_unavailable_reason()
+        if reason is None:
+            display = Display()
+        else:
+            log.warning("show=true: cannot open a window: %s", reason)
+    writer = ResultWriter(out_dir, spec, camera, video_fps=source.fps,
+                          video_stem=source.stem if source.is_video else None,
+                          overlays=bool(cfg.get("overlays", True)))
+    total = source.total if source.is_video else len(source)
+    if source.is_video and total is None:
+        log.info("reading %s until Ctrl-C%s", source.description, " or q in the window" if display else "")
+    log.info("predicting %s with %s at %d px into %s", source.description,
+             type(backend).__name__, input_size, out_dir)
+    warned: set = set()
+    progress = tqdm(total=total, desc="predict", unit="img")
+    finished = False
+    try:
+        for batch in _batches(iter(source), max(int(cfg.get("batch_size") or 1), 1)):
+            for frame in batch:
+                camera.check_image(frame.size, frame.path)
+                message = camera_size_warning(camera, frame.size)
+                if message and frame.size not in warned:
+                    warned.add(frame.size)
+                    log.warning(message)
+            start = time.perf_counter()
+            detections = predictor([f.image for f in batch])
+            seconds = (time.perf_counter() - start) / len(batch)
+            stop = False
+            for frame, dets in zip(batch, detections):
+                _, overlay = writer.write(frame, dets, seconds)
+                if display is not None and overlay is not None and not display.show(overlay):
+                    stop = True
+            progress.update(len(batch))
+            if stop:
+                log.info("stopped from the window")
+                break
+        finished = True
+    except KeyboardInterrupt:
+        log.warning("interrupted: writing the results of the %d frames predicted so far", writer.num_frames)
+        finished = True
+    finally:
+        progress.close()
+        source.close()
+        if display is not None:
+            display.close()
+        if not finished:  # an error: release the video file, leave the partial outputs for inspection
+            writer.close_video()
+    summary = writer.close(source.skipped)
+    if source.skipped:
+        log.warning("%d unreadable image(s) skipped (skip_unreadable=true): %s", len(source.skipped),
+                    ", ".join(source.skipped))
+    log.info("%d frames, %d detections (%d PnP failures) → %s", summary["frames"], summary["detections"],
+             summary["pnp_failed"], out_dir)
+    return summary

@@ -1,0 +1,81 @@
+"""Images in, detections with poses out: preprocessing and the :class:`Predictor`."""
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from singleshot6d.checkpoint import ModelSpec
+from singleshot6d.data.augment import resize_sample
+from singleshot6d.data.datamodule import to_item
+from singleshot6d.data.sample import Sample
+from singleshot6d.decode import Detection
+from singleshot6d.geometry import DEFAULT_PNP_METHOD
+from singleshot6d.model import YoloPose
+from singleshot6d.pipeline import PosePipeline
+
+
+def preprocess(images: Sequence[np.ndarray], input_size: int) -> torch.Tensor:
+    """uint8 (H,W,3) RGB images (any sizes) → float32 tensor (B,3,S,S) in [0,1], each squashed (not
+    letterboxed) to ``S = input_size``.
+
+    This is the training pipeline's evaluation transform itself
+    (:func:`singleshot6d.data.augment.resize_sample` then :func:`singleshot6d.data.datamodule.to_item`),
+    so the network sees exactly what validation showed it.
+    """
+    check_input_size(input_size)
+    tensors = []
+    for image in images:
+        sample = Sample(image=np.ascontiguousarray(image), K=np.eye(3), objects=[])
+        tensors.append(to_item(resize_sample(sample, int(input_size)), sample.size, 1)["image"])
+    return torch.stack(tensors)
+
+
+def check_input_size(input_size: int, stride: int = YoloPose.stride) -> None:
+    """Raise ValueError unless ``input_size`` is a positive multiple of the network stride (32)."""
+    if int(input_size) != input_size or input_size <= 0 or input_size % stride:
+        raise ValueError(f"input_size must be a positive multiple of {stride} (e.g. 416), got {input_size}")
+
+
+class Predictor:
+    """Images in, detections with poses out; one decode and PnP for every backend.
+
+    Args:
+        backend: ``images (B,3,S,S) float32 → raw head (B, A·(19+C), S/32, S/32)``.
+        spec: classes and control points (:class:`ModelSpec`).
+        K: (3,3) intrinsics of the input images (pixels of the original image).
+        input_size: S, the square network input side (multiple of 32).
+        decode_options: :func:`singleshot6d.decode.decode` keyword arguments (the ``decode/`` config;
+            a ``pnp_method`` key there is used for PnP).
+        pnp_method: :func:`singleshot6d.geometry.solve_pnp` method unless the options name one.
+    """
+
+    def __init__(self, backend: Callable[[torch.Tensor], torch.Tensor], spec: ModelSpec, K: np.ndarray,
+                 input_size: int, decode_options: dict | None = None, pnp_method: str = DEFAULT_PNP_METHOD):
+        check_input_size(input_size)
+        self.backend = backend
+        self.spec = spec
+        self.K = np.asarray(K, dtype=np.float64).reshape(3, 3)
+        self.input_size = int(input_size)
+        self.pipeline = PosePipeline(spec.num_classes, spec.num_anchors, decode_options, pnp_method)
+
+    def raw(self, images: Sequence[np.ndarray]) -> torch.Tensor:
+        """The backend's raw head for RGB uint8 images."""
+        return self.backend(preprocess(images, self.input_size))
+
+    def __call__(self, images: Sequence[np.ndarray]) -> list[list[Detection]]:
+        """Per image (uint8 (H,W,3) RGB, sizes may differ) the detections sorted by score, with
+        ``points`` (9,2) px of that image, ``R`` (3,3), ``t`` (3,) metres and ``pnp_ok``."""
+        if not len(images):
+            return []
+        sizes = [(int(im.shape[1]), int(im.shape[0])) for im in images]
+        return self.pipeline(self.raw(images), sizes, self.spec.object_points, self.K)
+
+    @property
+    def pnp_method(self) -> str:
+        return self.pipeline.pnp_method
+
+    @property
+    def decode_options(self) -> dict:
+        return self.pipeline.decode_options

@@ -1,0 +1,1 @@
+"""The tasks behind ``python train.py`` (:mod:`.train`) and ``python eval.py`` (:mod:`.evaluate`)."""

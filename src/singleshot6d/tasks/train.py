@@ -1,0 +1,45 @@
+"""The training task behind ``python train.py``: compose → instantiate → fit → test → metrics JSON."""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import lightning.pytorch as pl
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+
+from singleshot6d.checkpoint import resolve_checkpoint
+from singleshot6d.config import check_data, instantiate_callbacks, instantiate_loggers, log_config
+from singleshot6d.tasks.common import optimized_value, scalar_metrics, write_json  # noqa: F401 - optimized_value for train.py
+
+log = logging.getLogger(__name__)
+
+
+def train(cfg: DictConfig) -> dict[str, Any]:
+    """Train (unless ``train=false``) and test the best checkpoint; returns the metrics written to
+    ``<run dir>/metrics.json`` (plus ``best_checkpoint`` and ``resumed_from``)."""
+    out = Path(cfg.paths.output_dir)
+    if (out / "checkpoints").exists() and any((out / "checkpoints").iterdir()):
+        raise FileExistsError(f"{out} already holds checkpoints of another run; choose a new hydra.run.dir")
+    pl.seed_everything(cfg.seed, workers=True)
+    resume = resolve_checkpoint(cfg.get("ckpt_path"), Path(cfg.paths.log_dir) / cfg.task_name, exclude=out)
+    check_data(cfg)
+    datamodule = instantiate(cfg.data)
+    module = instantiate(cfg.module)
+    loggers = instantiate_loggers(cfg)
+    trainer = instantiate(cfg.trainer, callbacks=instantiate_callbacks(cfg.get("callbacks")),
+                          logger=loggers or False)
+    log_config(loggers, cfg, module)
+    if cfg.get("train", True):
+        trainer.fit(module, datamodule=datamodule, ckpt_path=resume)
+    metrics: dict[str, Any] = scalar_metrics(trainer)
+    best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
+    if cfg.get("test", True):
+        trainer.test(module, datamodule=datamodule, ckpt_path=best or None)
+        metrics.update(scalar_metrics(trainer))
+    metrics.update(best_checkpoint=best or None, resumed_from=resume, output_dir=str(out))
+    if trainer.is_global_zero:  # under DDP every rank has the same (gathered) metrics; one writes them
+        write_json(out / "metrics.json", metrics)
+        log.info("metrics: %s", out / "metrics.json")
+    return metrics
