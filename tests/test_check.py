@@ -17,7 +17,8 @@ from singleshot6d.data.check import (
     main,
     repair_index,
 )
-from singleshot6d.data.synthesize import OCCLUSION_ORDER, synthesize
+from singleshot6d.data.linemod import OCCLUSION_ORDER
+from singleshot6d.data.synthesize import synthesize
 from singleshot6d.geometry import LINEMOD_K, control_points, load_mesh, project, random_rotation
 
 SIZE = (160, 120)

@@ -4,7 +4,7 @@ import pytest
 import trimesh
 import cv2
 
-from singleshot6d.geometry import LINEMOD_K, ObjectModel, project, random_rotation, rotation_matrix
+from singleshot6d.geometry import LINEMOD_IMAGE_SIZE as LINEMOD_SIZE, LINEMOD_K, ObjectModel, project, random_rotation, rotation_matrix
 from singleshot6d.metrics import (
     BopResult,
     DetectionEvaluator,
@@ -185,7 +185,7 @@ def test_silhouette_agrees_with_per_face_opencv_fill(duck):
     boundary pixels; a single cv2.fillPoly over all faces would not (even-odd rule)."""
     v, f = duck
     R = random_rotation(np.random.default_rng(9))
-    ours = render_mask(v, f, K, R, T0)
+    ours = render_mask(v, f, K, R, T0, LINEMOD_SIZE)
     uv = project(v, K, R, T0)
     ref = np.zeros((480, 640), np.uint8)
     for tri in np.round(uv[f] * 16).astype(np.int32):
@@ -199,7 +199,7 @@ def test_silhouette_agrees_with_per_face_opencv_fill(duck):
 
 def test_silhouette_of_a_torus_keeps_its_hole():
     m = trimesh.creation.torus(major_radius=0.05, minor_radius=0.012)
-    mask = render_mask(np.asarray(m.vertices), np.asarray(m.faces), K, np.eye(3), [0, 0, 0.5])
+    mask = render_mask(np.asarray(m.vertices), np.asarray(m.faces), K, np.eye(3), [0, 0, 0.5], LINEMOD_SIZE)
     cx, cy = np.round(LINEMOD_K[:2, 2]).astype(int)
     assert not mask[cy, cx]  # the centre of the ring is background
     assert mask[cy, cx + int(round(572.4 * 0.05 / 0.5))]  # the ring itself is covered
@@ -217,7 +217,8 @@ def test_closed_meshes_render_the_same_silhouette_from_front_faces_only(duck):
         assert not is_closed_outward(np.vstack([verts, 0.5 * verts + 0.3]), two)  # total volume > 0
         for _ in range(4):
             R, t = random_rotation(rng), np.array([0.0, 0.01, rng.uniform(0.3, 0.8)])
-            np.testing.assert_array_equal(render_mask(verts, faces, K, R, t, closed=True), render_mask(verts, faces, K, R, t))
+            np.testing.assert_array_equal(render_mask(verts, faces, K, R, t, LINEMOD_SIZE, closed=True),
+                                          render_mask(verts, faces, K, R, t, LINEMOD_SIZE))
 
 
 def test_mask_iou_needs_faces(duck):
@@ -228,7 +229,7 @@ def test_mask_iou_needs_faces(duck):
 
 def test_faces_behind_the_camera_are_dropped(duck):
     v, f = duck
-    mask = render_mask(v, f, K, np.eye(3), [0, 0, 0.01])  # the camera is inside the object
+    mask = render_mask(v, f, K, np.eye(3), [0, 0, 0.01], LINEMOD_SIZE)  # the camera is inside the object
     assert mask.dtype == bool and mask.shape == (480, 640)
 
 

@@ -16,6 +16,8 @@ from typing import Iterable, Sequence
 import numpy as np
 import torch
 
+from singleshot6d.model.head import NUM_KEYPOINTS
+
 BOX_POINTS = ("corners", "all")
 
 #: Anchor shapes (w, h) in grid cells of the released Occlusion model (docs/method.md).
@@ -137,7 +139,7 @@ def box_sizes(
     if points not in BOX_POINTS:
         raise ValueError(f"points must be one of {BOX_POINTS}, got {points!r}")
     p = np.asarray(points_px, dtype=np.float64)
-    if p.ndim != 3 or p.shape[1:] != (9, 2):
+    if p.ndim != 3 or p.shape[1:] != (NUM_KEYPOINTS, 2):
         raise ValueError(f"control points must be (N,9,2) px, got shape {p.shape}")
     p = p[:, 1:] if points == "corners" else p
     size = np.broadcast_to(np.asarray(image_sizes, dtype=np.float64), (len(p), 2))

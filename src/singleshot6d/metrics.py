@@ -17,19 +17,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .geometry import LINEMOD_IMAGE_SIZE, ObjectModel, bbox_2d
+from .raster import NEAR_PLANE_M, as_vertices, is_closed_outward, rasterize_triangles, render_mask  # noqa: F401 - re-exported
 
-#: Vertices closer to the camera plane than this (metres) make their faces be dropped by the rasteriser.
-NEAR_PLANE_M = 1e-6
 
 
 # ----------------------------------------------------------------------------- input checks
-def _vertices(vertices: np.ndarray) -> np.ndarray:
-    v = np.asarray(vertices, dtype=np.float64)
-    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
-        raise ValueError(f"vertices must be a non-empty (N,3) array, got shape {v.shape}")
-    return v
-
-
 def _rotations(R: np.ndarray, name: str) -> np.ndarray:
     """(B,3,3) float64 matrices (rotations or camera matrices) or a clear error."""
     R = np.asarray(R, dtype=np.float64)
@@ -82,7 +74,7 @@ def projection_errors(vertices, K, R_gt, t_gt, R_est, t_est) -> np.ndarray:
 
     ``vertices`` (N,3) m; ``K`` (3,3) or (B,3,3); ``R_*`` (B,3,3); ``t_*`` (B,3) m.
     """
-    v = _vertices(vertices)
+    v = as_vertices(vertices)
     R_gt, t_gt, R_est, t_est = _batch(R_gt, t_gt, R_est, t_est)
     K = np.asarray(K, dtype=np.float64)
     K = np.broadcast_to(K, (len(R_gt), 3, 3)) if K.shape == (3, 3) else _rotations(K, "K")
@@ -99,7 +91,7 @@ def add_errors(vertices, R_gt, t_gt, R_est, t_est) -> np.ndarray:
 
     Uses ``(R − R̂) x + (t − t̂)``, one transform instead of two.
     """
-    v = _vertices(vertices)
+    v = as_vertices(vertices)
     R_gt, t_gt, R_est, t_est = _batch(R_gt, t_gt, R_est, t_est)
     return _norms(_transform(v, R_gt - R_est, t_gt - t_est)).mean(-1)
 
@@ -111,7 +103,7 @@ def adds_errors(vertices, R_gt, t_gt, R_est, t_est, tree: cKDTree | None = None)
     frame, ``R̂ᵀ (R x + t − t̂)``, and looked up in one k-d tree of the model vertices; pass ``tree``
     (``cKDTree(vertices)``) to reuse it across calls.
     """
-    v = _vertices(vertices)
+    v = as_vertices(vertices)
     R_gt, t_gt, R_est, t_est = _batch(R_gt, t_gt, R_est, t_est)
     tree = cKDTree(v) if tree is None else tree
     R_rel = np.transpose(R_est, (0, 2, 1)) @ R_gt
@@ -161,156 +153,6 @@ def translation_error(t_gt, t_est) -> float:
 
 
 # ----------------------------------------------------------------------------- silhouettes and IoU
-def rasterize_triangles(points_2d: np.ndarray, faces: np.ndarray, image_size=LINEMOD_IMAGE_SIZE) -> np.ndarray:
-    """Union of filled triangles as a bool mask (H,W); ``image_size`` is (width, height).
-
-    ``points_2d`` (N,2) px, ``faces`` (F,3) indices. A pixel is inside when its centre (integer
-    coordinates, as in the camera matrix) lies in a triangle, edges included. Every triangle is
-    cut into one span per pixel row and the spans are summed in a difference image, all vectorised.
-    (One ``cv2.fillPoly`` call over all faces would fill with the even-odd rule, so the front and
-    back of a closed mesh would cancel; one call per face costs ~1.3 µs × F. The tests check this
-    against per-face ``cv2.fillConvexPoly``.) Non-finite or zero-area triangles are skipped.
-    """
-    width, height = int(image_size[0]), int(image_size[1])
-    p = np.asarray(points_2d, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    # one contiguous (F,) array per triangle corner and axis: reductions over a length-3 axis are slow
-    xs = [np.ascontiguousarray(p[f[:, k], 0]) for k in range(3)]
-    ys = [np.ascontiguousarray(p[f[:, k], 1]) for k in range(3)]
-    area2 = (xs[1] - xs[0]) * (ys[2] - ys[0]) - (ys[1] - ys[0]) * (xs[2] - xs[0])
-    lo_x, hi_x = np.minimum(np.minimum(xs[0], xs[1]), xs[2]), np.maximum(np.maximum(xs[0], xs[1]), xs[2])
-    lo_y, hi_y = np.minimum(np.minimum(ys[0], ys[1]), ys[2]), np.maximum(np.maximum(ys[0], ys[1]), ys[2])
-    with np.errstate(invalid="ignore"):
-        keep = (
-            np.isfinite(area2)  # NaN/inf in any corner makes the area non-finite
-            & (area2 != 0)
-            & (hi_x >= 0)
-            & (lo_x <= width - 1)
-            & (hi_y >= 0)
-            & (lo_y <= height - 1)
-        )
-    mask = np.zeros((height, width), dtype=bool)
-    if not keep.any():
-        return mask
-    xs, ys = [x[keep] for x in xs], [y[keep] for y in ys]
-    lo_x, hi_x, lo_y, hi_y = lo_x[keep], hi_x[keep], lo_y[keep], hi_y[keep]
-    # work inside the box (columns x0…x1, rows y0…y1) that the triangles cover
-    x0 = max(int(np.ceil(lo_x.min())), 0)
-    x1 = min(int(np.floor(hi_x.max())), width - 1)
-    row0 = np.maximum(np.ceil(lo_y), 0)
-    rows = np.maximum(np.minimum(np.floor(hi_y), height - 1) - row0 + 1, 0).astype(np.int64)
-    has_rows = rows > 0  # triangles between two pixel rows cover no pixel centre
-    if x1 < x0 or not has_rows.any():
-        return mask
-    xs, ys, row0, rows = [x[has_rows] for x in xs], [y[has_rows] for y in ys], row0[has_rows], rows[has_rows]
-    y0, y1 = int(row0.min()), int((row0 + rows - 1).max())
-    box = (x0, y0, x1 - x0 + 1, y1 - y0 + 1)
-    params = _edge_params(xs, ys, row0)
-    diff = np.zeros(box[3] * (box[2] + 1), dtype=np.int64)
-    # chunks of triangles bound the temporary arrays to ~2M spans (huge triangles of close objects)
-    ends = np.cumsum(rows)
-    start = 0
-    while start < len(row0):
-        stop = int(np.searchsorted(ends, (ends[start - 1] if start else 0) + 2_000_000, side="right"))
-        stop = max(stop, start + 1)
-        diff += _spans(params[:, start:stop], rows[start:stop], box)
-        start = stop
-    covered = np.cumsum(diff.reshape(box[3], box[2] + 1), axis=1)[:, : box[2]] > 0
-    mask[y0 : y1 + 1, x0 : x1 + 1] = covered
-    return mask
-
-
-def _edge_params(xs, ys, row0: np.ndarray) -> np.ndarray:
-    """Per-triangle scanline parameters (8,T) for triangles with corners ``xs``, ``ys`` (3 × (T,))
-    whose first row is ``row0`` (T,).
-
-    With the corners sorted by y into top (t), middle (m) and bottom (b), the long edge t→b spans
-    every row and the short edges t→m (rows ≤ y_m) and m→b (rows below) the other side. Rows:
-    x of the long, upper and lower edge at ``row0``, their slopes dx/dy (0 where horizontal),
-    the number of rows on the upper edge, and ``row0``.
-    """
-    Y = np.stack(ys)
-    order = np.argsort(Y, axis=0, kind="stable")
-    X = np.take_along_axis(np.stack(xs), order, axis=0)
-    Y = np.take_along_axis(Y, order, axis=0)
-
-    def slope(i: int, j: int) -> np.ndarray:
-        dy = Y[j] - Y[i]
-        return np.divide(X[j] - X[i], dy, out=np.zeros_like(dy), where=dy != 0)
-
-    s_long, s_upper, s_lower = slope(0, 2), slope(0, 1), slope(1, 2)
-    upper_rows = np.where(Y[1] == Y[0], 0.0, np.maximum(np.floor(Y[1]) - row0 + 1, 0.0))
-    return np.stack(
-        [
-            X[0] + (row0 - Y[0]) * s_long,
-            X[0] + (row0 - Y[0]) * s_upper,
-            X[1] + (row0 - Y[1]) * s_lower,
-            s_long,
-            s_upper,
-            s_lower,
-            upper_rows,
-            row0,
-        ]
-    )
-
-
-def _spans(params: np.ndarray, rows: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
-    """Difference image (h·(w+1),) over ``box`` = (x0, y0, w, h) of the row spans of triangles
-    with :func:`_edge_params` ``params`` (8,T) and ``rows`` (T,) rows each."""
-    x_box, y_box, w, h = box
-    total = int(rows.sum())
-    idx = np.repeat(np.arange(len(rows)), rows)
-    k = (np.arange(total) - np.repeat(np.cumsum(rows) - rows, rows)).astype(np.float64)  # row within triangle
-    long0, upper0, lower0, s_long, s_upper, s_lower, upper_rows, first = params[:, idx]
-    x_long = long0 + k * s_long
-    x_short = np.where(k < upper_rows, upper0 + k * s_upper, lower0 + k * s_lower)
-    xa = np.maximum(np.ceil(np.minimum(x_long, x_short)), x_box)
-    xb = np.minimum(np.floor(np.maximum(x_long, x_short)), x_box + w - 1)
-    inside = xa <= xb
-    base = (first[inside] + k[inside] - y_box).astype(np.int64) * (w + 1) - x_box
-    n = h * (w + 1)
-    return np.bincount(base + xa[inside].astype(np.int64), minlength=n) - np.bincount(
-        base + xb[inside].astype(np.int64) + 1, minlength=n
-    )
-
-
-def render_mask(vertices, faces, K, R, t, image_size=LINEMOD_IMAGE_SIZE, closed: bool = False) -> np.ndarray:
-    """Silhouette (H,W) bool of the mesh under pose (R, t); ``image_size`` (width, height) px.
-
-    Faces with a vertex at depth ≤ :data:`NEAR_PLANE_M` are dropped (no near-plane clipping).
-    ``closed=True`` promises a watertight mesh with outward faces (:func:`is_closed_outward`):
-    every ray into it enters through a front face, so back faces are skipped (half the work,
-    same silhouette).
-    """
-    v = _vertices(vertices)
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    cam = v @ np.asarray(R, dtype=np.float64).T + np.asarray(t, dtype=np.float64).reshape(1, 3)
-    in_front = cam[:, 2] > NEAR_PLANE_M
-    keep = in_front[f[:, 0]] & in_front[f[:, 1]] & in_front[f[:, 2]]
-    if closed:
-        a, b, c = cam[f[:, 0]], cam[f[:, 1]], cam[f[:, 2]]
-        keep &= np.einsum("ij,ij->i", np.cross(b - a, c - a), a) <= 0  # normal towards the camera
-    f = f[keep]
-    uvw = cam @ np.asarray(K, dtype=np.float64).T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = uvw[:, :2] / uvw[:, 2:3]
-    return rasterize_triangles(uv, f, image_size)
-
-
-def is_closed_outward(vertices, faces) -> bool:
-    """True when the mesh is watertight, consistently wound and the faces of each of its bodies
-    point outwards (positive volume): then :func:`render_mask` may skip back faces (``closed=True``)."""
-    import trimesh
-
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    if len(f) == 0:
-        return False
-    mesh = trimesh.Trimesh(_vertices(vertices), f, process=True)
-    if not (mesh.is_watertight and mesh.is_winding_consistent):
-        return False
-    return all(body.volume > 0 for body in mesh.split(only_watertight=False))  # every body outward
-
-
 def mask_iou(
     vertices, faces, K, R_gt, t_gt, R_est, t_est, image_size=(640, 480), closed: bool = False
 ) -> float:

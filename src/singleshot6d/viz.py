@@ -12,6 +12,8 @@ from typing import Mapping, Sequence
 import cv2
 import numpy as np
 
+from singleshot6d.model.head import NUM_KEYPOINTS
+
 #: RGB colours of predicted and ground-truth cuboids.
 PRED_COLOR = (0, 0, 255)
 GT_COLOR = (0, 255, 0)
@@ -47,7 +49,7 @@ def draw_cuboid(
     """
     out = _check_image(image).copy()
     p = np.asarray(points, dtype=np.float64)
-    if p.shape != (9, 2):
+    if p.shape != (NUM_KEYPOINTS, 2):
         raise ValueError(f"points must be (9,2) pixels (centroid + 8 corners), got shape {p.shape}")
     finite = np.isfinite(p).all(axis=1)
     q = np.round(np.clip(np.nan_to_num(p), -_COORD_LIMIT, _COORD_LIMIT)).astype(np.int64)

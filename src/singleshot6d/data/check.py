@@ -40,7 +40,8 @@ from singleshot6d.data import bop as bop_reader
 from singleshot6d.data import linemod as linemod_reader
 from singleshot6d.data.sample import image_size as read_image_size
 from singleshot6d.data.sample import read_mask, read_rgb
-from singleshot6d.data.synthesize import OCCLUSION_ORDER, mask_name
+from singleshot6d.data.linemod import LABEL_RANGES, OCCLUSION_ORDER, mask_name
+from singleshot6d.model.head import label_points
 from singleshot6d.geometry import (
     LINEMOD_K,
     PLAUSIBLE_DIAMETER_M,
@@ -52,7 +53,7 @@ from singleshot6d.geometry import (
     project,
     solve_pnp,
 )
-from singleshot6d.metrics import render_mask
+from singleshot6d.raster import render_mask
 
 ERROR, WARNING = "error", "warning"
 LAYOUTS = ("auto", "linemod", "bop")
@@ -664,7 +665,7 @@ def _check_label_file(report: CheckReport, path: Path) -> list[tuple[int, np.nda
 def _check_label_values(report: CheckReport, limits: CheckLimits, row: np.ndarray, size: tuple[int, int],
                         path: Path, line: int) -> np.ndarray | None:
     """(9,2) px of a parsed label row, after checking normalisation and the box ranges."""
-    coords = row[1:19].reshape(9, 2)
+    coords = label_points(row)
     if np.abs(coords).max() > 4:
         report.add(ERROR, "malformed-label",
                    f"coordinates up to {np.abs(coords).max():.4g}: label points must be normalised by the image "
@@ -672,7 +673,7 @@ def _check_label_values(report: CheckReport, limits: CheckLimits, row: np.ndarra
         return None
     points = coords * np.array(size, dtype=np.float64)
     box = points[1:].max(axis=0) - points[1:].min(axis=0)
-    ranges = row[19:21] * np.array(size, dtype=np.float64)
+    ranges = row[LABEL_RANGES] * np.array(size, dtype=np.float64)
     if np.abs(box - ranges).max() > limits.range_tolerance_px:
         report.add(WARNING, "label-range",
                    f"x_range/y_range ({ranges[0]:.1f}, {ranges[1]:.1f}) px differ from the box of the 8 corners "

@@ -23,6 +23,7 @@ from singleshot6d.data.bop import bop_object_models, read_bop, read_models_info
 from singleshot6d.data.linemod import LINEMOD_BOP_IDS, LINEMOD_OBJECTS, linemod_object, read_linemod, read_occlusion
 from singleshot6d.data.sample import FrameRecord, Sample
 from singleshot6d.data.synthesize import ensure_synthetic, pose_ranges
+from singleshot6d.model.head import LABEL_CLASS, LABEL_COLUMNS, LABEL_POINTS
 
 LAYOUTS = ("synthetic", "linemod", "occlusion", "bop")
 #: Input sizes of multi-scale training (paper): 320, 352, …, 608.
@@ -162,14 +163,14 @@ def to_item(sample: Sample, original_size: tuple[int, int], max_objects: int) ->
     S = sample.image.shape[0]
     unsquash = np.linalg.inv(squash_matrix(original_size, (S, S)))
     width, height = original_size
-    targets = np.zeros((max_objects, 19), dtype=np.float32)
-    targets[:, 0] = -1
+    targets = np.zeros((max_objects, LABEL_COLUMNS), dtype=np.float32)
+    targets[:, LABEL_CLASS] = -1
     R = np.full((max_objects, 3, 3), np.nan)
     t = np.full((max_objects, 3), np.nan)
     for k, o in enumerate(sample.objects):
         frame = o.points @ unsquash[:2, :2].T + unsquash[:2, 2]
-        targets[k, 0] = o.cls
-        targets[k, 1:] = (frame / np.array([width, height])).reshape(-1)
+        targets[k, LABEL_CLASS] = o.cls
+        targets[k, LABEL_POINTS] = (frame / np.array([width, height])).reshape(-1)
         if o.R is not None and o.t is not None:
             R[k], t[k] = o.R, o.t
     image = torch.from_numpy(np.multiply(sample.image, np.float32(1 / 255), dtype=np.float32)).permute(2, 0, 1)

@@ -1,4 +1,4 @@
-"""Reader of the singleshotpose LINEMOD layout and its Occlusion labels (DESIGN §3.1).
+"""Reader of the singleshotpose LINEMOD layout and its Occlusion labels (docs/data.md).
 
 The layout stores no pose: each object's (R, t) is recovered at load time by PnP from its 9
 labelled points and the object's control points. Construction only parses the list and label files
@@ -13,7 +13,7 @@ import numpy as np
 
 from singleshot6d.geometry import LINEMOD_K, ObjectModel, load_mesh
 from singleshot6d.data.sample import FrameRecord, ObjectRecord, image_size as read_image_size
-from singleshot6d.data.synthesize import OCCLUSION_ORDER, mask_name
+from singleshot6d.model.head import LABEL_COLUMNS, label_points
 
 log = logging.getLogger(__name__)
 
@@ -27,6 +27,17 @@ LINEMOD_BOP_IDS = {"ape": 1, "benchvise": 2, "cam": 4, "can": 5, "cat": 6, "dril
                    "eggbox": 10, "glue": 11, "holepuncher": 12, "iron": 13, "lamp": 14, "phone": 15}
 #: Occlusion LINEMOD objects.
 OCCLUSION_OBJECTS = ("ape", "can", "cat", "driller", "duck", "eggbox", "glue", "holepuncher")
+#: fixed[i] = stored[OCCLUSION_ORDER[i]] (docs/data.md): the Occlusion label files' point order.
+OCCLUSION_ORDER = (0, 1, 3, 5, 7, 2, 4, 6, 8)
+#: Numbers of a label line: a target row (class and the 9 points) and the box ranges x_range, y_range.
+LABEL_FILE_COLUMNS = LABEL_COLUMNS + 2
+#: Columns of x_range, y_range in a label line.
+LABEL_RANGES = slice(LABEL_COLUMNS, LABEL_FILE_COLUMNS)
+
+
+def mask_name(image_stem: str) -> str:
+    """LINEMOD mask file stem: the JPEG's stem with its leading "00" removed (``000123`` → ``0123``)."""
+    return image_stem[2:] if image_stem.startswith("00") else image_stem
 
 LAYOUT_HELP = """expected the singleshotpose LINEMOD layout:
   <root>/<obj>/JPEGImages/000123.jpg      images
@@ -84,8 +95,8 @@ def read_label_file(path: str | Path) -> np.ndarray:
         if not line.strip():
             continue
         fields = line.split()
-        if len(fields) != 21:
-            raise ValueError(f"{path}, line {number}: expected 21 numbers "
+        if len(fields) != LABEL_FILE_COLUMNS:
+            raise ValueError(f"{path}, line {number}: expected {LABEL_FILE_COLUMNS} numbers "
                              f"(class x0 y0 ... x8 y8 x_range y_range), got {len(fields)}")
         try:
             values = np.array([float(f) for f in fields])
@@ -96,7 +107,7 @@ def read_label_file(path: str | Path) -> np.ndarray:
         if values[0] != int(values[0]) or values[0] < 0:
             raise ValueError(f"{path}, line {number}: class {fields[0]!r} is not a non-negative integer")
         rows.append(values)
-    return np.array(rows).reshape(-1, 21)
+    return np.array(rows).reshape(-1, LABEL_FILE_COLUMNS)
 
 
 def _resolve_image(root: Path, name: str, line: str, list_file: Path, number: int) -> Path:
@@ -214,7 +225,7 @@ def read_occlusion(
 
 def _pixels(row: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """(9,2) pixels of a label row normalised by ``size`` (width, height)."""
-    return row[1:19].reshape(9, 2) * np.array(size, dtype=np.float64)
+    return label_points(row) * np.array(size, dtype=np.float64)
 
 
 def _frame_id(path: Path) -> int:

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from singleshot6d.geometry import Mesh
+from singleshot6d.raster import is_closed
 
 _SHIFT = 4  # fillPoly fractional bits: coordinates in 1/16 px
 
@@ -38,15 +39,7 @@ class RenderMesh:
             fc = np.tile(np.asarray(default_color, dtype=np.float64), (len(f), 1))
         n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
-        return cls(v, f, fc, n, _is_closed(f))
-
-
-def _is_closed(faces: np.ndarray) -> bool:
-    """True when every directed edge appears exactly once with its reverse (closed, consistent winding)."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    fwd = e[:, 0] * (int(faces.max()) + 1) + e[:, 1]
-    rev = e[:, 1] * (int(faces.max()) + 1) + e[:, 0]
-    return bool(len(np.unique(fwd)) == len(fwd) and np.array_equal(np.sort(fwd), np.sort(rev)))
+        return cls(v, f, fc, n, is_closed(f))
 
 
 @dataclass

@@ -42,20 +42,14 @@ from singleshot6d.geometry import (
     rotation_matrix,
 )
 from singleshot6d.data.backgrounds import BackgroundSource
+from singleshot6d.data.linemod import OCCLUSION_ORDER, mask_name
 from singleshot6d.data.meshes import available_objects, get_mesh
 from singleshot6d.data.render import RenderMesh, render
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "singleshot6d-synthetic/1"
-#: fixed[i] = stored[OCCLUSION_ORDER[i]] (DESIGN §3.1): the Occlusion label files' point order.
-OCCLUSION_ORDER = (0, 1, 3, 5, 7, 2, 4, 6, 8)
 #: BOP scene id of the multi-object (Occlusion-style) frames.
 MULTI_OBJECT_SCENE = 0
-
-
-def mask_name(image_stem: str) -> str:
-    """LINEMOD mask file stem: the JPEG's stem with its leading "00" removed (``000123`` → ``0123``)."""
-    return image_stem[2:] if image_stem.startswith("00") else image_stem
 
 
 def scaled_camera(image_size: tuple[int, int]) -> np.ndarray:
