@@ -11,14 +11,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 import torch
 
-from singleshot6d.model.head import NUM_KEYPOINTS
-
-BOX_POINTS = ("corners", "all")
+from singleshot6d.data.records import BOX_POINTS, box_sizes, read_records, record_box_sizes  # noqa: F401 - re-exported
 
 #: Anchor shapes (w, h) in grid cells of the released Occlusion model (docs/method.md).
 OCCLUSION_ANCHORS: tuple[tuple[float, float], ...] = (
@@ -127,63 +125,6 @@ def mean_iou(sizes: np.ndarray, anchors: np.ndarray) -> float:
     return float(_iou(np.asarray(sizes, np.float64), np.asarray(anchors, np.float64)).max(1).mean())
 
 
-def box_sizes(
-    points_px: np.ndarray, image_sizes: np.ndarray, grid: int = 13, points: str = "corners"
-) -> np.ndarray:
-    """(w, h) in grid cells (N,2) of the tight boxes of control points (N,9,2) px.
-
-    ``image_sizes`` (N,2) or (2,) original (width, height); ``points``: ``"corners"`` (the 8 projected
-    corners, as in the label files) or ``"all"`` (all 9 points, as the released multi-object code).
-    Use the same choice as :class:`singleshot6d.loss.RegionLoss` ``anchor_box_points``.
-    """
-    if points not in BOX_POINTS:
-        raise ValueError(f"points must be one of {BOX_POINTS}, got {points!r}")
-    p = np.asarray(points_px, dtype=np.float64)
-    if p.ndim != 3 or p.shape[1:] != (NUM_KEYPOINTS, 2):
-        raise ValueError(f"control points must be (N,9,2) px, got shape {p.shape}")
-    p = p[:, 1:] if points == "corners" else p
-    size = np.broadcast_to(np.asarray(image_sizes, dtype=np.float64), (len(p), 2))
-    extent = p.max(1) - p.min(1)
-    return extent / size * grid
-
-
-def record_box_sizes(records: Iterable, grid: int = 13, points: str = "corners") -> np.ndarray:
-    """Box sizes (N,2) in grid cells of every object of reader records (``FrameRecord`` or ``Sample``)."""
-    pts, sizes = [], []
-    for rec in records:
-        size = rec.size
-        for obj in rec.objects:
-            pts.append(obj.points)
-            sizes.append(size)
-    if not pts:
-        return np.zeros((0, 2))
-    return box_sizes(np.stack(pts), np.array(sizes), grid, points)
-
-
-def _read_records(root: str, layout: str, split: str | None, objects: Sequence[str] | None) -> list:
-    from pathlib import Path
-
-    if layout == "linemod":
-        from singleshot6d.data.linemod import read_linemod
-
-        split = split or "train"
-        folder = Path(root)
-        if not folder.is_dir():
-            raise FileNotFoundError(f"LINEMOD root not found: {root}")
-        names = list(objects) if objects else sorted(p.name for p in folder.iterdir() if (p / f"{split}.txt").is_file())
-        if not names:
-            raise FileNotFoundError(
-                f"{root}: no object folder holds a {split}.txt (LINEMOD layout <root>/<obj>/{split}.txt)"
-            )
-        records = []
-        for name in names:
-            records += read_linemod(root, name, split, allow_missing_masks=True)  # the boxes need no masks
-        return records
-    from singleshot6d.data.bop import read_bop
-
-    return read_bop(root, split or "train", allow_missing_masks=True)  # the boxes need no masks
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m singleshot6d.anchors",
@@ -199,7 +140,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--points", choices=BOX_POINTS, default="corners", help="points spanning each box")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    records = _read_records(args.root, args.layout, args.split, args.objects)
+    records = read_records(args.root, args.layout, args.split, args.objects, allow_missing_masks=True)  # boxes need no masks
     sizes = record_box_sizes(records, args.grid, args.points)
     if len(sizes) == 0:
         print(f"error: no objects found in {args.root} ({args.layout}, split {args.split or 'train'})", file=sys.stderr)

@@ -36,6 +36,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from singleshot6d.camera import load_camera
 from singleshot6d.data import bop as bop_reader
 from singleshot6d.data import linemod as linemod_reader
 from singleshot6d.data.sample import image_size as read_image_size
@@ -862,14 +863,9 @@ def detect_layout(root: Path) -> str:
 
 
 def parse_camera(value: str) -> np.ndarray:
-    """(3,3) K from ``"fx,fy,cx,cy"`` or a JSON file with keys fx, fy, cx, cy (BOP camera.json)."""
-    path = Path(value)
-    if path.is_file():
-        data = json.loads(path.read_text())
-        try:
-            return camera_matrix(*(float(data[k]) for k in ("fx", "fy", "cx", "cy")))
-        except KeyError as err:
-            raise ValueError(f"{path}: camera file needs keys fx, fy, cx, cy (missing {err})") from None
+    """(3,3) K from ``"fx,fy,cx,cy"`` or a camera JSON file (:func:`singleshot6d.camera.load_camera`)."""
+    if Path(value).is_file():
+        return load_camera(value).K
     try:
         numbers = [float(v) for v in value.replace(",", " ").split()]
     except ValueError:

@@ -21,6 +21,7 @@ from singleshot6d.data.augment import Augmentation, resize_sample, squash_matrix
 from singleshot6d.data.backgrounds import BackgroundSource
 from singleshot6d.data.bop import bop_object_models, read_bop, read_models_info
 from singleshot6d.data.linemod import LINEMOD_BOP_IDS, LINEMOD_OBJECTS, linemod_object, read_linemod, read_occlusion
+from singleshot6d.data.records import record_box_sizes
 from singleshot6d.data.sample import FrameRecord, Sample
 from singleshot6d.data.synthesize import ensure_synthetic, pose_ranges
 from singleshot6d.model.head import LABEL_CLASS, LABEL_COLUMNS, LABEL_POINTS
@@ -443,8 +444,7 @@ class PoseDataModule(L.LightningDataModule):
 
     def box_sizes(self, split: str = "train") -> np.ndarray:
         """(M,2) widths and heights of the 8 projected corners' boxes, normalised (for k-means anchors)."""
-        out = [np.ptp(o.points[1:], axis=0) / np.array(r.size) for r in self.records[split] for o in r.objects]
-        return np.array(out).reshape(-1, 2)
+        return record_box_sizes(self.records[split], grid=1, points="corners")
 
     # ------------------------------------------------------------------ loaders
     def augmentation(self) -> Augmentation | None:
