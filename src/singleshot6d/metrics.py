@@ -1,24 +1,26 @@
-"""Pose metrics of the paper (DESIGN §4), the evaluator, detection AP and BOP results CSV I/O.
+"""Pose metrics of the paper (docs/metrics.md) and the evaluator; detection AP (:mod:`singleshot6d.detection`)
+and BOP results CSV I/O (:mod:`singleshot6d.bop_csv`) are re-exported here.
 
 Conventions: ``x_cam = R @ x_model + t``; rotations (3,3), translations (3,) in metres, image points
 in pixels, angles in degrees where the name says so. Accuracies are percentages (0–100). Every pose
-metric has a per-pose function (the contract of DESIGN §5) and a batched version over B poses
+metric has a per-pose function (the contract in docs/metrics.md) and a batched version over B poses
 (``R`` (B,3,3), ``t`` (B,3)) that the evaluator uses; the per-pose one is the batched one with B = 1.
 """
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Hashable, Iterable, Mapping, Sequence
+from typing import Hashable, Mapping, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .geometry import LINEMOD_IMAGE_SIZE, ObjectModel, bbox_2d
-from .raster import NEAR_PLANE_M, as_vertices, is_closed_outward, rasterize_triangles, render_mask  # noqa: F401 - re-exported
-
+from .geometry import LINEMOD_IMAGE_SIZE, ObjectModel
+from .bop_csv import BOP_HEADER, BopResult, read_bop_csv, write_bop_csv  # noqa: F401 - re-exported
+from .detection import (DetectionEvaluator, average_precision, box_iou, detection_box,  # noqa: F401 - re-exported
+                        match_detections)
+from .raster import (NEAR_PLANE_M, as_vertices, is_closed_outward, rasterize_triangles,  # noqa: F401 - re-exported
+                     render_mask)
 
 
 # ----------------------------------------------------------------------------- input checks
@@ -424,231 +426,3 @@ class PoseEvaluator:
                 if value is not None and not (isinstance(value, float) and math.isnan(value)):
                     flat[prefix + key] = float(value)
         return flat
-
-
-# ----------------------------------------------------------------------------- detection AP
-def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
-    """IoU (N,M) of 2D boxes (N,4) and (M,4) given as ``[x_min, y_min, x_max, y_max]`` px."""
-    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 4)
-    b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 4)
-    lo = np.maximum(a[:, None, :2], b[None, :, :2])
-    hi = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.clip(hi - lo, 0, None).prod(-1)
-    area_a = np.clip(a[:, 2:] - a[:, :2], 0, None).prod(-1)
-    area_b = np.clip(b[:, 2:] - b[:, :2], 0, None).prod(-1)
-    union = area_a[:, None] + area_b[None, :] - inter
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(union > 0, inter / union, 0.0)
-
-
-def match_detections(
-    det_boxes: np.ndarray, det_scores: np.ndarray, gt_boxes: np.ndarray, iou_threshold: float = 0.5
-) -> np.ndarray:
-    """True positives (M,) bool of one image and one class.
-
-    Detections are taken by descending score; each takes the still unmatched ground-truth box with
-    the highest IoU if that IoU exceeds ``iou_threshold``, else it is a false positive.
-    """
-    scores = np.asarray(det_scores, dtype=np.float64).reshape(-1)
-    tp = np.zeros(len(scores), dtype=bool)
-    gt = np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 4)
-    if len(scores) == 0 or len(gt) == 0:
-        return tp
-    iou = box_iou(det_boxes, gt)
-    free = np.ones(len(gt), dtype=bool)
-    for i in np.argsort(-scores, kind="stable"):
-        cand = np.where(free, iou[i], -1.0)
-        j = int(np.argmax(cand))
-        if cand[j] > iou_threshold:
-            tp[i], free[j] = True, False
-    return tp
-
-
-def average_precision(scores: np.ndarray, true_positive: np.ndarray, num_gt: int):
-    """AP and precision-recall curve of ranked detections.
-
-    Args:
-        scores: (M,) detection scores; true_positive: (M,) bool; num_gt: ground-truth count.
-
-    Returns:
-        ``(ap, precision (M,), recall (M,))`` in [0, 1], detections by descending score; AP is the
-        area under the monotone (interpolated) precision envelope over all recall points (PASCAL VOC
-        2010+). ``ap`` is None when ``num_gt`` is 0.
-    """
-    order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
-    tp = np.asarray(true_positive, dtype=bool)[order]
-    ctp = np.cumsum(tp)
-    precision = ctp / np.arange(1, len(tp) + 1)
-    if num_gt == 0:
-        return None, precision, np.zeros(len(tp))
-    recall = ctp / num_gt
-    envelope = np.maximum.accumulate(np.concatenate([precision, [0.0]])[::-1])[::-1]
-    steps = np.diff(np.concatenate([[0.0], recall]))
-    return float((steps * envelope[: len(tp)]).sum()), precision, recall
-
-
-class DetectionEvaluator:
-    """Detection quality for multi-object scenes: per class AP at 2D-box IoU > ``iou_threshold``.
-
-    ``add`` one image at a time; ``summary()`` gives per class ``ap`` (%, key ``ap50`` by default),
-    the precision-recall curve, counts, and the mean over classes with ground truth (``map50``).
-    """
-
-    def __init__(self, iou_threshold: float = 0.5, class_names: Mapping[int, str] | None = None) -> None:
-        self.iou_threshold = float(iou_threshold)
-        self.class_names = dict(class_names or {})
-        self._scores: dict[int, list[np.ndarray]] = {}
-        self._tp: dict[int, list[np.ndarray]] = {}
-        self._num_gt: dict[int, int] = {}
-
-    def state(self) -> dict[str, dict]:
-        """The recorded matches (picklable), to send to another process and :meth:`merge` there."""
-        return {"scores": self._scores, "tp": self._tp, "num_gt": self._num_gt}
-
-    def merge(self, states: Sequence[dict[str, dict]]) -> None:
-        """Replace the records by the union of ``states`` (e.g. every DDP rank's, in rank order)."""
-        classes = sorted({c for st in states for c in st["num_gt"]} | {c for st in states for c in st["scores"]})
-        self._scores = {c: [a for st in states for a in st["scores"].get(c, [])] for c in classes}
-        self._tp = {c: [a for st in states for a in st["tp"].get(c, [])] for c in classes}
-        self._num_gt = {c: sum(st["num_gt"].get(c, 0) for st in states) for c in classes}
-
-    @property
-    def ap_key(self) -> str:
-        return f"ap{round(100 * self.iou_threshold):d}"
-
-    def add(self, det_cls, det_scores, det_boxes, gt_cls, gt_boxes) -> None:
-        """One image: detections ``det_cls`` (M,), ``det_scores`` (M,), ``det_boxes`` (M,4) px and
-        ground truth ``gt_cls`` (G,), ``gt_boxes`` (G,4) px (``[x_min, y_min, x_max, y_max]``)."""
-        det_cls = np.asarray(det_cls, dtype=np.int64).reshape(-1)
-        det_scores = np.asarray(det_scores, dtype=np.float64).reshape(-1)
-        det_boxes = np.asarray(det_boxes, dtype=np.float64).reshape(-1, 4)
-        gt_cls = np.asarray(gt_cls, dtype=np.int64).reshape(-1)
-        gt_boxes = np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 4)
-        if not (len(det_cls) == len(det_scores) == len(det_boxes)) or len(gt_cls) != len(gt_boxes):
-            raise ValueError(
-                f"detections ({len(det_cls)} classes, {len(det_scores)} scores, {len(det_boxes)} boxes) or "
-                f"ground truth ({len(gt_cls)} classes, {len(gt_boxes)} boxes) differ in length"
-            )
-        for c in np.union1d(det_cls, gt_cls):
-            d, g = det_cls == c, gt_cls == c
-            tp = match_detections(det_boxes[d], det_scores[d], gt_boxes[g], self.iou_threshold)
-            self._scores.setdefault(int(c), []).append(det_scores[d])
-            self._tp.setdefault(int(c), []).append(tp)
-            self._num_gt[int(c)] = self._num_gt.get(int(c), 0) + int(g.sum())
-
-    def summary(self) -> dict:
-        """``{"classes": {name: {ap50, precision, recall, n_gt, n_det}}, "map50": %}``."""
-        classes = {}
-        for c in sorted(self._scores):
-            scores, tp = np.concatenate(self._scores[c]), np.concatenate(self._tp[c])
-            ap, precision, recall = average_precision(scores, tp, self._num_gt[c])
-            classes[self.class_names.get(c, str(c))] = {
-                "cls": c,
-                self.ap_key: None if ap is None else 100.0 * ap,
-                "precision": precision.tolist(),
-                "recall": recall.tolist(),
-                "n_gt": self._num_gt[c],
-                "n_det": int(len(scores)),
-            }
-        aps = [v[self.ap_key] for v in classes.values() if v[self.ap_key] is not None]
-        return {"classes": classes, f"m{self.ap_key}": float(np.mean(aps)) if aps else None}
-
-
-def detection_box(points_2d: np.ndarray) -> np.ndarray:
-    """2D box (4,) used for detection matching: the tight box of the 8 projected corners (9,2)."""
-    return bbox_2d(np.asarray(points_2d, dtype=np.float64).reshape(-1, 2)[1:9])
-
-
-# ----------------------------------------------------------------------------- BOP results CSV
-BOP_HEADER = ["scene_id", "im_id", "obj_id", "score", "R", "t", "time"]
-
-
-@dataclass
-class BopResult:
-    """One estimate of a BOP results file. ``t`` is in metres here (mm in the file); ``time`` in
-    seconds for the whole image, −1 if unknown."""
-
-    scene_id: int
-    im_id: int
-    obj_id: int
-    score: float
-    R: np.ndarray
-    t: np.ndarray
-    time: float = -1.0
-
-
-def write_bop_csv(path: str | Path, results: Iterable[BopResult], overwrite: bool = False) -> Path:
-    """Write results as BOP CSV (``scene_id,im_id,obj_id,score,R,t,time``; R row-major, t in mm).
-
-    Raises FileExistsError if ``path`` exists and ``overwrite`` is False, ValueError on a non-finite pose.
-    """
-    path = Path(path)
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    lines = [",".join(BOP_HEADER)]
-    for i, r in enumerate(results):
-        R = np.asarray(r.R, dtype=np.float64).reshape(9)
-        t_mm = 1000.0 * np.asarray(r.t, dtype=np.float64).reshape(3)
-        if not (np.isfinite(R).all() and np.isfinite(t_mm).all() and math.isfinite(r.score)):
-            raise ValueError(f"result {i} (scene {r.scene_id}, image {r.im_id}, obj {r.obj_id}) is not finite")
-        lines.append(
-            f"{int(r.scene_id)},{int(r.im_id)},{int(r.obj_id)},{float(r.score):.6g},"
-            f"{' '.join(f'{x:.10g}' for x in R)},{' '.join(f'{x:.6f}' for x in t_mm)},{float(r.time):.6g}"
-        )
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
-def read_bop_csv(path: str | Path, rotation_tol: float = 1e-3) -> list[BopResult]:
-    """Read a BOP results CSV; every malformed row raises ValueError naming ``file:line``.
-
-    Checks: the header, 7 fields, integer ids ≥ 0, finite score, 9 numbers for R forming a rotation
-    (‖RᵀR − I‖ and |det R − 1| ≤ ``rotation_tol``), 3 numbers for t (mm, returned in m), time ≥ 0 or −1.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"BOP results file not found: {path}")
-    results = []
-    with path.open(newline="") as fh:
-        rows = csv.reader(fh)
-        header = next(rows, None)
-        if header is None or [h.strip() for h in header] != BOP_HEADER:
-            raise ValueError(f"{path}:1: header must be {','.join(BOP_HEADER)}, got {header}")
-        for row in rows:
-            where = f"{path}:{rows.line_num}"
-            if not row or all(not c.strip() for c in row):
-                continue  # blank line
-            if len(row) != 7:
-                raise ValueError(f"{where}: expected 7 comma-separated fields, got {len(row)}")
-            results.append(_parse_bop_row(row, where, rotation_tol))
-    return results
-
-
-def _parse_bop_row(row: list[str], where: str, rotation_tol: float) -> BopResult:
-    def numbers(field: str, name: str, count: int) -> np.ndarray:
-        try:
-            vals = np.array([float(x) for x in field.split()], dtype=np.float64)
-        except ValueError:
-            raise ValueError(f"{where}: {name} must be {count} numbers separated by spaces, got {field!r}") from None
-        if len(vals) != count or not np.isfinite(vals).all():
-            raise ValueError(f"{where}: {name} must be {count} finite numbers, got {field!r}")
-        return vals
-
-    ids = []
-    for name, field in zip(BOP_HEADER[:3], row[:3]):
-        try:
-            ids.append(int(field))
-        except ValueError:
-            raise ValueError(f"{where}: {name} must be an integer, got {field!r}") from None
-        if ids[-1] < 0:
-            raise ValueError(f"{where}: {name} must be ≥ 0, got {ids[-1]}")
-    score = numbers(row[3], "score", 1)[0]
-    R = numbers(row[4], "R", 9).reshape(3, 3)
-    if np.abs(R.T @ R - np.eye(3)).max() > rotation_tol or abs(np.linalg.det(R) - 1.0) > rotation_tol:
-        raise ValueError(f"{where}: R is not a rotation matrix: {row[4]!r}")
-    t = numbers(row[5], "t", 3) / 1000.0
-    time = numbers(row[6], "time", 1)[0]
-    if time < 0 and time != -1:
-        raise ValueError(f"{where}: time must be ≥ 0 s or -1 (unknown), got {time}")
-    return BopResult(ids[0], ids[1], ids[2], float(score), R, t, float(time))

@@ -19,7 +19,7 @@ from singleshot6d import viz
 from singleshot6d.camera import Camera
 from singleshot6d.checkpoint import ModelSpec
 from singleshot6d.decode import Detection
-from singleshot6d.metrics import BopResult, write_bop_csv
+from singleshot6d.bop_csv import BopResult, write_bop_csv
 from singleshot6d.predict.sources import Frame
 
 
