@@ -10,14 +10,8 @@ from singleshot6d.data import bop as bop_reader
 from singleshot6d.geometry import control_points, diameter
 
 from singleshot6d.data.check.report import CheckLimits, CheckReport, ERROR, IMAGE_SUFFIXES, WARNING
-from singleshot6d.data.check.checks import (
-    _Checker,
-    _Model,
-    _Overlay,
-    _check_image_file,
-    _check_mask_file,
-    _check_mesh,
-)
+from singleshot6d.data.check.checks import (_Checker, _Model, _Overlay, _check_image_file, _check_mask_file,
+                                            _check_mesh)
 
 
 # ------------------------------------------------------------------------------------------ BOP

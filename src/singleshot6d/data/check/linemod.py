@@ -15,14 +15,8 @@ from singleshot6d.model.head import label_points
 from singleshot6d.geometry import LINEMOD_K, control_points, diameter
 
 from singleshot6d.data.check.report import CheckLimits, CheckReport, ERROR, IMAGE_SUFFIXES, WARNING
-from singleshot6d.data.check.checks import (
-    _Checker,
-    _Model,
-    _Overlay,
-    _check_image_file,
-    _check_mask_file,
-    _check_mesh,
-)
+from singleshot6d.data.check.checks import (_Checker, _Model, _Overlay, _check_image_file, _check_mask_file,
+                                            _check_mesh)
 
 
 # -------------------------------------------------------------------------------------- LINEMOD
