@@ -302,7 +302,7 @@ def test_occlusion_split_is_read_in_the_stored_order(tmp_path):
     label = out / "linemod" / manifest["occlusion_folder"] / "labels_occlusion" / "000002.txt"
     stored = [np.array(line.split(), dtype=float) for line in label.read_text().splitlines()]
     fixed_lines = []
-    for row in stored:  # write the points in the DESIGN order instead of the Occlusion order
+    for row in stored:  # write the points in the control-point order of docs/method.md instead of the Occlusion order
         points = row[1:19].reshape(9, 2)[list(OCCLUSION_ORDER)]
         fixed_lines.append(" ".join([str(int(row[0]))] + [f"{v:.6f}" for v in [*points.reshape(-1), *row[19:]]]))
     label.write_text("\n".join(fixed_lines) + "\n")

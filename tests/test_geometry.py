@@ -1,4 +1,4 @@
-"""Geometry: control points, diameter, projection, PnP, mesh loading (DESIGN §1, §5)."""
+"""Geometry: control points, diameter, projection, PnP, mesh loading (docs/method.md)."""
 import pickle
 import warnings
 

@@ -1,4 +1,4 @@
-"""Pose metrics against their definitions (DESIGN §4) and the released code's numbers."""
+"""Pose metrics against their definitions (docs/metrics.md) and the released code's numbers."""
 import numpy as np
 import pytest
 import trimesh
@@ -275,7 +275,7 @@ def test_accuracy_flags_match_reference(reference):
 
 
 def test_symmetric_objects_use_adds_unlike_the_released_code(reference):
-    """valid.py never called its `adi`: symmetric objects were scored with ADD (DESIGN §2). The
+    """valid.py never called its `adi`: symmetric objects were scored with ADD (docs/method.md, "Released-code differences"). The
     definition uses ADD-S; ``adds_for_symmetric=False`` reproduces the released behaviour."""
     ref = reference["ref"]
     sym = _evaluator(reference, symmetric=True).summary()["objects"]["ref"]

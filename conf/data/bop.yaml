@@ -1,4 +1,4 @@
-# A BOP dataset (DESIGN §3.2): lm, lmo, train_pbr or your own.
+# A BOP dataset (docs/method.md, "BOP layout"): lm, lmo, train_pbr or your own.
 #   python train.py object=cat data=bop data.root=/data/lm
 #   python train.py object=custom object.name=part object.obj_id=3 data=bop data.root=/data/mine
 defaults:

@@ -1,4 +1,4 @@
-# LINEMOD in the singleshotpose layout (DESIGN §3.1), one model per object (object=cat …):
+# LINEMOD in the singleshotpose layout (docs/method.md, "Data layouts"), one model per object (object=cat …):
 #   python train.py object=cat data=linemod data.root=/data/LINEMOD
 _target_: singleshot6d.data.datamodule.PoseDataModule
 _convert_: all  # plain lists/dicts: the checkpoint stores these hyper-parameters

@@ -1,4 +1,4 @@
-# Evaluation (DESIGN §4): singleshot6d.metrics.PoseEvaluator arguments, plus where the GT pose comes from.
+# Evaluation (docs/metrics.md): singleshot6d.metrics.PoseEvaluator arguments, plus where the GT pose comes from.
 proj_threshold_px: 5.0  # 2D projection (key proj5)
 add_fractions: [0.1, 0.3, 0.5]  # ADD(-S) < fraction × diameter (keys add10 add30 add50)
 max_translation_m: 0.05  # 5cm5deg

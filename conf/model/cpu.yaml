@@ -1,4 +1,4 @@
-# The paper's network at a quarter of the channels: the CPU demo's size (DESIGN §6).
+# The paper's network at a quarter of the channels: the CPU demo's size (docs/method.md, "CPU sizes").
 defaults:
   - paper
   - _self_

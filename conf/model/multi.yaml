@@ -4,7 +4,7 @@ defaults:
   - _self_
 
 num_anchors: 5
-# the released Occlusion model's anchors (DESIGN §1), grid cells; `auto` = k-means over the training set
+# the released Occlusion model's anchors (docs/method.md), grid cells; `auto` = k-means over the training set
 anchors:
   - [1.4820, 2.2412]
   - [2.0501, 3.1265]

@@ -1,4 +1,4 @@
-# The paper's network (DESIGN §1): YOLOv2 / Darknet-19, full width, one anchor, one class per object
+# The paper's network (docs/method.md): YOLOv2 / Darknet-19, full width, one anchor, one class per object
 # in `objects`. Keys other than `anchors` are singleshot6d.model.YoloPose arguments.
 width: 1.0  # channel multiplier (1 = the paper; 0.25 CPU demo; 0.125 tests)
 num_anchors: 1

@@ -1,4 +1,4 @@
-# LINEMOD ape (DESIGN §3.1): class 0 of the 13-class multi-object model, BOP obj_id 1.
+# LINEMOD ape (docs/method.md, "Data layouts"): class 0 of the 13-class multi-object model, BOP obj_id 1.
 name: ape
 obj_id: 1
 diameter: 0.103  # metres; evaluation uses this value (the released code recomputed it from the mesh)

@@ -1,4 +1,4 @@
-# LINEMOD benchvise (DESIGN §3.1): class 1 of the 13-class multi-object model, BOP obj_id 2.
+# LINEMOD benchvise (docs/method.md, "Data layouts"): class 1 of the 13-class multi-object model, BOP obj_id 2.
 name: benchvise
 obj_id: 2
 diameter: 0.286908  # metres; evaluation uses this value (the released code recomputed it from the mesh)

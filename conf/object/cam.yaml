@@ -1,4 +1,4 @@
-# LINEMOD cam (DESIGN §3.1): class 2 of the 13-class multi-object model, BOP obj_id 4.
+# LINEMOD cam (docs/method.md, "Data layouts"): class 2 of the 13-class multi-object model, BOP obj_id 4.
 name: cam
 obj_id: 4
 diameter: 0.173  # metres; evaluation uses this value (the released code recomputed it from the mesh)

@@ -1,4 +1,4 @@
-# LINEMOD can (DESIGN §3.1): class 3 of the 13-class multi-object model, BOP obj_id 5.
+# LINEMOD can (docs/method.md, "Data layouts"): class 3 of the 13-class multi-object model, BOP obj_id 5.
 name: can
 obj_id: 5
 diameter: 0.202  # metres; evaluation uses this value (the released code recomputed it from the mesh)

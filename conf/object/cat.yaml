@@ -1,4 +1,4 @@
-# LINEMOD cat (DESIGN §3.1): class 4 of the 13-class multi-object model, BOP obj_id 6.
+# LINEMOD cat (docs/method.md, "Data layouts"): class 4 of the 13-class multi-object model, BOP obj_id 6.
 name: cat
 obj_id: 6
 diameter: 0.155  # metres; evaluation uses this value (the released code recomputed it from the mesh)

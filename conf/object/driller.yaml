@@ -1,4 +1,4 @@
-# LINEMOD driller (DESIGN §3.1): class 5 of the 13-class multi-object model, BOP obj_id 8.
+# LINEMOD driller (docs/method.md, "Data layouts"): class 5 of the 13-class multi-object model, BOP obj_id 8.
 name: driller
 obj_id: 8
 diameter: 0.262  # metres; evaluation uses this value (the released code recomputed it from the mesh)

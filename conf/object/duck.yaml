@@ -1,4 +1,4 @@
-# LINEMOD duck (DESIGN §3.1): class 6 of the 13-class multi-object model, BOP obj_id 9.
+# LINEMOD duck (docs/method.md, "Data layouts"): class 6 of the 13-class multi-object model, BOP obj_id 9.
 name: duck
 obj_id: 9
 diameter: 0.109  # metres; evaluation uses this value (the released code recomputed it from the mesh)

@@ -1,4 +1,4 @@
-# LINEMOD glue (DESIGN §3.1): class 8 of the 13-class multi-object model, BOP obj_id 11.
+# LINEMOD glue (docs/method.md, "Data layouts"): class 8 of the 13-class multi-object model, BOP obj_id 11.
 name: glue
 obj_id: 11
 diameter: 0.176  # metres; evaluation uses this value (the released code recomputed it from the mesh)

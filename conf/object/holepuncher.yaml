@@ -1,4 +1,4 @@
-# LINEMOD holepuncher (DESIGN §3.1): class 9 of the 13-class multi-object model, BOP obj_id 12.
+# LINEMOD holepuncher (docs/method.md, "Data layouts"): class 9 of the 13-class multi-object model, BOP obj_id 12.
 name: holepuncher
 obj_id: 12
 diameter: 0.162  # metres; evaluation uses this value (the released code recomputed it from the mesh)

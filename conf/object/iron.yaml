@@ -1,4 +1,4 @@
-# LINEMOD iron (DESIGN §3.1): class 10 of the 13-class multi-object model, BOP obj_id 13.
+# LINEMOD iron (docs/method.md, "Data layouts"): class 10 of the 13-class multi-object model, BOP obj_id 13.
 name: iron
 obj_id: 13
 diameter: 0.303153  # metres; evaluation uses this value (the released code recomputed it from the mesh)

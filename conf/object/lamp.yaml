@@ -1,4 +1,4 @@
-# LINEMOD lamp (DESIGN §3.1): class 11 of the 13-class multi-object model, BOP obj_id 14.
+# LINEMOD lamp (docs/method.md, "Data layouts"): class 11 of the 13-class multi-object model, BOP obj_id 14.
 name: lamp
 obj_id: 14
 diameter: 0.285155  # metres; evaluation uses this value (the released code recomputed it from the mesh)

@@ -1,4 +1,4 @@
-# LINEMOD phone (DESIGN §3.1): class 12 of the 13-class multi-object model, BOP obj_id 15.
+# LINEMOD phone (docs/method.md, "Data layouts"): class 12 of the 13-class multi-object model, BOP obj_id 15.
 name: phone
 obj_id: 15
 diameter: 0.213  # metres; evaluation uses this value (the released code recomputed it from the mesh)

@@ -1,6 +1,6 @@
 # @package _global_
 # The 13 LINEMOD objects in the class order of the released multi-object (Occlusion) model
-# (DESIGN §3.1): class index in the model = position in `objects`.
+# (docs/method.md, "Data layouts"): class index in the model = position in `objects`.
 defaults:
   - /object@linemod.ape: ape
   - /object@linemod.benchvise: benchvise

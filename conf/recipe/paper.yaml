@@ -1,5 +1,5 @@
 # @package _global_
-# The paper's training recipe (DESIGN §1): full-width network (start it from an ImageNet Darknet-19
+# The paper's training recipe (docs/method.md): full-width network (start it from an ImageNet Darknet-19
 # trunk with model.init_weights=…/darknet19_448.conv.23), SGD lr 1e-3 ÷10 every 100 epochs,
 # confidence loss off for loss.pretrain_epochs, float32, a GPU when there is one.
 defaults:

@@ -1,4 +1,4 @@
-"""Anchor shapes for multi-object models: k-means over the training set's 2D boxes (DESIGN §1).
+"""Anchor shapes for multi-object models: k-means over the training set's 2D boxes (docs/method.md).
 
 Distance between a box and a cluster centre is ``1 − IoU`` of the two shapes aligned at their
 centres (YOLOv2), so clusters do not favour large boxes. Sizes are (w, h) in grid cells of an S×S

@@ -1,6 +1,6 @@
 """Raw network head → detections (class, score, 9 control points in pixels) → poses by PnP.
 
-The raw head is ``(B, A·(19+C), H, W)`` (DESIGN §1): per anchor ``[x0,y0, …, x8,y8, conf, cls_0 …]``
+The raw head is ``(B, A·(19+C), H, W)`` (docs/method.md): per anchor ``[x0,y0, …, x8,y8, conf, cls_0 …]``
 before activation. In cell (row j, column i) the centroid is ``(σ(t) + i) / W`` and the corners
 ``(t + i) / W`` (same for y with H), in normalised image coordinates; conf = σ, classes = softmax.
 Everything up to the final list of :class:`Detection` runs as batched torch operations (no loop over

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-#: LINEMOD / Occlusion camera intrinsics (DESIGN §3.1), pixels.
+#: LINEMOD / Occlusion camera intrinsics (docs/method.md, "Data layouts"), pixels.
 LINEMOD_K = np.array(
     [[572.4114, 0.0, 325.2611], [0.0, 573.5704, 242.0489], [0.0, 0.0, 1.0]], dtype=np.float64
 )

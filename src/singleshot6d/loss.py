@@ -1,4 +1,4 @@
-"""Training targets and the region loss of the single-shot pose network (DESIGN §1).
+"""Training targets and the region loss of the single-shot pose network (docs/method.md).
 
 One code path serves single-object models (A = 1 anchor, C = 1 class) and multi-object models
 (A anchors, C classes). Everything is vectorised over batch, objects, anchors and grid cells.

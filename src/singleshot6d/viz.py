@@ -1,7 +1,7 @@
 """Pictures: cuboid overlays (predicted blue, ground truth green) and accuracy / PR curves as PNG.
 
 Overlay functions are pure: an RGB uint8 image (H,W,3) in, a new image out. Points are pixels in
-the control-point order of DESIGN §1 (centroid, then the 8 box corners, binary xyz, z fastest).
+the control-point order of docs/method.md (centroid, then the 8 box corners, binary xyz, z fastest).
 Curves are drawn with matplotlib's Agg backend (no display needed).
 """
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The paper's training augmentation, in OpenCV/numpy (DESIGN §1, training recipe).
+"""The paper's training augmentation, in OpenCV/numpy (docs/method.md, "Training recipe").
 
 All geometric steps are one similarity ``A`` (scale about the image centre + translation) fused with
 the squash to the network's square, so an image is warped once; the 9 points, the masks and the

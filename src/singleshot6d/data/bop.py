@@ -1,4 +1,4 @@
-"""Reader of the BOP layout (lm, lmo, train_pbr and any dataset in that format; DESIGN §3.2).
+"""Reader of the BOP layout (lm, lmo, train_pbr and any dataset in that format; docs/method.md, "BOP layout").
 
 Per-image intrinsics from ``scene_camera.json``, poses from ``scene_gt.json`` (mm → m), visible
 masks ``mask_visib/{im:06d}_{gt:06d}.png``, several objects per image. The 9 points are the

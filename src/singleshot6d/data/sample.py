@@ -20,7 +20,7 @@ class ObjectAnnotation:
     """One object in an image.
 
     ``cls`` class index in the model; ``obj_id`` BOP id (0 if none); ``points`` (9,2) pixels of the
-    control points (DESIGN §1 order); ``R`` (3,3) and ``t`` (3,) metres model→camera, or None where
+    control points (docs/method.md order); ``R`` (3,3) and ``t`` (3,) metres model→camera, or None where
     the layout has no pose; ``mask`` bool (H,W) visible mask or None.
     """
 

@@ -1,7 +1,7 @@
 """Synthetic LINEMOD: render objects on random backgrounds and write BOTH dataset layouts at once.
 
 ``python -m singleshot6d.data.synthesize --out DIR --objects duck,bracket --num-train N --num-test M``
-writes (DESIGN §3):
+writes (docs/method.md, "Data layouts"):
 
 * ``DIR/linemod/<obj>/{JPEGImages,labels,mask,<obj>.ply,train.txt,test.txt}`` — the singleshotpose
   layout, one object per image; with ``--multi-object K`` also an Occlusion-style split of K objects

@@ -1,4 +1,4 @@
-"""The YOLOv2 pose network of Tekin et al. (DESIGN §1), layer for layer the released ``yolo-pose.cfg``.
+"""The YOLOv2 pose network of Tekin et al. (docs/method.md), layer for layer the released ``yolo-pose.cfg``.
 
 Darknet-19 trunk (18 conv layers, 5 max-pools, stride 32), two more 3×3×1024 convs, a passthrough from
 the stride-16 feature (1×1×64 conv + space-to-depth "reorg") concatenated *before* the deep feature,

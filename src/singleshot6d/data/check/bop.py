@@ -34,7 +34,7 @@ def _bop_splits(root: Path) -> list[Path]:
 
 
 def check_bop(root: Path, report: CheckReport, limits: CheckLimits) -> _Checker:
-    """Checks a BOP-layout dataset (DESIGN §3.2): models in mm, per-image cam_K, poses in mm, masks."""
+    """Checks a BOP-layout dataset (docs/method.md, "BOP layout"): models in mm, per-image cam_K, poses in mm, masks."""
     checker = _Checker(report, limits)
     info_path = root / "models" / "models_info.json"
     info = _load_json(report, info_path) or {}

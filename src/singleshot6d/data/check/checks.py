@@ -19,7 +19,7 @@ from singleshot6d.data.check.report import CheckLimits, CheckReport, ERROR, WARN
 def _corner_orders() -> np.ndarray:
     """(96, 9) candidate orders σ: stored point k is control point σ[k]. The 48 symmetries of a box's
     corner labelling (axis permutations × axis flips) with the centroid first, then the same with
-    the centroid stored last. Row 0 is the identity (DESIGN order)."""
+    the centroid stored last. Row 0 is the identity (control-point order of docs/method.md)."""
     orders = []
     for centroid_last in (False, True):
         for perm in itertools.permutations(range(3)):
@@ -67,7 +67,7 @@ def fitting_corner_orders(cp: np.ndarray, points: np.ndarray, K: np.ndarray, fit
 
 
 def repair_index(order_index: int) -> list[int]:
-    """Index list ``index`` with ``fixed = stored[index]`` (as DESIGN §3.1 writes the Occlusion fix)."""
+    """Index list ``index`` with ``fixed = stored[index]`` (as docs/method.md, "Data layouts" writes the Occlusion fix)."""
     return [int(i) for i in np.argsort(CORNER_ORDERS[order_index])]
 
 

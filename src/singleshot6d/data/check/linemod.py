@@ -42,7 +42,7 @@ def linemod_camera(lroot: Path) -> tuple[np.ndarray, str]:
 
 
 def check_linemod(root: Path, report: CheckReport, limits: CheckLimits, K: np.ndarray | None) -> _Checker:
-    """Checks a singleshotpose LINEMOD-layout folder (DESIGN §3.1), including an Occlusion split
+    """Checks a singleshotpose LINEMOD-layout folder (docs/method.md, "Data layouts"), including an Occlusion split
     (``test_occlusion.txt`` + ``labels_occlusion/``). ``K`` default: :func:`linemod_camera`."""
     checker = _Checker(report, limits)
     lroot, names = _linemod_objects(root)
@@ -70,7 +70,7 @@ def check_linemod(root: Path, report: CheckReport, limits: CheckLimits, K: np.nd
     return checker
 
 
-#: The Occlusion split's list file (its labels live in ``labels_occlusion/``, DESIGN §3.1).
+#: The Occlusion split's list file (its labels live in ``labels_occlusion/``, docs/method.md, "Data layouts").
 OCCLUSION_LIST = "test_occlusion"
 
 
