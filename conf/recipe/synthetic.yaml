@@ -16,8 +16,8 @@ trainer:
 loss:
   pretrain_epochs: 5  # 1/6 of max_epochs: validation accuracy stays ~0 until the confidence is trained
 data:
-  # no colour or geometric jitter (backgrounds are still replaced every time): in 16 epochs the
-  # jitter costs more than it gives (measured on the duck: test proj5 39.5 % without, 20 % with)
+  # no colour or geometric jitter (backgrounds are still replaced every time): in this short
+  # schedule it costs more than it gives (docs/training.md, "Results")
   hue: 0.0
   saturation: 1.0
   exposure: 1.0

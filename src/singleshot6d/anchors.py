@@ -1,4 +1,4 @@
-"""Anchor shapes for multi-object models: k-means over the training set's 2D boxes (DESIGN §1).
+"""Anchor shapes for multi-object models: k-means over the training set's 2D boxes (docs/method.md).
 
 Distance between a box and a cluster centre is ``1 − IoU`` of the two shapes aligned at their
 centres (YOLOv2), so clusters do not favour large boxes. Sizes are (w, h) in grid cells of an S×S
@@ -11,14 +11,59 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 import torch
 
-from singleshot6d.loss import centred_iou
+from singleshot6d.data.records import BOX_POINTS, box_sizes, read_records, record_box_sizes  # noqa: F401 - re-exported
 
-BOX_POINTS = ("corners", "all")
+#: Anchor shapes (w, h) in grid cells of the released Occlusion model (docs/method.md).
+OCCLUSION_ANCHORS: tuple[tuple[float, float], ...] = (
+    (1.4820, 2.2412),
+    (2.0501, 3.1265),
+    (2.3946, 4.6891),
+    (3.1018, 3.9910),
+    (3.4879, 5.8851),
+)
+
+
+def centred_iou(boxes: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
+    """IoU of centre-aligned boxes: ``boxes`` (..., 2) and ``anchors`` (A, 2) as (w, h) → (..., A)."""
+    w, h = boxes[..., 0:1], boxes[..., 1:2]
+    aw, ah = anchors[:, 0], anchors[:, 1]
+    inter = torch.minimum(w, aw) * torch.minimum(h, ah)
+    union = w * h + aw * ah - inter
+    return torch.where(union > 0, inter / union.clamp(min=1e-12), torch.zeros_like(inter))
+
+
+def parse_anchors(anchors, num_anchors: int) -> torch.Tensor:
+    """(A,2) float tensor of anchor (w, h) in grid cells from pairs or a flat list.
+
+    ``None`` gives :data:`OCCLUSION_ANCHORS` for A = 5 and a unit placeholder for A = 1 (one anchor
+    needs no shape); any other A needs explicit anchors.
+    """
+    if anchors is None or (hasattr(anchors, "__len__") and len(anchors) == 0):
+        if num_anchors == 1:
+            return torch.ones(1, 2)
+        if num_anchors == len(OCCLUSION_ANCHORS):
+            return torch.tensor(OCCLUSION_ANCHORS, dtype=torch.float32)
+        raise ValueError(f"{num_anchors} anchors need explicit (w, h) anchors (e.g. from singleshot6d.anchors)")
+    a = torch.as_tensor([list(p) for p in anchors] if _is_nested(anchors) else list(anchors), dtype=torch.float32)
+    a = a.reshape(-1, 2)
+    if len(a) != num_anchors:
+        raise ValueError(f"got {len(a)} anchors (w, h) but num_anchors = {num_anchors}")
+    if not bool((a > 0).all()):
+        raise ValueError(f"anchor sizes must be positive, got {a.tolist()}")
+    return a
+
+
+def _is_nested(seq) -> bool:
+    try:
+        return len(seq) > 0 and hasattr(seq[0], "__len__")
+    except TypeError:
+        return False
+
 
 
 def _iou(boxes: np.ndarray, centres: np.ndarray) -> np.ndarray:
@@ -80,63 +125,6 @@ def mean_iou(sizes: np.ndarray, anchors: np.ndarray) -> float:
     return float(_iou(np.asarray(sizes, np.float64), np.asarray(anchors, np.float64)).max(1).mean())
 
 
-def box_sizes(
-    points_px: np.ndarray, image_sizes: np.ndarray, grid: int = 13, points: str = "corners"
-) -> np.ndarray:
-    """(w, h) in grid cells (N,2) of the tight boxes of control points (N,9,2) px.
-
-    ``image_sizes`` (N,2) or (2,) original (width, height); ``points``: ``"corners"`` (the 8 projected
-    corners, as in the label files) or ``"all"`` (all 9 points, as the released multi-object code).
-    Use the same choice as :class:`singleshot6d.loss.RegionLoss` ``anchor_box_points``.
-    """
-    if points not in BOX_POINTS:
-        raise ValueError(f"points must be one of {BOX_POINTS}, got {points!r}")
-    p = np.asarray(points_px, dtype=np.float64)
-    if p.ndim != 3 or p.shape[1:] != (9, 2):
-        raise ValueError(f"control points must be (N,9,2) px, got shape {p.shape}")
-    p = p[:, 1:] if points == "corners" else p
-    size = np.broadcast_to(np.asarray(image_sizes, dtype=np.float64), (len(p), 2))
-    extent = p.max(1) - p.min(1)
-    return extent / size * grid
-
-
-def record_box_sizes(records: Iterable, grid: int = 13, points: str = "corners") -> np.ndarray:
-    """Box sizes (N,2) in grid cells of every object of reader records (``FrameRecord`` or ``Sample``)."""
-    pts, sizes = [], []
-    for rec in records:
-        size = rec.size
-        for obj in rec.objects:
-            pts.append(obj.points)
-            sizes.append(size)
-    if not pts:
-        return np.zeros((0, 2))
-    return box_sizes(np.stack(pts), np.array(sizes), grid, points)
-
-
-def _read_records(root: str, layout: str, split: str | None, objects: Sequence[str] | None) -> list:
-    from pathlib import Path
-
-    if layout == "linemod":
-        from singleshot6d.data.linemod import read_linemod
-
-        split = split or "train"
-        folder = Path(root)
-        if not folder.is_dir():
-            raise FileNotFoundError(f"LINEMOD root not found: {root}")
-        names = list(objects) if objects else sorted(p.name for p in folder.iterdir() if (p / f"{split}.txt").is_file())
-        if not names:
-            raise FileNotFoundError(
-                f"{root}: no object folder holds a {split}.txt (LINEMOD layout <root>/<obj>/{split}.txt)"
-            )
-        records = []
-        for name in names:
-            records += read_linemod(root, name, split, allow_missing_masks=True)  # the boxes need no masks
-        return records
-    from singleshot6d.data.bop import read_bop
-
-    return read_bop(root, split or "train", allow_missing_masks=True)  # the boxes need no masks
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m singleshot6d.anchors",
@@ -152,7 +140,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--points", choices=BOX_POINTS, default="corners", help="points spanning each box")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    records = _read_records(args.root, args.layout, args.split, args.objects)
+    records = read_records(args.root, args.layout, args.split, args.objects, allow_missing_masks=True)  # boxes need no masks
     sizes = record_box_sizes(records, args.grid, args.points)
     if len(sizes) == 0:
         print(f"error: no objects found in {args.root} ({args.layout}, split {args.split or 'train'})", file=sys.stderr)

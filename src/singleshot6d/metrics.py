@@ -1,35 +1,29 @@
-"""Pose metrics of the paper (DESIGN §4), the evaluator, detection AP and BOP results CSV I/O.
+"""Pose metrics of the paper (docs/metrics.md) and the evaluator; detection AP (:mod:`singleshot6d.detection`)
+and BOP results CSV I/O (:mod:`singleshot6d.bop_csv`) are re-exported here.
 
 Conventions: ``x_cam = R @ x_model + t``; rotations (3,3), translations (3,) in metres, image points
 in pixels, angles in degrees where the name says so. Accuracies are percentages (0–100). Every pose
-metric has a per-pose function (the contract of DESIGN §5) and a batched version over B poses
+metric has a per-pose function (the contract in docs/metrics.md) and a batched version over B poses
 (``R`` (B,3,3), ``t`` (B,3)) that the evaluator uses; the per-pose one is the batched one with B = 1.
 """
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Hashable, Iterable, Mapping, Sequence
+from typing import Hashable, Mapping, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .geometry import LINEMOD_IMAGE_SIZE, ObjectModel, bbox_2d
-
-#: Vertices closer to the camera plane than this (metres) make their faces be dropped by the rasteriser.
-NEAR_PLANE_M = 1e-6
+from .geometry import LINEMOD_IMAGE_SIZE, ObjectModel
+from .bop_csv import BOP_HEADER, BopResult, read_bop_csv, write_bop_csv  # noqa: F401 - re-exported
+from .detection import (DetectionEvaluator, average_precision, box_iou, detection_box,  # noqa: F401 - re-exported
+                        match_detections)
+from .raster import (NEAR_PLANE_M, as_vertices, is_closed_outward, rasterize_triangles,  # noqa: F401 - re-exported
+                     render_mask)
 
 
 # ----------------------------------------------------------------------------- input checks
-def _vertices(vertices: np.ndarray) -> np.ndarray:
-    v = np.asarray(vertices, dtype=np.float64)
-    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
-        raise ValueError(f"vertices must be a non-empty (N,3) array, got shape {v.shape}")
-    return v
-
-
 def _rotations(R: np.ndarray, name: str) -> np.ndarray:
     """(B,3,3) float64 matrices (rotations or camera matrices) or a clear error."""
     R = np.asarray(R, dtype=np.float64)
@@ -82,7 +76,7 @@ def projection_errors(vertices, K, R_gt, t_gt, R_est, t_est) -> np.ndarray:
 
     ``vertices`` (N,3) m; ``K`` (3,3) or (B,3,3); ``R_*`` (B,3,3); ``t_*`` (B,3) m.
     """
-    v = _vertices(vertices)
+    v = as_vertices(vertices)
     R_gt, t_gt, R_est, t_est = _batch(R_gt, t_gt, R_est, t_est)
     K = np.asarray(K, dtype=np.float64)
     K = np.broadcast_to(K, (len(R_gt), 3, 3)) if K.shape == (3, 3) else _rotations(K, "K")
@@ -99,7 +93,7 @@ def add_errors(vertices, R_gt, t_gt, R_est, t_est) -> np.ndarray:
 
     Uses ``(R − R̂) x + (t − t̂)``, one transform instead of two.
     """
-    v = _vertices(vertices)
+    v = as_vertices(vertices)
     R_gt, t_gt, R_est, t_est = _batch(R_gt, t_gt, R_est, t_est)
     return _norms(_transform(v, R_gt - R_est, t_gt - t_est)).mean(-1)
 
@@ -111,7 +105,7 @@ def adds_errors(vertices, R_gt, t_gt, R_est, t_est, tree: cKDTree | None = None)
     frame, ``R̂ᵀ (R x + t − t̂)``, and looked up in one k-d tree of the model vertices; pass ``tree``
     (``cKDTree(vertices)``) to reuse it across calls.
     """
-    v = _vertices(vertices)
+    v = as_vertices(vertices)
     R_gt, t_gt, R_est, t_est = _batch(R_gt, t_gt, R_est, t_est)
     tree = cKDTree(v) if tree is None else tree
     R_rel = np.transpose(R_est, (0, 2, 1)) @ R_gt
@@ -161,156 +155,6 @@ def translation_error(t_gt, t_est) -> float:
 
 
 # ----------------------------------------------------------------------------- silhouettes and IoU
-def rasterize_triangles(points_2d: np.ndarray, faces: np.ndarray, image_size=LINEMOD_IMAGE_SIZE) -> np.ndarray:
-    """Union of filled triangles as a bool mask (H,W); ``image_size`` is (width, height).
-
-    ``points_2d`` (N,2) px, ``faces`` (F,3) indices. A pixel is inside when its centre (integer
-    coordinates, as in the camera matrix) lies in a triangle, edges included. Every triangle is
-    cut into one span per pixel row and the spans are summed in a difference image, all vectorised.
-    (One ``cv2.fillPoly`` call over all faces would fill with the even-odd rule, so the front and
-    back of a closed mesh would cancel; one call per face costs ~1.3 µs × F. The tests check this
-    against per-face ``cv2.fillConvexPoly``.) Non-finite or zero-area triangles are skipped.
-    """
-    width, height = int(image_size[0]), int(image_size[1])
-    p = np.asarray(points_2d, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    # one contiguous (F,) array per triangle corner and axis: reductions over a length-3 axis are slow
-    xs = [np.ascontiguousarray(p[f[:, k], 0]) for k in range(3)]
-    ys = [np.ascontiguousarray(p[f[:, k], 1]) for k in range(3)]
-    area2 = (xs[1] - xs[0]) * (ys[2] - ys[0]) - (ys[1] - ys[0]) * (xs[2] - xs[0])
-    lo_x, hi_x = np.minimum(np.minimum(xs[0], xs[1]), xs[2]), np.maximum(np.maximum(xs[0], xs[1]), xs[2])
-    lo_y, hi_y = np.minimum(np.minimum(ys[0], ys[1]), ys[2]), np.maximum(np.maximum(ys[0], ys[1]), ys[2])
-    with np.errstate(invalid="ignore"):
-        keep = (
-            np.isfinite(area2)  # NaN/inf in any corner makes the area non-finite
-            & (area2 != 0)
-            & (hi_x >= 0)
-            & (lo_x <= width - 1)
-            & (hi_y >= 0)
-            & (lo_y <= height - 1)
-        )
-    mask = np.zeros((height, width), dtype=bool)
-    if not keep.any():
-        return mask
-    xs, ys = [x[keep] for x in xs], [y[keep] for y in ys]
-    lo_x, hi_x, lo_y, hi_y = lo_x[keep], hi_x[keep], lo_y[keep], hi_y[keep]
-    # work inside the box (columns x0…x1, rows y0…y1) that the triangles cover
-    x0 = max(int(np.ceil(lo_x.min())), 0)
-    x1 = min(int(np.floor(hi_x.max())), width - 1)
-    row0 = np.maximum(np.ceil(lo_y), 0)
-    rows = np.maximum(np.minimum(np.floor(hi_y), height - 1) - row0 + 1, 0).astype(np.int64)
-    has_rows = rows > 0  # triangles between two pixel rows cover no pixel centre
-    if x1 < x0 or not has_rows.any():
-        return mask
-    xs, ys, row0, rows = [x[has_rows] for x in xs], [y[has_rows] for y in ys], row0[has_rows], rows[has_rows]
-    y0, y1 = int(row0.min()), int((row0 + rows - 1).max())
-    box = (x0, y0, x1 - x0 + 1, y1 - y0 + 1)
-    params = _edge_params(xs, ys, row0)
-    diff = np.zeros(box[3] * (box[2] + 1), dtype=np.int64)
-    # chunks of triangles bound the temporary arrays to ~2M spans (huge triangles of close objects)
-    ends = np.cumsum(rows)
-    start = 0
-    while start < len(row0):
-        stop = int(np.searchsorted(ends, (ends[start - 1] if start else 0) + 2_000_000, side="right"))
-        stop = max(stop, start + 1)
-        diff += _spans(params[:, start:stop], rows[start:stop], box)
-        start = stop
-    covered = np.cumsum(diff.reshape(box[3], box[2] + 1), axis=1)[:, : box[2]] > 0
-    mask[y0 : y1 + 1, x0 : x1 + 1] = covered
-    return mask
-
-
-def _edge_params(xs, ys, row0: np.ndarray) -> np.ndarray:
-    """Per-triangle scanline parameters (8,T) for triangles with corners ``xs``, ``ys`` (3 × (T,))
-    whose first row is ``row0`` (T,).
-
-    With the corners sorted by y into top (t), middle (m) and bottom (b), the long edge t→b spans
-    every row and the short edges t→m (rows ≤ y_m) and m→b (rows below) the other side. Rows:
-    x of the long, upper and lower edge at ``row0``, their slopes dx/dy (0 where horizontal),
-    the number of rows on the upper edge, and ``row0``.
-    """
-    Y = np.stack(ys)
-    order = np.argsort(Y, axis=0, kind="stable")
-    X = np.take_along_axis(np.stack(xs), order, axis=0)
-    Y = np.take_along_axis(Y, order, axis=0)
-
-    def slope(i: int, j: int) -> np.ndarray:
-        dy = Y[j] - Y[i]
-        return np.divide(X[j] - X[i], dy, out=np.zeros_like(dy), where=dy != 0)
-
-    s_long, s_upper, s_lower = slope(0, 2), slope(0, 1), slope(1, 2)
-    upper_rows = np.where(Y[1] == Y[0], 0.0, np.maximum(np.floor(Y[1]) - row0 + 1, 0.0))
-    return np.stack(
-        [
-            X[0] + (row0 - Y[0]) * s_long,
-            X[0] + (row0 - Y[0]) * s_upper,
-            X[1] + (row0 - Y[1]) * s_lower,
-            s_long,
-            s_upper,
-            s_lower,
-            upper_rows,
-            row0,
-        ]
-    )
-
-
-def _spans(params: np.ndarray, rows: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
-    """Difference image (h·(w+1),) over ``box`` = (x0, y0, w, h) of the row spans of triangles
-    with :func:`_edge_params` ``params`` (8,T) and ``rows`` (T,) rows each."""
-    x_box, y_box, w, h = box
-    total = int(rows.sum())
-    idx = np.repeat(np.arange(len(rows)), rows)
-    k = (np.arange(total) - np.repeat(np.cumsum(rows) - rows, rows)).astype(np.float64)  # row within triangle
-    long0, upper0, lower0, s_long, s_upper, s_lower, upper_rows, first = params[:, idx]
-    x_long = long0 + k * s_long
-    x_short = np.where(k < upper_rows, upper0 + k * s_upper, lower0 + k * s_lower)
-    xa = np.maximum(np.ceil(np.minimum(x_long, x_short)), x_box)
-    xb = np.minimum(np.floor(np.maximum(x_long, x_short)), x_box + w - 1)
-    inside = xa <= xb
-    base = (first[inside] + k[inside] - y_box).astype(np.int64) * (w + 1) - x_box
-    n = h * (w + 1)
-    return np.bincount(base + xa[inside].astype(np.int64), minlength=n) - np.bincount(
-        base + xb[inside].astype(np.int64) + 1, minlength=n
-    )
-
-
-def render_mask(vertices, faces, K, R, t, image_size=LINEMOD_IMAGE_SIZE, closed: bool = False) -> np.ndarray:
-    """Silhouette (H,W) bool of the mesh under pose (R, t); ``image_size`` (width, height) px.
-
-    Faces with a vertex at depth ≤ :data:`NEAR_PLANE_M` are dropped (no near-plane clipping).
-    ``closed=True`` promises a watertight mesh with outward faces (:func:`is_closed_outward`):
-    every ray into it enters through a front face, so back faces are skipped (half the work,
-    same silhouette).
-    """
-    v = _vertices(vertices)
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    cam = v @ np.asarray(R, dtype=np.float64).T + np.asarray(t, dtype=np.float64).reshape(1, 3)
-    in_front = cam[:, 2] > NEAR_PLANE_M
-    keep = in_front[f[:, 0]] & in_front[f[:, 1]] & in_front[f[:, 2]]
-    if closed:
-        a, b, c = cam[f[:, 0]], cam[f[:, 1]], cam[f[:, 2]]
-        keep &= np.einsum("ij,ij->i", np.cross(b - a, c - a), a) <= 0  # normal towards the camera
-    f = f[keep]
-    uvw = cam @ np.asarray(K, dtype=np.float64).T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = uvw[:, :2] / uvw[:, 2:3]
-    return rasterize_triangles(uv, f, image_size)
-
-
-def is_closed_outward(vertices, faces) -> bool:
-    """True when the mesh is watertight, consistently wound and the faces of each of its bodies
-    point outwards (positive volume): then :func:`render_mask` may skip back faces (``closed=True``)."""
-    import trimesh
-
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    if len(f) == 0:
-        return False
-    mesh = trimesh.Trimesh(_vertices(vertices), f, process=True)
-    if not (mesh.is_watertight and mesh.is_winding_consistent):
-        return False
-    return all(body.volume > 0 for body in mesh.split(only_watertight=False))  # every body outward
-
-
 def mask_iou(
     vertices, faces, K, R_gt, t_gt, R_est, t_est, image_size=(640, 480), closed: bool = False
 ) -> float:
@@ -582,231 +426,3 @@ class PoseEvaluator:
                 if value is not None and not (isinstance(value, float) and math.isnan(value)):
                     flat[prefix + key] = float(value)
         return flat
-
-
-# ----------------------------------------------------------------------------- detection AP
-def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
-    """IoU (N,M) of 2D boxes (N,4) and (M,4) given as ``[x_min, y_min, x_max, y_max]`` px."""
-    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 4)
-    b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 4)
-    lo = np.maximum(a[:, None, :2], b[None, :, :2])
-    hi = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.clip(hi - lo, 0, None).prod(-1)
-    area_a = np.clip(a[:, 2:] - a[:, :2], 0, None).prod(-1)
-    area_b = np.clip(b[:, 2:] - b[:, :2], 0, None).prod(-1)
-    union = area_a[:, None] + area_b[None, :] - inter
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(union > 0, inter / union, 0.0)
-
-
-def match_detections(
-    det_boxes: np.ndarray, det_scores: np.ndarray, gt_boxes: np.ndarray, iou_threshold: float = 0.5
-) -> np.ndarray:
-    """True positives (M,) bool of one image and one class.
-
-    Detections are taken by descending score; each takes the still unmatched ground-truth box with
-    the highest IoU if that IoU exceeds ``iou_threshold``, else it is a false positive.
-    """
-    scores = np.asarray(det_scores, dtype=np.float64).reshape(-1)
-    tp = np.zeros(len(scores), dtype=bool)
-    gt = np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 4)
-    if len(scores) == 0 or len(gt) == 0:
-        return tp
-    iou = box_iou(det_boxes, gt)
-    free = np.ones(len(gt), dtype=bool)
-    for i in np.argsort(-scores, kind="stable"):
-        cand = np.where(free, iou[i], -1.0)
-        j = int(np.argmax(cand))
-        if cand[j] > iou_threshold:
-            tp[i], free[j] = True, False
-    return tp
-
-
-def average_precision(scores: np.ndarray, true_positive: np.ndarray, num_gt: int):
-    """AP and precision-recall curve of ranked detections.
-
-    Args:
-        scores: (M,) detection scores; true_positive: (M,) bool; num_gt: ground-truth count.
-
-    Returns:
-        ``(ap, precision (M,), recall (M,))`` in [0, 1], detections by descending score; AP is the
-        area under the monotone (interpolated) precision envelope over all recall points (PASCAL VOC
-        2010+). ``ap`` is None when ``num_gt`` is 0.
-    """
-    order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
-    tp = np.asarray(true_positive, dtype=bool)[order]
-    ctp = np.cumsum(tp)
-    precision = ctp / np.arange(1, len(tp) + 1)
-    if num_gt == 0:
-        return None, precision, np.zeros(len(tp))
-    recall = ctp / num_gt
-    envelope = np.maximum.accumulate(np.concatenate([precision, [0.0]])[::-1])[::-1]
-    steps = np.diff(np.concatenate([[0.0], recall]))
-    return float((steps * envelope[: len(tp)]).sum()), precision, recall
-
-
-class DetectionEvaluator:
-    """Detection quality for multi-object scenes: per class AP at 2D-box IoU > ``iou_threshold``.
-
-    ``add`` one image at a time; ``summary()`` gives per class ``ap`` (%, key ``ap50`` by default),
-    the precision-recall curve, counts, and the mean over classes with ground truth (``map50``).
-    """
-
-    def __init__(self, iou_threshold: float = 0.5, class_names: Mapping[int, str] | None = None) -> None:
-        self.iou_threshold = float(iou_threshold)
-        self.class_names = dict(class_names or {})
-        self._scores: dict[int, list[np.ndarray]] = {}
-        self._tp: dict[int, list[np.ndarray]] = {}
-        self._num_gt: dict[int, int] = {}
-
-    def state(self) -> dict[str, dict]:
-        """The recorded matches (picklable), to send to another process and :meth:`merge` there."""
-        return {"scores": self._scores, "tp": self._tp, "num_gt": self._num_gt}
-
-    def merge(self, states: Sequence[dict[str, dict]]) -> None:
-        """Replace the records by the union of ``states`` (e.g. every DDP rank's, in rank order)."""
-        classes = sorted({c for st in states for c in st["num_gt"]} | {c for st in states for c in st["scores"]})
-        self._scores = {c: [a for st in states for a in st["scores"].get(c, [])] for c in classes}
-        self._tp = {c: [a for st in states for a in st["tp"].get(c, [])] for c in classes}
-        self._num_gt = {c: sum(st["num_gt"].get(c, 0) for st in states) for c in classes}
-
-    @property
-    def ap_key(self) -> str:
-        return f"ap{round(100 * self.iou_threshold):d}"
-
-    def add(self, det_cls, det_scores, det_boxes, gt_cls, gt_boxes) -> None:
-        """One image: detections ``det_cls`` (M,), ``det_scores`` (M,), ``det_boxes`` (M,4) px and
-        ground truth ``gt_cls`` (G,), ``gt_boxes`` (G,4) px (``[x_min, y_min, x_max, y_max]``)."""
-        det_cls = np.asarray(det_cls, dtype=np.int64).reshape(-1)
-        det_scores = np.asarray(det_scores, dtype=np.float64).reshape(-1)
-        det_boxes = np.asarray(det_boxes, dtype=np.float64).reshape(-1, 4)
-        gt_cls = np.asarray(gt_cls, dtype=np.int64).reshape(-1)
-        gt_boxes = np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 4)
-        if not (len(det_cls) == len(det_scores) == len(det_boxes)) or len(gt_cls) != len(gt_boxes):
-            raise ValueError(
-                f"detections ({len(det_cls)} classes, {len(det_scores)} scores, {len(det_boxes)} boxes) or "
-                f"ground truth ({len(gt_cls)} classes, {len(gt_boxes)} boxes) differ in length"
-            )
-        for c in np.union1d(det_cls, gt_cls):
-            d, g = det_cls == c, gt_cls == c
-            tp = match_detections(det_boxes[d], det_scores[d], gt_boxes[g], self.iou_threshold)
-            self._scores.setdefault(int(c), []).append(det_scores[d])
-            self._tp.setdefault(int(c), []).append(tp)
-            self._num_gt[int(c)] = self._num_gt.get(int(c), 0) + int(g.sum())
-
-    def summary(self) -> dict:
-        """``{"classes": {name: {ap50, precision, recall, n_gt, n_det}}, "map50": %}``."""
-        classes = {}
-        for c in sorted(self._scores):
-            scores, tp = np.concatenate(self._scores[c]), np.concatenate(self._tp[c])
-            ap, precision, recall = average_precision(scores, tp, self._num_gt[c])
-            classes[self.class_names.get(c, str(c))] = {
-                "cls": c,
-                self.ap_key: None if ap is None else 100.0 * ap,
-                "precision": precision.tolist(),
-                "recall": recall.tolist(),
-                "n_gt": self._num_gt[c],
-                "n_det": int(len(scores)),
-            }
-        aps = [v[self.ap_key] for v in classes.values() if v[self.ap_key] is not None]
-        return {"classes": classes, f"m{self.ap_key}": float(np.mean(aps)) if aps else None}
-
-
-def detection_box(points_2d: np.ndarray) -> np.ndarray:
-    """2D box (4,) used for detection matching: the tight box of the 8 projected corners (9,2)."""
-    return bbox_2d(np.asarray(points_2d, dtype=np.float64).reshape(-1, 2)[1:9])
-
-
-# ----------------------------------------------------------------------------- BOP results CSV
-BOP_HEADER = ["scene_id", "im_id", "obj_id", "score", "R", "t", "time"]
-
-
-@dataclass
-class BopResult:
-    """One estimate of a BOP results file. ``t`` is in metres here (mm in the file); ``time`` in
-    seconds for the whole image, −1 if unknown."""
-
-    scene_id: int
-    im_id: int
-    obj_id: int
-    score: float
-    R: np.ndarray
-    t: np.ndarray
-    time: float = -1.0
-
-
-def write_bop_csv(path: str | Path, results: Iterable[BopResult], overwrite: bool = False) -> Path:
-    """Write results as BOP CSV (``scene_id,im_id,obj_id,score,R,t,time``; R row-major, t in mm).
-
-    Raises FileExistsError if ``path`` exists and ``overwrite`` is False, ValueError on a non-finite pose.
-    """
-    path = Path(path)
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    lines = [",".join(BOP_HEADER)]
-    for i, r in enumerate(results):
-        R = np.asarray(r.R, dtype=np.float64).reshape(9)
-        t_mm = 1000.0 * np.asarray(r.t, dtype=np.float64).reshape(3)
-        if not (np.isfinite(R).all() and np.isfinite(t_mm).all() and math.isfinite(r.score)):
-            raise ValueError(f"result {i} (scene {r.scene_id}, image {r.im_id}, obj {r.obj_id}) is not finite")
-        lines.append(
-            f"{int(r.scene_id)},{int(r.im_id)},{int(r.obj_id)},{float(r.score):.6g},"
-            f"{' '.join(f'{x:.10g}' for x in R)},{' '.join(f'{x:.6f}' for x in t_mm)},{float(r.time):.6g}"
-        )
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
-def read_bop_csv(path: str | Path, rotation_tol: float = 1e-3) -> list[BopResult]:
-    """Read a BOP results CSV; every malformed row raises ValueError naming ``file:line``.
-
-    Checks: the header, 7 fields, integer ids ≥ 0, finite score, 9 numbers for R forming a rotation
-    (‖RᵀR − I‖ and |det R − 1| ≤ ``rotation_tol``), 3 numbers for t (mm, returned in m), time ≥ 0 or −1.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"BOP results file not found: {path}")
-    results = []
-    with path.open(newline="") as fh:
-        rows = csv.reader(fh)
-        header = next(rows, None)
-        if header is None or [h.strip() for h in header] != BOP_HEADER:
-            raise ValueError(f"{path}:1: header must be {','.join(BOP_HEADER)}, got {header}")
-        for row in rows:
-            where = f"{path}:{rows.line_num}"
-            if not row or all(not c.strip() for c in row):
-                continue  # blank line
-            if len(row) != 7:
-                raise ValueError(f"{where}: expected 7 comma-separated fields, got {len(row)}")
-            results.append(_parse_bop_row(row, where, rotation_tol))
-    return results
-
-
-def _parse_bop_row(row: list[str], where: str, rotation_tol: float) -> BopResult:
-    def numbers(field: str, name: str, count: int) -> np.ndarray:
-        try:
-            vals = np.array([float(x) for x in field.split()], dtype=np.float64)
-        except ValueError:
-            raise ValueError(f"{where}: {name} must be {count} numbers separated by spaces, got {field!r}") from None
-        if len(vals) != count or not np.isfinite(vals).all():
-            raise ValueError(f"{where}: {name} must be {count} finite numbers, got {field!r}")
-        return vals
-
-    ids = []
-    for name, field in zip(BOP_HEADER[:3], row[:3]):
-        try:
-            ids.append(int(field))
-        except ValueError:
-            raise ValueError(f"{where}: {name} must be an integer, got {field!r}") from None
-        if ids[-1] < 0:
-            raise ValueError(f"{where}: {name} must be ≥ 0, got {ids[-1]}")
-    score = numbers(row[3], "score", 1)[0]
-    R = numbers(row[4], "R", 9).reshape(3, 3)
-    if np.abs(R.T @ R - np.eye(3)).max() > rotation_tol or abs(np.linalg.det(R) - 1.0) > rotation_tol:
-        raise ValueError(f"{where}: R is not a rotation matrix: {row[4]!r}")
-    t = numbers(row[5], "t", 3) / 1000.0
-    time = numbers(row[6], "time", 1)[0]
-    if time < 0 and time != -1:
-        raise ValueError(f"{where}: time must be ≥ 0 s or -1 (unknown), got {time}")
-    return BopResult(ids[0], ids[1], ids[2], float(score), R, t, float(time))

@@ -1,7 +1,7 @@
 """Pictures: cuboid overlays (predicted blue, ground truth green) and accuracy / PR curves as PNG.
 
 Overlay functions are pure: an RGB uint8 image (H,W,3) in, a new image out. Points are pixels in
-the control-point order of DESIGN §1 (centroid, then the 8 box corners, binary xyz, z fastest).
+the control-point order of docs/method.md (centroid, then the 8 box corners, binary xyz, z fastest).
 Curves are drawn with matplotlib's Agg backend (no display needed).
 """
 from __future__ import annotations
@@ -11,6 +11,8 @@ from typing import Mapping, Sequence
 
 import cv2
 import numpy as np
+
+from singleshot6d.model.head import NUM_KEYPOINTS
 
 #: RGB colours of predicted and ground-truth cuboids.
 PRED_COLOR = (0, 0, 255)
@@ -47,7 +49,7 @@ def draw_cuboid(
     """
     out = _check_image(image).copy()
     p = np.asarray(points, dtype=np.float64)
-    if p.shape != (9, 2):
+    if p.shape != (NUM_KEYPOINTS, 2):
         raise ValueError(f"points must be (9,2) pixels (centroid + 8 corners), got shape {p.shape}")
     finite = np.isfinite(p).all(axis=1)
     q = np.round(np.clip(np.nan_to_num(p), -_COORD_LIMIT, _COORD_LIMIT)).astype(np.int64)
