@@ -18,10 +18,10 @@ import lightning.pytorch as pl
 
 from singleshot6d.model import load_darknet_weights
 from singleshot6d.module import HEADLINE_METRICS, PoseModule
-from singleshot6d.trainer import make_trainer
 from singleshot6d.checkpoint import resolve_checkpoint
 from singleshot6d.config import check_data, instantiate_loggers, log_config
 from singleshot6d.tasks.common import scalar_metrics, write_json
+from singleshot6d.trainer import make_trainer
 
 log = logging.getLogger(__name__)
 

@@ -11,8 +11,8 @@ from omegaconf import DictConfig
 
 from singleshot6d.checkpoint import resolve_checkpoint
 from singleshot6d.config import check_data, instantiate_callbacks, instantiate_loggers, log_config
-from singleshot6d.trainer import make_trainer
 from singleshot6d.tasks.common import optimized_value, scalar_metrics, write_json  # noqa: F401 - optimized_value for train.py
+from singleshot6d.trainer import make_trainer
 
 log = logging.getLogger(__name__)
 
