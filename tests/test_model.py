@@ -163,3 +163,21 @@ def test_bad_constructor_arguments():
     for kwargs in (dict(num_classes=0), dict(num_anchors=0), dict(width=0.0)):
         with pytest.raises(ValueError):
             YoloPose(**kwargs)
+
+
+def test_channels_last_training_computes_the_same_step():
+    """module.channels_last changes the memory layout only: outputs and gradients match NCHW."""
+    torch.manual_seed(0)
+    nchw = YoloPose(num_classes=1, num_anchors=1, width=0.125).train()
+    nhwc = YoloPose(num_classes=1, num_anchors=1, width=0.125).train()
+    nhwc.load_state_dict(nchw.state_dict())
+    nhwc.to(memory_format=torch.channels_last)
+    x = torch.rand(2, 3, 64, 64)
+    out_a, out_b = nchw(x), nhwc(x.contiguous(memory_format=torch.channels_last))
+    assert out_b.is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(out_b, out_a, rtol=1e-4, atol=1e-4)
+    out_a.square().mean().backward()
+    out_b.square().mean().backward()
+    # float32 sums in another order, amplified by training-mode BatchNorm over a batch of 2
+    for (name, a), b in zip(nchw.named_parameters(), nhwc.parameters()):
+        assert (b.grad - a.grad).norm() <= 1e-3 * a.grad.norm(), name  # measured ≤ 1.1e-4

@@ -15,3 +15,4 @@ visualization:
   every_n_epochs: 1
   min_score: 0.5  # predictions of classes absent from an image are drawn from this score on
 max_nonfinite_steps: 10  # a NaN/inf loss skips its step; this many in a row stop the run
+channels_last: true  # train in the channels_last memory format: same arithmetic, faster CPU convolutions

@@ -64,6 +64,8 @@ class PoseModule(pl.LightningModule):
             (``"dataset"``: the batch's R, t where finite, else PnP of the GT points; ``"pnp"``: always PnP).
         visualization: ``num_images`` (overlays per validation, 0 = none), ``columns``, ``every_n_epochs``,
             ``min_score`` (predictions of classes absent from the image are drawn from this score on).
+        channels_last: train in the channels_last memory format (network and batches): the same
+            arithmetic, faster oneDNN convolutions on CPU (docs/training.md, "Training speed").
         max_nonfinite_steps: a non-finite loss skips its step with a warning; this many in a row stop
             training with an error (:class:`singleshot6d.safety.NonFiniteLossGuard`).
     """
@@ -80,6 +82,7 @@ class PoseModule(pl.LightningModule):
         evaluation: Mapping[str, Any] | None = None,
         visualization: Mapping[str, Any] | None = None,
         max_nonfinite_steps: int = 10,
+        channels_last: bool = False,
     ) -> None:
         super().__init__()
         # the factories stay out of the checkpoint (plain data only: it loads with weights_only=True);
@@ -197,9 +200,16 @@ class PoseModule(pl.LightningModule):
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         return self.net(images)
 
+    def on_fit_start(self) -> None:
+        if self.hparams.get("channels_last"):
+            self.net.to(memory_format=torch.channels_last)
+
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         weights = self.loss_weights(self.current_epoch)
-        output = self.net(batch["image"])
+        images = batch["image"]
+        if self.hparams.get("channels_last"):
+            images = images.contiguous(memory_format=torch.channels_last)
+        output = self.net(images)
         with torch.autocast(device_type=output.device.type, enabled=False):  # loss in float32
             losses = self.criterion(output.float(), batch["targets"].float(), batch["image_size"], weights)
         loss = self.loss_guard.filter(losses["loss"], self)
