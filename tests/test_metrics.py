@@ -114,6 +114,47 @@ def test_adds_equals_brute_force_nearest_neighbour(duck):
     assert adds_error(v, R_gt, T0, R_est, T0 + 0.01) == pytest.approx(brute, rel=1e-12)
 
 
+def _brute_adds(v, R_gt, t_gt, R_est, t_est):
+    """ADD-S by its definition: the full pairwise distance matrix between both posed vertex sets."""
+    gt, est = v @ R_gt.T + t_gt, v @ R_est.T + t_est
+    return np.sqrt(((gt[:, None] - est[None]) ** 2).sum(-1)).min(1).mean()
+
+
+def test_adds_equals_brute_force_on_random_poses_and_a_symmetric_object(duck):
+    v_duck, _ = duck
+    cyl = trimesh.creation.cylinder(radius=0.03, height=0.08, sections=24).vertices  # symmetric about z
+    rng = np.random.default_rng(11)
+    for v in (v_duck[:700], cyl):
+        for k in range(6):
+            R_gt = random_rotation(rng)
+            t_gt = T0 + rng.normal(size=3) * 0.02
+            # small and large errors, and (for the cylinder) a rotation about its own axis
+            R_est = R_gt @ rotation_matrix([0, 0, 1], rng.uniform(0, 2 * np.pi)) if k == 0 else random_rotation(rng)
+            t_est = t_gt + rng.normal(size=3) * (0.001 if k < 2 else 0.03)
+            assert adds_error(v, R_gt, t_gt, R_est, t_est) == pytest.approx(_brute_adds(v, R_gt, t_gt, R_est, t_est), rel=1e-12)
+    # rotated about the symmetry axis by a multiple of 360°/24: every vertex lands on one
+    R = random_rotation(rng)
+    assert adds_error(cyl, R, T0, R @ rotation_matrix([0, 0, 1], 5 * 2 * np.pi / 24), T0) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_cached_model_tree_never_changes_the_result():
+    from singleshot6d.metrics import model_tree
+
+    rng = np.random.default_rng(12)
+    v = rng.normal(size=(300, 3)) * 0.05
+    pose = (random_rotation(rng), T0, random_rotation(rng), T0 + 0.01)
+    first = adds_error(v, *pose)
+    assert model_tree(v) is model_tree(v.copy())  # the same points: one tree
+    v[5:50] += 0.02  # changed in place, first/middle/last vertex kept: the cache key is the same
+    changed = adds_error(v, *pose)
+    assert changed == pytest.approx(_brute_adds(v, *pose), rel=1e-12) and changed != pytest.approx(first)
+    w = v.copy()
+    w[1:-1] = rng.normal(size=(298, 3)) * 0.05  # another mesh sharing the key vertices
+    assert adds_error(w, *pose) == pytest.approx(_brute_adds(w, *pose), rel=1e-12)
+    assert adds_error(v, *pose) == pytest.approx(_brute_adds(v, *pose), rel=1e-12)
+    assert adds_error(v.astype(np.float32), *pose) == pytest.approx(_brute_adds(v.astype(np.float32).astype(np.float64), *pose), rel=1e-12)
+
+
 def test_batched_functions_equal_the_per_pose_ones(duck):
     v, _ = duck
     rng = np.random.default_rng(5)

@@ -104,16 +104,46 @@ def add_errors(vertices, R_gt, t_gt, R_est, t_est) -> np.ndarray:
     return _norms(_transform(v, R_gt - R_est, t_gt - t_est)).mean(-1)
 
 
+#: Leaf size of the cached model k-d trees (:func:`model_tree`). Measured on the 4,802-vertex benchmark
+#: mesh: 32 is 10–20 % faster to query than scipy's default 16; 8 and ≥ 128 are slower.
+KDTREE_LEAFSIZE = 32
+_TREE_CACHE_SIZE = 32
+_tree_cache: dict[tuple, list[cKDTree]] = {}
+
+
+def model_tree(vertices: np.ndarray) -> cKDTree:
+    """The k-d tree of the model vertices (N,3), built once per distinct vertex array and cached.
+
+    The cache is keyed by the array's shape and three of its vertices and checked against the tree's
+    own copy of the points (``np.array_equal``, ≈ 10 µs for 5,000 vertices), so an array changed in
+    place, or another mesh that shares those vertices, gets a tree of its own points: the cache can
+    make ADD-S faster, never different. At most 32 trees are kept (least recently used dropped).
+    """
+    v = _vertices(vertices)
+    n = len(v)
+    key = (v.shape, v[0].tobytes(), v[n // 2].tobytes(), v[-1].tobytes())
+    bucket = _tree_cache.pop(key, [])
+    tree = next((t for t in bucket if np.array_equal(t.data, v)), None)
+    if tree is None:
+        tree = cKDTree(v.copy(), leafsize=KDTREE_LEAFSIZE)  # a private copy: later edits of v cannot reach it
+        bucket.append(tree)
+    _tree_cache[key] = bucket  # re-inserted last: dict order is the recency order
+    while len(_tree_cache) > _TREE_CACHE_SIZE:
+        del _tree_cache[next(iter(_tree_cache))]
+    return tree
+
+
 def adds_errors(vertices, R_gt, t_gt, R_est, t_est, tree: cKDTree | None = None) -> np.ndarray:
-    """ADD-S (B,) m: mean over x of min over y ‖(R x + t) − (R̂ y + t̂)‖ (nearest neighbour, k-d tree).
+    """ADD-S (B,) m: mean over x of min over y ‖(R x + t) − (R̂ y + t̂)‖ (exact nearest neighbour).
 
     The distance is rigid-invariant, so each ground-truth point is mapped into the estimated model
-    frame, ``R̂ᵀ (R x + t − t̂)``, and looked up in one k-d tree of the model vertices; pass ``tree``
-    (``cKDTree(vertices)``) to reuse it across calls.
+    frame, ``R̂ᵀ (R x + t − t̂)``, and looked up in one k-d tree of the model vertices, the same for
+    every pose: :func:`model_tree` builds it once per vertex array and caches it. ``tree`` (a
+    ``cKDTree`` of exactly ``vertices``) overrides the cache.
     """
     v = _vertices(vertices)
     R_gt, t_gt, R_est, t_est = _batch(R_gt, t_gt, R_est, t_est)
-    tree = cKDTree(v) if tree is None else tree
+    tree = model_tree(v) if tree is None else tree
     R_rel = np.transpose(R_est, (0, 2, 1)) @ R_gt
     t_rel = np.einsum("bji,bj->bi", R_est, t_gt - t_est)
     query = _transform(v, R_rel, t_rel).transpose(0, 2, 1).reshape(-1, 3)
@@ -398,7 +428,6 @@ class PoseEvaluator:
         self.compute_iou = bool(compute_iou)
         self.image_size = tuple(int(s) for s in image_size)
         self._records: dict[int, list[_Record]] = {cls: [] for cls in self.objects}
-        self._trees: dict[int, cKDTree] = {}
         self._closed: dict[int, bool] = {}
 
     # keys ---------------------------------------------------------------------------------
@@ -481,8 +510,6 @@ class PoseEvaluator:
         index = np.array([i for i, r in enumerate(recs) if r.R_est is not None], dtype=np.int64)
         out: dict[str, list[np.ndarray]] = {"proj_px": [], "add_m": [], "rot_deg": [], "trans_m": []}
         adds = self.uses_adds(cls)
-        if adds and cls not in self._trees:
-            self._trees[cls] = cKDTree(obj.vertices)
         for start in range(0, len(index), chunk):
             sel = [recs[i] for i in index[start : start + chunk]]
             K = np.stack([r.K for r in sel])
@@ -490,7 +517,7 @@ class PoseEvaluator:
             R_est, t_est = np.stack([r.R_est for r in sel]), np.stack([r.t_est for r in sel])
             out["proj_px"].append(projection_errors(obj.vertices, K, R_gt, t_gt, R_est, t_est))
             if adds:
-                out["add_m"].append(adds_errors(obj.vertices, R_gt, t_gt, R_est, t_est, self._trees[cls]))
+                out["add_m"].append(adds_errors(obj.vertices, R_gt, t_gt, R_est, t_est))
             else:
                 out["add_m"].append(add_errors(obj.vertices, R_gt, t_gt, R_est, t_est))
             out["rot_deg"].append(rotation_errors_deg(R_gt, R_est))

@@ -76,14 +76,10 @@ def main(argv: list[str] | None = None) -> list[tuple[str, tuple[float, float], 
     te = tg + rng.normal(size=(B, 3)) * 0.01
     obj = ObjectModel("bench", 0, v, f, 0.15, symmetric=True)
     evaluator = PoseEvaluator({0: obj}, compute_iou=False)
-    from scipy.spatial import cKDTree
-
-    tree = cKDTree(v)
-
     def batched():
         projection_errors(v, K, Rg, tg, Re, te)
         add_errors(v, Rg, tg, Re, te)
-        adds_errors(v, Rg, tg, Re, te, tree)
+        adds_errors(v, Rg, tg, Re, te)
         rotation_errors_deg(Rg, Re)
         translation_errors(tg, te)
 
@@ -97,7 +93,7 @@ def main(argv: list[str] | None = None) -> list[tuple[str, tuple[float, float], 
     rows = [
         ("projection_error", time_ms(lambda: projection_error(v, K, *pose), r)[0], ""),
         ("add_error", time_ms(lambda: add_error(v, *pose), r)[0], ""),
-        ("adds_error (builds its k-d tree)", time_ms(lambda: adds_error(v, *pose), r)[0], ""),
+        ("adds_error (k-d tree cached per mesh)", time_ms(lambda: adds_error(v, *pose), r)[0], ""),
         ("rotation_error_deg + translation_error", time_ms(lambda: (rotation_error_deg(R_gt, R_est), translation_error(t_gt, t_est)), r)[0], ""),
         ("all per-pose metrics except IoU", time_ms(all_but_iou, r)[0], "< 1 ms"),
         ("all per-pose metrics except IoU and ADD-S (asymmetric object)", time_ms(all_but_iou_adds, r)[0], "< 1 ms"),
