@@ -1,6 +1,7 @@
 """Atomic checkpoint writing and the non-finite loss guard (singleshot6d.safety)."""
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import signal
@@ -14,6 +15,7 @@ import lightning as L
 import pytest
 import torch
 
+from singleshot6d.module import PoseModule
 from singleshot6d.safety import AtomicCheckpointIO, NonFiniteLossError, NonFiniteLossGuard, atomic_torch_save
 
 # A child process that saves version 2 over version 1 and stalls at a chosen point of the write
@@ -287,4 +289,176 @@ def test_guard_under_two_process_ddp_skips_on_every_rank(tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     assert "DONE" in result.stdout
     assert "non-finite training loss" in result.stderr  # each rank warned
+    assert "finite here, non-finite on another process" in result.stderr
+
+
+# ---------------------------------------------------------------------------------------------------
+# A non-finite step leaves no trace on the real network (BatchNorm statistics included)
+
+_SIDE = 64  # input side: a 2×2 grid at stride 32
+
+
+def _pose_batches(bad_batch: int, n_batches: int = 3) -> list[dict]:
+    """Batches of 2 images with one object each; ``bad_batch`` has inf pixels in its first image."""
+    g = torch.Generator().manual_seed(0)
+    batches = []
+    for i in range(n_batches):
+        image = torch.rand(2, 3, _SIDE, _SIDE, generator=g)
+        if i == bad_batch:
+            image[0, :, 10:20, 10:20] = float("inf")
+        targets = torch.full((2, 1, 19), -1.0)
+        targets[:, 0, 0] = 0
+        targets[:, 0, 1:] = 0.4 + 0.2 * torch.rand(2, 18, generator=g)
+        batches.append({"image": image, "targets": targets, "image_size": torch.tensor([[_SIDE, _SIDE]] * 2)})
+    return batches
+
+
+class _RankDataPoseModule(PoseModule):
+    """The PoseModule with its own training batches: inf pixels in batch 1 of rank ``bad_rank``."""
+
+    bad_rank = 1
+
+    def train_dataloader(self):
+        bad = 1 if self.global_rank == self.bad_rank else -1
+        return torch.utils.data.DataLoader(_pose_batches(bad_batch=bad), batch_size=None)
+
+
+def _pose_module(cls=PoseModule):
+    return cls(
+        objects=[{"name": "duck"}], net={"width": 0.125}, loss={}, max_nonfinite_steps=3,
+        # momentum and weight decay: a zero-gradient update that was not really dropped would still move things
+        optimizer=functools.partial(torch.optim.SGD, lr=0.01, momentum=0.9, weight_decay=5e-4),
+    )
+
+
+def _state(module, trainer) -> dict[str, torch.Tensor]:
+    """Every parameter, every buffer and the whole optimizer state, cloned, by name."""
+    out = {f"param {k}": v.detach().clone() for k, v in module.named_parameters()}
+    out |= {f"buffer {k}": v.detach().clone() for k, v in module.named_buffers()}
+    for i, st in trainer.optimizers[0].state_dict()["state"].items():
+        out |= {f"optimizer {i} {k}": torch.as_tensor(v).clone() for k, v in st.items()}
+    return out
+
+
+class _RecordStates(L.Callback):
+    def __init__(self):
+        self.before, self.after = [], []
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        self.before.append(_state(pl_module, trainer))
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        self.after.append(_state(pl_module, trainer))
+
+
+class _CheckSkippedStep(_RecordStates):
+    """At the end of the run, on every rank: batch ``skipped`` changed nothing, the last left all finite."""
+
+    def __init__(self, skipped):
+        super().__init__()
+        self.skipped = skipped
+
+    def on_train_end(self, trainer, pl_module):
+        before, after = self.before[self.skipped], self.after[self.skipped]
+        changed = [k for k in before if not torch.equal(before[k], after[k])]
+        assert changed == [], f"rank {trainer.global_rank}: the skipped step changed {changed[:5]}"
+        assert all(torch.isfinite(v).all() for v in self.after[-1].values())
+        print("RANK OK", trainer.global_rank, pl_module.loss_guard.skipped_total, flush=True)
+
+
+@pytest.mark.parametrize("precision", ["32-true", "bf16-mixed"])
+def test_non_finite_batch_changes_no_weight_buffer_or_optimizer_state(tmp_path, caplog, precision):
+    L.seed_everything(0)
+    module = _pose_module()
+    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in module.modules()) > 10
+    batches = _pose_batches(bad_batch=1)
+    # the control: the inf batch's forward pass alone writes NaN/inf into the BatchNorm statistics
+    probe = _pose_module().train()
+    probe(batches[1]["image"])
+    assert not all(torch.isfinite(b).all() for b in probe.buffers() if b.is_floating_point())
+
+    record = _RecordStates()
+    with caplog.at_level(logging.WARNING, logger="singleshot6d.safety"):
+        _trainer(tmp_path, max_epochs=1, precision=precision, callbacks=[record]).fit(
+            module, torch.utils.data.DataLoader(batches, batch_size=None)
+        )
+    assert len(record.after) == 3
+    bad_before, bad_after = record.before[1], record.after[1]
+    assert bad_before.keys() == bad_after.keys()
+    assert any(k.startswith("optimizer") for k in bad_before)  # the first step made momentum buffers
+    assert any("running_var" in k for k in bad_before) and any("num_batches_tracked" in k for k in bad_before)
+    changed = [k for k in bad_before if not torch.equal(bad_before[k], bad_after[k])]
+    assert changed == [], f"the skipped step changed {changed[:5]} ({len(changed)} tensors)"
+    # the finite steps around it do train (parameters, momentum and statistics all move)
+    for i in (0, 2):
+        moved = {k.split()[0] for k in record.before[i] if not torch.equal(record.before[i][k], record.after[i][k])}
+        assert moved == {"param", "buffer", "optimizer"} if i else moved >= {"param", "buffer"}
+    assert all(torch.isfinite(v).all() for v in record.after[2].values())
+    assert module.loss_guard.skipped_total == 1 and module.loss_guard.consecutive == 0
+    assert sum("non-finite training loss" in r.getMessage() for r in caplog.records) == 1
+    # and the network in eval mode still gives finite outputs: validation would not be all NaN
+    with torch.no_grad():
+        assert torch.isfinite(module.eval()(batches[0]["image"])).all()
+
+
+def test_guard_restores_buffers_when_only_the_statistics_overflow():
+    """A finite loss and finite outputs, but a batch variance that overflows float32 to inf in
+    running_var: the step is skipped and the statistics are put back."""
+    net = torch.nn.Sequential(torch.nn.Linear(1, 1), torch.nn.BatchNorm1d(1))
+    with torch.no_grad():
+        net[0].weight.fill_(1.0), net[0].bias.zero_()
+    guard = NonFiniteLossGuard(max_consecutive=3)
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    guard.snapshot(net)
+    out = net(torch.tensor([[1e20], [-1e20]]))
+    loss = out.square().mean()
+    assert torch.isfinite(loss) and torch.isfinite(out).all() and torch.isinf(net[1].running_var).all()
+    zero = guard.filter(loss, net, outputs=out)
+    assert float(zero.detach()) == 0.0 and guard.skipped_total == 1
+    assert all(torch.equal(before[k], v) for k, v in net.state_dict().items())
+    # a snapshot serves one step only: a later step without one restores nothing
+    net(torch.randn(4, 1))
+    after_good = {k: v.clone() for k, v in net.state_dict().items()}
+    guard.filter(torch.tensor(float("nan")), net)
+    assert all(torch.equal(after_good[k], v) for k, v in net.state_dict().items())
+
+
+def test_guard_skips_non_finite_outputs_with_a_finite_loss(caplog):
+    guard = NonFiniteLossGuard(max_consecutive=3)
+    layer = torch.nn.Linear(2, 2)
+    with caplog.at_level(logging.WARNING, logger="singleshot6d.safety"):
+        loss = guard.filter(torch.tensor(0.5), layer, outputs={"a": torch.ones(2), "b": [torch.tensor([1.0, float("nan")])]})
+    assert float(loss) == 0.0 and guard.consecutive == 1
+    assert "loss 0.5 but the network outputs are not finite" in caplog.records[-1].getMessage()
+    assert guard.filter(torch.tensor(0.5), layer, outputs=torch.ones(3)).item() == 0.5  # finite: passed through
+
+
+_DDP_POSE_CHILD = textwrap.dedent(
+    """
+    import sys, torch, lightning as L
+    sys.path.insert(0, sys.argv[2])
+    from test_safety import _CheckSkippedStep, _RankDataPoseModule, _pose_module
+
+    L.seed_everything(0)
+    module = _pose_module(_RankDataPoseModule)  # inf pixels in batch 1 of rank 1 only
+    trainer = L.Trainer(default_root_dir=sys.argv[1], accelerator="cpu", devices=2, strategy="ddp_spawn",
+                        max_epochs=1, logger=False, enable_progress_bar=False, enable_checkpointing=False,
+                        enable_model_summary=False, use_distributed_sampler=False, callbacks=[_CheckSkippedStep(1)])
+    trainer.fit(module)
+    print("DONE", flush=True)
+    """
+)
+
+
+@pytest.mark.slow
+def test_real_network_under_two_process_ddp_skips_without_trace_on_every_rank(tmp_path):
+    """inf pixels on rank 1 only: both ranks skip that step and neither keeps anything of it
+    (rank 0's own statistics of its finite batch are put back too, so the ranks stay in step)."""
+    env = dict(os.environ, PL_DISABLE_FORK="1", OMP_NUM_THREADS="1")
+    result = subprocess.run(
+        [sys.executable, "-c", _DDP_POSE_CHILD, str(tmp_path), str(Path(__file__).parent)],
+        capture_output=True, text=True, timeout=300, env=env,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert result.stdout.count("RANK OK") == 2 and "DONE" in result.stdout  # each rank's checks passed
     assert "finite here, non-finite on another process" in result.stderr

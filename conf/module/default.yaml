@@ -14,4 +14,4 @@ visualization:
   columns: 4
   every_n_epochs: 1
   min_score: 0.5  # predictions of classes absent from an image are drawn from this score on
-max_nonfinite_steps: 10  # a NaN/inf loss skips its step; this many in a row stop the run
+max_nonfinite_steps: 10  # a NaN/inf loss, output or BatchNorm statistic skips its step without a trace; this many in a row stop the run

@@ -101,8 +101,10 @@ class PoseModule(pl.LightningModule):
             (``"dataset"``: the batch's R, t where finite, else PnP of the GT points; ``"pnp"``: always PnP).
         visualization: ``num_images`` (overlays per validation, 0 = none), ``columns``, ``every_n_epochs``,
             ``min_score`` (predictions of classes absent from the image are drawn from this score on).
-        max_nonfinite_steps: a non-finite loss skips its step with a warning; this many in a row stop
-            training with an error (:class:`singleshot6d.safety.NonFiniteLossGuard`).
+        max_nonfinite_steps: a step whose loss, outputs or BatchNorm statistics are not finite is
+            skipped with a warning and leaves no trace (weights, optimizer state and BatchNorm buffers
+            as before it); this many in a row stop training with an error
+            (:class:`singleshot6d.safety.NonFiniteLossGuard`).
     """
 
     def __init__(
@@ -246,10 +248,11 @@ class PoseModule(pl.LightningModule):
 
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         weights = self.loss_weights(self.current_epoch)
+        self.loss_guard.snapshot(self)  # BatchNorm statistics, put back if this step is not finite
         output = self.net(batch["image"])
         with torch.autocast(device_type=output.device.type, enabled=False):  # loss in float32
             losses = self.criterion(output.float(), batch["targets"].float(), batch["image_size"], weights)
-        loss = self.loss_guard.filter(losses["loss"], self)
+        loss = self.loss_guard.filter(losses["loss"], self, outputs=output)
         n = batch["image"].shape[0]
         if torch.isfinite(losses["loss"]):
             self.log("train/loss", losses["loss"], prog_bar=True, on_step=True, on_epoch=True, batch_size=n)

@@ -6,10 +6,12 @@
   power loss after the fsync) leaves either the previous complete file or the new complete file,
   never a truncated ``last.ckpt`` that would make ``ckpt_path=last`` fail.
   Hydra: ``trainer.plugins: [{_target_: singleshot6d.safety.AtomicCheckpointIO}]``.
-* :class:`NonFiniteLossGuard` — decides per training step whether the loss is usable, skips the
-  parameter update of a step whose loss is NaN/inf (on any process), and after ``max_consecutive``
-  non-finite losses in a row raises a :class:`RuntimeError` naming the usual causes instead of
-  training on garbage. Works the same in one process and under DDP.
+* :class:`NonFiniteLossGuard` — decides per training step whether the loss, the outputs and the
+  BatchNorm statistics are finite, and makes a step where one is not (on any process) leave no
+  trace: no parameter update, no optimizer-state change, the BatchNorm buffers put back as they
+  were before its forward pass. After ``max_consecutive`` such steps in a row it raises a
+  :class:`RuntimeError` naming the usual causes instead of training on garbage. Works the same in
+  one process and under DDP.
 """
 from __future__ import annotations
 
@@ -90,30 +92,44 @@ class NonFiniteLossError(RuntimeError):
 
 
 class NonFiniteLossGuard:
-    """Skip training steps whose loss is NaN or infinite; stop with a clear error when they persist.
+    """Skip training steps whose loss or outputs are NaN/inf, leaving no trace; stop when they persist.
 
     Wiring in a LightningModule (automatic optimisation), the same for one process and for DDP::
 
         def training_step(self, batch, batch_idx):
+            self.loss_guard.snapshot(self)            # before the forward pass
+            output = self.net(batch["image"])
             loss = ...
-            return self.loss_guard.filter(loss, self)
+            return self.loss_guard.filter(loss, self, outputs=output)
 
         def on_before_optimizer_step(self, optimizer):
             self.loss_guard.drop_gradients_if_skipped(self)
 
-    :meth:`filter` returns the loss, or — when the loss is non-finite on this or any other process —
-    a zero loss whose gradient is zero for every trainable parameter, so that backward and the DDP
-    gradient all-reduce run identically on every rank (Lightning refuses ``return None`` under DDP,
-    and a rank that skipped backward alone would hang the others). :meth:`drop_gradients_if_skipped`
-    then clears the gradients, so the optimizer changes nothing: no momentum, weight-decay or Adam
-    moment update, exactly as a skipped step. With gradient accumulation the update is dropped only
-    when every micro-batch since the last update was skipped.
+    A step is skipped when, on this or any other process, the loss or ``outputs`` are not finite, or
+    the forward pass left a floating-point buffer non-finite (a BatchNorm running mean/variance that
+    took the statistics of a batch with inf pixels, while the normalised outputs happen to be finite).
+    A skipped step changes nothing:
+
+    * :meth:`snapshot` copies every buffer of the module (BatchNorm ``running_mean``,
+      ``running_var``, ``num_batches_tracked``: a few KB) before the forward pass, and :meth:`filter`
+      copies them back on a skipped step, so the bad batch's statistics never reach validation.
+    * :meth:`filter` returns a zero loss whose gradient is zero for every trainable parameter, so that
+      backward and the DDP gradient all-reduce run identically on every rank (Lightning refuses
+      ``return None`` under DDP, and a rank that skipped backward alone would hang the others).
+    * :meth:`drop_gradients_if_skipped` then clears the gradients, so the optimizer changes nothing: no
+      momentum, weight-decay or Adam moment update, exactly as a skipped step. With gradient
+      accumulation the update is dropped only when every micro-batch since the last update was
+      skipped (the buffers are restored per micro-batch: the finite ones keep their statistics).
+
+    Every rank restores its own snapshot; under DDP with ``broadcast_buffers`` (the default) the
+    snapshot is taken after the broadcast, so the ranks still agree afterwards. A learning-rate
+    scheduler stepped per optimizer step still advances on a skipped step, as the global step does.
 
     :meth:`check` is the bare decision, for callers that handle the skip themselves (in one process
     ``return None`` from ``training_step`` also skips the update).
 
     Args:
-        max_consecutive: the ``max_consecutive``-th non-finite loss in a row raises
+        max_consecutive: the ``max_consecutive``-th non-finite step in a row raises
             :class:`NonFiniteLossError` (the ones before it are skipped); 1 raises at the first.
     """
 
@@ -124,14 +140,60 @@ class NonFiniteLossGuard:
         self.consecutive = 0
         self.skipped_total = 0
         self._finite_since_update = False
+        self._saved: list[tuple[torch.Tensor, torch.Tensor]] = []
+        self._fresh = False  # a snapshot of this step that filter has not used yet
+
+    def snapshot(self, module: torch.nn.Module) -> None:
+        """Copy every buffer of ``module`` (BatchNorm statistics), for :meth:`filter` to restore.
+
+        Call right before the forward pass of each training (micro-)batch. The copies are reused
+        from step to step (``copy_`` into the same tensors) while the buffers keep their shapes.
+        """
+        buffers = list(module.buffers())
+        same = len(buffers) == len(self._saved) and all(
+            b is old and b.shape == c.shape and b.dtype == c.dtype and b.device == c.device
+            for b, (old, c) in zip(buffers, self._saved)
+        )
+        with torch.no_grad():
+            if same:
+                for b, c in self._saved:
+                    c.copy_(b)
+            else:
+                self._saved = [(b, b.detach().clone()) for b in buffers]
+        self._fresh = True
+
+    def restore(self) -> bool:
+        """Put back the buffers saved by this step's :meth:`snapshot`; False when there was none
+        (a snapshot is used by one :meth:`filter` only, never restored into a later step)."""
+        if not self._fresh:
+            return False
+        with torch.no_grad():
+            for b, c in self._saved:
+                b.copy_(c)
+        return True
+
+    def _problem(self, outputs: Any) -> str | None:
+        """What besides the loss is not finite: ``outputs`` or a floating-point buffer saved by
+        :meth:`snapshot` (as the forward pass left it); None when all are finite."""
+        tensors = [o for o in _tensors(outputs) if o.is_floating_point()]
+        if tensors and not bool(torch.stack([torch.isfinite(o).all() for o in tensors]).all()):
+            return "the network outputs are not finite"
+        floats = [b for b, _ in self._saved if b.is_floating_point()] if self._fresh else []
+        if floats:
+            finite = torch.stack([torch.isfinite(b).all() for b in floats])
+            if not bool(finite.all()):
+                return f"{int((~finite).sum())} of {len(floats)} buffers (BatchNorm statistics) are not finite"
+        return None
 
     def check(
         self,
         loss: torch.Tensor | float,
         step: int,
         all_ranks: Callable[[bool], bool] | None = None,
+        problem: str | None = None,
     ) -> bool:
-        """True when the step must be skipped (``loss`` is NaN/±inf here, or on another rank).
+        """True when the step must be skipped (``loss`` is NaN/±inf here, or on another rank, or
+        ``problem`` names something else that is not finite here).
 
         Logs a warning for every skipped step.
 
@@ -141,6 +203,8 @@ class NonFiniteLossGuard:
             all_ranks: optional reduction ``decision -> bool`` that is True iff ``decision`` is True
                 on every process (Lightning's ``strategy.reduce_boolean_decision``); every process
                 must call :meth:`check` at the same step when it is given.
+            problem: set when the loss is finite but something else of this step is not (e.g. "the
+                network outputs are not finite"): the step is skipped and the warning says so.
 
         Raises:
             NonFiniteLossError: on the ``max_consecutive``-th non-finite loss in a row.
@@ -148,14 +212,20 @@ class NonFiniteLossGuard:
         value = loss.detach().float() if isinstance(loss, torch.Tensor) else torch.tensor(float(loss))
         if value.numel() != 1:
             raise ValueError(f"NonFiniteLossGuard.check expects a scalar loss, got shape {tuple(value.shape)}")
-        finite_here = bool(torch.isfinite(value).item())
+        loss_finite = bool(torch.isfinite(value).item())
+        finite_here = loss_finite and problem is None
         finite = all_ranks(finite_here) if all_ranks is not None else finite_here
         if finite:
             self.consecutive = 0
             self._finite_since_update = True
             return False
         self.consecutive += 1
-        where = f"{value.item()}" if not finite_here else "finite here, non-finite on another process"
+        if not loss_finite:
+            where = f"{value.item()}"
+        elif problem is not None:
+            where = f"loss {value.item():.6g} but {problem}"
+        else:
+            where = "finite here, non-finite on another process"
         if self.consecutive >= self.max_consecutive:
             raise NonFiniteLossError(
                 f"training loss is not finite ({where}) at step {step}: {self.consecutive} non-finite "
@@ -173,18 +243,30 @@ class NonFiniteLossGuard:
         )
         return True
 
-    def filter(self, loss: torch.Tensor, module: torch.nn.Module) -> torch.Tensor:
-        """``loss`` when it is finite on every process, else a zero loss with zero gradients.
+    def filter(self, loss: torch.Tensor, module: torch.nn.Module, outputs: Any = None) -> torch.Tensor:
+        """``loss`` when the step is finite on every process, else a zero loss with zero gradients
+        (and the buffers of the last :meth:`snapshot` restored).
 
         Args:
             loss: scalar training loss.
             module: the LightningModule (its ``global_step`` names the step; when attached to a
                 trainer its strategy's ``reduce_boolean_decision`` makes all ranks agree).
+            outputs: the forward pass's output tensor(s) (a tensor, or a list/tuple/dict of them),
+                which must be finite too; None checks only the loss and the buffers.
         """
         trainer = getattr(module, "_trainer", None)
         all_ranks = trainer.strategy.reduce_boolean_decision if trainer is not None else None
         step = int(getattr(module, "global_step", 0))
-        if not self.check(loss, step, all_ranks=all_ranks):
+        try:
+            skip = self.check(loss, step, all_ranks=all_ranks, problem=self._problem(outputs))
+            if skip:
+                self.restore()
+        except NonFiniteLossError:
+            self.restore()  # the run stops, but a checkpoint written on the way out stays usable
+            raise
+        finally:
+            self._fresh = False
+        if not skip:
             return loss
         params = [p for p in module.parameters() if p.requires_grad]
         if not params:
@@ -211,3 +293,14 @@ class NonFiniteLossGuard:
     def load_state_dict(self, state: dict[str, int]) -> None:
         self.consecutive = int(state.get("consecutive", 0))
         self.skipped_total = int(state.get("skipped_total", 0))
+
+
+def _tensors(outputs: Any) -> list[torch.Tensor]:
+    """The tensors in ``outputs``: a tensor, or a (nested) list, tuple or dict of them."""
+    if isinstance(outputs, torch.Tensor):
+        return [outputs.detach()]
+    if isinstance(outputs, dict):
+        outputs = list(outputs.values())
+    if isinstance(outputs, (list, tuple)):
+        return [t for o in outputs for t in _tensors(o)]
+    return []
