@@ -2,6 +2,7 @@
 # python predict.py weights=<file.weights> object=cat object.mesh=<cat.ply> model=paper input=…
 # python predict.py onnx=<model.onnx> input=…              (model.json beside it, or object=…)
 # python predict.py ckpt_path=… export=onnx                (writes model.onnx + model.json, exits)
+# python predict.py ckpt_path=… export=onnx_int8           (int8 calibrated on the run's training images)
 # Outputs go to a new run directory (conf/hydra/default.yaml); see docs/predict.md.
 defaults:
   - _self_
@@ -21,11 +22,20 @@ input: null  # a folder of images (sorted), one image, a video file, or webcam:N
 camera: null  # null: LINEMOD_K (640×480); or a JSON file: {fx, fy, cx, cy} or {K: 3×3} (+ width, height)
 input_size: null  # square network input (multiple of 32); null: the checkpoint's test size, else 416
 batch_size: 1
-fast: false  # true: BN folded, channels_last, bf16 where the CPU has it (singleshot6d.model.fast)
+backend: auto  # auto | eager | fast | onnx | onnx_int8 (docs/model.md, "Backends"); auto logs its choice
+fast: null  # deprecated: fast=true is backend=fast, fast=false is backend=eager
 fast_dtype: auto  # auto | float32 | bfloat16 | float16
 device: cpu  # cpu | cuda (PyTorch backends)
 threads: null  # CPU threads of torch and onnxruntime (null: their defaults; 1 is fastest on a busy machine)
-export: null  # onnx: write <run dir>/model.onnx and model.json, then exit
+export: null  # onnx: write <run dir>/model.onnx and model.json; onnx_int8: model_int8.onnx (+ .json); then exit
+cache_dir: ${paths.log_dir}/cache  # ONNX / int8 models per checkpoint (backend=auto uses a cached int8 model); null: none
+int8:  # export=onnx_int8 / backend=onnx_int8: onnxruntime static QDQ quantization (singleshot6d.quantize)
+  calibration_images: 64  # training images of the checkpoint's dataset, evenly spaced over the split
+  split: null  # null: the checkpoint's training split
+  data_root: null  # null: the dataset folder stored in the checkpoint
+  per_channel: true  # one int8 weight scale per output channel
+  exclude_head: true  # the final 1×1 head convolution stays float32
+  method: minmax  # minmax | entropy | percentile (activation range calibration)
 show: false  # open a window with the overlays (needs opencv-python with GUI and a display)
 overlays: true  # write overlay PNGs (images) or an mp4 (video / webcam)
 skip_unreadable: false  # true: unreadable images are logged and listed in summary.json, not an error

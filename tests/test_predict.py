@@ -269,7 +269,7 @@ def test_known_pose_comes_out_in_json_and_csv(tmp_path, data, tiny, monkeypatch)
     t = np.array([0.02, -0.015, 0.6])
     points = project(points3d, cam.K, R, t)
     head = _head_for(points, SIZE, INPUT // 32)
-    monkeypatch.setattr(predict_cli, "make_backend", lambda *a, **k: lambda x: head.expand(len(x), -1, -1, -1))
+    monkeypatch.setattr(predict_cli, "build_backend", lambda *a, **k: lambda x: head.expand(len(x), -1, -1, -1))
     out = tmp_path / "run"
     run_predict(predict_cfg(out, f"ckpt_path={tiny['ckpt']}", f"input={data['images']}",
                             f"camera={data['camera']}"))

@@ -293,6 +293,17 @@ def _stored_input_size(ckpt: Mapping[str, Any]) -> int | None:
     return int(size) if size else None
 
 
+def checkpoint_data_config(path: str | Path) -> dict | None:
+    """The datamodule hyper-parameters stored in a checkpoint (dataset root, layout, objects, splits),
+    or None when it has none (what int8 calibration reads the training images with)."""
+    try:
+        ckpt = torch.load(_require_file(path), map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises several types for a non-checkpoint file
+        raise ValueError(f"cannot read checkpoint {path}: {type(err).__name__}: {err}") from err
+    hparams = ckpt.get("datamodule_hyper_parameters") if isinstance(ckpt, dict) else None
+    return dict(hparams) if hparams else None
+
+
 # ---------------------------------------------------------------------- finding and verifying
 def resolve_checkpoint(ckpt_path: str | None, search_dir: Path, exclude: Path | None = None) -> str | None:
     """``"last"`` → the newest ``last.ckpt`` under ``search_dir`` (outside ``exclude``); a path is checked.

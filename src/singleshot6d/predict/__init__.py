@@ -1,13 +1,15 @@
 """Inference on unlabelled images, videos and webcams (``python predict.py``).
 
 :mod:`.sources` (images, videos, webcams), :mod:`.backends` (where the model comes from and what runs
-it), :mod:`.predictor` (preprocessing, :class:`Predictor`), :mod:`.writers` (JSON, overlays, BOP CSV,
+it), :mod:`.auto` (``backend=auto`` and the backends by name), :mod:`.int8` (int8 calibrated on a
+checkpoint's training images, the model cache), :mod:`.predictor` (preprocessing, :class:`Predictor`), :mod:`.writers` (JSON, overlays, BOP CSV,
 window), :mod:`.cli` (the task). Camera files: :mod:`singleshot6d.camera`; checkpoints:
 :mod:`singleshot6d.checkpoint`. The names below are the package's public API.
 """
 from singleshot6d.camera import (Camera, CameraFileError, camera_from_config, camera_from_dict,
                                  camera_size_warning, default_camera, load_camera)
 from singleshot6d.checkpoint import ModelSpec, ObjectInfo, load_checkpoint_model
+from singleshot6d.predict.auto import BACKENDS, backend_name, build_backend, choose_backend
 from singleshot6d.predict.backends import (TorchBackend, export_model, load_darknet_model, load_model, make_backend,
                                            objects_from_config, onnx_spec, spec_sidecar)
 from singleshot6d.predict.cli import run_predict
@@ -22,5 +24,5 @@ __all__ = [
     "load_darknet_model", "load_model", "make_backend", "objects_from_config", "onnx_spec", "spec_sidecar",
     "run_predict", "Predictor", "check_input_size", "preprocess", "Frame", "ImageSource", "UnreadableImageError",
     "VideoSource", "open_source", "read_image", "Display", "ResultWriter", "detection_record", "draw_detections",
-    "gui_unavailable_reason",
+    "gui_unavailable_reason", "BACKENDS", "backend_name", "build_backend", "choose_backend",
 ]

@@ -124,7 +124,7 @@ def make_backend(net: torch.nn.Module | None = None, onnx: str | Path | None = N
     (:class:`singleshot6d.export.OnnxPredictor`)."""
     if onnx is not None:
         if fast:
-            log.info("fast=true has no effect with an ONNX model (onnxruntime optimises the graph itself)")
+            log.info("the fast path has no effect with an ONNX model (onnxruntime optimises the graph itself)")
         return OnnxPredictor(onnx, threads=threads)
     if net is None:
         raise ValueError("make_backend needs a network or an ONNX file")
@@ -135,6 +135,14 @@ def make_backend(net: torch.nn.Module | None = None, onnx: str | Path | None = N
 
 #: ``input_size`` when neither the config nor the checkpoint gives one (the paper's test size).
 DEFAULT_INPUT_SIZE = 416
+
+
+def model_source(cfg) -> str | None:
+    """The model file of a predict config: the checkpoint (``last`` resolved), the weights file, or None
+    for ``onnx=``."""
+    if cfg.get("ckpt_path"):
+        return resolve_checkpoint(str(cfg.ckpt_path), Path(cfg.paths.log_dir) / cfg.get("train_task_name", "train"))
+    return str(cfg.weights) if cfg.get("weights") else None
 
 
 def load_model(cfg) -> tuple[torch.nn.Module | None, ModelSpec, object | None]:
@@ -148,14 +156,13 @@ def load_model(cfg) -> tuple[torch.nn.Module | None, ModelSpec, object | None]:
         OmegaConf.to_container(cfg.objects, resolve=True), float(cfg.get("mesh_scale", 1.0)),
         cfg.get("meshes_from"))
     if cfg.get("ckpt_path"):
-        path = resolve_checkpoint(str(cfg.ckpt_path), Path(cfg.paths.log_dir) / cfg.get("train_task_name", "train"))
-        net, spec = load_checkpoint_model(path)
+        net, spec = load_checkpoint_model(model_source(cfg))
         return net, spec, None
     if cfg.get("weights"):
         net_cfg = OmegaConf.to_container(cfg.model, resolve=True)
         net, spec = load_darknet_model(cfg.weights, net_cfg, config_objects())
         return net, spec, None
-    runner = make_backend(onnx=cfg.onnx, fast=bool(cfg.get("fast")), threads=cfg.get("threads"))
+    runner = make_backend(onnx=cfg.onnx, threads=cfg.get("threads"))
     sidecar = spec_sidecar(cfg.onnx).is_file()
     return None, onnx_spec(cfg.onnx, runner, None if sidecar else config_objects()), runner
 

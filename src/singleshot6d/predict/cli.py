@@ -12,7 +12,9 @@ from tqdm import tqdm
 
 import singleshot6d.config  # noqa: F401 - registers the config resolvers the object configs use
 from singleshot6d.camera import camera_from_config, camera_size_warning
-from singleshot6d.predict.backends import DEFAULT_INPUT_SIZE, export_model, load_model, make_backend
+from singleshot6d.predict.auto import backend_name, build_backend
+from singleshot6d.predict.backends import DEFAULT_INPUT_SIZE, export_model, load_model, model_source
+from singleshot6d.predict.int8 import export_int8
 from singleshot6d.predict.predictor import Predictor, check_input_size
 from singleshot6d.predict.sources import Frame, open_source
 from singleshot6d.predict.writers import Display, ResultWriter, gui_unavailable_reason
@@ -45,18 +47,32 @@ def run_predict(cfg) -> dict:
     net, spec, runner = load_model(cfg)
     input_size = int(cfg.get("input_size") or spec.input_size or DEFAULT_INPUT_SIZE)
     check_input_size(input_size)
+    name = backend_name(cfg)
+    int8 = OmegaConf.to_container(cfg.int8, resolve=True) if cfg.get("int8") else None
+    model_file = model_source(cfg) if cfg.get("ckpt_path") else None
     if cfg.get("export"):
-        if cfg.export != "onnx":
-            raise ValueError(f"export={cfg.export!r}: the only export format is onnx")
+        if cfg.export not in ("onnx", "onnx_int8"):
+            raise ValueError(f"export={cfg.export!r}: the export formats are onnx and onnx_int8")
         if net is None:
-            raise ValueError("export=onnx needs a PyTorch model (ckpt_path= or weights=), not onnx=")
-        return {"onnx": str(export_model(net, spec, out_dir, input_size))}
+            raise ValueError(f"export={cfg.export} needs a PyTorch model (ckpt_path= or weights=), not onnx=")
+        if cfg.export == "onnx":
+            return {"onnx": str(export_model(net, spec, out_dir, input_size))}
+        if not model_file:
+            raise ValueError("export=onnx_int8 needs ckpt_path= (int8 is calibrated on the checkpoint's "
+                             "training images)")
+        return {"onnx": str(export_int8(net, spec, model_file, cfg.cache_dir, out_dir, input_size, int8))}
     if cfg.get("input") is None:
         raise ValueError("predict.py needs input=<directory | image | video | webcam:N>")
     camera = camera_from_config(cfg.get("camera"))
-    backend = runner if runner is not None else make_backend(
-        net, fast=bool(cfg.get("fast")), device=str(cfg.get("device", "cpu")),
-        fast_dtype=str(cfg.get("fast_dtype", "auto")))
+    if runner is not None:
+        if name in ("eager", "fast"):
+            log.info("backend=%s has no effect with onnx=: onnxruntime runs the file", name)
+        backend = runner
+    else:
+        backend = build_backend(name, net, spec, input_size, model_source(cfg),
+                                cfg.get("cache_dir"), device=str(cfg.get("device", "cpu")),
+                                fast_dtype=str(cfg.get("fast_dtype", "auto")), threads=cfg.get("threads"),
+                                int8=int8)
     decode_options = OmegaConf.to_container(cfg.decode, resolve=True) if cfg.get("decode") else {}
     predictor = Predictor(backend, spec, camera.K, input_size, decode_options)
     source = open_source(cfg.input, skip_unreadable=bool(cfg.get("skip_unreadable")),

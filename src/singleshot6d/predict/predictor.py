@@ -1,6 +1,7 @@
 """Images in, detections with poses out: preprocessing and the :class:`Predictor`."""
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
@@ -71,6 +72,27 @@ class Predictor:
             return []
         sizes = [(int(im.shape[1]), int(im.shape[0])) for im in images]
         return self.pipeline(self.raw(images), sizes, self.spec.object_points, self.K)
+
+    @classmethod
+    def from_checkpoint(cls, ckpt_path: str | Path, K: np.ndarray | None = None, input_size: int | None = None,
+                        backend: str = "auto", cache_dir: str | Path | None = None, device: str = "cpu",
+                        decode_options: dict | None = None, threads: int | None = None,
+                        int8: dict | None = None) -> "Predictor":
+        """A predictor for a PoseModule checkpoint with backend ``backend`` (``auto`` by default: the
+        fastest for this machine, see :func:`singleshot6d.predict.auto.choose_backend`; or ``eager``,
+        ``fast``, ``onnx``, ``onnx_int8``). ``K`` default: :data:`singleshot6d.geometry.LINEMOD_K`;
+        ``input_size`` default: the checkpoint's test size, else 416; ``cache_dir``: where ONNX / int8
+        models of the checkpoint are kept (``auto`` uses a cached int8 model)."""
+        from singleshot6d.checkpoint import load_checkpoint_model
+        from singleshot6d.geometry import LINEMOD_K
+        from singleshot6d.predict.auto import build_backend
+        from singleshot6d.predict.backends import DEFAULT_INPUT_SIZE
+
+        net, spec = load_checkpoint_model(ckpt_path)
+        size = int(input_size or spec.input_size or DEFAULT_INPUT_SIZE)
+        runner = build_backend(backend, net, spec, size, ckpt_path, cache_dir, device=device, threads=threads,
+                               int8=int8)
+        return cls(runner, spec, LINEMOD_K if K is None else K, size, decode_options)
 
     @property
     def pnp_method(self) -> str:

@@ -1,0 +1,91 @@
+"""``backend=auto`` and the backends by name (docs/model.md, "Backends").
+
+The rule, from the benchmark on both processor kinds seen (README, "Speed"; full width, 416, batch 1):
+
+* CUDA → the fast path (float16).
+* a CPU with native bf16 (AMX / AVX512-BF16) → the fast path in bfloat16 (AMX Xeon: 45.6 ms end to end
+  against 105 ms for onnxruntime float32);
+* any other CPU (AVX2, AVX-512 without bf16) → onnxruntime: int8 when an int8 model of this checkpoint
+  exists (``export=onnx_int8`` made it; about 1.5× faster than float32 on the AMD EPYC AVX2), else
+  float32. The fast path there falls back to float32 PyTorch, about 2× slower than onnxruntime float32,
+  so ``auto`` never picks it without native bf16.
+"""
+from __future__ import annotations
+
+import logging
+import tempfile
+from pathlib import Path
+
+import torch
+
+from singleshot6d.checkpoint import ModelSpec
+from singleshot6d.export import OnnxPredictor
+from singleshot6d.hardware import cpu_info
+from singleshot6d.predict.backends import export_model, make_backend
+from singleshot6d.predict.int8 import build_int8, cached_int8, fp32_onnx
+
+log = logging.getLogger(__name__)
+
+#: Every backend ``predict.py backend=…`` and :meth:`Predictor.from_checkpoint` accept.
+BACKENDS = ("auto", "eager", "fast", "onnx", "onnx_int8")
+
+
+def choose_backend(device: str = "cpu", int8_available: bool = False) -> tuple[str, str]:
+    """``(backend name, why)`` for ``backend=auto`` on this machine (:func:`singleshot6d.hardware.cpu_info`,
+    which ``SINGLESHOT6D_CPU=amx|avx512|avx2`` fakes)."""
+    if torch.device(device).type == "cuda":
+        return "fast", "CUDA device: the fast path in float16"
+    info = cpu_info()
+    if info.native_bf16:
+        return "fast", f"{info.describe()}: the fast path in bfloat16 is the fastest (about 2.3x onnxruntime fp32)"
+    why = f"{info.describe()}: the fast path would run float32 PyTorch, about 2x slower than onnxruntime"
+    if int8_available:
+        return "onnx_int8", f"{why}; an int8 model of this checkpoint exists (about 1.5x onnxruntime fp32)"
+    return "onnx", (f"{why}; onnxruntime float32 (no int8 model of this checkpoint yet: make one with "
+                    f"export=onnx_int8, about 1.5x faster)")
+
+
+def backend_name(cfg) -> str:
+    """The ``backend`` of a predict config; the old ``fast=true|false`` still works (with a warning naming
+    ``backend=``) when ``backend`` is left at auto."""
+    name = str(cfg.get("backend") or "auto")
+    if name not in BACKENDS:
+        raise ValueError(f"backend={name!r}: choose one of {', '.join(BACKENDS)}")
+    fast = cfg.get("fast")
+    if fast is not None:
+        old = "fast" if bool(fast) else "eager"
+        if name != "auto" and name != old:
+            raise ValueError(f"fast={fast} contradicts backend={name}; fast= is replaced by backend=, drop it")
+        log.warning("fast=%s is deprecated: use backend=%s (or leave backend=auto)", fast, old)
+        name = old
+    return name
+
+
+def build_backend(name: str, net: torch.nn.Module, spec: ModelSpec, input_size: int,
+                  model_file: str | Path | None = None, cache_dir: str | Path | None = None,
+                  device: str = "cpu", fast_dtype: str = "auto", threads: int | None = None,
+                  int8: dict | None = None):
+    """The raw-head callable of backend ``name`` (one of :data:`BACKENDS`) for a PyTorch ``net``.
+
+    ``model_file`` (the checkpoint) and ``cache_dir`` key the ONNX models (:mod:`singleshot6d.predict.int8`);
+    without ``cache_dir`` the float32 export goes to a temporary folder and int8 is never picked by auto.
+    ``onnx_int8`` needs a checkpoint (its training images calibrate the model; ``int8``: those settings).
+    """
+    if name not in BACKENDS:
+        raise ValueError(f"backend={name!r}: choose one of {', '.join(BACKENDS)}")
+    if name == "auto":
+        name, why = choose_backend(device, cached_int8(cache_dir, model_file, input_size) is not None)
+        log.info("backend=auto chose %s: %s", name, why)
+    if name in ("eager", "fast"):
+        return make_backend(net, fast=name == "fast", device=device, fast_dtype=fast_dtype)
+    if name == "onnx_int8":
+        if model_file is None:
+            raise ValueError("backend=onnx_int8 needs a checkpoint (ckpt_path=) to calibrate on, or onnx=<int8 model>")
+        if cache_dir is None:
+            with tempfile.TemporaryDirectory(prefix="ss6d-int8-") as tmp:
+                return OnnxPredictor(build_int8(net, spec, model_file, tmp, input_size, int8), threads=threads)
+        return OnnxPredictor(build_int8(net, spec, model_file, cache_dir, input_size, int8), threads=threads)
+    if cache_dir is None or model_file is None:
+        with tempfile.TemporaryDirectory(prefix="ss6d-onnx-") as tmp:
+            return OnnxPredictor(export_model(net, spec, tmp, input_size), threads=threads)
+    return OnnxPredictor(fp32_onnx(net, spec, model_file, cache_dir, input_size), threads=threads)

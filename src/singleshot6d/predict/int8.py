@@ -1,0 +1,139 @@
+"""ONNX models of a checkpoint for predict.py: float32 export and int8 calibrated on the checkpoint's own
+training images, kept in a cache (``cache_dir``, one folder per model file) that ``backend=auto`` reuses.
+
+Cache layout: ``<cache_dir>/<first 16 hex of the model file's SHA-256>/model.onnx`` (+ ``model.json``) and
+``model_int8_<input size>.onnx`` (+ ``.json``); an entry is written once and never changed.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import torch
+
+from singleshot6d.checkpoint import ModelSpec, checkpoint_data_config
+from singleshot6d.data.sample import read_rgb
+from singleshot6d.predict.backends import export_model, spec_sidecar
+from singleshot6d.predict.predictor import preprocess
+from singleshot6d.quantize import quantize_onnx
+
+log = logging.getLogger(__name__)
+
+#: ``int8`` settings when the config gives none (conf/predict.yaml holds the same values).
+INT8_DEFAULTS = dict(calibration_images=64, split=None, data_root=None, per_channel=True, exclude_head=True,
+                     method="minmax")
+
+
+def model_key(path: str | Path) -> str:
+    """The cache folder name of a model file: the first 16 hex digits of its SHA-256."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:16]
+
+
+def int8_name(input_size: int) -> str:
+    return f"model_int8_{int(input_size)}.onnx"
+
+
+def cache_folder(cache_dir: str | Path, model_file: str | Path) -> Path:
+    return Path(cache_dir) / model_key(model_file)
+
+
+def calibration_batches(data_config: dict, input_size: int, count: int, split: str | None = None,
+                        data_root: str | None = None) -> Iterator[np.ndarray]:
+    """``count`` training images of a run's dataset (evenly spaced over the split, so every object is
+    represented; deterministic), each preprocessed exactly as :class:`Predictor` does: float32
+    ``(1, 3, S, S)`` in [0, 1].
+
+    ``data_config``: the datamodule hyper-parameters stored in the checkpoint; ``split`` and
+    ``data_root`` override its training split and dataset folder (a dataset moved since training).
+    """
+    from singleshot6d.data.datamodule import PoseDataModule
+
+    hp = dict(data_config)
+    if data_root:
+        hp["root"] = str(data_root)
+    if split:
+        hp["train_split"] = split
+    if not Path(hp["root"]).is_dir():
+        raise FileNotFoundError(f"int8 calibration reads the checkpoint's training images from {hp['root']}, "
+                                f"which does not exist here; give int8.data_root=<dataset folder>")
+    data = PoseDataModule(**hp)
+    data.setup()
+    records = data.records["train"]
+    if not records:
+        raise ValueError(f"{hp['root']}: the training split has no images to calibrate int8 on")
+    picks = np.unique(np.linspace(0, len(records) - 1, max(int(count), 1)).round().astype(int))
+    log.info("int8 calibration on %d of the %d training images of %s", len(picks), len(records), hp["root"])
+    for i in picks:
+        yield preprocess([read_rgb(records[i].image_path)], input_size).numpy()
+
+
+def fp32_onnx(net: torch.nn.Module, spec: ModelSpec, model_file: str | Path, cache_dir: str | Path,
+              input_size: int) -> Path:
+    """The float32 ONNX model of ``model_file``'s network from the cache, exported first if absent."""
+    folder = cache_folder(cache_dir, model_file)
+    path = folder / "model.onnx"
+    if not path.is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        export_model(net, spec, folder, input_size)
+    return path
+
+
+def cached_int8(cache_dir: str | Path | None, model_file: str | Path | None, input_size: int) -> Path | None:
+    """The cached int8 model of ``model_file`` at ``input_size``, or None."""
+    if not cache_dir or not model_file:
+        return None
+    path = cache_folder(cache_dir, model_file) / int8_name(input_size)
+    return path if path.is_file() else None
+
+
+def build_int8(net: torch.nn.Module, spec: ModelSpec, ckpt_path: str | Path, cache_dir: str | Path,
+               input_size: int, settings: dict | None = None) -> Path:
+    """The int8 model of a checkpoint at ``input_size`` from the cache, made first if absent: float32
+    export, then :func:`singleshot6d.quantize.quantize_onnx` calibrated on
+    :func:`calibration_batches` (``settings``: the ``int8`` config, see :data:`INT8_DEFAULTS`)."""
+    cached = cached_int8(cache_dir, ckpt_path, input_size)
+    if cached is not None:
+        return cached
+    options = {**INT8_DEFAULTS, **(settings or {})}
+    data_config = checkpoint_data_config(ckpt_path)
+    if data_config is None:
+        raise ValueError(f"{ckpt_path} stores no datamodule settings, so its training images are unknown; "
+                         f"int8 needs a checkpoint written by train.py")
+    fp32 = fp32_onnx(net, spec, ckpt_path, cache_dir, input_size)
+    out = fp32.parent / int8_name(input_size)
+    partial = out.with_suffix(".partial")
+    partial.unlink(missing_ok=True)
+    batches = calibration_batches(data_config, input_size, options["calibration_images"], options["split"],
+                                  options["data_root"])
+    quantize_onnx(fp32, partial, batches, per_channel=bool(options["per_channel"]),
+                  exclude_head=bool(options["exclude_head"]), method=str(options["method"]))
+    shutil.copyfile(spec_sidecar(fp32), spec_sidecar(out))
+    partial.rename(out)
+    return out
+
+
+def export_int8(net: torch.nn.Module, spec: ModelSpec, ckpt_path: str | Path, cache_dir: str | Path,
+                out_dir: str | Path, input_size: int, settings: dict | None = None) -> Path:
+    """``export=onnx_int8``: the int8 model (made or taken from the cache) copied into ``out_dir`` as
+    ``model_int8.onnx`` + ``model_int8.json``; returns that path. ``cache_dir`` None: no cache (a
+    temporary folder)."""
+    out = Path(out_dir) / "model_int8.onnx"
+    for dst in (out, spec_sidecar(out)):
+        if dst.exists():
+            raise FileExistsError(f"{dst} exists; every run writes into a new Hydra run directory")
+    with tempfile.TemporaryDirectory(prefix="ss6d-int8-") as tmp:
+        source = build_int8(net, spec, ckpt_path, cache_dir or tmp, input_size, settings)
+        for src, dst in ((source, out), (spec_sidecar(source), spec_sidecar(out))):
+            shutil.copyfile(src, dst)
+    log.info("wrote %s and %s%s", out, spec_sidecar(out).name,
+             f" (cached in {source.parent} for backend=auto)" if cache_dir else "")
+    return out
