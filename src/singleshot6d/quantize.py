@@ -12,6 +12,7 @@ costs more than its 1 % of the FLOPs is worth (docs/model.md, "int8").
 """
 from __future__ import annotations
 
+import itertools
 import logging
 import tempfile
 from pathlib import Path
@@ -87,7 +88,11 @@ def quantize_onnx(fp32_path: str | Path, out_path: str | Path, calibration: Iter
     fp32_path, out_path = Path(fp32_path), Path(out_path)
     if out_path.exists() and not overwrite:
         raise FileExistsError(f"{out_path} exists; remove it or pass overwrite=True")
-    reader = _Reader(calibration)
+    batches = iter(calibration)
+    first = next(batches, None)
+    if first is None:
+        raise ValueError("int8 calibration needs at least one image")
+    reader = _Reader(itertools.chain([first], batches))
     excluded = head_nodes(fp32_path) if exclude_head else []
     with tempfile.TemporaryDirectory(prefix="ss6d-int8-") as tmp:
         prepared = Path(tmp) / "prepared.onnx"
@@ -98,9 +103,6 @@ def quantize_onnx(fp32_path: str | Path, out_path: str | Path, calibration: Iter
                         calibrate_method={"minmax": CalibrationMethod.MinMax,
                                           "entropy": CalibrationMethod.Entropy,
                                           "percentile": CalibrationMethod.Percentile}[method])
-    if reader.count == 0:
-        out_path.unlink(missing_ok=True)
-        raise ValueError("int8 calibration needs at least one image")
     source, proto = onnx.load(str(fp32_path)), onnx.load(str(out_path))
     have = {p.key for p in proto.metadata_props}
     for prop in source.metadata_props:

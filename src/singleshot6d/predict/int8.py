@@ -7,6 +7,7 @@ Cache layout: ``<cache_dir>/<first 16 hex of the model file's SHA-256>/model.onn
 from __future__ import annotations
 
 import hashlib
+import inspect
 import logging
 import shutil
 import tempfile
@@ -65,7 +66,8 @@ def calibration_batches(data_config: dict, input_size: int, count: int, split: s
     if not Path(hp["root"]).is_dir():
         raise FileNotFoundError(f"int8 calibration reads the checkpoint's training images from {hp['root']}, "
                                 f"which does not exist here; give int8.data_root=<dataset folder>")
-    data = PoseDataModule(**hp)
+    known = inspect.signature(PoseDataModule).parameters  # keys of older checkpoints that are gone: dropped
+    data = PoseDataModule(**{k: v for k, v in hp.items() if k in known})
     data.setup()
     records = data.records["train"]
     if not records:

@@ -1,0 +1,159 @@
+"""backend=auto and int8 post-training quantization (singleshot6d.quantize, singleshot6d.predict.auto/int8).
+
+A tiny width-1/8 network with non-trivial BatchNorm statistics on a few synthetic 160×120 images; nothing
+is trained and nothing is timed. The processor kind is faked with SINGLESHOT6D_CPU.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+import singleshot6d.config  # noqa: F401 - registers the config resolvers
+from singleshot6d.checkpoint import object_metadata
+from singleshot6d.data.meshes import builtin_mesh
+from singleshot6d.data.sample import read_rgb
+from singleshot6d.data.synthesize import synthesize
+from singleshot6d.decode import decode
+from singleshot6d.export import OnnxPredictor, export_onnx
+from singleshot6d.geometry import LINEMOD_K, ObjectModel
+from singleshot6d.hardware import FAKE_ENV
+from singleshot6d.module import PoseModule
+from singleshot6d.predict import Predictor, backend_name, choose_backend, preprocess, run_predict
+from singleshot6d.quantize import head_nodes, quantize_onnx
+
+REPO = Path(__file__).resolve().parents[1]
+SIZE = (160, 120)
+INPUT = 96
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("int8") / "syn"
+    synthesize(root, objects=["duck"], num_train=6, num_test=2, image_size=SIZE, progress=False)
+    images = root / "linemod" / "duck" / "JPEGImages"
+    return {"root": root, "images": images, "files": sorted(images.glob("*.jpg"))}
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory, data):
+    """A width-1/8 PoseModule checkpoint whose datamodule settings point at the synthetic images (as
+    train.py stores them), with BatchNorm statistics away from 0/1 so that folding matters."""
+    folder = tmp_path_factory.mktemp("int8_models")
+    torch.manual_seed(0)
+    module = PoseModule(objects=[{"name": "duck"}], net={"width": 0.125}, loss={})
+    g = torch.Generator().manual_seed(1)
+    for bn in module.net.modules():
+        if isinstance(bn, torch.nn.BatchNorm2d):
+            bn.running_var.copy_(torch.rand(bn.num_features, generator=g) * 1.5 + 0.5)
+            bn.running_mean.copy_(torch.rand(bn.num_features, generator=g) * 0.2 - 0.1)
+    module.metadata = [object_metadata(ObjectModel.from_mesh("duck", 0, builtin_mesh("duck")))]
+    checkpoint = {"state_dict": module.state_dict(),
+                  "datamodule_hyper_parameters": {"root": str(data["root"] / "linemod"), "layout": "linemod",
+                                                  "objects": ["duck"], "image_size": INPUT}}
+    module.on_save_checkpoint(checkpoint)
+    torch.save(checkpoint, folder / "tiny.ckpt")
+    return {"ckpt": folder / "tiny.ckpt", "net": module.net.eval(), "folder": folder}
+
+
+def predict_cfg(out_dir: Path, *overrides: str):
+    with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
+        return compose("predict", overrides=[f"paths.root_dir={out_dir.parent}", f"paths.output_dir={out_dir}",
+                                             f"input_size={INPUT}", *overrides])
+
+
+# ------------------------------------------------------------------------------------------ the auto rule
+
+@pytest.mark.parametrize("kind, int8, expected", [
+    ("amx", False, "fast"), ("amx", True, "fast"),
+    ("avx512", False, "onnx"), ("avx512", True, "onnx_int8"),
+    ("avx2", False, "onnx"), ("avx2", True, "onnx_int8"),
+])
+def test_auto_rule_on_each_processor_kind(monkeypatch, kind, int8, expected):
+    monkeypatch.setenv(FAKE_ENV, kind)
+    name, why = choose_backend("cpu", int8_available=int8)
+    assert name == expected and why
+    assert ("bf16" in why) if kind == "amx" else ("2x slower" in why)
+
+
+def test_fast_flag_still_works_and_names_the_new_key(caplog):
+    with caplog.at_level(logging.WARNING):
+        assert backend_name(OmegaConf.create({"backend": "auto", "fast": True})) == "fast"
+    assert "backend=fast" in caplog.text
+    assert backend_name(OmegaConf.create({"backend": "auto", "fast": False})) == "eager"
+    assert backend_name(OmegaConf.create({"backend": "onnx", "fast": None})) == "onnx"
+    with pytest.raises(ValueError, match="backend="):
+        backend_name(OmegaConf.create({"backend": "onnx", "fast": True}))
+    with pytest.raises(ValueError, match="onnx_int8"):
+        backend_name(OmegaConf.create({"backend": "tensorrt"}))
+
+
+# ------------------------------------------------------------------------------------------ int8
+
+def test_int8_stays_close_to_float32_and_is_deterministic(tmp_path, data, tiny):
+    fp32 = tmp_path / "fp32.onnx"
+    export_onnx(tiny["net"], fp32, sample_size=INPUT, check_sizes=((1, INPUT, INPUT),))
+    assert head_nodes(fp32) == ["/head/Conv"]
+    images = [read_rgb(p) for p in data["files"]]
+    calibration = [preprocess([im], INPUT).numpy() for im in images]
+    a = quantize_onnx(fp32, tmp_path / "a.onnx", calibration)
+    b = quantize_onnx(fp32, tmp_path / "b.onnx", calibration)
+    assert hashlib.sha256(a.read_bytes()).digest() == hashlib.sha256(b.read_bytes()).digest()
+    x = preprocess(images, INPUT)
+    ref, got = OnnxPredictor(fp32)(x), OnnxPredictor(a)(x)
+    assert OnnxPredictor(a).num_classes == 1  # the metadata is carried over
+    assert np.corrcoef(ref.flatten(), got.flatten())[0, 1] > 0.999
+    # the decoded points of the best cell (detection threshold 0: one detection per image)
+    for r, g in zip(decode(ref, 1, 1, SIZE, detection_threshold=0.0), decode(got, 1, 1, SIZE, detection_threshold=0.0)):
+        assert np.abs(r[0].points - g[0].points).max() < 2.0
+    with pytest.raises(ValueError, match="at least one image"):
+        quantize_onnx(fp32, tmp_path / "none.onnx", [])
+
+
+def test_export_onnx_int8_then_auto_uses_it(tmp_path, data, tiny, monkeypatch, caplog):
+    monkeypatch.setenv(FAKE_ENV, "avx2")
+    cache = tmp_path / "cache"
+    ckpt = f"ckpt_path={tiny['ckpt']}"
+    with caplog.at_level(logging.INFO):
+        run_predict(predict_cfg(tmp_path / "before", ckpt, f"input={data['images']}", f"cache_dir={cache}"))
+    assert "backend=auto chose onnx:" in caplog.text
+    summary = run_predict(predict_cfg(tmp_path / "export", ckpt, "export=onnx_int8", f"cache_dir={cache}",
+                                      "int8.calibration_images=4"))
+    out = Path(summary["onnx"])
+    assert out.name == "model_int8.onnx" and out.with_suffix(".json").is_file()
+    assert "calibration" in OnnxPredictor(out).session.get_modelmeta().custom_metadata_map["quantization"]
+    caplog.clear()
+    with caplog.at_level(logging.INFO):
+        run_predict(predict_cfg(tmp_path / "after", ckpt, f"input={data['images']}", f"cache_dir={cache}"))
+    assert "backend=auto chose onnx_int8:" in caplog.text
+    monkeypatch.setenv(FAKE_ENV, "amx")
+    caplog.clear()
+    with caplog.at_level(logging.INFO):
+        Predictor.from_checkpoint(tiny["ckpt"], cache_dir=cache)
+    assert "backend=auto chose fast:" in caplog.text
+
+
+def test_every_backend_by_name_gives_the_same_detections(data, tiny):
+    images = [read_rgb(p) for p in data["files"][:2]]
+    results = {name: Predictor.from_checkpoint(tiny["ckpt"], LINEMOD_K, backend=name)(images)
+               for name in ("eager", "fast", "onnx", "onnx_int8")}
+    for name, dets in results.items():
+        for a, b in zip(results["eager"], dets):
+            assert a[0].cls == b[0].cls
+            assert np.abs(a[0].points - b[0].points).max() < (2.0 if name == "onnx_int8" else 0.1), name
+    with pytest.raises(ValueError, match="backend="):
+        Predictor.from_checkpoint(tiny["ckpt"], backend="tensorrt")
