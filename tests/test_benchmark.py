@@ -1,9 +1,13 @@
 """The inference benchmark's reduced (CI) form runs and reports every column; no timing assertions."""
 import json
 
+import numpy as np
 import pytest
+import torch
 
 from singleshot6d.benchmarks import inference
+from singleshot6d.benchmarks.released import released_decode
+from singleshot6d.decode import decode
 
 
 @pytest.mark.slow
@@ -15,6 +19,8 @@ def test_reduced_benchmark_writes_tables_json_and_plot(tmp_path, capsys):
     for label in inference.BACKEND_LABELS.values():
         assert label in printed
     assert "network ms" in printed and "peak RSS" in printed
+    assert "speed-up vs released" in printed and "% of fp32 peak" in printed and "backend=auto here:" in printed
+    assert "FLOP/cycle" in printed and "GFLOP at 160" in printed
     result = json.loads(out.read_text())
     assert [b["backend"] for b in result["backends"]] == list(inference.BACKENDS)
     for b in result["backends"]:
@@ -38,3 +44,34 @@ def test_bad_arguments():
         inference.run(sizes=[64], max_objects=14)
     with pytest.raises(ValueError, match="unknown backends"):
         inference.run(sizes=[64], backends=["tensorrt"])
+
+
+def test_network_gflop_is_the_issue_figure():
+    assert 29.0 < inference.network_gflop(1.0, 416) < 29.6  # ≈ 29 GFLOP at 416, full width
+    assert inference.network_gflop(1.0, 832) == pytest.approx(4 * inference.network_gflop(1.0, 416))
+
+
+@pytest.mark.parametrize("num_classes, num_anchors", [(1, 1), (13, 5)])
+def test_released_loop_finds_the_best_cell_like_the_decoder(num_classes, num_anchors):
+    """The baseline's per-cell Python loop gives the plain best cell of every class (what
+    decode(neighbourhood=False) gives vectorised), so it times equivalent work."""
+    raw = torch.randn(2, num_anchors * (19 + num_classes), 5, 4, generator=torch.Generator().manual_seed(0))
+    slow = released_decode(raw, num_classes, num_anchors, (640, 480))
+    fast = decode(raw, num_classes, num_anchors, (640, 480), detection_threshold=0.0, neighbourhood=False)
+    for a, b in zip(slow, fast):
+        assert len(a) == len(b) == num_classes
+        for d in a:
+            (e,) = [e for e in b if e.cls == d.cls]
+            assert d.score == pytest.approx(e.score, abs=1e-6)
+            np.testing.assert_allclose(d.points, e.points, atol=1e-3)
+
+
+def test_rounds_keep_each_timing_s_best():
+    def result(ms):
+        row = dict(size=416, objects=1, end_to_end_ms=ms, end_to_end_min_ms=ms - 1, network_ms=ms, fps=0.0,
+                   fps_best=0.0)
+        return dict(backend="onnx", sizes=[row], objects=[dict(row)], peak_rss_mib=ms)
+
+    best = inference._best_of_rounds([result(30.0), result(20.0), result(25.0)])
+    assert best["sizes"][0]["end_to_end_ms"] == 20.0 and best["sizes"][0]["fps"] == pytest.approx(50.0)
+    assert best["rounds"] == 3 and best["peak_rss_mib"] == 30.0

@@ -35,10 +35,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from singleshot6d.benchmarks.released import released_decode, released_network, released_poses
 from singleshot6d.benchmarks.timing import time_ms
 
-BACKENDS = ("eager", "fast", "onnx")
-BACKEND_LABELS = {"eager": "eager fp32", "fast": "fast path", "onnx": "onnxruntime fp32"}
+BACKENDS = ("released", "eager", "fast", "onnx", "onnx_int8")
+BACKEND_LABELS = {"released": "released code's way (baseline)", "eager": "eager fp32", "fast": "fast path",
+                  "onnx": "onnxruntime fp32", "onnx_int8": "onnxruntime int8"}
+#: Random benchmark-like images the int8 models of the benchmark are calibrated on (weights are random too).
+CALIBRATION_IMAGES = 4
 #: The paper's Table 4 sizes, except its 688, which is no multiple of 32 (the fifth max-pool would
 #: halve 43 rows): 672, the released code's test resolution, stands in for it.
 SIZES = (416, 480, 544, 608, 672)
@@ -82,10 +86,10 @@ def peak_rss_mib() -> float:
 
 def _predictor(backend: str, files: dict, variant: str, width: float, threads: int | None):
     """The raw-head callable of ``backend`` for the ``variant`` ("single"/"multi") model in ``files``."""
-    if backend == "onnx":
+    if backend in ("onnx", "onnx_int8"):
         from singleshot6d.export import OnnxPredictor
 
-        return OnnxPredictor(files[f"{variant}_onnx"], threads=threads)
+        return OnnxPredictor(files[f"{variant}_{'int8' if backend == 'onnx_int8' else 'onnx'}"], threads=threads)
     from singleshot6d.model import YoloPose, load_darknet_weights
     from singleshot6d.model.fast import FastPredictor
 
@@ -94,6 +98,8 @@ def _predictor(backend: str, files: dict, variant: str, width: float, threads: i
     model.eval()
     if backend == "fast":
         return FastPredictor(model, "cpu")
+    if backend == "released":
+        return released_network(model)
 
     def eager(x):
         with torch.inference_mode():
@@ -124,14 +130,17 @@ def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int,
         net_ms, raw = time_ms(lambda: predict(x), repeats, warmup)
         return prep_ms, net_ms, raw
 
+    released = backend == "released"
+    decoder, poser = (released_decode, released_poses) if released else (decode, estimate_poses)
+
     def decode_and_pnp(raw, num_classes, num_anchors, counts):
-        dec_ms, dets = time_ms(lambda: decode(raw, num_classes, num_anchors, IMAGE_SIZE), repeats, warmup)
+        dec_ms, dets = time_ms(lambda: decoder(raw, num_classes, num_anchors, IMAGE_SIZE), repeats, warmup)
         pnp = []
         for n in counts:
             posed = [_posed(dets[0][:n], points, LINEMOD_K, rng)]
             if len(posed[0]) < n:
                 raise RuntimeError(f"decode found {len(posed[0])} objects, {n} needed")
-            pnp.append(time_ms(lambda: estimate_poses(posed, points, LINEMOD_K), repeats, warmup)[0])
+            pnp.append(time_ms(lambda: poser(posed, points, LINEMOD_K), repeats, warmup)[0])
         return dec_ms, pnp
 
     def row(size, n, *parts):
@@ -160,10 +169,17 @@ def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int,
                 peak_rss_mib=peak_rss_mib())
 
 
-def prepare_models(folder: Path, width: float, weights: str | None, export_size: int, seed: int = 0) -> dict:
-    """Write the single and multi models as darknet weights and ONNX into ``folder``; paths by key."""
+def prepare_models(folder: Path, width: float, weights: str | None, export_size: int, seed: int = 0,
+                   int8: bool = True) -> dict:
+    """Write the single and multi models as darknet weights and ONNX (and with ``int8`` their int8 QDQ
+    models, :func:`singleshot6d.quantize.quantize_onnx` calibrated on :data:`CALIBRATION_IMAGES` random
+    images) into ``folder``; paths by key."""
     from singleshot6d.export import export_onnx
     from singleshot6d.model import YoloPose, load_darknet_weights, save_darknet_weights
+    from singleshot6d.quantize import quantize_onnx
+
+    rng = np.random.default_rng(seed)
+    calibration = [rng.random((1, 3, export_size, export_size), dtype=np.float32) for _ in range(CALIBRATION_IMAGES)]
 
     torch.manual_seed(seed)
     files = {}
@@ -176,13 +192,54 @@ def prepare_models(folder: Path, width: float, weights: str | None, export_size:
         save_darknet_weights(model, files[f"{variant}_weights"])
         export_onnx(model, files[f"{variant}_onnx"], sample_size=export_size,
                     check_sizes=((1, export_size, export_size),))
+        if int8:
+            files[f"{variant}_int8"] = str(quantize_onnx(files[f"{variant}_onnx"], folder / f"{variant}_int8.onnx",
+                                                         calibration))
     return files
+
+
+def network_gflop(width: float, size: int, **kwargs) -> float:
+    """GFLOP of one forward pass at ``size`` × ``size`` (2 × multiply-adds of every convolution; the
+    leaky ReLUs, pools and the reorg are left out). Counted by hooks at 64 px and scaled by the pixel
+    count, which is exact for this all-convolutional network."""
+    from singleshot6d.model import YoloPose
+
+    model, total = YoloPose(width=width, **kwargs).eval(), []
+
+    def hook(conv, _inputs, output):
+        per_pixel = 2 * conv.in_channels // conv.groups * conv.kernel_size[0] * conv.kernel_size[1]
+        total.append(per_pixel * output.numel())
+    handles = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, torch.nn.Conv2d)]
+    with torch.inference_mode():
+        model(torch.zeros(1, 3, 64, 64))
+    for h in handles:
+        h.remove()
+    return sum(total) * (size / 64) ** 2 / 1e9
+
+
+def _best_of_rounds(rounds: list[dict]) -> dict:
+    """One backend's result from several rounds: every timing the minimum over the rounds."""
+    best = dict(rounds[0])
+    for key in ("sizes", "objects"):
+        best[key] = [{k: (min(r[i][k] for r in (rd[key] for rd in rounds)) if isinstance(v, float) else v)
+                      for k, v in row.items()} for i, row in enumerate(rounds[0][key])]
+    for rows in (best["sizes"], best["objects"]):  # fps from the best times
+        for row in rows:
+            row["fps"], row["fps_best"] = 1e3 / row["end_to_end_ms"], 1e3 / row["end_to_end_min_ms"]
+    best["peak_rss_mib"] = max(r["peak_rss_mib"] for r in rounds)
+    best["rounds"] = len(rounds)
+    return best
 
 
 def run(sizes=SIZES, width: float = 1.0, repeats: int = 10, warmup: int = 3, backends=BACKENDS,
         max_objects: int = 13, object_size: int | None = None, weights: str | None = None,
-        threads: int | None = None, isolate: bool = True) -> dict:
-    """Run the benchmark; returns the JSON-able result dict (see the module docstring)."""
+        threads: int | None = None, isolate: bool = True, rounds: int = 1) -> dict:
+    """Run the benchmark; returns the JSON-able result dict (see the module docstring). ``rounds``:
+    the backends run one after the other that many times (interleaved), and each timing is the
+    minimum over the rounds (a shared machine's load changes from minute to minute)."""
+    from singleshot6d.hardware import cpu_info, peak_gflops
+    from singleshot6d.predict.auto import choose_backend
+
     sizes = [int(s) for s in sizes]
     for s in sizes:
         if s <= 0 or s % 32:
@@ -194,28 +251,71 @@ def run(sizes=SIZES, width: float = 1.0, repeats: int = 10, warmup: int = 3, bac
     if unknown:
         raise ValueError(f"unknown backends {sorted(unknown)}; choose from {BACKENDS}")
     object_size = object_size or (416 if 416 in sizes else sizes[0])
-    results = []
+    per_backend: dict[str, list[dict]] = {b: [] for b in backends}
+    load = [os.getloadavg()]
     with tempfile.TemporaryDirectory(prefix="ss6d-bench-") as tmp:
-        files = prepare_models(Path(tmp), width, weights, object_size)
+        files = prepare_models(Path(tmp), width, weights, object_size, int8="onnx_int8" in backends)
         args = (files, sizes, object_size, max_objects, width, repeats, warmup, threads)
-        for backend in tqdm(list(backends), desc="backends", unit="backend"):
-            if isolate:
-                ctx = multiprocessing.get_context("spawn")
-                with concurrent.futures.ProcessPoolExecutor(1, mp_context=ctx) as pool:
-                    results.append(pool.submit(bench_backend, backend, *args).result())
-            else:
-                results.append(bench_backend(backend, *args))
+        for _ in tqdm(range(max(int(rounds), 1)), desc="rounds", unit="round"):
+            for backend in backends:
+                if isolate:
+                    ctx = multiprocessing.get_context("spawn")
+                    with concurrent.futures.ProcessPoolExecutor(1, mp_context=ctx) as pool:
+                        per_backend[backend].append(pool.submit(bench_backend, backend, *args).result())
+                else:
+                    per_backend[backend].append(bench_backend(backend, *args))
+                load.append(os.getloadavg())
     import onnxruntime
 
+    info = cpu_info()
+    peak, how = peak_gflops(info)
+    auto, why = choose_backend("cpu", int8_available="onnx_int8" in backends)
     return dict(
-        config=dict(sizes=sizes, width=width, repeats=repeats, warmup=warmup, batch=1,
+        config=dict(sizes=sizes, width=width, repeats=repeats, warmup=warmup, batch=1, rounds=rounds,
                     object_size=object_size, max_objects=max_objects, weights=weights,
                     image_size=IMAGE_SIZE, isolated_processes=isolate),
         machine=dict(platform=platform.platform(), processor=platform.processor(), cpus=os.cpu_count(),
+                     cpu=info.describe(), cpu_kind=info.kind, peak_gflops=peak, peak_how=how,
                      torch_threads=threads or torch.get_num_threads(), torch=torch.__version__,
-                     onnxruntime=onnxruntime.__version__, load_average=os.getloadavg()),
-        backends=results,
+                     onnxruntime=onnxruntime.__version__, load_average=os.getloadavg(),
+                     load_average_during=[min(x[0] for x in load), max(x[0] for x in load)]),
+        gflop={s: network_gflop(width, s) for s in sizes},
+        auto=dict(backend=auto, why=why),
+        backends=[_best_of_rounds(per_backend[b]) for b in backends],
     )
+
+
+def format_ratios(result: dict) -> str:
+    """Speed-ups against the released code's way, GFLOP/s and % of the float32 peak, ``auto``'s choice
+    and the cost of 13 objects against 1, as Markdown."""
+    machine, backends = result["machine"], result["backends"]
+    lines = [f"Processor: {machine['cpu']}; float32 peak: {machine['peak_how']}",
+             f"backend=auto here: {result['auto']['backend']} ({result['auto']['why']})", ""]
+    base = next((b for b in backends if b["backend"] == "released"), None)
+    lines += ["| size | backend | end-to-end ms (min) | speed-up vs released (from min) | network GFLOP/s (min) | "
+              "% of fp32 peak |", "|---:|---|---:|---:|---:|---:|"]
+    for size in result["config"]["sizes"]:
+        gflop = result["gflop"][size]
+        ref = next(r for r in base["sizes"] if r["size"] == size) if base else None
+        for b in backends:
+            r = next(r for r in b["sizes"] if r["size"] == size)
+            speed = (f"{ref['end_to_end_ms'] / r['end_to_end_ms']:.2f}× "
+                     f"({ref['end_to_end_min_ms'] / r['end_to_end_min_ms']:.2f}×)") if ref else "–"
+            rate = gflop / (r["network_min_ms"] / 1e3)
+            share = f"{100 * rate / machine['peak_gflops']:.0f} %" if machine.get("peak_gflops") else "–"
+            auto = " ← auto" if b["backend"] == result["auto"]["backend"] else ""
+            lines.append(f"| {size} | {BACKEND_LABELS[b['backend']]}{auto} | {r['end_to_end_ms']:.1f} "
+                         f"({r['end_to_end_min_ms']:.1f}) | {speed} | {rate:.0f} | {share} |")
+    lines += ["", f"network: {', '.join(f'{g:.1f} GFLOP at {s}' for s, g in result['gflop'].items())} "
+                  f"(2 × multiply-adds); % of the float32 peak can pass 100 for int8 / bf16", ""]
+    rows = [(b, b["objects"][0], b["objects"][-1]) for b in backends if len(b["objects"]) > 1]
+    if rows:
+        lines += ["| backend | 1 object ms | " + f"{rows[0][2]['objects']} objects ms | added |", "|---|---:|---:|---:|"]
+        lines += [f"| {BACKEND_LABELS[b['backend']]} | {one['end_to_end_min_ms']:.1f} | {last['end_to_end_min_ms']:.1f} | "
+                  f"{100 * (last['end_to_end_min_ms'] / one['end_to_end_min_ms'] - 1):+.1f} % |"
+                  for b, one, last in rows]
+        lines.append("(minima: the network is the same call for every count, so only decode + PnP differ)")
+    return "\n".join(lines)
 
 
 def format_tables(result: dict) -> str:
@@ -289,13 +389,18 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--threads", type=int,
                         help="intra-op threads of torch, onnxruntime and OpenCV (default: theirs)")
     parser.add_argument("--in-process", action="store_true", help="no child process per backend (RSS shared)")
+    parser.add_argument("--rounds", type=int, default=1,
+                        help="run the backends in turn this many times; each timing is the best round's")
     parser.add_argument("--json", help="write the results here (and the plot beside it as .png)")
     parser.add_argument("--plot", help="PNG of runtime vs number of objects (default: beside --json)")
     args = parser.parse_args(argv)
     result = run(args.sizes, args.width, args.repeats, args.warmup, args.backends, args.max_objects,
-                 args.object_size, args.weights, args.threads, isolate=not args.in_process)
+                 args.object_size, args.weights, args.threads, isolate=not args.in_process, rounds=args.rounds)
     print(format_tables(result))
-    print(f"\nload average {result['machine']['load_average']} on {result['machine']['cpus']} CPUs "
+    print()
+    print(format_ratios(result))
+    low, high = result["machine"]["load_average_during"]
+    print(f"\nload average (1 min) {low:.2f}–{high:.2f} during the run on {result['machine']['cpus']} CPUs "
           "(a shared machine gives noisy numbers)")
     plot = args.plot or (str(Path(args.json).with_suffix(".png")) if args.json else None)
     if args.json:
