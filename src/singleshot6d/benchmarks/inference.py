@@ -153,7 +153,7 @@ def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int,
                     fps=1e3 / total, fps_best=1e3 / best)
 
     single = _predictor(backend, files, "single", width, threads)
-    dtype = str(getattr(single, "dtype", "float32")).replace("torch.", "")
+    dtype = "int8" if backend == "onnx_int8" else str(getattr(single, "dtype", "float32")).replace("torch.", "")
     rows = []
     for size in sizes:
         prep_ms, net_ms, raw = prep_and_network(single, size)
