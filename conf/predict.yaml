@@ -34,7 +34,7 @@ int8:  # export=onnx_int8 / backend=onnx_int8: onnxruntime static QDQ quantizati
   split: null  # null: the checkpoint's training split
   data_root: null  # null: the dataset folder stored in the checkpoint
   per_channel: true  # one int8 weight scale per output channel
-  exclude_head: true  # the final 1×1 head convolution stays float32
+  exclude_head: false  # true: the final 1×1 head conv stays float32 (measured: no accuracy gain, docs/model.md)
   method: minmax  # minmax | entropy | percentile (activation range calibration)
 show: false  # open a window with the overlays (needs opencv-python with GUI and a display)
 overlays: true  # write overlay PNGs (images) or an mp4 (video / webcam)

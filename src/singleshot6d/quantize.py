@@ -3,9 +3,8 @@
 :func:`quantize_onnx` calibrates the activation ranges on images preprocessed exactly as the predictor
 preprocesses them (float32 ``(1, 3, S, S)`` in [0, 1]) and writes a QDQ model: weights int8 per output
 channel, activations uint8 (what onnxruntime's x86 int8 convolution kernels take), every convolution and
-leaky ReLU in int8. ``exclude_head`` keeps the last 1×1 convolution (the raw head) in float32: the head
-mixes coordinates and logits of very different ranges, and one shared per-tensor scale for its output
-costs more than its 1 % of the FLOPs is worth (docs/model.md, "int8").
+leaky ReLU in int8. ``exclude_head`` keeps the last 1×1 convolution (the raw head) in float32; on the
+demo checkpoint that did not measurably improve accuracy, so it is off by default (docs/model.md, "int8").
 
 ``python predict.py ckpt_path=… export=onnx_int8`` calibrates on the checkpoint's own training images
 (:mod:`singleshot6d.predict.int8`); this module knows nothing about datasets.
@@ -64,7 +63,7 @@ class _Reader:
 
 
 def quantize_onnx(fp32_path: str | Path, out_path: str | Path, calibration: Iterable[np.ndarray],
-                  per_channel: bool = True, exclude_head: bool = True, method: str = "minmax",
+                  per_channel: bool = True, exclude_head: bool = False, method: str = "minmax",
                   overwrite: bool = False) -> Path:
     """Write the int8 QDQ model of ``fp32_path`` (an :func:`singleshot6d.export.export_onnx` file) to
     ``out_path``, with activation ranges calibrated on ``calibration``.

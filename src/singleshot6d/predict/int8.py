@@ -26,7 +26,7 @@ from singleshot6d.quantize import quantize_onnx
 log = logging.getLogger(__name__)
 
 #: ``int8`` settings when the config gives none (conf/predict.yaml holds the same values).
-INT8_DEFAULTS = dict(calibration_images=64, split=None, data_root=None, per_channel=True, exclude_head=True,
+INT8_DEFAULTS = dict(calibration_images=64, split=None, data_root=None, per_channel=True, exclude_head=False,
                      method="minmax")
 
 
