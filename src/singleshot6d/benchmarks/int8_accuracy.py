@@ -41,7 +41,10 @@ def _evaluate(predictor, data, records) -> dict:
     return at
 
 
-def run(ckpt: str, calibration_images: int = 64, variants=tuple(VARIANTS), max_images: int | None = None, input_size: int | None = None) -> dict:
+def run(ckpt: str, calibration_images: int = 64, variants=tuple(VARIANTS), max_images: int | None = None,
+        input_size: int | None = None, method: str = "minmax") -> dict:
+    """float32 and int8 ``variants`` of ``ckpt`` on its test split: proj2/5/10/15/20 (%) and the median
+    2D projection error (px) of each, and each variant's proj5 drop in points."""
     from singleshot6d.checkpoint import checkpoint_data_config, load_checkpoint_model
     from singleshot6d.data.datamodule import PoseDataModule
     from singleshot6d.export import OnnxPredictor
@@ -57,13 +60,14 @@ def run(ckpt: str, calibration_images: int = 64, variants=tuple(VARIANTS), max_i
     records = data.records["test"]
     if max_images:
         records = records[: int(max_images)]
-    out = dict(ckpt=ckpt, input_size=size, test_images=len(records), calibration_images=calibration_images)
+    out = dict(ckpt=ckpt, input_size=size, test_images=len(records), calibration_images=calibration_images,
+               method=method)
     with tempfile.TemporaryDirectory(prefix="ss6d-int8-acc-") as tmp:
         runners = {"fp32": OnnxPredictor(fp32_onnx(net, spec, ckpt, tmp, size))}
         for name in variants:
             folder = Path(tmp) / name
             runners[name] = OnnxPredictor(build_int8(net, spec, ckpt, folder, size, dict(
-                calibration_images=calibration_images, exclude_head=VARIANTS[name])))
+                calibration_images=calibration_images, exclude_head=VARIANTS[name], method=method)))
         for name, runner in runners.items():
             out[name] = _evaluate(Predictor(runner, spec, np.eye(3), size), data, records)
     for name in variants:
@@ -77,12 +81,13 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--ckpt", required=True, help="a PoseModule checkpoint written by train.py")
     parser.add_argument("--calibration-images", type=int, default=64)
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--method", default="minmax", help="activation calibration: minmax | entropy | percentile")
     parser.add_argument("--max-images", type=int, help="only the first N test images")
     parser.add_argument("--input-size", type=int, help="network input (default: the checkpoint's)")
     parser.add_argument("--json", help="write the result here")
     args = parser.parse_args(argv)
     result = run(args.ckpt, args.calibration_images, args.variants, max_images=args.max_images,
-                 input_size=args.input_size)
+                 input_size=args.input_size, method=args.method)
     print(json.dumps(result, indent=1))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1))
