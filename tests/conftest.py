@@ -42,3 +42,15 @@ def duck_dataset_copy(duck_dataset, tmp_path):
     src, K = duck_dataset
     shutil.copytree(src, tmp_path / "data")
     return tmp_path / "data", K
+
+
+@pytest.fixture(scope="module")
+def torch_one_thread():
+    """Tiny networks run far faster on one thread than on two busy cores (and deterministically);
+    a module uses it with ``pytestmark = pytest.mark.usefixtures("torch_one_thread")``."""
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
