@@ -38,13 +38,7 @@ SIZE = (160, 120)
 INPUT = 128
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny networks run far faster on one thread than on two busy cores (and deterministically)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 @pytest.fixture(scope="module")
@@ -269,7 +263,7 @@ def test_known_pose_comes_out_in_json_and_csv(tmp_path, data, tiny, monkeypatch)
     t = np.array([0.02, -0.015, 0.6])
     points = project(points3d, cam.K, R, t)
     head = _head_for(points, SIZE, INPUT // 32)
-    monkeypatch.setattr(predict_cli, "make_backend", lambda *a, **k: lambda x: head.expand(len(x), -1, -1, -1))
+    monkeypatch.setattr(predict_cli, "build_backend", lambda *a, **k: lambda x: head.expand(len(x), -1, -1, -1))
     out = tmp_path / "run"
     run_predict(predict_cfg(out, f"ckpt_path={tiny['ckpt']}", f"input={data['images']}",
                             f"camera={data['camera']}"))
