@@ -192,7 +192,7 @@ def test_preprocess_is_the_evaluation_pipeline(data):
     from singleshot6d.data.datamodule import PoseDataModule
 
     dm = PoseDataModule(root=str(data["root"] / "linemod"), layout="linemod", objects=["duck"],
-                        image_size=INPUT, batch_size=1, num_workers=0, augment=False)
+                        image_size=INPUT, batch_size=1, num_workers=0, augment=False, camera=str(data["camera"]))
     dm.setup("test")
     batch = next(iter(dm.test_dataloader()))
     x = preprocess([read_image(batch["meta"][0]["path"])], INPUT)

@@ -6,7 +6,6 @@ defaults:
   - _self_
 
 layout: bop
-obj_ids: ${s6d.obj_ids:${objects}}  # BOP ids from object.obj_id (null: from the LINEMOD names)
 train_split: train
 val_split: test
 test_split: test

@@ -6,6 +6,7 @@ layout: linemod
 root: null  # the LINEMOD folder: <root>/<object>/JPEGImages, labels, mask, <object>.ply, train.txt, test.txt
 objects: ${s6d.names:${objects}}
 class_indices: ${s6d.positions:${objects}}  # class index in the model = position in `objects`
+obj_ids: ${s6d.obj_ids:${objects}}  # BOP obj_id of each object (object.obj_id; null: from the LINEMOD names): the BOP CSV's obj_id and scene_id
 diameters: ${s6d.by_name:${objects},diameter}
 symmetric: ${s6d.where:${objects},symmetric}
 train_split: train
@@ -32,4 +33,11 @@ train_sizes: [320, 352, 384, 416, 448, 480, 512, 544, 576, 608]  # multi-scale (
 size_period: 10  # batches per drawn size
 multiscale: true
 max_objects: 50
+# the intrinsics of every image: 'fx,fy,cx,cy' (quoted: data.camera="'572.4,573.6,325.3,242.0'"), a list
+# data.camera=[572.4,573.6,325.3,242.0], or a camera.json ({fx,fy,cx,cy}, {K} or BOP {cam_K}; optional
+# width/height), as predict.py camera= and the checker's --camera. null: LINEMOD's camera (linemod, occlusion), each image's cam_K (bop)
+camera: null
+# check the data before the first step with the data checker's rules (docs/data.md, "Training's data check"):
+# strict: stop on an error (exit 1, each problem with its file and line) | warn: log and go on | off
+validate: strict
 seed: ${seed}

@@ -47,4 +47,11 @@ train_sizes: [224, 256, 288]
 size_period: 10
 multiscale: true
 max_objects: 50
+# the intrinsics of every image: 'fx,fy,cx,cy' (quoted: data.camera="'572.4,573.6,325.3,242.0'"), a list
+# data.camera=[572.4,573.6,325.3,242.0], or a camera.json ({fx,fy,cx,cy}, {K} or BOP {cam_K}; optional
+# width/height), as predict.py camera= and the checker's --camera. null: the dataset's manifest camera
+camera: null
+# check the data before the first step with the data checker's rules (docs/data.md, "Training's data check"):
+# strict: stop on an error (exit 1, each problem with its file and line) | warn: log and go on | off
+validate: strict
 seed: ${seed}

@@ -1,6 +1,7 @@
 """Camera intrinsics files and values: ``{"fx", "fy", "cx", "cy"}`` or ``{"K"}`` JSON, validated.
 
-Used by ``predict.py`` (``camera=``) and by the data checker (``--camera``). Units: pixels.
+Used by ``predict.py`` (``camera=``), by training and evaluation (``data.camera``) and by the data
+checker (``--camera``); all take the same values (:func:`camera_from_config`). Units: pixels.
 """
 from __future__ import annotations
 
@@ -116,14 +117,42 @@ def camera_size_warning(camera: Camera, image_size: tuple[int, int]) -> str | No
     return None
 
 
-def camera_from_config(camera: str | dict | None) -> Camera:
-    """``camera=`` config value → :class:`Camera`: ``None`` → LINEMOD_K, a path → :func:`load_camera`,
-    a mapping → :func:`camera_from_dict`."""
+def camera_values(value: object) -> np.ndarray | None:
+    """(3,3) K of ``"fx,fy,cx,cy"`` (commas or spaces) or a sequence of those 4 numbers; None when
+    ``value`` is neither (e.g. a file path)."""
+    if isinstance(value, str):
+        try:
+            numbers = [float(v) for v in value.replace(",", " ").split()]
+        except ValueError:
+            return None
+    elif isinstance(value, (list, tuple)):
+        try:
+            numbers = [float(v) for v in value]
+        except (TypeError, ValueError):
+            raise CameraFileError(f"expected 4 numbers fx, fy, cx, cy, got {list(value)!r}") from None
+        if len(numbers) != 4:
+            raise CameraFileError(f"expected 4 numbers fx, fy, cx, cy, got {len(numbers)}: {numbers}")
+    else:
+        return None
+    return camera_matrix(*numbers) if len(numbers) == 4 else None
+
+
+def camera_from_config(camera: str | dict | list | None, what: str = "camera=") -> Camera:
+    """A camera setting → :class:`Camera`: ``None`` → LINEMOD_K; ``"fx,fy,cx,cy"`` or a list of those
+    4 numbers → their K; any other string → :func:`load_camera` (a JSON ``{fx, fy, cx, cy}`` /
+    ``{K}`` / BOP ``{cam_K}`` file); a mapping → :func:`camera_from_dict`. ``what`` names the setting
+    in errors (``camera=`` of predict.py, ``data.camera`` of training, ``--camera`` of the checker)."""
     if camera is None or camera == "":
         return default_camera()
-    if isinstance(camera, (str, Path)):
-        return load_camera(camera)
     try:
+        K = camera_values(camera if not isinstance(camera, Path) else str(camera))
+        if K is not None:
+            return camera_from_dict({"K": K.tolist()}, source=f"{what} {camera}")
+        if isinstance(camera, (str, Path)):
+            if not Path(camera).is_file():
+                raise CameraFileError(f"camera file not found: {camera} (give a camera.json file or "
+                                      "'fx,fy,cx,cy')")
+            return load_camera(camera)
         return camera_from_dict(dict(camera), source="config")
     except CameraFileError as err:
-        raise CameraFileError(f"camera= in the config: {err}") from None
+        raise CameraFileError(f"{what} in the config: {err}" if what == "camera=" else f"{what}: {err}") from None

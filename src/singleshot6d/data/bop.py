@@ -196,7 +196,8 @@ def _read_scene(scene_dir: Path, by_obj_id: dict[int, ObjectModel], mask_dir: st
             if not mask.is_file():
                 missing.append(mask)
             objects.append(ObjectRecord(model.cls, model.obj_id, project(model.control_points, K, R, t), R, t,
-                                        str(mask) if mask.is_file() else None))
+                                        str(mask) if mask.is_file() else None,
+                                        label=(f"{where}, gt {gt_index}", None)))
         records.append(FrameRecord(str(images[im_id]), K, size, objects, scene_id=scene_id, im_id=im_id))
     return records
 

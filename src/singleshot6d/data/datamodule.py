@@ -16,10 +16,12 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from singleshot6d.geometry import ObjectModel
+from singleshot6d.geometry import ObjectModel, project
 from singleshot6d.data.augment import Augmentation, resize_sample, squash_matrix
 from singleshot6d.data.backgrounds import BackgroundSource
+from singleshot6d.camera import Camera, camera_from_config
 from singleshot6d.data.bop import bop_object_models, read_bop, read_models_info
+from singleshot6d.data.check.training import SplitRecords, check_records, enforce
 from singleshot6d.data.linemod import LINEMOD_BOP_IDS, LINEMOD_OBJECTS, linemod_object, read_linemod, read_occlusion
 from singleshot6d.data.records import record_box_sizes
 from singleshot6d.data.sample import FrameRecord, Sample
@@ -220,7 +222,9 @@ class PoseDataModule(L.LightningDataModule):
             or for every object of ``models_info.json``). Default ``["duck"]`` for synthetic.
         class_indices: class index of each object; default 0 for one object, the LINEMOD order
             (ape 0 … phone 12) when all names are LINEMOD objects, else 0, 1, ….
-        obj_ids: BOP obj_id of each object (bop layout; default from the names).
+        obj_ids: BOP obj_id of each object (every layout: the ``obj_id`` of the samples and of the BOP
+            CSV, and the LINEMOD layout's ``scene_id``; default from the names, a synthetic dataset's
+            manifest, else 0).
         num_classes: classes of the model (default max class index + 1).
         train_split, val_split, test_split: list-file stems (linemod: ``train``, ``test``,
             ``test_occlusion``), BOP split folders (``train``, ``test``, ``train_pbr``);
@@ -249,6 +253,15 @@ class PoseDataModule(L.LightningDataModule):
         test_size: val/test input side when given (overrides ``image_size`` for val/test only, e.g.
             ``data.test_size=544`` to evaluate a model trained at 416 at another resolution).
         max_objects: N, objects per image after padding. seed: order, sizes and augmentation seed.
+        camera: the intrinsics of every image: ``"fx,fy,cx,cy"``, a list of those 4 numbers, or a
+            camera JSON file (``{fx, fy, cx, cy}``, ``{K}`` or BOP ``{cam_K}``, optionally ``width`` and
+            ``height``), as ``predict.py camera=`` and the checker's ``--camera`` take
+            (:func:`singleshot6d.camera.camera_from_config`). None: a synthetic dataset's manifest
+            camera, LINEMOD's camera for the LINEMOD layouts, each image's ``cam_K`` for BOP.
+        validate: ``strict`` (default): check the records of every split with the data checker's
+            rules at setup (:mod:`singleshot6d.data.check.training`) and raise
+            :class:`~singleshot6d.data.check.training.DataCheckError` on an error; ``warn``: log the
+            findings and go on; ``off``: no check.
     """
 
     def __init__(
@@ -300,6 +313,8 @@ class PoseDataModule(L.LightningDataModule):
         multiscale: bool = True,
         max_objects: int = 50,
         seed: int = 0,
+        camera: str | list | dict | None = None,
+        validate: str = "strict",
     ):
         super().__init__()
         if layout not in LAYOUTS:
@@ -314,6 +329,8 @@ class PoseDataModule(L.LightningDataModule):
         self.hp = self.hparams
         self._objects: dict[int, ObjectModel] | None = None
         self.records: dict[str, list[FrameRecord]] = {}
+        self._sources: dict[str, list[tuple[str, int]]] = {}
+        self.camera: Camera | None = camera_from_config(camera, what="data.camera") if camera is not None else None
         self._manifest: dict | None = None
 
     # ------------------------------------------------------------------ data preparation
@@ -340,7 +357,12 @@ class PoseDataModule(L.LightningDataModule):
             self._manifest = ensure_synthetic(self.root, **self._synthetic_settings())
         self._objects, self._stored_cls = self._build_objects()
         for name in ("train", "val", "test"):
+            if name == "test" and self._split_name("test") == self._split_name("val"):
+                self.records[name], self._sources[name] = self.records["val"], self._sources["val"]
+                continue  # the same records: read, checked and solved once
             self.records[name] = self._read_split(name)
+        if self.hp.validate != "off":
+            self._check()
         limit = self.hp.val_max_images
         total = len(self.records["val"])
         if limit is not None and limit < total:  # evenly spaced: every object keeps a share
@@ -349,6 +371,21 @@ class PoseDataModule(L.LightningDataModule):
             log.info("validation split %r: %d of %d images kept (val_max_images=%d, evenly spaced), "
                      "%d left out; the test split is used whole", self._split_name("val"), len(keep), total,
                      int(limit), total - len(keep))
+
+    def _check(self) -> None:
+        """The data checker's rules on the records (``validate``); logs the summary."""
+        bop = self.layout == "bop"
+        root = self.root if bop else self._linemod_root()
+        meshes = {c: str(root / "models" / f"obj_{m.obj_id:06d}.ply") if bop else str(root / m.name / f"{m.name}.ply")
+                  for c, m in self._objects.items()}
+        splits = [SplitRecords(w, self._split_name(w), self.records[w], self._sources[w]) for w in ("train", "val", "test")]
+        note = (f"data.camera {self.camera.source}" if self.camera is not None else "each image's cam_K" if bop
+                else "the synthetic dataset's manifest.json" if self._manifest
+                else "LINEMOD's camera, the default (give the camera of these images with data.camera=…)")
+        report = check_records(splits, self._objects, meshes, "millimetres" if bop else "metres", str(root),
+                               self.layout, self.camera, note)
+        hint = f"--camera '{self.hp.camera}'" if self.camera is not None and not bop else ""
+        enforce(report, self.hp.validate, hint)
 
     def _names(self) -> list[str]:
         hp = self.hp
@@ -392,11 +429,15 @@ class PoseDataModule(L.LightningDataModule):
             return bop, {}
         root = self._linemod_root()
         manifest = {o["name"]: o for o in (self._manifest or {}).get("objects", [])}
-        for name, cls in zip(names, classes):
+        ids = list(hp.obj_ids) if hp.obj_ids else [None] * len(names)
+        if len(ids) != len(names):
+            raise ValueError(f"obj_ids {ids} do not match objects {names}")
+        for name, cls, obj_id in zip(names, classes, ids):
             entry = manifest.get(name)
+            if obj_id is None and entry:
+                obj_id = entry["obj_id"]
             m = linemod_object(root, name, cls, diameters.get(name),
-                               None if symmetric is None else name in symmetric,
-                               entry["obj_id"] if entry else None)
+                               None if symmetric is None else name in symmetric, obj_id)
             models[cls] = m
             stored[entry["cls"] if entry else (LINEMOD_OBJECTS.index(name) if name in LINEMOD_OBJECTS else cls)] = cls
         return models, stored
@@ -416,18 +457,29 @@ class PoseDataModule(L.LightningDataModule):
         split = self._split_name(which)
         if self.layout == "bop":
             targets = self.hp.bop_targets if which != "train" else None
-            return read_bop(self.root, split, self._objects, self.hp[f"{which}_scenes"], targets=targets,
-                            allow_missing_masks=self.hp.allow_missing_masks)
+            records = read_bop(self.root, split, self._objects, self.hp[f"{which}_scenes"], targets=targets,
+                               allow_missing_masks=self.hp.allow_missing_masks)
+            self._sources[which] = [(str(self.root / split), len(records))]
+            if self.camera is not None:  # data.camera replaces every image's cam_K; the points follow the poses
+                for r in records:
+                    r.K = self.camera.K.copy()
+                    for o in r.objects:
+                        o.points = project(self._objects[o.cls].control_points, r.K, o.R, o.t)
+            return records
         root = self._linemod_root()
-        K = np.array(self._manifest["K"]) if self._manifest else None
+        K = self.camera.K if self.camera is not None else np.array(self._manifest["K"]) if self._manifest else None
         kwargs = {"K": K} if K is not None else {}
         if split.endswith("occlusion"):
             folder = (self._manifest or {}).get("occlusion_folder") or self.hp.occlusion_folder
             models = {s: self._objects[c] for s, c in self._stored_cls.items()}
-            return read_occlusion(root, models, folder=folder, split=split, **kwargs)
-        records = []
+            records = read_occlusion(root, models, folder=folder, split=split, **kwargs)
+            self._sources[which] = [(str(root / folder / f"{split}.txt"), len(records))]
+            return records
+        records, self._sources[which] = [], []
         for m in self._objects.values():
-            records += read_linemod(root, m.name, split, m, allow_missing_masks=self.hp.allow_missing_masks, **kwargs)
+            read = read_linemod(root, m.name, split, m, allow_missing_masks=self.hp.allow_missing_masks, **kwargs)
+            self._sources[which].append((str(root / m.name / f"{split}.txt"), len(read)))
+            records += read
         return records
 
     # ------------------------------------------------------------------ public properties

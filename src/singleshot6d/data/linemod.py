@@ -87,10 +87,15 @@ def linemod_object(
 
 def read_label_file(path: str | Path) -> np.ndarray:
     """(M,21) label rows of a singleshotpose label file; ValueError naming the file and line."""
+    return read_label_lines(path)[0]
+
+
+def read_label_lines(path: str | Path) -> tuple[np.ndarray, list[int]]:
+    """:func:`read_label_file` and the 1-based line number of each row."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"label file not found: {path}")
-    rows = []
+    rows, numbers = [], []
     for number, line in enumerate(path.read_text().splitlines(), start=1):
         if not line.strip():
             continue
@@ -107,7 +112,8 @@ def read_label_file(path: str | Path) -> np.ndarray:
         if values[0] != int(values[0]) or values[0] < 0:
             raise ValueError(f"{path}, line {number}: class {fields[0]!r} is not a non-negative integer")
         rows.append(values)
-    return np.array(rows).reshape(-1, LABEL_FILE_COLUMNS)
+        numbers.append(number)
+    return np.array(rows).reshape(-1, LABEL_FILE_COLUMNS), numbers
 
 
 def _resolve_image(root: Path, name: str, line: str, list_file: Path, number: int) -> Path:
@@ -171,11 +177,12 @@ def read_linemod(
         mask_path = mask_dir / f"{mask_name(image_path.stem)}.png"
         if not mask_path.is_file():
             missing.append(mask_path)
+        rows, lines = read_label_lines(label_path)
         objects = [
             ObjectRecord(model.cls, model.obj_id, _pixels(row, size),
                          mask_path=str(mask_path) if mask_path.is_file() else None,
-                         control_points=model.control_points)
-            for row in read_label_file(label_path)
+                         control_points=model.control_points, label=(str(label_path), line))
+            for row, line in zip(rows, lines)
         ]
         records.append(FrameRecord(str(image_path), np.asarray(K, dtype=np.float64), size, objects,
                                    scene_id=model.obj_id, im_id=_frame_id(image_path)))
@@ -212,12 +219,13 @@ def read_occlusion(
         label_path = image_path.parent.parent / labels / f"{image_path.stem}.txt"
         size = image_size or read_image_size(image_path)
         objects = []
-        for row in read_label_file(label_path):
+        for row, line in zip(*read_label_lines(label_path)):
             stored_cls = int(row[0])
             if stored_cls in models:
                 m = models[stored_cls]
                 points = _pixels(row, size)[index]
-                objects.append(ObjectRecord(m.cls, m.obj_id, points, control_points=m.control_points))
+                objects.append(ObjectRecord(m.cls, m.obj_id, points, control_points=m.control_points,
+                                            label=(str(label_path), line)))
         records.append(FrameRecord(str(image_path), np.asarray(K, dtype=np.float64), size, objects,
                                    scene_id=0, im_id=_frame_id(image_path)))
     return records

@@ -54,7 +54,8 @@ class ObjectRecord:
     """An object annotation before loading: ``points`` (9,2) px, optional pose, optional mask path.
 
     When ``R`` is None and ``control_points`` (9,3) are given, :meth:`FrameRecord.load` recovers the
-    pose by PnP from the 9 points (the LINEMOD layout stores no pose).
+    pose by PnP from the 9 points (the LINEMOD layout stores no pose), unless training's data check
+    has already stored it here.
     """
 
     cls: int
@@ -64,6 +65,7 @@ class ObjectRecord:
     t: np.ndarray | None = None
     mask_path: str | None = None
     control_points: np.ndarray | None = None
+    label: tuple[str, int | None] | None = None  # (label file, 1-based line) the annotation was read from
 
 
 @dataclass

@@ -32,15 +32,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from singleshot6d.camera import load_camera
+from singleshot6d.camera import camera_from_config
 from singleshot6d.data import bop as bop_reader
 from singleshot6d.data import linemod as linemod_reader
 from singleshot6d.data.sample import read_mask, read_rgb
-from singleshot6d.geometry import camera_matrix
 
 from singleshot6d.data.check.report import ERROR, LAYOUTS, WARNING, CheckLimits, CheckReport, Finding
 from singleshot6d.data.check.checks import (CORNER_ORDERS, _Overlay, binary_iou, diameter_problem,
                                             fitting_corner_orders, intrinsics_problems, pnp_residual, repair_index,
+                                            residual_summary,
                                             translation_problem)
 from singleshot6d.data.check.linemod import _linemod_objects, check_linemod, linemod_camera
 from singleshot6d.data.check.bop import _bop_splits, check_bop
@@ -109,16 +109,8 @@ def detect_layout(root: Path) -> str:
 
 
 def parse_camera(value: str) -> np.ndarray:
-    """(3,3) K from ``"fx,fy,cx,cy"`` or a camera JSON file (:func:`singleshot6d.camera.load_camera`)."""
-    if Path(value).is_file():
-        return load_camera(value).K
-    try:
-        numbers = [float(v) for v in value.replace(",", " ").split()]
-    except ValueError:
-        numbers = []
-    if len(numbers) != 4:
-        raise ValueError(f"--camera expects 'fx,fy,cx,cy' or a camera.json file, got {value!r}")
-    return camera_matrix(*numbers)
+    """(3,3) K from ``"fx,fy,cx,cy"`` or a camera JSON file (:func:`singleshot6d.camera.camera_from_config`)."""
+    return camera_from_config(value, what="--camera").K
 
 
 def check_dataset(root: str | Path, layout: str = "auto", out: str | Path | None = None, samples: int = 16,
@@ -147,6 +139,7 @@ def check_dataset(root: str | Path, layout: str = "auto", out: str | Path | None
         checker = check_linemod(root, report, limits, K)
     else:
         checker = check_bop(root, report, limits)
+    report.residual = residual_summary(checker.residuals)
     if out is not None:
         out = Path(out)
         if (out / "report.json").is_file():  # a previous check: replace its overlays, say so

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from singleshot6d.data.sample import read_mask, read_rgb
-from singleshot6d.geometry import Mesh, diameter, load_mesh, project, solve_pnp
+from singleshot6d.geometry import Mesh, diameter, load_mesh, project, solve_pnp, solve_pnp_batch
 from singleshot6d.raster import render_mask
 
 from singleshot6d.data.check.report import CheckLimits, CheckReport, ERROR, WARNING
@@ -47,6 +47,41 @@ def pnp_residual(object_points: np.ndarray, image_points: np.ndarray, K: np.ndar
     R, t = result
     error = np.linalg.norm(project(object_points, K, R, t) - image_points, axis=1).mean()
     return float(error), R, t, ""
+
+
+def pnp_residuals(object_points: np.ndarray, image_points: np.ndarray, K: np.ndarray) -> list[tuple]:
+    """:func:`pnp_residual` of n problems at once (``object_points`` (n,9,3), ``image_points`` (n,9,2),
+    ``K`` (3,3) or (n,3,3)) by one :func:`~singleshot6d.geometry.solve_pnp_batch`: the PnP the
+    LINEMOD reader needs anyway, so training's data check can hand the poses on to the records."""
+    n = len(object_points)
+    if n == 0:
+        return []
+    results = solve_pnp_batch(object_points, image_points, K)
+    Ks = np.broadcast_to(np.asarray(K, dtype=np.float64), (n, 3, 3))
+    R = np.stack([r.R for r in results])
+    t = np.stack([r.t for r in results])
+    errors = np.linalg.norm(project(object_points, Ks, R, t) - image_points, axis=-1).mean(axis=-1)
+    return [(float(e), Ri, ti, "") if r.ok else (float("inf"), None, None, r.reason)
+            for r, e, Ri, ti in zip(results, errors, R, t)]
+
+
+def normalisation_problem(coords: np.ndarray, size: tuple[int, int]) -> str:
+    """Why label coordinates (9,2) look like pixels rather than normalised values; '' when plausible."""
+    top = float(np.abs(coords).max())
+    if top > 4:
+        return (f"coordinates up to {top:.4g}: label points must be normalised by the image "
+                f"size ({size[0]}x{size[1]}), these look like pixels")
+    return ""
+
+
+def residual_summary(residuals: list[float]) -> str:
+    """The reprojection-residual statistic of a report: median and 95th percentile over the labels
+    (a plausible but wrong camera raises it above the labels' rounding error)."""
+    finite = np.asarray([r for r in residuals if np.isfinite(r)], dtype=np.float64)
+    if not len(finite):
+        return ""
+    return (f"median {np.median(finite):.2f} px, 95th percentile {np.percentile(finite, 95):.2f} px over "
+            f"{len(finite)} label(s)")
 
 
 def fitting_corner_orders(cp: np.ndarray, points: np.ndarray, K: np.ndarray, fit_px: float) -> list[tuple[int, float]]:
@@ -215,6 +250,7 @@ class _Checker:
         self.limits = limits
         self.frames: list[_Overlay] = []
         self._checked_cameras: set[tuple] = set()
+        self.residuals: list[float] = []  # PnP reprojection residual (px) of every labelled annotation
 
     def camera(self, K: np.ndarray, size: tuple[int, int], where: str | Path) -> bool:
         """Checks intrinsics against the image size once per distinct (K, size); False when unusable."""
@@ -228,15 +264,17 @@ class _Checker:
     def annotation(self, frame: _Overlay, model: _Model, K: np.ndarray, size: tuple[int, int],
                    where: str | Path, line: int | None, points: np.ndarray | None = None,
                    R: np.ndarray | None = None, t: np.ndarray | None = None,
-                   mask: np.ndarray | None = None, full_mask: bool = True) -> None:
+                   mask: np.ndarray | None = None, full_mask: bool = True, pose: tuple | None = None) -> None:
         """Checks one object annotation: labelled ``points`` (9,2) px (LINEMOD: pose by PnP) or a
-        pose ``R``, ``t`` metres (BOP), against the mesh, the intrinsics and the mask."""
+        pose ``R``, ``t`` metres (BOP), against the mesh, the intrinsics and the mask. ``pose``: the
+        ``(residual_px, R, t, reason)`` of :func:`pnp_residuals` when the PnP of ``points`` is done."""
         report, limits = self.report, self.limits
         report.annotations += 1
         before = len(report.findings)
         width, height = size
         if points is not None:
-            residual, R, t, reason = pnp_residual(model.cp, points, K)
+            residual, R, t, reason = pose if pose is not None else pnp_residual(model.cp, points, K)
+            self.residuals.append(residual)
             diagonal = float(np.linalg.norm(points[1:].max(axis=0) - points[1:].min(axis=0)))
             if R is None:
                 report.add(ERROR, "pnp-failed", f"PnP of the 9 labelled points failed: {reason}", where, line)

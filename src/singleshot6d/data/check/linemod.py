@@ -16,7 +16,7 @@ from singleshot6d.geometry import LINEMOD_K, control_points, diameter
 
 from singleshot6d.data.check.report import CheckLimits, CheckReport, ERROR, IMAGE_SUFFIXES, WARNING
 from singleshot6d.data.check.checks import (_Checker, _Model, _Overlay, _check_image_file, _check_mask_file,
-                                            _check_mesh)
+                                            _check_mesh, normalisation_problem)
 
 
 # -------------------------------------------------------------------------------------- LINEMOD
@@ -95,11 +95,14 @@ def _list_entries(report: CheckReport, lroot: Path, name: str, split: str, requi
             report.add(ERROR, "missing-list", f"image list {split}.txt not found (the reader needs it)", list_file)
         return []
     entries = []
-    for number, line in enumerate(list_file.read_text().splitlines(), start=1):
-        if not line.strip():
-            continue
+    lines = [(number, line.strip()) for number, line in enumerate(list_file.read_text().splitlines(), start=1)
+             if line.strip()]
+    if required and not lines:
+        report.add(ERROR, "empty-split", f"{split}.txt lists no image: the {split} split is empty "
+                   "(training and evaluation need at least one image)", list_file)
+    for number, line in lines:
         try:
-            entries.append(linemod_reader._resolve_image(lroot, name, line.strip(), list_file, number))
+            entries.append(linemod_reader._resolve_image(lroot, name, line, list_file, number))
         except FileNotFoundError as err:
             report.add(ERROR, "missing-image", str(err).split(": ", 1)[-1], list_file, number)
     return entries
@@ -210,10 +213,9 @@ def _check_label_values(report: CheckReport, limits: CheckLimits, row: np.ndarra
                         path: Path, line: int) -> np.ndarray | None:
     """(9,2) px of a parsed label row, after checking normalisation and the box ranges."""
     coords = label_points(row)
-    if np.abs(coords).max() > 4:
-        report.add(ERROR, "malformed-label",
-                   f"coordinates up to {np.abs(coords).max():.4g}: label points must be normalised by the image "
-                   f"size ({size[0]}x{size[1]}), these look like pixels", path, line)
+    problem = normalisation_problem(coords, size)
+    if problem:
+        report.add(ERROR, "malformed-label", problem, path, line)
         return None
     points = coords * np.array(size, dtype=np.float64)
     box = points[1:].max(axis=0) - points[1:].min(axis=0)

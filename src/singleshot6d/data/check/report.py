@@ -46,6 +46,7 @@ class CheckReport:
     overlays: list[str] = field(default_factory=list)
     camera: str = ""  # where the LINEMOD layout's intrinsics came from
     replaced: str = ""  # note when an earlier report in the output folder was replaced
+    residual: str = ""  # the PnP reprojection-residual statistic of the labels (checks.residual_summary)
 
     def add(self, severity: str, code: str, message: str, path: str | Path = "", line: int | None = None) -> None:
         self.findings.append(Finding(severity, code, message, str(path), line))
@@ -88,6 +89,8 @@ class CheckReport:
                      f"{self.frames} image(s), {self.annotations} annotation(s)")
         if self.camera:
             lines.append(f"  intrinsics: {self.camera}")
+        if self.residual:
+            lines.append(f"  reprojection residual: {self.residual}")
         for title, severity in (("errors", ERROR), ("warnings", WARNING)):
             counts = self.codes(severity)
             detail = ", ".join(f"{c} {n}" for c, n in sorted(counts.items()))
@@ -105,7 +108,7 @@ class CheckReport:
         out.mkdir(parents=True, exist_ok=True)
         (out / "report.txt").write_text(self.format(max_per_code=10**9) + "\n")
         data = {"root": self.root, "layout": self.layout, "frames": self.frames, "annotations": self.annotations,
-                "objects": self.objects, "ok": self.ok, "findings": [asdict(f) for f in self.findings]}
+                "objects": self.objects, "ok": self.ok, "residual": self.residual, "findings": [asdict(f) for f in self.findings]}
         (out / "report.json").write_text(json.dumps(data, indent=1))
 
 
