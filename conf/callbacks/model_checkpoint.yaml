@@ -2,7 +2,7 @@
 # monitor, Lightning's save_last rewrites last.ckpt only when val/proj5 improves, so on a plateau it
 # would stay at the best epoch and ckpt_path=last would resume from there.
 model_checkpoint:
-  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  _target_: singleshot6d.resume.ResumableModelCheckpoint  # ModelCheckpoint that keeps the best record on resume
   dirpath: ${paths.output_dir}/checkpoints
   filename: "best_epoch{epoch:03d}"
   monitor: val/proj5

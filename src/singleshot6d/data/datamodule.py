@@ -21,7 +21,7 @@ from singleshot6d.data.augment import Augmentation, resize_sample, squash_matrix
 from singleshot6d.data.backgrounds import BackgroundSource
 from singleshot6d.camera import Camera, camera_from_config
 from singleshot6d.data.bop import bop_object_models, read_bop, read_models_info
-from singleshot6d.data.check.training import SplitRecords, check_records, enforce
+from singleshot6d.data.check.training import VALIDATE_MODES, SplitRecords, check_records, enforce
 from singleshot6d.data.linemod import LINEMOD_BOP_IDS, LINEMOD_OBJECTS, linemod_object, read_linemod, read_occlusion
 from singleshot6d.data.records import record_box_sizes
 from singleshot6d.data.sample import FrameRecord, Sample
@@ -323,6 +323,8 @@ class PoseDataModule(L.LightningDataModule):
             low = test_size // 32 * 32
             raise ValueError(f"test_size must be a multiple of 32 (the network's stride), got {test_size}; "
                              f"nearest: {low} or {low + 32}")
+        if validate not in VALIDATE_MODES:
+            raise ValueError(f"data.validate must be one of {'|'.join(VALIDATE_MODES)}, got {validate!r}")
         self.save_hyperparameters(logger=False)
         self.root = Path(root)
         self.layout = layout
@@ -379,12 +381,17 @@ class PoseDataModule(L.LightningDataModule):
         meshes = {c: str(root / "models" / f"obj_{m.obj_id:06d}.ply") if bop else str(root / m.name / f"{m.name}.ply")
                   for c, m in self._objects.items()}
         splits = [SplitRecords(w, self._split_name(w), self.records[w], self._sources[w]) for w in ("train", "val", "test")]
-        note = (f"data.camera {self.camera.source}" if self.camera is not None else "each image's cam_K" if bop
+        note = (self.camera.source if self.camera is not None else "each image's cam_K" if bop
                 else "the synthetic dataset's manifest.json" if self._manifest
                 else "LINEMOD's camera, the default (give the camera of these images with data.camera=…)")
         report = check_records(splits, self._objects, meshes, "millimetres" if bop else "metres", str(root),
                                self.layout, self.camera, note)
-        hint = f"--camera '{self.hp.camera}'" if self.camera is not None and not bop else ""
+        hint = ""
+        if self.camera is not None and not bop:
+            given = self.hp.camera
+            K = self.camera.K
+            hint = (f"--camera {given}" if isinstance(given, str) and Path(given).is_file()
+                    else f"--camera {K[0, 0]:.6g},{K[1, 1]:.6g},{K[0, 2]:.6g},{K[1, 2]:.6g}")
         enforce(report, self.hp.validate, hint)
 
     def _names(self) -> list[str]:

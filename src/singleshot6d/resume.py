@@ -1,0 +1,110 @@
+"""Checkpoint callbacks whose best-model tracking survives a resume (``ckpt_path=last``).
+
+Every run writes into its own new directory (conf/hydra/default.yaml), so a resumed run's
+``ModelCheckpoint`` has another ``dirpath`` than the one stored in ``last.ckpt``, and Lightning then
+drops ``best_model_score`` and the top-k record ("The dirpath has changed ..."): the first epoch after
+the resume became "best", and ``train()`` tested that checkpoint even when the pre-crash best was
+better. :class:`ResumableModelCheckpoint` instead copies the recorded best checkpoint(s) into the new
+run's checkpoint folder (atomically) and restores the record with the copies' paths.
+
+It also keeps a superseded best checkpoint on disk until the next training epoch starts, i.e. until
+the ``last.ckpt`` written after the new best no longer refers to it: a run killed between saving a
+new best and writing ``last.ckpt`` (Lightning deletes the old best right after saving the new one)
+would otherwise resume with a record whose best file is gone.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from lightning.pytorch.callbacks import ModelCheckpoint
+
+log = logging.getLogger(__name__)
+
+
+class ResumableModelCheckpoint(ModelCheckpoint):
+    """``ModelCheckpoint`` (same arguments) with the resume and deletion behaviour of the module doc."""
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self._superseded: list[str] = []
+
+    # ------------------------------------------------------------------ resume
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        old_dir = state_dict.get("dirpath", self.dirpath)
+        if self.dirpath is None or old_dir == self.dirpath:
+            super().load_state_dict(state_dict)
+            return
+        state = dict(state_dict, dirpath=self.dirpath)
+        if self.monitor is None:  # last.ckpt: nothing to keep, it is rewritten every epoch
+            state.update(best_model_path="", kth_best_model_path="", best_k_models={}, last_model_path="")
+            super().load_state_dict(state)
+            return
+        moved = {}
+        for path in state_dict.get("best_k_models", {}):
+            copy = self._adopt(path)
+            if copy:
+                moved[path] = copy
+        state["best_k_models"] = {moved[p]: s for p, s in state_dict.get("best_k_models", {}).items() if p in moved}
+        for key in ("best_model_path", "kth_best_model_path"):
+            path = state_dict.get(key) or ""
+            state[key] = moved.get(path) or (self._adopt(path) if path else "")
+        state["last_model_path"] = ""
+        if state_dict.get("best_model_path") and not state["best_model_path"]:
+            state["best_model_score"] = None  # the record without its file: start afresh, said once
+        super().load_state_dict(state)
+        if state["best_model_path"]:
+            log.info("resume: the best checkpoint so far (%s = %s) copied from %s to %s", self.monitor,
+                     _value(state["best_model_score"]), old_dir, state["best_model_path"])
+
+    def _adopt(self, path: str) -> str:
+        """Copy checkpoint ``path`` of the earlier run into this run's folder; its new path, or '' (and a
+        warning) when the file is gone."""
+        source = Path(path)
+        if not source.is_file():
+            log.warning("resume: the recorded checkpoint %s no longer exists; best-model tracking restarts", path)
+            return ""
+        target = Path(self.dirpath) / source.name
+        if not target.is_file():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+            os.close(fd)
+            try:
+                shutil.copyfile(source, tmp)
+                os.replace(tmp, target)  # atomic: a kill during the copy leaves no partial checkpoint
+            finally:
+                if os.path.exists(tmp):
+                    os.remove(tmp)
+        return str(target)
+
+    # ------------------------------------------------------------------ deferred deletion
+    def _remove_checkpoint(self, trainer: Any, filepath: str) -> None:
+        if self.monitor is None:
+            super()._remove_checkpoint(trainer, filepath)
+        else:
+            self._superseded.append(filepath)
+
+    def _remove_superseded(self, trainer: Any) -> None:
+        keep = set(self.best_k_models) | {self.best_model_path}
+        for path in self._superseded:
+            if path not in keep:
+                super()._remove_checkpoint(trainer, path)
+        self._superseded = []
+
+    def on_train_epoch_start(self, trainer: Any, pl_module: Any) -> None:
+        self._remove_superseded(trainer)
+
+    def on_train_end(self, trainer: Any, pl_module: Any) -> None:
+        super().on_train_end(trainer, pl_module)
+        self._remove_superseded(trainer)
+
+
+def _value(score: Any) -> str:
+    try:
+        return f"{float(score):.4g}"
+    except (TypeError, ValueError):
+        return str(score)

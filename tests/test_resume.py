@@ -1,0 +1,144 @@
+"""Resume is exact (issue 17.5): after SIGKILL — mid-epoch, while the best checkpoint is written, while
+last.ckpt is written — ``python train.py <same overrides> ckpt_path=last`` restores the best-checkpoint
+record and the early-stopping state, and tests and reports the same best checkpoint as an
+uninterrupted run.
+
+``val/proj5`` of the tiny runs is 0 every epoch, so a prelude replaces it by :data:`SCORES` (per
+epoch): the best epoch is 2, and early stopping (patience 2) ends the run after epoch 4 of 6.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from test_reliability import REPO, STEPS_PER_EPOCH, _env, _metrics, _overrides, _train
+
+SCORES = [10.0, 30.0, 40.0, 25.0, 15.0, 12.0]
+BEST_EPOCH, LAST_EPOCH = 2, 4
+
+_SCORES = f"""
+import singleshot6d.module as _module
+_log_dict = _module.PoseModule.log_dict
+def _scored(self, metrics, *args, **kwargs):
+    if "val/proj5" in metrics:
+        metrics = dict(metrics, **{{"val/proj5": {SCORES!r}[self.current_epoch]}})
+    return _log_dict(self, metrics, *args, **kwargs)
+_module.PoseModule.log_dict = _scored
+"""
+
+#: Hangs (after writing the marker) when the atomic writer is about to move the temporary file of
+#: the COUNT-th write of checkpoint NAME onto its target: a kill then falls inside that write.
+_STALL_IN_WRITE = """
+import os, time
+import singleshot6d.safety as _safety
+_replace, _writes = os.replace, [0]
+def _stalling(src, dst, *args, **kwargs):
+    if os.path.basename(str(dst)) == {name!r}:
+        _writes[0] += 1
+        if _writes[0] == {count}:
+            open({marker!r}, "w").write("stalled")
+            time.sleep(600)
+    return _replace(src, dst, *args, **kwargs)
+_safety.os.replace = _stalling
+"""
+
+
+def _settings(**extra) -> dict:
+    return {"trainer.max_epochs": 6, "callbacks": "[default,early_stopping]", "callbacks.early_stopping.patience": 2,
+            "module.visualization.num_images": 0, **extra}
+
+
+def _killed_run(data_dir: Path, logs: Path, stall: dict, prelude: str, marker: Path) -> Path:
+    """Start train.py, SIGKILL it once ``marker`` appears; the run folder."""
+    overrides = _overrides(data_dir, logs, "killed", **_settings(**stall))
+    code = ("import runpy, sys\n" + _SCORES + prelude +
+            f"\nsys.argv = ['train.py'] + {overrides!r}\nrunpy.run_path({str(REPO / 'train.py')!r}, run_name='__main__')\n")
+    log = logs.parent / "killed.log"
+    with open(log, "w") as out:
+        proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, env=_env(), stdout=out, stderr=subprocess.STDOUT)
+        try:
+            deadline = time.time() + 240
+            while not marker.exists():
+                if proc.poll() is not None:
+                    pytest.fail(f"the run ended ({proc.returncode}) before the kill point:\n{log.read_text()[-4000:]}")
+                if time.time() > deadline:
+                    pytest.fail(f"the run did not reach the kill point in 240 s:\n{log.read_text()[-4000:]}")
+                time.sleep(0.2)
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    return logs / "train/runs/killed"
+
+
+def _resume(data_dir: Path, logs: Path) -> tuple[dict, str]:
+    result = _train(_overrides(data_dir, logs, "resumed", **_settings(ckpt_path="last")), prelude=_SCORES)
+    return _metrics(logs / "train/runs/resumed"), result.stdout + result.stderr
+
+
+def _last_epoch(run: Path) -> int:
+    """The epoch of the run's final last.ckpt (written at the end of that epoch)."""
+    return torch.load(run / "checkpoints/last.ckpt", map_location="cpu", weights_only=True)["epoch"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    data_dir = tmp_path_factory.mktemp("resume_data")
+    logs = tmp_path_factory.mktemp("resume_logs")
+    _train(_overrides(data_dir, logs, "whole", **_settings()), prelude=_SCORES)
+    run = logs / "train/runs/whole"
+    metrics = _metrics(run)
+    assert Path(metrics["best_checkpoint"]).name == f"best_epoch{BEST_EPOCH:03d}.ckpt"
+    assert _last_epoch(run) == LAST_EPOCH  # early stopping after epoch 4
+    return data_dir, metrics
+
+
+def _same_result(whole: dict, resumed: dict, output: str, logs: Path) -> None:
+    best = Path(resumed["best_checkpoint"])
+    assert best.name == Path(whole["best_checkpoint"]).name  # the same best epoch, tested and reported
+    assert best.parent == logs / "train/runs/resumed/checkpoints" and best.is_file()
+    assert "won't be reloaded" not in output and "no longer exists" not in output
+    assert _last_epoch(logs / "train/runs/resumed") == LAST_EPOCH  # early stopping state restored
+    for key in ("test/proj5", "test/add10", "val/proj5_best"):
+        assert resumed[key] == pytest.approx(whole[key], abs=1e-9), key
+
+
+@pytest.mark.slow
+def test_resume_after_sigkill_mid_epoch_keeps_the_best_checkpoint(uninterrupted, tmp_path):
+    data_dir, whole = uninterrupted
+    logs = tmp_path / "logs"
+    marker = tmp_path / "stalled"
+    step = 3 * STEPS_PER_EPOCH + 2  # the middle of epoch 3: epoch 2 (the best) is behind, last.ckpt after it
+    _killed_run(data_dir, logs, {"+callbacks.stall._target_": "test_reliability.StallAtStep",
+                                 "+callbacks.stall.step": step, "+callbacks.stall.marker": str(marker)}, "", marker)
+    resumed, output = _resume(data_dir, logs)
+    assert "best checkpoint so far (val/proj5 = 40)" in output
+    _same_result(whole, resumed, output, logs)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, count", [(f"best_epoch{BEST_EPOCH:03d}.ckpt", 1), ("last.ckpt", BEST_EPOCH + 1)])
+def test_resume_after_sigkill_during_a_checkpoint_write(uninterrupted, tmp_path, name, count):
+    """Killed while epoch 2's best checkpoint, or the last.ckpt after it, is written: the resumed run
+    restarts from epoch 1's last.ckpt, whose best record (epoch 1) still exists, and loses epoch 2 only."""
+    data_dir, whole = uninterrupted
+    logs = tmp_path / "logs"
+    marker = tmp_path / "stalled"
+    killed = _killed_run(data_dir, logs, {}, _STALL_IN_WRITE.format(name=name, count=count, marker=str(marker)), marker)
+    last = torch.load(killed / "checkpoints/last.ckpt", map_location="cpu", weights_only=True)
+    assert last["epoch"] == BEST_EPOCH - 1  # epoch 1's last.ckpt, complete: only epoch 2 is lost
+    resumed, output = _resume(data_dir, logs)
+    assert "best checkpoint so far (val/proj5 = 30)" in output  # epoch 1's record, its file kept
+    _same_result(whole, resumed, output, logs)
+    assert json.loads((logs / "train/runs/resumed/metrics.json").read_text())["resumed_from"] == str(
+        killed / "checkpoints/last.ckpt")
