@@ -140,7 +140,7 @@ def test_run_dirs_are_new_per_run():
 def test_cheap_configs_instantiate(tmp_path):
     cfg = compose_cfg("train", ["model=tiny"], tmp=tmp_path)
     callbacks = [instantiate(c) for c in cfg.callbacks.values()]
-    assert {type(c).__name__ for c in callbacks} == {"ModelCheckpoint", "LearningRateMonitor", "TQDMProgressBar"}
+    assert {type(c).__name__ for c in callbacks} == {"ResumableModelCheckpoint", "LearningRateMonitor", "TQDMProgressBar"}
     loggers = [instantiate(c) for c in cfg.logger.values()]  # WandbLogger starts no run until used
     assert {type(lg).__name__ for lg in loggers} == {"CSVLogger", "WandbLogger"}
     assert cfg.logger.wandb.offline is True

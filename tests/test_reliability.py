@@ -118,6 +118,28 @@ def _train(overrides: list[str], timeout: int = 240, prelude: str = "") -> subpr
     return result
 
 
+def _run_until_killed(args: list[str], marker: Path, log: Path, point: str, timeout: float = 240) -> None:
+    """Run ``python *args`` (output to ``log``) and SIGKILL it once ``marker`` exists; fails when the
+    run ends or takes ``timeout`` s before reaching that ``point``."""
+    with open(log, "w") as out:
+        proc = subprocess.Popen([sys.executable, *args], cwd=REPO, env=_env(), stdout=out, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + timeout
+        while not marker.exists():
+            if proc.poll() is not None:
+                pytest.fail(f"the run ended ({proc.returncode}) before {point}:\n{log.read_text()[-4000:]}")
+            if time.monotonic() > deadline:
+                pytest.fail(f"the run did not reach {point} in {timeout:.0f} s:\n{log.read_text()[-4000:]}")
+            time.sleep(0.1)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+
+
 def _metrics(run_dir: Path) -> dict:
     return json.loads((run_dir / "metrics.json").read_text())
 
@@ -140,24 +162,7 @@ def test_sigkill_mid_epoch_then_resume_from_last(data_dir, tmp_path):
         "+callbacks.stall.marker": str(marker),
     })
     code = f"import runpy, sys\nsys.argv = ['train.py'] + {first!r}\nrunpy.run_path({str(REPO / 'train.py')!r}, run_name='__main__')\n"
-    log = tmp_path / "killed.log"
-    with open(log, "w") as out:
-        proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, env=_env(), stdout=out, stderr=subprocess.STDOUT)
-    try:
-        deadline = time.monotonic() + 180
-        while not marker.exists():
-            if proc.poll() is not None:
-                pytest.fail(f"the run ended ({proc.returncode}) before step {kill_step}:\n{log.read_text()[-4000:]}")
-            if time.monotonic() > deadline:
-                pytest.fail(f"the run did not reach step {kill_step} in 180 s:\n{log.read_text()[-4000:]}")
-            time.sleep(0.1)
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == -signal.SIGKILL
+    _run_until_killed(["-c", code], marker, tmp_path / "killed.log", f"step {kill_step}", timeout=180)
     last = logs / "train/runs/killed/checkpoints/last.ckpt"
     killed = _checkpoint(last)  # loads: the atomic writer never leaves a truncated file
     assert killed["global_step"] == kill_step - 1 and killed["epoch"] == 1  # mid-epoch 1

@@ -9,17 +9,13 @@ epoch): the best epoch is 2, and early stopping (patience 2) ends the run after 
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 import torch
 
-from test_reliability import REPO, STEPS_PER_EPOCH, _env, _metrics, _overrides, _train
+from test_reliability import REPO, STEPS_PER_EPOCH, _metrics, _overrides, _run_until_killed, _train
 
 SCORES = [10.0, 30.0, 40.0, 25.0, 15.0, 12.0]
 BEST_EPOCH, LAST_EPOCH = 2, 4
@@ -61,23 +57,7 @@ def _killed_run(data_dir: Path, logs: Path, stall: dict, prelude: str, marker: P
     overrides = _overrides(data_dir, logs, "killed", **_settings(**stall))
     code = ("import runpy, sys\n" + _SCORES + prelude +
             f"\nsys.argv = ['train.py'] + {overrides!r}\nrunpy.run_path({str(REPO / 'train.py')!r}, run_name='__main__')\n")
-    log = logs.parent / "killed.log"
-    with open(log, "w") as out:
-        proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, env=_env(), stdout=out, stderr=subprocess.STDOUT)
-        try:
-            deadline = time.time() + 240
-            while not marker.exists():
-                if proc.poll() is not None:
-                    pytest.fail(f"the run ended ({proc.returncode}) before the kill point:\n{log.read_text()[-4000:]}")
-                if time.time() > deadline:
-                    pytest.fail(f"the run did not reach the kill point in 240 s:\n{log.read_text()[-4000:]}")
-                time.sleep(0.2)
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=30)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-    assert proc.returncode == -signal.SIGKILL
+    _run_until_killed(["-c", code], marker, logs.parent / "killed.log", "the kill point")
     return logs / "train/runs/killed"
 
 

@@ -16,6 +16,8 @@ import torch
 
 from singleshot6d.safety import AtomicCheckpointIO, NonFiniteLossError, NonFiniteLossGuard, atomic_torch_save
 
+from test_reliability import _run_until_killed
+
 # A child process that saves version 2 over version 1 and stalls at a chosen point of the write
 # (after half the bytes, or after all bytes but before the rename), so that the test can SIGKILL it
 # there deterministically. ``writer`` picks the save function under test.
@@ -64,21 +66,8 @@ def _kill_during_save(tmp_path: Path, writer: str, stall: str) -> Path:
     path = tmp_path / "last.ckpt"
     torch.save({"version": 1, "weights": torch.full((100_000,), 1.0)}, path)
     marker = tmp_path / "stalled"
-    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(path), writer, stall, str(marker)])
-    try:
-        deadline = time.monotonic() + 60
-        while not marker.exists():
-            if proc.poll() is not None:
-                pytest.fail(f"child exited with {proc.returncode} before reaching the stall point")
-            if time.monotonic() > deadline:
-                pytest.fail("child did not reach the stall point within 60 s")
-            time.sleep(0.02)
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == -signal.SIGKILL
+    _run_until_killed(["-c", _CHILD, str(path), writer, stall, str(marker)], marker, tmp_path / "child.log",
+                      "the stall point", timeout=60)
     return path
 
 

@@ -4,13 +4,27 @@ from __future__ import annotations
 import json
 import logging
 import math
+import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import lightning.pytorch as pl
 import torch
 
+from singleshot6d.data.check.training import DataCheckError
+
 log = logging.getLogger(__name__)
+
+
+def run_task(task: Callable[[Any], dict[str, Any]], cfg: Any) -> float | None:
+    """What an entry point's ``main`` returns: ``task(cfg)``'s ``optimized_metric``. A failed data check
+    (:class:`DataCheckError`: one line per problem) is printed to stderr and exits 1, no traceback."""
+    try:
+        metrics = task(cfg)
+    except DataCheckError as err:
+        print(err, file=sys.stderr)
+        raise SystemExit(1) from None
+    return optimized_value(metrics, cfg.get("optimized_metric"))
 
 
 def scalar_metrics(trainer: pl.Trainer) -> dict[str, float]:
