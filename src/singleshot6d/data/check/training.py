@@ -89,9 +89,11 @@ def _check_split(checker: _Checker, records: list[FrameRecord], models: dict[int
         truncated = _truncation(path)
         if truncated:
             report.add(ERROR, "unreadable-image", truncated, path)
-        if camera is not None and camera.image_size is not None and tuple(record.size) != tuple(camera.image_size):
-            report.add(ERROR, "intrinsics", f"image is {record.size[0]}x{record.size[1]} px but the camera "
-                       f"({camera.source}) is declared for {camera.image_size[0]}x{camera.image_size[1]} px", path)
+        if camera is not None:
+            try:
+                camera.check_image(record.size, str(path))
+            except ValueError as err:
+                report.add(ERROR, "intrinsics", str(err).split(": ", 1)[-1].replace("camera=path.json", "data.camera"), path)
         if not checker.camera(record.K, record.size, path):
             continue
         for obj in record.objects:
