@@ -6,7 +6,9 @@ Prints images/s with one OpenCV and one torch thread for
 * the training pipeline (load JPEG + mask → background replacement → HSV jitter → random
   scale/translation → squash to 416 → float tensor), ours (OpenCV/numpy) next to a PIL pipeline
   doing the same steps the way the released singleshotpose code did (PIL crop/resize, PIL HSV
-  conversion and per-channel point operations), written here for comparison only.
+  conversion and per-channel point operations), written here for comparison only;
+* training's data check (``data.validate``, :mod:`singleshot6d.data.check.training`) in CPU-seconds
+  per 1,000 frames (the budget is 2 s).
 """
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ import torch
 
 from singleshot6d.data.augment import Augmentation
 from singleshot6d.data.backgrounds import BackgroundSource, package_photos
+from singleshot6d.data.check.training import SplitRecords, check_records
 from singleshot6d.data.datamodule import RecordDataset
 from singleshot6d.data.linemod import linemod_object, read_linemod
 from singleshot6d.data.synthesize import synthesize
@@ -99,6 +102,11 @@ def main(argv: list[str] | None = None) -> None:
         rng = np.random.default_rng(0)
         ours_rate = _rate(lambda i: ours[(i % len(records), args.size, i)], n)
 
+        fresh = read_linemod(out / "linemod", "duck", "train", model)  # no pose solved yet
+        check = SplitRecords("train", "train", fresh, [])
+        check_rate = _rate(lambda i: check_records([check], {model.cls: model}, {}, "metres", str(out), "linemod"), 1)
+        check_s = 1000.0 / (check_rate * len(fresh))
+
         pil = PilPipeline(list(BackgroundSource(seed=0).photos), args.size)
         labels = [np.loadtxt(Path(r.image_path).parent.parent / "labels" / (Path(r.image_path).stem + ".txt")) for r in records]
         pil_rate = _rate(lambda i: pil(records[i % len(records)].image_path, records[i % len(records)].objects[0].mask_path,
@@ -111,6 +119,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{f'training pipeline -> {args.size}, OpenCV/numpy (this package)':<58}{ours_rate:>10.1f}")
     print(f"{f'training pipeline -> {args.size}, PIL (released-code style)':<58}{pil_rate:>10.1f}")
     print(f"{'speed-up over PIL':<58}{ours_rate / pil_rate:>9.2f}x")
+    print(f"{f'training data check, s per 1,000 frames ({len(fresh)} timed)':<58}{check_s:>10.2f}")
 
 
 if __name__ == "__main__":
