@@ -359,7 +359,8 @@ class PoseDataModule(L.LightningDataModule):
             self._manifest = ensure_synthetic(self.root, **self._synthetic_settings())
         self._objects, self._stored_cls = self._build_objects()
         for name in ("train", "val", "test"):
-            if name == "test" and self._split_name("test") == self._split_name("val"):
+            if (name == "test" and self._split_name("test") == self._split_name("val")
+                    and self.hp.test_scenes == self.hp.val_scenes):
                 self.records[name], self._sources[name] = self.records["val"], self._sources["val"]
                 continue  # the same records: read, checked and solved once
             self.records[name] = self._read_split(name)
