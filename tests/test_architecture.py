@@ -80,6 +80,7 @@ RULES = [
     ("singleshot6d.export", ("singleshot6d.module", "singleshot6d.tasks", "singleshot6d.predict", "singleshot6d.data")),
     ("singleshot6d.hardware", ("singleshot6d",)),
     ("singleshot6d.budget", ("singleshot6d",)),
+    ("singleshot6d.resolvers", ("singleshot6d",)),
     ("singleshot6d.trainer", ("singleshot6d.module", "singleshot6d.tasks", "singleshot6d.predict", "singleshot6d.data",
                               "singleshot6d.config")),
 ]

@@ -21,31 +21,39 @@ TRAIN = ["data.image_size=64", "data.train_sizes=[64]", "data.val_max_images=4",
          "trainer.enable_progress_bar=false", "~callbacks.progress_bar", "loss.pretrain_epochs=0"]
 
 
-def run(script: str, args: list[str]) -> subprocess.CompletedProcess:
+def run(script: str, args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    """``python <repo>/<script> args`` as a user types it, started in ``cwd`` (outputs land under it)."""
     env = {**os.environ, "HYDRA_FULL_ERROR": "1"}
-    proc = subprocess.run([sys.executable, script, *args], cwd=REPO, env=env, capture_output=True, text=True,
-                          timeout=600)
+    proc = subprocess.run([sys.executable, str(REPO / script), *args], cwd=cwd, env=env, capture_output=True,
+                          text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return proc
 
 
+def only(pattern: str, root: Path) -> Path:
+    found = sorted(root.glob(pattern))
+    assert len(found) == 1, (pattern, found)
+    return found[0]
+
+
 @pytest.fixture(scope="module")
 def confidence_sweep(tmp_path_factory):
+    """The documented confidence sweep with no hydra.sweep.dir and no paths.* override, started in a
+    folder other than the repository (the sweep folder comes from that working directory)."""
     tmp = tmp_path_factory.mktemp("sweep")
-    sweep_dir = tmp / "confidence"
-    run("train.py", ["-m", "-cd", "sweeps", "-cn", "confidence", *DATA, *TRAIN, f"paths.data_dir={tmp}/data",
-                     f"paths.log_dir={tmp}/logs", f"hydra.sweep.dir={sweep_dir}"])
-    return tmp, sweep_dir
+    run("train.py", ["-m", "-cd", str(REPO / "sweeps"), "-cn", "confidence", *DATA, *TRAIN], cwd=tmp)
+    return tmp, only("logs/train/multiruns/*", tmp)
 
 
 @pytest.mark.slow
 def test_confidence_multirun_runs_two_jobs_and_gathers_them(confidence_sweep):
-    _, sweep_dir = confidence_sweep
+    tmp, sweep_dir = confidence_sweep
     jobs = sorted(p.parent.name for p in sweep_dir.glob("*/metrics.json"))
     assert jobs == ["0", "1"]
     used = [yaml.safe_load((sweep_dir / j / ".hydra" / "config.yaml").read_text())["loss"]["conf_threshold_px"]
             for j in jobs]
     assert used == [30.0, 80.0]
+    assert (tmp / "data" / "synthetic").is_dir()  # the data cache of the working directory too
     rows = list(csv.DictReader((sweep_dir / "confidence.csv").open()))
     assert [r["loss.conf_threshold_px"] for r in rows] == ["30", "80"]
     assert all(0 <= float(r["test/proj5"]) <= 100 for r in rows)
@@ -53,13 +61,21 @@ def test_confidence_multirun_runs_two_jobs_and_gathers_them(confidence_sweep):
 
 
 @pytest.mark.slow
+def test_plain_multirun_of_the_readme_needs_no_sweep_dir(tmp_path):
+    """`python train.py -m debug=fast_dev_run seed=1,2` (issue 16, point 1) with tiny settings."""
+    proc = run("train.py", ["-m", "debug=fast_dev_run", "seed=1,2", *DATA, *TRAIN[:3]], cwd=tmp_path)
+    sweep_dir = only("logs/debug/multiruns/*", tmp_path)
+    assert sorted(p.parent.name for p in sweep_dir.glob("*/metrics.json")) == ["0", "1"]
+    assert "HydraConfig was not set" not in proc.stderr
+
+
+@pytest.mark.slow
 def test_resolution_sweep_evaluates_one_checkpoint_at_each_size(confidence_sweep):
     tmp, sweep_dir = confidence_sweep
     ckpt = json.loads((sweep_dir / "0" / "metrics.json").read_text())["best_checkpoint"]
-    out = tmp / "resolution"
-    run("eval.py", ["-m", "-cd", "sweeps", "-cn", "resolution", f"ckpt_path={ckpt}", *DATA,
-                    f"paths.data_dir={tmp}/data", f"paths.log_dir={tmp}/logs", f"hydra.sweep.dir={out}",
-                    "data.test_size=64,96"])
+    run("eval.py", ["-m", "-cd", str(REPO / "sweeps"), "-cn", "resolution", f"ckpt_path={ckpt}", *DATA,
+                    "data.test_size=64,96"], cwd=tmp)
+    out = only("logs/eval/multiruns/*", tmp)
     rows = list(csv.DictReader((out / "resolution.csv").open()))
     assert [r["data.test_size"] for r in rows] == ["64", "96"]
     assert all(float(r["test/fps"]) > 0 and 0 <= float(r["test/proj5"]) <= 100 for r in rows)

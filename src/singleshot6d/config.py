@@ -17,52 +17,7 @@ from singleshot6d.data.meshes import available_objects
 log = logging.getLogger(__name__)
 
 
-# ---------------------------------------------------------------------- config resolvers
-# The `objects` list (object/ configs) is the one place objects are described; the data configs
-# derive PoseDataModule's per-name arguments from it with these resolvers.
-def _names(objects) -> list[str]:
-    return [str(o["name"]) for o in objects]
-
-
-def _by_name(objects, field: str) -> dict:
-    """{name: o[field]} for the objects whose field is set."""
-    return {str(o["name"]): o[field] for o in objects if o.get(field) is not None}
-
-
-def _where(objects, field: str) -> list[str]:
-    """Names of the objects whose boolean ``field`` is true."""
-    return [str(o["name"]) for o in objects if o.get(field)]
-
-
-def _obj_ids(objects) -> list[int] | None:
-    """BOP ids of the objects, or None (the datamodule derives them from the names) if any is unset (0)."""
-    ids = [int(o.get("obj_id") or 0) for o in objects]
-    return ids if all(ids) else None
-
-
-def _positions(objects) -> list[int]:
-    """Class index of each object: its position in the list."""
-    return list(range(len(objects)))
-
-
-def _slug(objects) -> str:
-    return "-".join(_names(objects))
-
-
-def _as_node(fn):
-    """Containers as OmegaConf nodes (OmegaConf.resolve cannot store a plain list or dict)."""
-    def wrapped(*args):
-        value = fn(*args)
-        return OmegaConf.create(value) if isinstance(value, (list, dict)) else value
-    return wrapped
-
-
-RESOLVERS = {"s6d.names": _names, "s6d.by_name": _by_name, "s6d.where": _where, "s6d.obj_ids": _obj_ids,
-             "s6d.positions": _positions,
-             "s6d.slug": _slug}
-for _name, _fn in RESOLVERS.items():
-    if not OmegaConf.has_resolver(_name):
-        OmegaConf.register_new_resolver(_name, _as_node(_fn))
+from singleshot6d.resolvers import RESOLVERS  # noqa: F401 - registers the config resolvers
 
 #: Shown when a real-data config finds no data (keyed by the `data=` choice).
 DATA_HELP = {
