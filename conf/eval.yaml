@@ -1,7 +1,8 @@
-# python eval.py ckpt_path=<file.ckpt> [data overrides]      (a PoseModule checkpoint)
+# python eval.py ckpt_path=best|last|<file.ckpt> [data overrides]   (a PoseModule checkpoint)
 # python eval.py weights=<file.weights> object=… model=…      (a darknet file: object/model give the architecture)
-# The data overrides must name the data the model is to be tested on (the same as in training to
-# reproduce its test metrics), e.g. data.test_size=544.
+# A checkpoint brings the data settings of the run that trained it (the datamodule arguments Lightning
+# stores in it), so ckpt_path=best reproduces that run's test; data.* overrides still win (e.g.
+# data.test_size=544), and data=… (or data_from_checkpoint=false) tests on this config's data instead.
 defaults:
   - _self_
   - object: builtin_duck
@@ -20,6 +21,9 @@ defaults:
 task_name: eval
 tags: [dev]
 seed: 12345
-ckpt_path: null  # a .ckpt of PoseModule, or `last` (the newest last.ckpt of a training run)
+# a .ckpt of PoseModule, `best` (the newest best_epoch*.ckpt of a training run: the one its test used)
+# or `last` (the newest last.ckpt of a training run)
+ckpt_path: null
+data_from_checkpoint: true  # the data of the checkpoint's run (see above); false: the data of this config
 weights: null  # a darknet .weights file (with object=/objects= and model= for the architecture)
-train_task_name: train  # where ckpt_path=last looks: paths.log_dir/<train_task_name>/
+train_task_name: train  # where ckpt_path=best|last look: paths.log_dir/<train_task_name>/

@@ -73,10 +73,40 @@ def test_plain_multirun_of_the_readme_needs_no_sweep_dir(tmp_path):
 def test_resolution_sweep_evaluates_one_checkpoint_at_each_size(confidence_sweep):
     tmp, sweep_dir = confidence_sweep
     ckpt = json.loads((sweep_dir / "0" / "metrics.json").read_text())["best_checkpoint"]
-    run("eval.py", ["-m", "-cd", str(REPO / "sweeps"), "-cn", "resolution", f"ckpt_path={ckpt}", *DATA,
+    # no data overrides: the checkpoint brings its run's (tiny) data; only the sizes are made small
+    run("eval.py", ["-m", "-cd", str(REPO / "sweeps"), "-cn", "resolution", f"ckpt_path={ckpt}",
                     "data.test_size=64,96"], cwd=tmp)
     out = only("logs/eval/multiruns/*", tmp)
     rows = list(csv.DictReader((out / "resolution.csv").open()))
     assert [r["data.test_size"] for r in rows] == ["64", "96"]
     assert all(float(r["test/fps"]) > 0 and 0 <= float(r["test/proj5"]) <= 100 for r in rows)
     assert "test/fps" in (out / "resolution.md").read_text()
+
+
+@pytest.mark.slow
+def test_eval_best_reproduces_the_runs_test_on_its_own_data(confidence_sweep):
+    """`python eval.py ckpt_path=best` (issue 16, point 3): the newest run's best checkpoint, the data
+    that run was tested on (4 images, not the default 200), the same test metrics; the first lines
+    name the checkpoint, the data and the number of images."""
+    tmp, sweep_dir = confidence_sweep
+    proc = run("eval.py", ["ckpt_path=best"], cwd=tmp)
+    log = proc.stdout + proc.stderr
+    ckpt = log.split("checkpoint: ", 1)[1].split()[0]
+    job = Path(ckpt).parents[1]
+    trained = json.loads((job / "metrics.json").read_text())
+    assert trained["best_checkpoint"] == ckpt and job.parent == sweep_dir
+    assert "images: 4" in log and "from the checkpoint's training run" in log
+    assert "_train8_test4_" in log.split("data: ", 1)[1].splitlines()[0]
+    evaluated = json.loads(only("logs/eval/runs/*/metrics.json", tmp).read_text())
+    for key in ("test/proj5", "test/add10", "test/n_missing"):
+        assert evaluated[key] == trained[key], key
+    assert sorted(p.name.split("_")[2] for p in (tmp / "data" / "synthetic").iterdir()) == ["train8"]
+
+
+@pytest.mark.slow
+def test_eval_last_takes_overrides_over_the_stored_data(confidence_sweep, tmp_path):
+    tmp, _ = confidence_sweep
+    proc = run("eval.py", ["ckpt_path=last", "data.test_size=96", f"hydra.run.dir={tmp_path}/out"], cwd=tmp)
+    log = proc.stdout + proc.stderr
+    assert "checkpoints/last.ckpt" in log.split("checkpoint: ", 1)[1].splitlines()[0]
+    assert "at 96 px" in log and "data.test_size from the command line" in log

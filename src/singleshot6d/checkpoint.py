@@ -8,8 +8,9 @@ cells), the width, the ``model/`` config and the ``decode/`` config it was valid
 
 Readers: :func:`checkpoint_metadata` (the entry only), :func:`load_checkpoint` (the network of any
 PoseModule checkpoint or plain YoloPose state dict), :func:`load_checkpoint_model` (network and
-:class:`ModelSpec` of a PoseModule checkpoint). :func:`resolve_checkpoint` turns ``ckpt_path=`` (a file
-or ``last``) into a verified file (:func:`check_checkpoint_file`).
+:class:`ModelSpec` of a PoseModule checkpoint). :func:`resolve_checkpoint` turns ``ckpt_path=`` (a file,
+``best`` or ``last``) into a verified file (:func:`check_checkpoint_file`); :func:`stored_data_hparams`
+reads the data arguments of the run that wrote it.
 """
 from __future__ import annotations
 
@@ -235,10 +236,7 @@ def load_checkpoint(path: str | Path, num_classes: int | None = None, num_anchor
     hyper-parameters) when not given, and so are :data:`ARCHITECTURE_KEYS` (the leaky slope, the
     BatchNorm epsilon …: not stored in the weights, they change the outputs)."""
     path = _require_file(path)
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError:  # Lightning checkpoints may pickle config objects in hyper-parameters
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    ckpt = _load_any(path)
     state = ckpt.get("state_dict", ckpt) if isinstance(ckpt, Mapping) else None
     if not isinstance(state, Mapping):
         raise ValueError(f"{path}: no state_dict in the checkpoint")
@@ -294,26 +292,48 @@ def _stored_input_size(ckpt: Mapping[str, Any]) -> int | None:
 
 
 # ---------------------------------------------------------------------- finding and verifying
-def resolve_checkpoint(ckpt_path: str | None, search_dir: Path, exclude: Path | None = None) -> str | None:
-    """``"last"`` → the newest ``last.ckpt`` under ``search_dir`` (outside ``exclude``); a path is checked.
+#: The names ``ckpt_path=`` takes besides a file.
+CHECKPOINT_NAMES = ("best", "last")
 
-    Either way the file must be a complete checkpoint (:func:`check_checkpoint_file`).
+
+def resolve_checkpoint(ckpt_path: str | None, search_dir: Path, exclude: Path | None = None) -> str | None:
+    """``ckpt_path=`` → a verified checkpoint file (:func:`check_checkpoint_file`).
+
+    ``"last"``: the newest ``checkpoints/last.ckpt`` under ``search_dir`` (outside ``exclude``);
+    ``"best"``: the newest ``checkpoints/best_epoch*.ckpt`` there (the checkpoint a run's test used,
+    model_checkpoint keeps one a run); anything else must be a file.
     """
     if not ckpt_path:
         return None
-    if str(ckpt_path) == "last":
-        found = [p for p in Path(search_dir).glob("**/checkpoints/last.ckpt")
+    name = str(ckpt_path)
+    if name in CHECKPOINT_NAMES:
+        pattern = "last.ckpt" if name == "last" else "best_epoch*.ckpt"
+        found = [p for p in Path(search_dir).glob(f"**/checkpoints/{pattern}")
                  if exclude is None or Path(exclude).resolve() not in p.resolve().parents]
         if not found:
-            raise FileNotFoundError(f"ckpt_path=last: no checkpoints/last.ckpt under {search_dir}")
-        newest = max(found, key=lambda p: p.stat().st_mtime)
-        log.info("ckpt_path=last → %s", newest)
-        check_checkpoint_file(newest)
-        return str(newest)
-    if not Path(ckpt_path).is_file():
-        raise FileNotFoundError(f"checkpoint not found: {ckpt_path}")
-    check_checkpoint_file(ckpt_path)
-    return str(ckpt_path)
+            raise FileNotFoundError(f"ckpt_path={name}: no checkpoints/{pattern} under {search_dir} "
+                                    "(train first, or give a file: ckpt_path=<file.ckpt>)")
+        path = max(found, key=lambda p: p.stat().st_mtime)
+        log.info("ckpt_path=%s → %s", name, path)
+    else:
+        path = Path(name)
+        if not path.is_file():
+            raise FileNotFoundError(f"checkpoint not found: {name} (ckpt_path= takes best, last or a .ckpt file)")
+    check_checkpoint_file(path)
+    return str(path)
+
+
+def stored_data_hparams(path: str | Path) -> dict | None:
+    """The PoseDataModule arguments Lightning stored in a training checkpoint (resolved values), or None."""
+    stored = _load_any(path).get("datamodule_hyper_parameters")
+    return dict(stored) if stored else None
+
+
+def _load_any(path: str | Path) -> Any:
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:  # Lightning checkpoints may pickle config objects in hyper-parameters
+        return torch.load(path, map_location="cpu", weights_only=False)
 
 
 def check_checkpoint_file(path: str | Path) -> None:

@@ -11,14 +11,15 @@ import logging
 from pathlib import Path
 from typing import Any
 
+from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 import lightning.pytorch as pl
 
 from singleshot6d.model import load_darknet_weights
 from singleshot6d.module import HEADLINE_METRICS, PoseModule
-from singleshot6d.checkpoint import resolve_checkpoint
+from singleshot6d.checkpoint import resolve_checkpoint, stored_data_hparams
 from singleshot6d.config import check_data, instantiate_loggers, log_config
 from singleshot6d.tasks.common import scalar_metrics, write_json
 from singleshot6d.trainer import make_trainer
@@ -26,6 +27,8 @@ from singleshot6d.trainer import make_trainer
 log = logging.getLogger(__name__)
 
 TABLE_COLUMNS = ("n", *HEADLINE_METRICS, "add30", "add50", "proj_err_median_px")
+#: Data arguments of how to load, not what: the eval config's own values (batch 1 in the resolution sweep).
+LOADER_KEYS = ("batch_size", "num_workers", "pin_memory", "seed")
 
 
 def load_module(cfg: DictConfig) -> tuple[PoseModule, str | None]:
@@ -64,13 +67,63 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
+def _task_overrides() -> list[str]:
+    return list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
+
+
+def data_config(cfg: DictConfig, ckpt: str | None) -> tuple[DictConfig, str]:
+    """The data to test on and where it came from.
+
+    A checkpoint of a training run stores its datamodule arguments (Lightning's
+    ``datamodule_hyper_parameters``): they are the default, so ``eval.py ckpt_path=…`` tests the data the
+    run trained and tested on. Every ``data.*`` override on the command line still wins, ``data=…`` (or
+    ``experiment=…``, or ``data_from_checkpoint=false``) takes this config's data instead, and
+    :data:`LOADER_KEYS` always come from this config.
+    """
+    overrides = _task_overrides()
+    keys = [o.partition("=")[0] for o in overrides]
+    if ckpt is None or not cfg.get("data_from_checkpoint", True):
+        return cfg.data, "this config"
+    if any(k.lstrip("+~") in ("data", "experiment") for k in keys):
+        return cfg.data, "this config (data= given)"
+    stored = stored_data_hparams(ckpt)
+    if not stored:
+        return cfg.data, "this config (the checkpoint stores no data settings)"
+    data = OmegaConf.create({k: v for k, v in stored.items() if k not in LOADER_KEYS})
+    with open_dict(data):
+        data["_target_"] = cfg.data["_target_"]
+        data["_convert_"] = "all"
+        for k in LOADER_KEYS:
+            if k in cfg.data:
+                data[k] = cfg.data[k]
+        given = []
+        for key in keys:
+            name = key.lstrip("+~")
+            if not name.startswith("data."):
+                continue
+            given.append(name)
+            if key.startswith("~"):
+                OmegaConf.update(data, name[5:], None, merge=False)
+            else:
+                OmegaConf.update(data, name[5:], OmegaConf.select(cfg, name), merge=False)
+    return data, "the checkpoint's training run" + (f", with {', '.join(given)} from the command line" if given else "")
+
+
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
     """Test a model; returns the scalar metrics (also in ``<run dir>/metrics.json``)."""
     out = Path(cfg.paths.output_dir)
-    pl.seed_everything(cfg.seed, workers=True)
     module, ckpt = load_module(cfg)
+    data, origin = data_config(cfg, ckpt)
+    with open_dict(cfg):
+        cfg.data = data
+    log.info("checkpoint: %s", ckpt or f"darknet weights {cfg.weights}")
+    log.info("data: %s layout, root %s, %s split at %s px (from %s)", data.layout, data.root,
+             data.get("test_split") or "test", data.get("test_size") or data.image_size, origin)
+    pl.seed_everything(cfg.seed, workers=True)
     check_data(cfg)
     datamodule = instantiate(cfg.data)
+    datamodule.setup("test")
+    log.info("images: %d", len(datamodule.records["test"]))
     loggers = instantiate_loggers(cfg)
     trainer = make_trainer(cfg.trainer, callbacks=[], logger=loggers or False, budget=False)
     log_config(loggers, cfg, module)
