@@ -1,15 +1,7 @@
 """Predict 6D poses on unlabelled images, a video or a webcam: ``python predict.py ckpt_path=… input=…``
-(conf/predict.yaml, docs/predict.md)."""
-import hydra
-from omegaconf import DictConfig
-
-from singleshot6d.predict.cli import run_predict  # also registers the config resolvers
-
-
-@hydra.main(version_base="1.3", config_path="conf", config_name="predict")
-def main(cfg: DictConfig) -> dict:
-    return run_predict(cfg)
-
+(conf/predict.yaml, docs/predict.md). The same as ``singleshot6d predict`` (singleshot6d.cli).
+"""
+from singleshot6d.cli import predict_main
 
 if __name__ == "__main__":
-    main()
+    predict_main()

@@ -1,15 +1,8 @@
-"""Train a single-shot 6D pose model: ``python train.py [overrides]`` (conf/train.yaml, docs/training.md)."""
-import hydra
-from omegaconf import DictConfig
+"""Train a single-shot 6D pose model: ``python train.py [overrides]`` (conf/train.yaml, docs/training.md).
 
-from singleshot6d.tasks.common import optimized_value
-from singleshot6d.tasks.train import train  # also registers the config resolvers
-
-
-@hydra.main(version_base="1.3", config_path="conf", config_name="train")
-def main(cfg: DictConfig) -> float | None:
-    return optimized_value(train(cfg), cfg.get("optimized_metric"))
-
+The same as ``singleshot6d train`` (singleshot6d.cli; the configs live in src/singleshot6d/conf).
+"""
+from singleshot6d.cli import train_main
 
 if __name__ == "__main__":
-    main()
+    train_main()

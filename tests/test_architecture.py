@@ -81,6 +81,7 @@ RULES = [
     ("singleshot6d.hardware", ("singleshot6d",)),
     ("singleshot6d.budget", ("singleshot6d",)),
     ("singleshot6d.resolvers", ("singleshot6d",)),
+    ("singleshot6d.errors", ("singleshot6d",)),
     ("singleshot6d.trainer", ("singleshot6d.module", "singleshot6d.tasks", "singleshot6d.predict", "singleshot6d.data",
                               "singleshot6d.config")),
 ]
@@ -97,10 +98,21 @@ def test_import_direction(importers, forbidden):
     assert _violations(importers, forbidden) == []
 
 
+#: The entry points inside the package: singleshot6d.cli (train.py, eval.py, predict.py and the console
+#: script call it); it imports the tasks inside the task functions only.
+ENTRY_POINTS = ("singleshot6d.cli",)
+
+
 def test_only_the_entry_points_import_the_tasks():
     users = sorted(m for m, deps in GRAPH.items() if not _under(m, "singleshot6d.tasks")
-                   and any(_under(d, "singleshot6d.tasks") for d in deps))
+                   and m not in ENTRY_POINTS and any(_under(d, "singleshot6d.tasks") for d in deps))
     assert users == []
+    assert not any(_under(d, "singleshot6d.tasks") for d in TOP_LEVEL["singleshot6d.cli"])  # --help stays light
+
+
+@pytest.mark.parametrize("light", ["singleshot6d.cli", "singleshot6d.errors", "singleshot6d.resolvers"])
+def test_the_entry_modules_import_only_light_project_modules(light):
+    assert TOP_LEVEL[light] <= {"singleshot6d", "singleshot6d.errors", "singleshot6d.resolvers"}
 
 
 def test_no_import_cycles_at_module_level():

@@ -12,6 +12,7 @@ from tqdm import tqdm
 
 import singleshot6d.config  # noqa: F401 - registers the config resolvers the object configs use
 from singleshot6d.camera import camera_from_config, camera_size_warning
+from singleshot6d.errors import as_input_error
 from singleshot6d.predict.backends import DEFAULT_INPUT_SIZE, export_model, load_model, make_backend
 from singleshot6d.predict.predictor import Predictor, check_input_size
 from singleshot6d.predict.sources import Frame, open_source
@@ -42,7 +43,22 @@ def run_predict(cfg) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
-    net, spec, runner = load_model(cfg)
+    source = camera = None
+    if not cfg.get("export"):  # the inputs first: a wrong path is named before a model loads
+        try:
+            if cfg.get("input") is None:
+                raise ValueError("predict.py needs input=<directory | image | video | webcam:N>")
+            camera = camera_from_config(cfg.get("camera"))
+            source = open_source(cfg.input, skip_unreadable=bool(cfg.get("skip_unreadable")),
+                                 max_frames=cfg.get("max_frames"))
+        except (ValueError, FileNotFoundError) as error:
+            raise as_input_error(error)
+    try:
+        net, spec, runner = load_model(cfg)
+    except BaseException:
+        if source is not None:
+            source.close()
+        raise
     input_size = int(cfg.get("input_size") or spec.input_size or DEFAULT_INPUT_SIZE)
     check_input_size(input_size)
     if cfg.get("export"):
@@ -51,16 +67,11 @@ def run_predict(cfg) -> dict:
         if net is None:
             raise ValueError("export=onnx needs a PyTorch model (ckpt_path= or weights=), not onnx=")
         return {"onnx": str(export_model(net, spec, out_dir, input_size))}
-    if cfg.get("input") is None:
-        raise ValueError("predict.py needs input=<directory | image | video | webcam:N>")
-    camera = camera_from_config(cfg.get("camera"))
     backend = runner if runner is not None else make_backend(
         net, fast=bool(cfg.get("fast")), device=str(cfg.get("device", "cpu")),
         fast_dtype=str(cfg.get("fast_dtype", "auto")))
     decode_options = OmegaConf.to_container(cfg.decode, resolve=True) if cfg.get("decode") else {}
     predictor = Predictor(backend, spec, camera.K, input_size, decode_options)
-    source = open_source(cfg.input, skip_unreadable=bool(cfg.get("skip_unreadable")),
-                         max_frames=cfg.get("max_frames"))
     display = None
     if cfg.get("show"):
         reason = gui_unavailable_reason()

@@ -6,4 +6,5 @@ sweep:
   dir: ${paths.log_dir}/${task_name}/multiruns/${now:%Y-%m-%d_%H-%M-%S_%f}
   subdir: ${hydra.job.num}
 job:
+  name: ${task_name}  # the log file's name (train.log …) whichever entry point started it
   chdir: false

@@ -1,0 +1,176 @@
+"""Config errors as one readable line: what is wrong and what to do, with the nearest valid key or
+option (difflib). :func:`config_error_message` is what :func:`singleshot6d.cli.run_app` prints.
+
+Light on purpose (Hydra and omegaconf only): the entry points import it before any task.
+"""
+from __future__ import annotations
+
+import difflib
+import re
+from pathlib import Path
+from typing import Iterator
+
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+#: The packaged configs (singleshot6d/conf).
+CONF = Path(__file__).resolve().parent / "conf"
+
+class InputError(ValueError):
+    """A command-line input that cannot be used (a path that does not exist, a folder without images,
+    a camera file that does not parse): reported as one line, without a traceback."""
+
+
+def as_input_error(error: Exception) -> Exception:
+    """``error``, marked as the user's input error (reported like :class:`InputError`, type kept)."""
+    error.singleshot6d_input_error = True
+    return error
+
+
+def check_input_paths(cfg: DictConfig, keys: tuple[str, ...]) -> None:
+    """Raise :class:`InputError` for each of ``cfg[key]`` that names no existing file or folder (before
+    anything heavy is imported or loaded). ``best``/``last`` and ``webcam:N`` are names, not paths."""
+    for key in keys:
+        value = cfg.get(key)
+        if value is None or isinstance(value, (dict, DictConfig)) or str(value) in ("best", "last"):
+            continue
+        if key == "input" and str(value).startswith("webcam:"):
+            continue
+        if not Path(str(value)).expanduser().exists():
+            raise InputError(f"{key}={value}: no such file or folder")
+
+
+_UNKNOWN_KEY = re.compile(r"Could not override '([^']+)'|Could not delete from config\. '([^']+)' does not exist")
+_MISSING_OPTION = re.compile(r"Could not find '([^']+)'")
+_OPTIONS = re.compile(r"Available options in '([^']+)':\s*\n((?:\s+\S.*\n?)+)")
+_UNEXPECTED_KWARG = re.compile(r"unexpected keyword argument '([^']+)'")
+_MISSING_VALUE = re.compile(r"Missing mandatory value: ([\w.]+)")
+_GROUP_NONE = "Config group override must be a string or a list. Got NoneType"
+
+
+def _chain(error: BaseException) -> Iterator[BaseException]:
+    seen = set()
+    while error is not None and id(error) not in seen:
+        seen.add(id(error))
+        yield error
+        error = error.__cause__ or error.__context__
+
+
+def _one_line(text: str) -> str:
+    return " ".join(part.strip() for part in str(text).splitlines() if part.strip())
+
+
+def _override_keys(argv: list[str]) -> list[tuple[str, str]]:
+    """(key without +/~ prefixes, the override as typed) of the command-line overrides."""
+    out = []
+    for item in argv:
+        if item.startswith("-") or "=" not in item and not item.startswith("~"):
+            continue
+        out.append((item.partition("=")[0].lstrip("+~"), item))
+    return out
+
+
+def _parse_args(argv: list[str]):
+    from hydra._internal.utils import get_args_parser
+    try:
+        return get_args_parser().parse_known_args(argv)[0]
+    except SystemExit:
+        return None
+
+
+def _compose(argv: list[str], config_name: str, leave_out: str) -> DictConfig | None:
+    """The config without the offending override (and without sweep lists), or None if that fails too."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    args = _parse_args(argv)
+    if args is None:
+        return None
+    overrides = [o for o in args.overrides if o.partition("=")[0].lstrip("+~") != leave_out
+                 and "," not in o.partition("=")[2] and "(" not in o.partition("=")[2]]
+    config_dir = Path(args.config_dir).resolve() if args.config_dir else CONF
+    if args.config_dir:
+        overrides.append(f"hydra.searchpath=[file://{CONF}]")
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
+            return compose(args.config_name or config_name, overrides=overrides)
+    except Exception:  # noqa: BLE001 - only for a hint
+        return None
+    finally:
+        GlobalHydra.instance().clear()
+
+
+def _nearest(word: str, choices) -> str | None:
+    found = difflib.get_close_matches(word, [str(c) for c in choices], n=1, cutoff=0.6)
+    return found[0] if found else None
+
+
+def suggest_key(cfg: DictConfig | None, key: str) -> str | None:
+    """The existing dotted key nearest to ``key`` (same parent, else the nearest parent), or None."""
+    if cfg is None:
+        return None
+    parent, _, last = key.rpartition(".")
+    node = OmegaConf.select(cfg, parent, default=None) if parent else cfg
+    if isinstance(node, DictConfig):
+        near = _nearest(last, node.keys())
+        return f"{parent}.{near}" if near and parent else near
+    if parent:
+        near_parent = suggest_key(cfg, parent)
+        if near_parent:
+            node = OmegaConf.select(cfg, near_parent, default=None)
+            near = _nearest(last, node.keys()) if isinstance(node, DictConfig) else None
+            return f"{near_parent}.{near or last}"
+    return None
+
+
+def _unknown_key_message(key: str, argv: list[str], config_name: str) -> str:
+    near = suggest_key(_compose(argv, config_name, key), key)
+    hint = f"did you mean {near}?" if near else "`--cfg job` lists the keys"
+    return f"{key} is not a config key: {hint}"
+
+
+def _missing_option_message(text: str, argv: list[str]) -> str:
+    group, _, option = _MISSING_OPTION.search(text).group(1).rpartition("/")
+    listed = _OPTIONS.search(text)
+    options = listed.group(2).split() if listed else []
+    typed = next((item for key, item in _override_keys(argv) if key == group), None)
+    near = _nearest(option, options)
+    what = typed or f"{group}={option}"
+    hint = f"did you mean {group}={near}? " if near else ""
+    return f"{what}: config group {group} has no option {option!r}; {hint}options: {', '.join(options) or 'none'}"
+
+
+def config_error_message(error: BaseException, argv: list[str], config_name: str = "train") -> str | None:
+    """One line for a config error (or a missing input file), or None for anything else (a bug: the
+    caller re-raises it with its traceback)."""
+    errors = list(_chain(error))
+    text = "\n".join(str(e) for e in errors)
+    match = _UNKNOWN_KEY.search(text)
+    if match:
+        return _unknown_key_message(match.group(1) or match.group(2), argv, config_name)
+    if _MISSING_OPTION.search(text):
+        return _missing_option_message(text, argv)
+    match = _UNEXPECTED_KWARG.search(text)
+    if match:
+        given = [key for key, _ in _override_keys(argv) if key.rpartition(".")[2] == match.group(1)]
+        if given:
+            return _unknown_key_message(given[0], argv, config_name)
+    match = _MISSING_VALUE.search(text)
+    if match:
+        key = match.group(1)
+        return f"{key} is not set (the config marks it ???): add {key}=<value> to the command"
+    if _GROUP_NONE in text:
+        typed = [item for key, item in _override_keys(argv) if item.endswith("=null")]
+        group = typed[0].partition("=")[0] if typed else "GROUP"
+        return (f"{typed[0] if typed else 'GROUP=null'}: a config group takes an option name; "
+                f"to leave the group out write ~{group}")
+    for e in errors:
+        if isinstance(e, InputError) or getattr(e, "singleshot6d_input_error", False):
+            return str(e)
+        if isinstance(e, FileNotFoundError):  # a data folder, checkpoint or input the command names
+            return str(e)
+        if type(e).__name__ in ("ConfigCompositionException", "OverrideParseException", "MissingConfigException",
+                                "InstantiationException") or isinstance(e, OmegaConfBaseException):
+            return _one_line(e)
+    return None

@@ -1,0 +1,87 @@
+"""The entry points as users type them: config errors as one line with the nearest key or option
+(exit status 1, no traceback unless HYDRA_FULL_ERROR=1), input paths checked before anything loads,
+a quick ``--help``, and the ``singleshot6d`` console script from any folder (issue 16 points 4 and 7,
+issue 17 item 6)."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run(args: list[str], cwd: Path, full_error: bool = False) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    if full_error:
+        env["HYDRA_FULL_ERROR"] = "1"
+    return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+
+
+def one_line_error(proc: subprocess.CompletedProcess) -> str:
+    assert proc.returncode == 1, proc.stdout[-2000:] + proc.stderr[-2000:]
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr[-3000:]
+    assert "Traceback" not in proc.stdout + proc.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize("override, expected", [
+    ("trainer.max_epoch=2", "trainer.max_epoch is not a config key: did you mean trainer.max_epochs?"),
+    ("model=tinny", "model=tinny: config group model has no option 'tinny'; did you mean model=tiny?"),
+    ("object=custom", "object.name is not set"),
+    ("logger=null", "logger=null: a config group takes an option name; to leave the group out write ~logger"),
+    ("data.batchsize=2", "did you mean data.batch_size?"),
+])
+def test_config_errors_are_one_line_with_the_nearest_valid_choice(tmp_path, override, expected):
+    line = one_line_error(run([str(REPO / "train.py"), override], cwd=tmp_path))
+    assert expected in line
+    assert "recipe/synthetic" not in line  # the group the user typed, not the file that lists it
+    assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").rglob("*.ckpt"))
+
+
+def test_a_typo_in_a_sweep_is_reported_before_any_job(tmp_path):
+    line = one_line_error(run([str(REPO / "train.py"), "-m", "seed=1,2", "trainer.max_epoch=3"], cwd=tmp_path))
+    assert "did you mean trainer.max_epochs?" in line
+
+
+def test_hydra_full_error_shows_the_traceback(tmp_path):
+    proc = run([str(REPO / "train.py"), "object=custom"], cwd=tmp_path, full_error=True)
+    assert proc.returncode == 1 and "Traceback" in proc.stderr and "object.name" in proc.stderr
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["input=missing_photos/", "ckpt_path=best"], "input=missing_photos/: no such file or folder"),
+    (["input=.", "ckpt_path=nope.ckpt"], "ckpt_path=nope.ckpt: no such file or folder"),
+    (["input=.", "ckpt_path=best", "camera=nope.json"], "camera=nope.json: no such file or folder"),
+])
+def test_predict_checks_its_inputs_before_loading_anything(tmp_path, args, expected):
+    code = ("import runpy, sys; sys.argv = ['predict.py'] + sys.argv[1:]; "
+            f"runpy.run_path({str(REPO / 'predict.py')!r}, run_name='__main__')")
+    proc = run(["-c", code, *args], cwd=tmp_path)
+    assert expected in one_line_error(proc)
+
+
+def test_help_lists_the_groups_without_importing_torch(tmp_path):
+    code = ("import runpy, sys; sys.argv = ['train.py', '--help']; "
+            f"runpy.run_path({str(REPO / 'train.py')!r}, run_name='__main__'); "
+            "print('torch imported:', 'torch' in sys.modules)")
+    proc = run(["-c", code], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "model: cpu, multi, paper, tiny" in proc.stdout and "python train.py" in proc.stdout
+    assert "torch imported: False" in proc.stdout
+
+
+def test_console_script_runs_from_any_folder(tmp_path):
+    proc = run(["-m", "singleshot6d.cli"], cwd=tmp_path)
+    assert proc.returncode == 0 and all(c in proc.stdout for c in ("train", "eval", "predict", "export", "check"))
+    proc = run(["-m", "singleshot6d.cli", "eval", "--cfg", "job"], cwd=tmp_path)  # the packaged configs
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "ckpt_path: null" in proc.stdout and "data_from_checkpoint: true" in proc.stdout
+    line = one_line_error(run(["-m", "singleshot6d.cli", "train", "model=tinny"], cwd=tmp_path))
+    assert "did you mean model=tiny?" in line
+    proc = run(["-m", "singleshot6d.cli", "check", "--help"], cwd=tmp_path)
+    assert proc.returncode == 0 and "usage" in proc.stdout.lower()
