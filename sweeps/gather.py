@@ -7,10 +7,15 @@ As a Hydra callback (the sweep configs in this folder add it)::
         gather:
           _target_: sweeps.gather.GatherMetrics
           columns: [test/proj5, test/add10, test/fps]
+          name: resolution
 
-it writes ``summary.md`` and ``summary.csv`` into the sweep directory when the multirun ends. By hand,
-for any multirun directory: ``python sweeps/gather.py logs/eval/multiruns/<time> [column …]``.
-One row per job: the job's overrides (the swept values) and the chosen metric columns.
+it writes ``<name>.md`` and ``<name>.csv`` (``summary`` unless ``name`` is given) into the sweep
+directory when the multirun ends. By hand, for any multirun directory:
+``python sweeps/gather.py logs/eval/multiruns/<time> [column …]``.
+
+One row per job: a link to the job's folder, the swept keys (those the sweep varies: the sweeper's
+``params``, comma lists and ranges on the command line, any key whose value differs between jobs; not
+the overrides every job shares) and the chosen metric columns.
 """
 from __future__ import annotations
 
@@ -21,29 +26,57 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import yaml
+from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.experimental.callback import Callback
 
 DEFAULT_COLUMNS = ("test/proj5", "test/add10", "test/5cm5deg", "test/iou50", "test/fps")
 
 
+def _split(item: str) -> tuple[str, str]:
+    key, _, value = str(item).partition("=")
+    return key.lstrip("+~"), value
+
+
+def swept_keys(sweep_dir: Path, job_overrides: list[list[str]]) -> list[str]:
+    """The keys a multirun varies, in command-line order (see the module docstring)."""
+    keys: list[str] = []
+    multirun = sweep_dir / "multirun.yaml"
+    if multirun.is_file():
+        hydra = (yaml.safe_load(multirun.read_text()) or {}).get("hydra", {})
+        parsed = OverridesParser.create().parse_overrides([str(o) for o in
+                                                           (hydra.get("overrides") or {}).get("task") or []])
+        keys += [o.key_or_group for o in parsed if o.is_sweep_override()]
+        keys += [str(k) for k in ((hydra.get("sweeper") or {}).get("params") or {})]
+    values: dict[str, list[str]] = {}
+    for overrides in job_overrides:
+        for item in overrides:
+            key, value = _split(item)
+            values.setdefault(key, []).append(value)
+    # a value that differs between jobs, or a key that only some jobs have
+    keys += [k for k, v in values.items() if len(set(v)) > 1 or len(v) < len(job_overrides)]
+    return list(dict.fromkeys(keys))
+
+
 def gather(sweep_dir: str | Path, columns: Sequence[str] = DEFAULT_COLUMNS) -> list[dict[str, Any]]:
-    """Rows ``{"job": n, <override key>: value, …, <column>: metric}`` of every job with a metrics.json."""
+    """Rows ``{"job": n, "job_dir": path, <swept key>: value, …, <column>: metric}`` of every job with a
+    metrics.json."""
     sweep_dir = Path(sweep_dir)
-    rows = []
-    for metrics_path in sorted(sweep_dir.glob("*/metrics.json"), key=lambda p: _job_number(p.parent)):
-        job = metrics_path.parent
-        metrics = json.loads(metrics_path.read_text())
-        overrides_path = job / ".hydra" / "overrides.yaml"
-        overrides = yaml.safe_load(overrides_path.read_text()) if overrides_path.is_file() else []
-        row: dict[str, Any] = {"job": job.name}
-        for item in overrides or []:
-            key, _, value = str(item).partition("=")
-            row[key.lstrip("+~")] = value
-        for column in columns:
-            row[column] = metrics.get(column)
-        rows.append(row)
-    if not rows:
+    jobs = sorted((p.parent for p in sweep_dir.glob("*/metrics.json")), key=_job_number)
+    if not jobs:
         raise FileNotFoundError(f"no */metrics.json under {sweep_dir}: did the jobs finish?")
+    overrides = []
+    for job in jobs:
+        path = job / ".hydra" / "overrides.yaml"
+        overrides.append([str(o) for o in (yaml.safe_load(path.read_text()) if path.is_file() else None) or []])
+    keys = swept_keys(sweep_dir, overrides)
+    rows = []
+    for job, job_overrides in zip(jobs, overrides):
+        metrics = json.loads((job / "metrics.json").read_text())
+        given = dict(map(_split, job_overrides))
+        row: dict[str, Any] = {"job": job.name, "job_dir": str(job.resolve())}
+        row.update({key: given.get(key) for key in keys})
+        row.update({column: metrics.get(column) for column in columns})
+        rows.append(row)
     return rows
 
 
@@ -57,6 +90,14 @@ def _fmt(value: Any) -> str:
     return "–" if value is None else str(value)
 
 
+def _cell(row: dict[str, Any], key: str, out_dir: Path) -> str:
+    if key == "job" and row.get("job_dir"):
+        job_dir = Path(row["job_dir"])
+        link = job_dir.relative_to(out_dir.resolve()) if job_dir.is_relative_to(out_dir.resolve()) else job_dir
+        return f"[{row['job']}]({link}/)"
+    return _fmt(row.get(key))
+
+
 def write_tables(rows: list[dict[str, Any]], out_dir: str | Path, name: str = "summary") -> tuple[Path, Path]:
     """``<out_dir>/<name>.md`` and ``<name>.csv`` of ``rows`` (columns: the union of the rows' keys)."""
     out_dir = Path(out_dir)
@@ -64,8 +105,9 @@ def write_tables(rows: list[dict[str, Any]], out_dir: str | Path, name: str = "s
     for row in rows:
         keys += [k for k in row if k not in keys]
     md = out_dir / f"{name}.md"
-    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    lines += ["| " + " | ".join(_fmt(row.get(k)) for k in keys) + " |" for row in rows]
+    shown = [k for k in keys if k != "job_dir"]  # the job column links to the folder instead
+    lines = ["| " + " | ".join(shown) + " |", "|" + "---|" * len(shown)]
+    lines += ["| " + " | ".join(_cell(row, k, out_dir) for k in shown) + " |" for row in rows]
     md.write_text("\n".join(lines) + "\n")
     path_csv = out_dir / f"{name}.csv"
     with path_csv.open("w", newline="") as f:

@@ -1,5 +1,6 @@
 # Optuna (TPE) search over a few hyper-parameters, maximising `optimized_metric` (what train.py returns):
 #   python train.py -m -cd sweeps -cn optuna [overrides]     (hydra.sweeper.n_trials=… to change the budget)
+# → logs/train/multiruns/<time>/optuna.md and optuna.csv (one row per trial: the sampled values, metrics).
 defaults:
   - train
   - override hydra/sweeper: optuna

@@ -1,7 +1,9 @@
 # The paper's resolution table: one model evaluated at several input sizes, accuracy and frames per
 # second (network + decoding + PnP, batch 1) in one table:
-#   python eval.py -m -cd sweeps -cn resolution ckpt_path=<file.ckpt> [data overrides of its training]
-# → logs/eval/multiruns/<time>/summary.md and summary.csv (one row per size).
+#   python eval.py -m -cd sweeps -cn resolution ckpt_path=<file.ckpt | best | last>
+# (the data of the checkpoint's run, docs/training.md "Evaluation"; data.test_size=… picks other sizes)
+# → logs/eval/multiruns/<time>/resolution.md and resolution.csv (one row per size: a link to the
+# job's folder, data.test_size, the metrics; test/fps after evaluation.fps_warmup_images).
 defaults:
   - eval
   - _self_

@@ -56,8 +56,13 @@ def test_confidence_multirun_runs_two_jobs_and_gathers_them(confidence_sweep):
     assert (tmp / "data" / "synthetic").is_dir()  # the data cache of the working directory too
     rows = list(csv.DictReader((sweep_dir / "confidence.csv").open()))
     assert [r["loss.conf_threshold_px"] for r in rows] == ["30", "80"]
+    # the swept key and the metrics, not every shared override (model=tiny, data.*, trainer.* …)
+    assert list(rows[0]) == ["job", "job_dir", "loss.conf_threshold_px", "val/proj5_best", "test/proj5",
+                             "test/add10", "test/5cm5deg", "test/iou50"]
+    assert [Path(r["job_dir"]) for r in rows] == [sweep_dir / "0", sweep_dir / "1"]
     assert all(0 <= float(r["test/proj5"]) <= 100 for r in rows)
-    assert (sweep_dir / "confidence.md").read_text().startswith("| job | loss.conf_threshold_px |")
+    md = (sweep_dir / "confidence.md").read_text()
+    assert md.startswith("| job | loss.conf_threshold_px |") and "| [0](0/) | 30 |" in md
 
 
 @pytest.mark.slow
@@ -79,6 +84,8 @@ def test_resolution_sweep_evaluates_one_checkpoint_at_each_size(confidence_sweep
     out = only("logs/eval/multiruns/*", tmp)
     rows = list(csv.DictReader((out / "resolution.csv").open()))
     assert [r["data.test_size"] for r in rows] == ["64", "96"]
+    assert list(rows[0]) == ["job", "job_dir", "data.test_size", "test/proj5", "test/add10", "test/5cm5deg",
+                             "test/iou50", "test/fps"]  # not ckpt_path: every job shares it
     assert all(float(r["test/fps"]) > 0 and 0 <= float(r["test/proj5"]) <= 100 for r in rows)
     assert "test/fps" in (out / "resolution.md").read_text()
 
@@ -110,3 +117,16 @@ def test_eval_last_takes_overrides_over_the_stored_data(confidence_sweep, tmp_pa
     log = proc.stdout + proc.stderr
     assert "checkpoints/last.ckpt" in log.split("checkpoint: ", 1)[1].splitlines()[0]
     assert "at 96 px" in log and "data.test_size from the command line" in log
+
+
+def test_fps_leaves_out_the_warm_up_images():
+    """test/fps (issue 16, point 2): a slow first batch (warm-up) does not count."""
+    from singleshot6d.module import record_time, stage_fps
+
+    state = {"images": 0, "seconds": 0.0, "timed_images": 0, "timed_seconds": 0.0}
+    for seconds in (1.0, 0.5, 0.1, 0.1, 0.1, 0.1):  # batches of 2 images, the first two slow
+        record_time(state, 2, seconds, warmup_images=4)
+    assert state["images"] == 12 and stage_fps(state) == pytest.approx(8 / 0.4)
+    short = {"images": 0, "seconds": 0.0, "timed_images": 0, "timed_seconds": 0.0}
+    record_time(short, 2, 1.0, warmup_images=4)  # too short for a warm-up: every image counts
+    assert stage_fps(short) == pytest.approx(2.0)

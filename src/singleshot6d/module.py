@@ -11,8 +11,9 @@ Logged metric names (stable): ``train/loss`` and its parts ``train/loss_x`` … 
 ``train/w_point`` ``train/w_conf_object`` ``train/w_conf_noobject`` ``train/w_cls``; ``val/proj5``
 ``val/add10`` ``val/add30`` ``val/add50`` ``val/5cm5deg`` ``val/iou50`` (percent of correct poses,
 mean over objects), ``val/<metric>_best``, per object ``val/<name>/<metric>``; the same under ``test/``,
-plus ``test/fps`` (network + decoding + PnP, images per second) and, for several classes,
-``val/map50`` / ``test/map50`` (detection AP at 2D-box IoU 0.5).
+plus ``test/fps`` (network + decoding + PnP, images per second after the first
+``evaluation.fps_warmup_images``) and, for several classes, ``val/map50`` / ``test/map50`` (detection
+AP at 2D-box IoU 0.5).
 """
 from __future__ import annotations
 
@@ -112,6 +113,7 @@ class PoseModule(pl.LightningModule):
         if self.gt_pose not in ("dataset", "pnp"):
             raise ValueError(f"evaluation.gt_pose must be 'dataset' or 'pnp', got {self.gt_pose!r}")
         self.detection_iou = float(evaluation.pop("detection_iou", 0.5))
+        self.fps_warmup_images = int(evaluation.pop("fps_warmup_images", 4))
         self.evaluator_kwargs = evaluation
         self.viz_cfg = {"num_images": 16, "columns": 4, "every_n_epochs": 1, "min_score": 0.5,
                         **dict(visualization or {})}
@@ -267,6 +269,8 @@ class PoseModule(pl.LightningModule):
             "bop": [],
             "seconds": 0.0,
             "images": 0,
+            "timed_seconds": 0.0,  # after the first fps_warmup_images (allocator, caches, autotuning)
+            "timed_images": 0,
         }
 
     def _evaluate_batch(self, stage: str, batch: dict) -> None:
@@ -278,9 +282,9 @@ class PoseModule(pl.LightningModule):
             torch.cuda.synchronize()
         start = time.perf_counter()
         detections = self.predict_poses(images, batch["image_size"], Ks)
-        state["seconds"] += time.perf_counter() - start
-        state["images"] += len(detections)
-        per_image_time = (time.perf_counter() - start) / max(len(detections), 1)
+        seconds = time.perf_counter() - start
+        record_time(state, len(detections), seconds, self.fps_warmup_images)
+        per_image_time = seconds / max(len(detections), 1)
         targets = batch["targets"].cpu().numpy().astype(np.float64)
         R_all = batch.get("R")
         t_all = batch.get("t")
@@ -360,7 +364,7 @@ class PoseModule(pl.LightningModule):
                 if k.startswith("map") and v is not None:
                     metrics[f"{stage}/{k}"] = float(v)
         if stage == "test" and state["images"]:
-            metrics["test/fps"] = state["images"] / max(state["seconds"], 1e-9)
+            metrics["test/fps"] = stage_fps(state)
         for key in HEADLINE_METRICS:
             name = f"{stage}/{key}"
             value = metrics[name]
@@ -408,6 +412,23 @@ class PoseModule(pl.LightningModule):
                 logger.experiment.add_image(key, image, self.global_step, dataformats="HWC")
 
 
+def record_time(state: dict[str, Any], images: int, seconds: float, warmup_images: int) -> None:
+    """Count a batch of ``images`` that took ``seconds``; the batches that start within the first
+    ``warmup_images`` images are not timed for the frame rate (allocator, caches, thread pools)."""
+    if state["images"] >= warmup_images:
+        state["timed_seconds"] += seconds
+        state["timed_images"] += images
+    state["seconds"] += seconds
+    state["images"] += images
+
+
+def stage_fps(state: dict[str, Any]) -> float:
+    """Images per second after the warm-up (all images when the split is too short to have any)."""
+    images, seconds = ((state["timed_images"], state["timed_seconds"]) if state["timed_images"]
+                       else (state["images"], state["seconds"]))
+    return images / max(seconds, 1e-9)
+
+
 def gather_stage_state(state: dict[str, Any]) -> None:
     """Under DDP, merge every rank's evaluation records into ``state`` on every rank (in place).
 
@@ -422,14 +443,17 @@ def gather_stage_state(state: dict[str, Any]) -> None:
     if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() < 2:
         return
     mine = {"poses": state["poses"].state(), "detections": state["detections"].state(),
-            "bop": state["bop"], "images": state["images"], "seconds": state["seconds"]}
+            "bop": state["bop"], **{k: state[k] for k in _COUNTERS}}
     ranks: list[Any] = [None] * dist.get_world_size()
     dist.all_gather_object(ranks, mine)
     state["poses"].merge([rank["poses"] for rank in ranks])
     state["detections"].merge([rank["detections"] for rank in ranks])
     state["bop"] = [b for rank in ranks for b in rank["bop"]]
-    state["images"] = sum(rank["images"] for rank in ranks)
-    state["seconds"] = sum(rank["seconds"] for rank in ranks)
+    for k in _COUNTERS:
+        state[k] = sum(rank[k] for rank in ranks)
+
+
+_COUNTERS = ("images", "seconds", "timed_images", "timed_seconds")
 
 
 def _jsonable(value):

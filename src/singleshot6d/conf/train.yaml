@@ -13,7 +13,7 @@ defaults:
   # synthetic → the CPU demo; linemod, occlusion, bop → the paper's recipe. Choose one with recipe=…
   - recipe: ${data}
   - callbacks: default
-  - logger: wandb  # wandb (offline) + csv | csv | tensorboard | all | null
+  - logger: wandb  # wandb (offline) + csv | csv | tensorboard | all; no logger: ~logger
   - paths: default
   - hydra: default
   - experiment: null  # linemod | occlusion | demo

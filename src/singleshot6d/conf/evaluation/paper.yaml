@@ -7,6 +7,7 @@ iou_threshold: 0.5  # silhouette IoU (key iou50)
 adds_for_symmetric: true  # ADD-S for symmetric objects (released code: plain ADD)
 compute_iou: true
 detection_iou: 0.5  # 2D-box IoU for detection AP (multi-object)
+fps_warmup_images: 4  # test/fps times the images after these (warm-up: allocator, caches, thread pools)
 # GT pose: `dataset` = the layout's R, t where it has them, else PnP of the GT points;
 # `pnp` = always PnP of the GT points (the released code)
 gt_pose: dataset
