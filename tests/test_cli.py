@@ -85,3 +85,28 @@ def test_console_script_runs_from_any_folder(tmp_path):
     assert "did you mean model=tiny?" in line
     proc = run(["-m", "singleshot6d.cli", "check", "--help"], cwd=tmp_path)
     assert proc.returncode == 0 and "usage" in proc.stdout.lower()
+
+
+NOISE = ("libpng", "💡", "litlogger", "litmodels", "anonymous setting", "LeafSpec", "FLOPs", "Total Flops",
+         "pin_memory", "_best ", "synthesize →", "Skipping setting a default")
+
+
+@pytest.mark.slow
+def test_train_and_eval_logs_are_quiet(tmp_path):
+    """Issue 16 point 5, through the scripts with the default logger (wandb offline + csv): none of the
+    noise lines, a short synthesize label, tqdm bars in both tasks, each Lightning line once."""
+    tiny = ["model=tiny", "data.synthetic_num_train=8", "data.synthetic_num_test=4", "data.image_size=64",
+            "data.train_sizes=[64]", "data.batch_size=4", "data.num_workers=0", "data.val_max_images=4",
+            "trainer.precision=32", "trainer.max_epochs=1", "trainer.check_val_every_n_epoch=1",
+            "loss.pretrain_epochs=0", "+data.pin_memory=true"]
+    proc = run([str(REPO / "train.py"), *tiny], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    log = proc.stdout + proc.stderr
+    assert [n for n in NOISE if n in log] == []
+    assert "synthesize: 100%" in log and "Epoch 0: 100%" in log
+    assert log.count("GPU available:") == 1
+    proc = run([str(REPO / "eval.py"), "ckpt_path=best", "data.num_workers=0"], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    log = proc.stdout + proc.stderr
+    assert [n for n in NOISE if n in log] == []
+    assert "Testing DataLoader 0: 100%" in log and "it/s]" in log  # tqdm, not Rich

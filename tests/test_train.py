@@ -72,7 +72,7 @@ def trained(tiny_data, tmp_path_factory):
 def test_training_writes_metrics_checkpoints_pictures(trained):
     out, metrics, _ = trained
     stored = json.loads((out / "metrics.json").read_text())
-    for key in HEADLINE + ("val/proj5", "val/proj5_best", "test/proj5_best"):
+    for key in HEADLINE + ("val/proj5", "val/proj5_best"):
         assert 0 <= stored[key] <= 100, key  # percentages of correct poses
     assert math.isfinite(stored["train/loss"]) and stored["test/fps"] > 0
     assert (out / "checkpoints" / "last.ckpt").is_file()

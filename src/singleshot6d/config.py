@@ -101,7 +101,11 @@ def instantiate_loggers(cfg: DictConfig) -> list:
             if lcfg.get("group") is None and _is_multirun():
                 extra["group"] = Path(HydraConfig.get().sweep.dir).name
             out.mkdir(parents=True, exist_ok=True)
-        loggers.append(instantiate(lcfg, **extra))
+        logger = instantiate(lcfg, **extra)
+        if name == "wandb" and getattr(logger, "_wandb_init", {}).get("anonymous", "") is None:
+            # Lightning passes anonymous=None, which wandb (≥0.19) warns about as a removed setting
+            del logger._wandb_init["anonymous"]
+        loggers.append(logger)
     return loggers
 
 

@@ -10,8 +10,8 @@ without the dataset.
 Logged metric names (stable): ``train/loss`` and its parts ``train/loss_x`` … , the loss weights in use
 ``train/w_point`` ``train/w_conf_object`` ``train/w_conf_noobject`` ``train/w_cls``; ``val/proj5``
 ``val/add10`` ``val/add30`` ``val/add50`` ``val/5cm5deg`` ``val/iou50`` (percent of correct poses,
-mean over objects), ``val/<metric>_best``, per object ``val/<name>/<metric>``; the same under ``test/``,
-plus ``test/fps`` (network + decoding + PnP, images per second after the first
+mean over objects), ``val/<metric>_best``, per object ``val/<name>/<metric>``; the same under ``test/``
+(without ``_best``), plus ``test/fps`` (network + decoding + PnP, images per second after the first
 ``evaluation.fps_warmup_images``) and, for several classes, ``val/map50`` / ``test/map50`` (detection
 AP at 2D-box IoU 0.5).
 """
@@ -365,7 +365,7 @@ class PoseModule(pl.LightningModule):
                     metrics[f"{stage}/{k}"] = float(v)
         if stage == "test" and state["images"]:
             metrics["test/fps"] = stage_fps(state)
-        for key in HEADLINE_METRICS:
+        for key in HEADLINE_METRICS if stage == "val" else ():  # the test is one checkpoint: no "best"
             name = f"{stage}/{key}"
             value = metrics[name]
             if not self.trainer.sanity_checking and math.isfinite(value):

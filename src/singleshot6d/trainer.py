@@ -6,13 +6,20 @@ Two keys of that group are not ``Trainer`` arguments and are resolved here, in o
   (:func:`singleshot6d.hardware.choose_precision`); the choice and its reason are logged once.
 * ``budget_minutes`` (null = train for ``max_epochs``) adds a :class:`singleshot6d.budget.TimeBudget`
   callback that fits the schedule into that many minutes of training.
+
+Both tasks get one progress-bar style (tqdm; Lightning would pick Rich where it is installed and no
+bar is configured) and a model summary without the FLOPs column (0 without an example input), and
+Lightning's install tips and a torch-version deprecation warning inside Lightning are filtered out
+(:func:`quiet_third_party`).
 """
 from __future__ import annotations
 
 import logging
+import warnings
 from typing import Any
 
 import lightning.pytorch as pl
+from lightning.pytorch.callbacks import ModelSummary, ProgressBar, TQDMProgressBar
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
@@ -34,7 +41,53 @@ def make_trainer(cfg: DictConfig, callbacks: list[pl.Callback], logger: Any, bud
     log.info("precision %s: %s", precision, reason)
     kwargs["precision"] = precision
     callbacks = list(callbacks)
+    quiet_third_party()
+    if kwargs.get("enable_progress_bar", True) and not any(isinstance(c, ProgressBar) for c in callbacks):
+        callbacks.append(TQDMProgressBar())
+    if kwargs.get("enable_model_summary", True) and not any(isinstance(c, ModelSummary) for c in callbacks):
+        callbacks.append(SummaryWithoutFlops())
+        kwargs["enable_model_summary"] = False  # no default summary (and no "already configured" notice)
     if budget and extra["budget_minutes"] is not None:
         callbacks.append(TimeBudget(float(extra["budget_minutes"]),
                                     calibration_steps=int(extra["budget_calibration_steps"] or 30)))
     return instantiate(kwargs, callbacks=callbacks, logger=logger, _convert_="all")
+
+
+class SummaryWithoutFlops(ModelSummary):
+    """Lightning's model summary without the FLOPs column and the ``Total FLOPs: 0`` line (Lightning
+    counts FLOPs only with an ``example_input_array``, which PoseModule has not: the input size varies)."""
+
+    @staticmethod
+    def summarize(summary_data, total_parameters, trainable_parameters, model_size, total_training_modes,
+                  total_flops, **summarize_kwargs) -> None:
+        from lightning.pytorch.utilities.model_summary.model_summary import _format_summary_table
+
+        table = _format_summary_table(total_parameters, trainable_parameters, model_size, total_training_modes,
+                                      total_flops, *[column for column in summary_data if column[0] != "FLOPs"])
+        logging.getLogger("lightning.pytorch.callbacks.model_summary").info(
+            "\n" + "\n".join(line for line in table.splitlines() if "total flops" not in line.lower()))
+
+
+class _DropTips(logging.Filter):
+    """Lightning's "💡 Tip: … try installing litlogger / litmodels" advertisements."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("💡 Tip")
+
+
+_TIPS = _DropTips()
+
+
+def quiet_third_party() -> None:
+    """Filter Lightning's install tips and its ``isinstance(treespec, LeafSpec)`` deprecation warning
+    (Lightning's own call into torch's pytree; nothing a user can change), and print Lightning's messages
+    once, through the application's logging set-up (Hydra's) when there is one. Idempotent."""
+    for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero",
+                 "lightning_utilities.core.rank_zero"):
+        logger = logging.getLogger(name)
+        if _TIPS not in logger.filters:
+            logger.addFilter(_TIPS)
+    warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)")
+    if logging.getLogger().handlers:  # Hydra's handlers: Lightning's own would print every line twice
+        for name in ("lightning", "lightning.pytorch", "lightning.fabric"):
+            logging.getLogger(name).handlers.clear()

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from PIL import Image
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
@@ -43,14 +44,28 @@ def package_photos(min_side: int = 256) -> list[Path]:
     files = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".png", ".jpg"))
     keep = []
     for p in files:
-        im = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-        if im is not None and min(im.shape[:2]) >= min_side:
-            keep.append(p)
+        try:
+            with Image.open(p) as im:  # the header only
+                if min(im.size) >= min_side:
+                    keep.append(p)
+        except OSError:
+            continue
     return keep
 
 
 def _read_rgb(path: Path, max_side: int) -> np.ndarray:
-    im = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    im = None
+    if path.suffix.lower() == ".png":
+        # 8-bit PNGs through PIL, not libpng through OpenCV: the same pixels (checked on every
+        # scikit-image photo) without libpng's "iCCP: ... invalid rendering intent" warning on stderr
+        try:
+            with Image.open(path) as pil:
+                if pil.mode in ("RGB", "RGBA", "L", "LA", "P"):
+                    im = cv2.cvtColor(np.asarray(pil.convert("RGB")), cv2.COLOR_RGB2BGR)
+        except OSError:
+            pass
+    if im is None:
+        im = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if im is None:
         raise ValueError(f"cannot decode background image {path}")
     scale = max_side / max(im.shape[:2])

@@ -482,7 +482,7 @@ class PoseDataModule(L.LightningDataModule):
         if hp.num_workers > 0:
             cv2.setNumThreads(1)  # inherited by the forked workers: one core each, no pool to deadlock
         return DataLoader(dataset, batch_sampler=sampler, collate_fn=collate, num_workers=hp.num_workers,
-                          pin_memory=hp.pin_memory, worker_init_fn=seed_worker,
+                          pin_memory=bool(hp.pin_memory) and torch.cuda.is_available(), worker_init_fn=seed_worker,
                           persistent_workers=hp.num_workers > 0)
 
     def train_dataloader(self) -> DataLoader:

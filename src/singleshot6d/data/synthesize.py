@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import shutil
 from dataclasses import dataclass
@@ -45,6 +46,8 @@ from singleshot6d.data.backgrounds import BackgroundSource
 from singleshot6d.data.linemod import OCCLUSION_ORDER, mask_name
 from singleshot6d.data.meshes import available_objects, get_mesh
 from singleshot6d.data.render import RenderMesh, render
+
+log = logging.getLogger(__name__)
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "singleshot6d-synthetic/1"
@@ -292,7 +295,9 @@ def synthesize(
     linemod, bop = out / "linemod", out / "bop"
     _write_models(objs, linemod, bop, K, image_size)
     total = len(objs) * (num_train + num_test) + num_occlusion
-    bar = tqdm(total=total, desc=f"synthesize → {out}", unit="img", disable=not progress)
+    if progress:
+        log.info("rendering %d images into %s", total, out)
+    bar = tqdm(total=total, desc="synthesize", unit="img", disable=not progress)  # a short label
     for o in objs:
         folder = linemod / o.name
         for sub in ("JPEGImages", "labels", "mask"):

@@ -22,7 +22,7 @@ from singleshot6d.module import HEADLINE_METRICS, PoseModule
 from singleshot6d.checkpoint import resolve_checkpoint, stored_data_hparams
 from singleshot6d.config import check_data, instantiate_loggers, log_config
 from singleshot6d.tasks.common import scalar_metrics, write_json
-from singleshot6d.trainer import make_trainer
+from singleshot6d.trainer import make_trainer, quiet_third_party
 
 log = logging.getLogger(__name__)
 
@@ -112,6 +112,7 @@ def data_config(cfg: DictConfig, ckpt: str | None) -> tuple[DictConfig, str]:
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
     """Test a model; returns the scalar metrics (also in ``<run dir>/metrics.json``)."""
     out = Path(cfg.paths.output_dir)
+    quiet_third_party()
     module, ckpt = load_module(cfg)
     data, origin = data_config(cfg, ckpt)
     with open_dict(cfg):

@@ -12,7 +12,7 @@ from omegaconf import DictConfig
 from singleshot6d.checkpoint import resolve_checkpoint
 from singleshot6d.config import check_data, instantiate_callbacks, instantiate_loggers, log_config
 from singleshot6d.tasks.common import optimized_value, scalar_metrics, write_json  # noqa: F401 - optimized_value for train.py
-from singleshot6d.trainer import make_trainer
+from singleshot6d.trainer import make_trainer, quiet_third_party
 
 log = logging.getLogger(__name__)
 
@@ -21,6 +21,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     """Train (unless ``train=false``) and test the best checkpoint; returns the metrics written to
     ``<run dir>/metrics.json`` (plus ``best_checkpoint`` and ``resumed_from``)."""
     out = Path(cfg.paths.output_dir)
+    quiet_third_party()
     if (out / "checkpoints").exists() and any((out / "checkpoints").iterdir()):
         raise FileExistsError(f"{out} already holds checkpoints of another run; choose a new hydra.run.dir")
     pl.seed_everything(cfg.seed, workers=True)
