@@ -110,3 +110,36 @@ def test_train_and_eval_logs_are_quiet(tmp_path):
     log = proc.stdout + proc.stderr
     assert [n for n in NOISE if n in log] == []
     assert "Testing DataLoader 0: 100%" in log and "it/s]" in log  # tqdm, not Rich
+
+
+def test_heavy_parts_are_extras_and_the_test_extra_pulls_them():
+    import tomllib
+
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    required = " ".join(project["dependencies"])
+    extras = project["optional-dependencies"]
+    for package, extra in (("wandb", "wandb"), ("tensorboard", "tensorboard"), ("onnxruntime", "onnx"),
+                           ("onnxscript", "onnx"), ("hydra-optuna-sweeper", "sweeps"),
+                           ("hydra-submitit-launcher", "sweeps")):
+        assert package not in required and any(d.startswith(package) for d in extras[extra]), package
+    assert any(d.startswith("optuna>=2.10,<3") for d in extras["sweeps"])  # what the sweeper resolves to
+    assert "singleshot6d[wandb,tensorboard,onnx,sweeps]" in extras["test"]
+    assert project["scripts"]["singleshot6d"] == "singleshot6d.cli:main"
+    command_1 = next(line for line in (REPO / "README.md").read_text().splitlines() if "python train.py &&" in line)
+    assert 'pip install -e ".[wandb]"' in command_1  # the default logger=wandb gets its package
+
+
+def test_default_logger_without_wandb_logs_to_csv_and_says_so(tmp_path, monkeypatch, caplog):
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from singleshot6d import config
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=[f"paths.output_dir={tmp_path}"])
+    GlobalHydra.instance().clear()
+    monkeypatch.setattr(config, "has_module", lambda name: name != "wandb")
+    loggers = config.instantiate_loggers(cfg)
+    assert [type(logger).__name__ for logger in loggers] == ["CSVLogger"]
+    assert "pip install 'singleshot6d[wandb]'" in caplog.text

@@ -17,6 +17,7 @@ from singleshot6d.data.meshes import available_objects
 log = logging.getLogger(__name__)
 
 
+from singleshot6d.errors import MissingExtraError, has_module
 from singleshot6d.resolvers import RESOLVERS  # noqa: F401 - registers the config resolvers
 
 #: Shown when a real-data config finds no data (keyed by the `data=` choice).
@@ -95,6 +96,12 @@ def instantiate_loggers(cfg: DictConfig) -> list:
         if lcfg is None or "_target_" not in lcfg:
             continue
         extra: dict[str, Any] = {}
+        if name == "wandb" and not has_module("wandb"):
+            log.warning("logger=wandb: wandb is not installed, so this run logs to csv only "
+                        "(pip install 'singleshot6d[wandb]' for the offline W&B run)")
+            continue
+        if name == "tensorboard" and not (has_module("tensorboard") or has_module("tensorboardX")):
+            raise MissingExtraError("logger=tensorboard needs tensorboard: pip install 'singleshot6d[tensorboard]'")
         if name == "wandb":
             if lcfg.get("name") is None:
                 extra["name"] = f"{out.parent.name}_{out.name}" if _is_multirun() else out.name

@@ -40,6 +40,27 @@ def check_input_paths(cfg: DictConfig, keys: tuple[str, ...]) -> None:
             raise InputError(f"{key}={value}: no such file or folder")
 
 
+class MissingExtraError(ImportError):
+    """An optional part whose packages are not installed; the message names the pip extra."""
+
+
+def import_extra(module: str, extra: str):
+    """``import module`` or :class:`MissingExtraError` naming ``pip install 'singleshot6d[extra]'``."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as error:
+        raise MissingExtraError(f"{module} is not installed: pip install 'singleshot6d[{extra}]' "
+                                f"(or pip install -e '.[{extra}]' in a clone)") from error
+
+
+def has_module(module: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(module) is not None
+
+
 _UNKNOWN_KEY = re.compile(r"Could not override '([^']+)'|Could not delete from config\. '([^']+)' does not exist")
 _MISSING_OPTION = re.compile(r"Could not find '([^']+)'")
 _OPTIONS = re.compile(r"Available options in '([^']+)':\s*\n((?:\s+\S.*\n?)+)")
@@ -166,7 +187,7 @@ def config_error_message(error: BaseException, argv: list[str], config_name: str
         return (f"{typed[0] if typed else 'GROUP=null'}: a config group takes an option name; "
                 f"to leave the group out write ~{group}")
     for e in errors:
-        if isinstance(e, InputError) or getattr(e, "singleshot6d_input_error", False):
+        if isinstance(e, (InputError, MissingExtraError)) or getattr(e, "singleshot6d_input_error", False):
             return str(e)
         if isinstance(e, FileNotFoundError):  # a data folder, checkpoint or input the command names
             return str(e)

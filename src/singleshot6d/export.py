@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from .checkpoint import load_checkpoint
+from .errors import import_extra
 from .model import YoloPose, load_darknet_weights
 from .model.fast import fold_batchnorm
 
@@ -51,6 +52,7 @@ def export_onnx(model: YoloPose, path: str | Path, opset: int = 17, sample_size:
     path = Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} exists; remove it or pass overwrite=True (--overwrite)")
+    import_extra("onnx", "onnx")  # before the export: a missing extra is named, not a torch.onnx error
     net = fold_batchnorm(model).cpu()
     model.check_input(torch.zeros(1, 3, sample_size, sample_size))
     sample = torch.rand(1, 3, sample_size, sample_size, generator=torch.Generator().manual_seed(0))
@@ -94,7 +96,7 @@ def check_onnx(model: torch.nn.Module, path: str | Path,
 
 
 def _write_metadata(path: Path, values: Mapping[str, object]) -> None:
-    import onnx
+    onnx = import_extra("onnx", "onnx")
 
     proto = onnx.load(str(path))
     for key, value in values.items():
@@ -118,8 +120,7 @@ class OnnxPredictor:
     stride = YoloPose.stride
 
     def __init__(self, path: str | Path, providers: list[str] | None = None, threads: int | None = None):
-        import onnxruntime as ort
-
+        ort = import_extra("onnxruntime", "onnx")
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"ONNX model not found: {path}")
