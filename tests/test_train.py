@@ -380,3 +380,24 @@ def test_time_budget_never_trains_longer_than_max_epochs(tiny_data, tmp_path, mo
     assert callback.plan.epochs == 6 and trainer.current_epoch == 6 and clock.now == pytest.approx(15.0)
     with pytest.raises(ValueError):
         budget.plan_epochs(100, 0, 0, 10, 0.0, 5.0, 2)
+
+
+def test_pictures_keep_the_aspect_ratio_and_wandb_gets_curves_and_table(tiny_data, tmp_path, monkeypatch):
+    """Issue 16 point 6: overlay tiles are the 160×120 frames in their own aspect ratio (not the 64-px
+    square network input), and the offline W&B run holds the curves and the per-image table."""
+    import cv2
+
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_DIR", str(tmp_path / "wandb"))
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    out = tmp_path / "logs" / "train" / "runs" / "pictures"
+    cfg = compose_run("train", [*tiny_overrides(tiny_data, tmp_path / "logs"), "logger=wandb",
+                                "trainer.max_epochs=1", "module.visualization.axes=true"], out)
+    train(cfg)
+    grid = cv2.imread(str(out / "images" / "test.png"))
+    assert grid.shape[:2] == (120, 4 * 160 + 3 * 2)  # 4 tiles of 160×120 in a row, 2 px apart
+    run = next(out.glob("wandb/offline-run-*"))
+    media = [p.relative_to(run).as_posix() for p in run.rglob("*") if p.is_file()]
+    assert any("projection_accuracy" in m and m.endswith(".png") for m in media), media
+    assert any("add_accuracy" in m for m in media)
+    assert any("per_image" in m and m.endswith(".table.json") for m in media), media

@@ -113,3 +113,56 @@ def test_curve_plots_write_png(tmp_path):
         data = path.read_bytes()
         assert data.startswith(PNG_MAGIC) and len(data) > 5000
         assert cv2.imread(str(path)).shape[0] > 200
+
+
+def test_cuboids_have_a_dark_outline_and_labels_a_dark_backing():
+    from singleshot6d.viz import OUTLINE_COLOR, draw_label, draw_legend
+
+    white = np.full((480, 640, 3), 255, np.uint8)
+    pts = _points()
+    out = draw_cuboid(white, pts, PRED_COLOR, thickness=2)
+    a, b = CUBOID_EDGES[0]
+    mid = (pts[a] + pts[b]) / 2
+    normal = np.array([-(pts[b] - pts[a])[1], (pts[b] - pts[a])[0]])
+    normal /= np.linalg.norm(normal)
+    edge = np.round(mid + 2.0 * normal).astype(int)  # just beside the blue line: the outline
+    assert out[edge[1], edge[0]].max() < 120
+    assert (draw_cuboid(white, pts, outline=False) == 255).any(axis=2).sum() > 0
+    legend = draw_legend(np.full((100, 200, 3), 255, np.uint8))
+    assert tuple(legend[2, 2]) == OUTLINE_COLOR and (legend[:36, :16] == GT_COLOR).all(axis=2).any()
+    assert (legend[:36, :16] == PRED_COLOR).all(axis=2).any()
+    label = draw_label(np.full((60, 200, 3), 255, np.uint8), "score 0.93  2D err 3.1 px", (2, 40))
+    assert (label[40:, :] == OUTLINE_COLOR).all(axis=2).sum() > 100  # clipped into the image, dark box
+
+
+def test_pose_axes_point_along_the_rotated_axes():
+    from singleshot6d.viz import AXIS_COLORS, draw_axes
+
+    image = np.zeros((480, 640, 3), np.uint8)
+    out = draw_axes(image, LINEMOD_K, np.eye(3), np.array([0.0, 0.0, 0.6]), length=0.05)
+    u0, v0 = LINEMOD_K[0, 2], LINEMOD_K[1, 2]
+    x_end = int(round(u0 + LINEMOD_K[0, 0] * 0.05 / 0.6 * 0.5)), int(round(v0))
+    assert tuple(out[x_end[1], x_end[0]]) == AXIS_COLORS[0]  # halfway along +x: the x colour
+    behind = draw_axes(image, LINEMOD_K, np.eye(3), np.array([0.0, 0.0, -0.6]), length=0.05)
+    assert (behind == 0).all()
+
+
+def test_curves_mark_the_thresholds(tmp_path, monkeypatch):
+    from singleshot6d import viz
+
+    seen = {}
+    original = viz.plot_curves
+
+    def spy(*args, **kwargs):
+        seen.update(kwargs)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(viz, "plot_curves", spy)
+    summary = {"objects": {"duck": {"n": 2, "proj_curve": {"thresholds_px": [0, 5, 10], "accuracy": [0, 50, 100]},
+                                    "add_metric": "ADD",
+                                    "add_curve": {"fractions": [0.0, 0.1, 0.2], "accuracy": [0, 40, 90]}}},
+               "mean": {}}
+    assert viz.plot_projection_curves(tmp_path / "p.png", summary).stat().st_size > 1000
+    assert seen["threshold"] == 5.0 and seen["threshold_label"] == "5 px"
+    viz.plot_add_curves(tmp_path / "a.png", summary)
+    assert seen["threshold"] == 0.1 and seen["threshold_label"] == "10% d"

@@ -25,6 +25,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import cv2
 import lightning.pytorch as pl
 import numpy as np
 import torch
@@ -33,7 +34,8 @@ from singleshot6d.checkpoint import (CHECKPOINT_KEY, build_net, checkpoint_metad
                                      metadata_entry, object_metadata, read_entry)
 from singleshot6d.geometry import ObjectModel, solve_pnp
 from singleshot6d.loss import LossWeights, RegionLoss
-from singleshot6d.metrics import BopResult, DetectionEvaluator, PoseEvaluator, detection_box, write_bop_csv
+from singleshot6d.metrics import (BopResult, DetectionEvaluator, PoseEvaluator, add_error, adds_error, detection_box,
+                                  projection_error, write_bop_csv)
 from singleshot6d.model.head import LABEL_CLASS, label_points
 from singleshot6d.pipeline import PosePipeline
 from singleshot6d.safety import NonFiniteLossGuard
@@ -115,7 +117,7 @@ class PoseModule(pl.LightningModule):
         self.detection_iou = float(evaluation.pop("detection_iou", 0.5))
         self.fps_warmup_images = int(evaluation.pop("fps_warmup_images", 4))
         self.evaluator_kwargs = evaluation
-        self.viz_cfg = {"num_images": 16, "columns": 4, "every_n_epochs": 1, "min_score": 0.5,
+        self.viz_cfg = {"num_images": 16, "columns": 4, "every_n_epochs": 1, "min_score": 0.5, "tile_size": 320, "axes": False,
                         **dict(visualization or {})}
         self.loss_guard = NonFiniteLossGuard(max_nonfinite_steps)
         self.objects: dict[int, ObjectModel] = {}  # full models (vertices, faces) from the datamodule
@@ -266,6 +268,7 @@ class PoseModule(pl.LightningModule):
             "poses": PoseEvaluator(self.objects, **self.evaluator_kwargs),
             "detections": DetectionEvaluator(self.detection_iou, {i: o.name for i, o in self.objects.items()}),
             "overlays": [],
+            "table": [],  # test: one row per GT object (image, object, score, 2D error px, ADD(-S) mm)
             "bop": [],
             "seconds": 0.0,
             "images": 0,
@@ -293,8 +296,9 @@ class PoseModule(pl.LightningModule):
         metas = batch.get("meta") or [{} for _ in detections]
         for b, dets in enumerate(detections):
             W, H = (int(v) for v in sizes[b])
-            gt_cls, gt_points = [], []
+            gt_cls, gt_points, gt_errors = [], [], []
             meta = metas[b]
+            wanted = stage == "test" or len(state["overlays"]) < self._num_overlays(stage)
             key = meta.get("path") or (meta.get("scene_id"), meta.get("im_id"), b)
             for n, row in enumerate(targets[b]):
                 if row[LABEL_CLASS] < 0:
@@ -308,6 +312,11 @@ class PoseModule(pl.LightningModule):
                                    image_key=key, image_size=(W, H))
                 gt_cls.append(cls)
                 gt_points.append(points)
+                if wanted:  # per-pose errors for the tile labels and the per-image table
+                    gt_errors.append(self._pose_errors(cls, Ks[b], R_gt, t_gt, det if has else None))
+                    if stage == "test":
+                        state["table"].append([Path(str(meta.get("path") or key)).name, self.objects[cls].name,
+                                               *gt_errors[-1]])
             state["detections"].add(
                 [d.cls for d in dets], [d.score for d in dets],
                 np.array([detection_box(d.points) for d in dets]).reshape(-1, 4),
@@ -321,7 +330,7 @@ class PoseModule(pl.LightningModule):
             if len(state["overlays"]) < self._num_overlays(stage):
                 # predictions of the classes in the image, and confident ones of other classes
                 shown = [d for d in dets if d.cls in gt_cls or d.score >= float(self.viz_cfg["min_score"])]
-                state["overlays"].append(self._overlay(images[b], (W, H), gt_points, shown))
+                state["overlays"].append(self._overlay(images[b], (W, H), meta, Ks[b], gt_points, gt_errors, shown))
 
     def _gt_pose(self, cls, points, K, R_all, t_all, b, n) -> tuple[np.ndarray, np.ndarray]:
         if self.gt_pose == "dataset" and R_all is not None and t_all is not None:
@@ -339,16 +348,41 @@ class PoseModule(pl.LightningModule):
             return 0
         return int(self.viz_cfg["num_images"])
 
-    @staticmethod
-    def _overlay(image: torch.Tensor, size: tuple[int, int], gt_points: list, dets: list) -> np.ndarray:
-        """The network input (square) with GT (green) and predicted (blue) cuboids, points rescaled to it."""
-        rgb = (image.detach().float().clamp(0, 1).permute(1, 2, 0).cpu().numpy() * 255).round().astype(np.uint8)
-        scale = np.array([rgb.shape[1] / size[0], rgb.shape[0] / size[1]])
+    def _pose_errors(self, cls: int, K, R_gt, t_gt, det) -> tuple:
+        """(score, 2D projection error px, ADD(-S) mm) of the estimate of one GT pose; Nones when none."""
+        if det is None:
+            return (None, None, None)
+        obj = self.objects[cls]
+        proj = projection_error(obj.vertices, K, R_gt, t_gt, det.R, det.t)
+        add_fn = adds_error if obj.symmetric and self.evaluator_kwargs.get("adds_for_symmetric", True) else add_error
+        return (round(float(det.score), 3), round(proj, 2), round(1000 * add_fn(obj.vertices, R_gt, t_gt, det.R, det.t), 1))
+
+    def _overlay(self, image: torch.Tensor, size: tuple[int, int], meta: dict, K, gt_points: list,
+                 gt_errors: list, dets: list) -> np.ndarray:
+        """A tile in the image's own aspect ratio: the original image (its file when readable, else the
+        network input stretched back to W×H) at most ``visualization.tile_size`` px wide or high, GT
+        cuboids green, predictions blue (each over a dark outline), optional pose axes
+        (``visualization.axes``), a legend, and the score and the 2D error of each GT object."""
+        W, H = size
+        original = _read_rgb(meta.get("path"), (W, H))
+        if original is None:
+            rgb = (image.detach().float().clamp(0, 1).permute(1, 2, 0).cpu().numpy() * 255).round().astype(np.uint8)
+            original = cv2.resize(rgb, (W, H), interpolation=cv2.INTER_LINEAR)
+        s = min(1.0, float(self.viz_cfg.get("tile_size", 320)) / max(W, H))
+        out = cv2.resize(original, (max(round(W * s), 1), max(round(H * s), 1)), interpolation=cv2.INTER_AREA)
+        scale = np.array([out.shape[1] / W, out.shape[0] / H])
+        K_tile = np.diag([scale[0], scale[1], 1.0]) @ np.asarray(K, np.float64)
         for p in gt_points:
-            rgb = viz.draw_cuboid(rgb, p * scale, viz.GT_COLOR)
+            out = viz.draw_cuboid(out, p * scale, viz.GT_COLOR)
         for d in dets:
-            rgb = viz.draw_cuboid(rgb, d.points * scale, viz.PRED_COLOR)
-        return rgb
+            out = viz.draw_cuboid(out, d.points * scale, viz.PRED_COLOR)
+            if self.viz_cfg.get("axes") and d.pnp_ok and d.cls in self.objects:
+                out = viz.draw_axes(out, K_tile, d.R, d.t, 0.5 * float(self.objects[d.cls].diameter))
+        viz.draw_legend(out)
+        for k, (score, proj, _) in enumerate(gt_errors[:3]):
+            text = "no estimate" if score is None else f"score {score:.2f}  2D err {proj:.1f} px"
+            viz.draw_label(out, text, (2, out.shape[0] - 16 * (k + 1)))
+        return out
 
     def _finish(self, stage: str) -> None:
         state = self._stage_state.pop(stage)
@@ -387,8 +421,15 @@ class PoseModule(pl.LightningModule):
             self._log_image(f"{stage}/overlays", grid)
         if stage == "test":
             plots = out / "plots"
-            viz.plot_projection_curves(plots / "test_projection_accuracy.png", summary)
-            viz.plot_add_curves(plots / "test_add_accuracy.png", summary)
+            fractions = list(self.evaluator_kwargs.get("add_fractions") or [0.1])
+            curves = [viz.plot_projection_curves(plots / "test_projection_accuracy.png", summary,
+                                                 float(self.evaluator_kwargs.get("proj_threshold_px", 5.0))),
+                      viz.plot_add_curves(plots / "test_add_accuracy.png", summary, float(fractions[0]))]
+            for png in curves:  # the curves and the per-image table to W&B / TensorBoard as well
+                self._log_image(f"test/{png.stem.removeprefix('test_')}",
+                                cv2.cvtColor(cv2.imread(str(png)), cv2.COLOR_BGR2RGB))
+            self._log_table("test/per_image", ["image", "object", "score", "proj_err_px", "add_err_mm"],
+                            state["table"])
             if det_summary is not None and det_summary["classes"]:
                 viz.plot_pr_curves(plots / "test_precision_recall.png", det_summary)
             # an empty result is a valid result: the CSV is always written (header only without detections)
@@ -401,6 +442,14 @@ class PoseModule(pl.LightningModule):
     def _output_dir(self) -> Path:
         return Path(self.trainer.default_root_dir)
 
+    def _log_table(self, key: str, columns: list[str], rows: list[list]) -> None:
+        """A table to the W&B loggers (offline runs included)."""
+        from lightning.pytorch.loggers import WandbLogger
+
+        for logger in self.loggers:
+            if isinstance(logger, WandbLogger) and rows:
+                logger.log_table(key=key, columns=columns, data=rows, step=self.global_step)
+
     def _log_image(self, key: str, image: np.ndarray) -> None:
         """Send an RGB uint8 image to the loggers that take images (wandb, TensorBoard)."""
         from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
@@ -410,6 +459,16 @@ class PoseModule(pl.LightningModule):
                 logger.log_image(key=key, images=[image], step=self.global_step)
             elif isinstance(logger, TensorBoardLogger):
                 logger.experiment.add_image(key, image, self.global_step, dataformats="HWC")
+
+
+def _read_rgb(path, size: tuple[int, int]) -> np.ndarray | None:
+    """The image file at ``path`` as RGB if it reads and has ``size`` (W, H), else None."""
+    if not path or not Path(str(path)).is_file():
+        return None
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None or (bgr.shape[1], bgr.shape[0]) != tuple(size):
+        return None
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 def record_time(state: dict[str, Any], images: int, seconds: float, warmup_images: int) -> None:

@@ -1,4 +1,6 @@
-"""Pictures: cuboid overlays (predicted blue, ground truth green) and accuracy / PR curves as PNG.
+"""Pictures: cuboid overlays (predicted blue, ground truth green, each over a dark outline so it stays
+visible on any background), optional pose axes, labels on a dark backing, a legend, and accuracy / PR
+curves as PNG with the thresholds marked.
 
 Overlay functions are pure: an RGB uint8 image (H,W,3) in, a new image out. Points are pixels in
 the control-point order of docs/method.md (centroid, then the 8 box corners, binary xyz, z fastest).
@@ -17,6 +19,10 @@ from singleshot6d.model.head import NUM_KEYPOINTS
 #: RGB colours of predicted and ground-truth cuboids.
 PRED_COLOR = (0, 0, 255)
 GT_COLOR = (0, 255, 0)
+#: The dark outline under every coloured line and the backing of text.
+OUTLINE_COLOR = (0, 0, 0)
+#: Pose axes x, y, z (RGB).
+AXIS_COLORS = ((255, 60, 60), (255, 220, 0), (0, 220, 255))
 
 #: The 12 box edges as pairs of control-point indices (1…8): corners whose binary xyz index
 #: (index − 1) differs in exactly one bit.
@@ -41,11 +47,13 @@ def draw_cuboid(
     color: tuple[int, int, int] = PRED_COLOR,
     thickness: int = 2,
     centroid_radius: int = 3,
+    outline: bool = True,
 ) -> np.ndarray:
     """A copy of ``image`` (H,W,3) RGB uint8 with the cuboid of ``points`` (9,2) px drawn in ``color``.
 
     Draws the 12 edges between the 8 corners (points 1…8) and a filled dot at the centroid
-    (point 0). Edges or the dot with a non-finite end point are left out.
+    (point 0), over a dark outline 2 px wider (``outline``) so the colour shows on dark and light
+    backgrounds. Edges or the dot with a non-finite end point are left out.
     """
     out = _check_image(image).copy()
     p = np.asarray(points, dtype=np.float64)
@@ -54,12 +62,54 @@ def draw_cuboid(
     finite = np.isfinite(p).all(axis=1)
     q = np.round(np.clip(np.nan_to_num(p), -_COORD_LIMIT, _COORD_LIMIT)).astype(np.int64)
     color = tuple(int(c) for c in color)
-    for a, b in CUBOID_EDGES:
-        if finite[a] and finite[b]:
-            cv2.line(out, (int(q[a, 0]), int(q[a, 1])), (int(q[b, 0]), int(q[b, 1])), color, thickness, cv2.LINE_AA)
-    if finite[0]:
-        cv2.circle(out, (int(q[0, 0]), int(q[0, 1])), centroid_radius, color, -1, cv2.LINE_AA)
+    layers = ([(OUTLINE_COLOR, thickness + 2, centroid_radius + 1)] if outline else []) + [(color, thickness, centroid_radius)]
+    for colour, width, radius in layers:  # the dark outline first, the colour on top
+        for a, b in CUBOID_EDGES:
+            if finite[a] and finite[b]:
+                cv2.line(out, (int(q[a, 0]), int(q[a, 1])), (int(q[b, 0]), int(q[b, 1])), colour, width, cv2.LINE_AA)
+        if finite[0]:
+            cv2.circle(out, (int(q[0, 0]), int(q[0, 1])), radius, colour, -1, cv2.LINE_AA)
     return out
+
+
+def draw_axes(image: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, length: float,
+              thickness: int = 2) -> np.ndarray:
+    """A copy of ``image`` with the object's x, y, z axes (:data:`AXIS_COLORS`, ``length`` metres from its
+    origin) projected with K under the pose (R, t), each over a dark outline."""
+    out = _check_image(image).copy()
+    ends = np.vstack([np.zeros(3), np.eye(3) * float(length)]) @ np.asarray(R, np.float64).T + np.asarray(t, np.float64)
+    if (ends[:, 2] <= 1e-6).any():
+        return out  # behind the camera
+    uv = ends @ np.asarray(K, np.float64).T
+    q = np.round(np.clip(uv[:, :2] / uv[:, 2:], -_COORD_LIMIT, _COORD_LIMIT)).astype(np.int64)
+    for colour, width in ((OUTLINE_COLOR, thickness + 2), (None, thickness)):
+        for axis in range(3):
+            c = colour or AXIS_COLORS[axis]
+            cv2.line(out, (int(q[0, 0]), int(q[0, 1])), (int(q[axis + 1, 0]), int(q[axis + 1, 1])), c, width, cv2.LINE_AA)
+    return out
+
+
+def draw_label(image: np.ndarray, text: str, origin: tuple[int, int], color=(255, 255, 255),
+               scale: float = 0.4) -> np.ndarray:
+    """``text`` with its top-left corner at ``origin`` (clipped into the image) on a dark box, in place."""
+    (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+    x = int(np.clip(origin[0], 0, max(image.shape[1] - w - 2, 0)))
+    y = int(np.clip(origin[1], 0, max(image.shape[0] - h - base - 2, 0)))
+    cv2.rectangle(image, (x, y), (x + w + 2, y + h + base + 2), OUTLINE_COLOR, -1)
+    cv2.putText(image, text, (x + 1, y + h + 1), cv2.FONT_HERSHEY_SIMPLEX, scale, tuple(int(c) for c in color), 1,
+                cv2.LINE_AA)
+    return image
+
+
+def draw_legend(image: np.ndarray) -> np.ndarray:
+    """The colour key at the top-left corner, in place: a green and a blue swatch (each outlined) before
+    ``ground truth`` and ``prediction`` in white on a dark box (blue text on dark would not read)."""
+    for row, (text, colour) in enumerate((("ground truth", GT_COLOR), ("prediction", PRED_COLOR))):
+        y = 2 + 16 * row
+        cv2.rectangle(image, (2, y), (15, y + 13), OUTLINE_COLOR, -1)
+        cv2.rectangle(image, (4, y + 2), (13, y + 11), colour, -1)
+        draw_label(image, text, (16, y))
+    return image
 
 
 def draw_poses(
@@ -135,9 +185,15 @@ def plot_curves(
     ylabel: str = "correct poses (%)",
     title: str = "",
     mean: Sequence[float] | None = None,
+    threshold: float | None = None,
+    threshold_label: str = "",
 ) -> Path:
-    """Line plot, one line per entry of ``curves`` (name → values at ``x``), plus a bold ``mean``."""
+    """Line plot, one line per entry of ``curves`` (name → values at ``x``), plus a bold ``mean`` and a
+    dashed vertical line at ``threshold`` (the metric's default, labelled ``threshold_label``)."""
     fig, ax = _figure()
+    if threshold is not None:
+        ax.axvline(float(threshold), color="grey", linestyle="--", linewidth=1.2,
+                   label=threshold_label or f"threshold {threshold:g}")
     for name, y in curves.items():
         ax.plot(x, y, label=name, linewidth=1.2)
     if mean is not None:
@@ -149,30 +205,34 @@ def plot_curves(
     ax.grid(True, alpha=0.3)
     if title:
         ax.set_title(title)
-    if curves or mean is not None:
+    if curves or mean is not None or threshold is not None:
         ax.legend(fontsize=7, ncol=2, loc="lower right")
     return _save(fig, path)
 
 
-def plot_projection_curves(path: str | Path, summary: Mapping) -> Path:
-    """2D projection accuracy vs pixel threshold, one line per object, from ``PoseEvaluator.summary()``."""
+def plot_projection_curves(path: str | Path, summary: Mapping, threshold_px: float | None = 5.0) -> Path:
+    """2D projection accuracy vs pixel threshold, one line per object, from ``PoseEvaluator.summary()``;
+    ``threshold_px`` (proj5's 5 px) marked."""
     objects = {k: v["proj_curve"] for k, v in summary["objects"].items() if v["n"] > 0}
     x = next(iter(objects.values()))["thresholds_px"] if objects else [0, 1]
     mean = summary["mean"].get("proj_curve", {}).get("accuracy")
     return plot_curves(
         path, x, {k: v["accuracy"] for k, v in objects.items()}, "threshold (px)",
         title="2D projection", mean=mean if len(objects) > 1 else None,
+        threshold=threshold_px, threshold_label=f"{threshold_px:g} px" if threshold_px is not None else "",
     )
 
 
-def plot_add_curves(path: str | Path, summary: Mapping) -> Path:
-    """ADD(-S) accuracy vs threshold as a fraction of the diameter, one line per object."""
+def plot_add_curves(path: str | Path, summary: Mapping, threshold: float | None = 0.1) -> Path:
+    """ADD(-S) accuracy vs threshold as a fraction of the diameter, one line per object; ``threshold``
+    (add10's 10 % of the diameter) marked."""
     objects = {k: v for k, v in summary["objects"].items() if v["n"] > 0}
     x = next(iter(objects.values()))["add_curve"]["fractions"] if objects else [0, 1]
     mean = summary["mean"].get("add_curve", {}).get("accuracy")
     return plot_curves(
         path, x, {f"{k} ({v['add_metric']})": v["add_curve"]["accuracy"] for k, v in objects.items()},
         "threshold (fraction of the diameter)", title="ADD(-S)", mean=mean if len(objects) > 1 else None,
+        threshold=threshold, threshold_label=f"{threshold:.0%} d" if threshold is not None else "",
     )
 
 

@@ -39,8 +39,9 @@ def detection_record(det: Detection, spec: ModelSpec) -> dict:
 
 
 def draw_detections(image: np.ndarray, detections: Sequence[Detection], spec: ModelSpec) -> np.ndarray:
-    """A copy of ``image`` (RGB uint8) with each detection's cuboid (blue, :data:`viz.PRED_COLOR`)
-    and a ``name score`` label at its top-left corner (``PnP failed`` appended when it did)."""
+    """A copy of ``image`` (RGB uint8) with each detection's cuboid (blue, :data:`viz.PRED_COLOR`, over a
+    dark outline) and a ``name score`` label on a dark box at its top-left corner (``PnP failed``
+    appended when it did)."""
     out = np.ascontiguousarray(image)
     for det in detections:
         out = viz.draw_cuboid(out, det.points, viz.PRED_COLOR)
@@ -49,8 +50,7 @@ def draw_detections(image: np.ndarray, detections: Sequence[Detection], spec: Mo
             continue
         x, y = np.clip(points.min(axis=0), 0, [out.shape[1] - 1, out.shape[0] - 1]).astype(int)
         label = f"{spec.object(det.cls).name} {det.score:.2f}" + ("" if det.pnp_ok else " PnP failed")
-        cv2.putText(out, label, (int(x), max(int(y) - 4, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                    viz.PRED_COLOR, 1, cv2.LINE_AA)
+        viz.draw_label(out, label, (int(x), max(int(y) - 18, 0)), scale=0.45)  # white on a dark box
     return out
 
 

@@ -14,4 +14,6 @@ visualization:
   columns: 4
   every_n_epochs: 1
   min_score: 0.5  # predictions of classes absent from an image are drawn from this score on
+  tile_size: 320  # tiles: the original image in its aspect ratio, at most this many px wide or high
+  axes: false  # true: also the predicted pose's x (red), y (yellow), z (cyan) axes, half the diameter long
 max_nonfinite_steps: 10  # a NaN/inf loss skips its step; this many in a row stop the run
