@@ -146,10 +146,14 @@ def test_no_validation_run_returns_no_optimized_metric_with_a_warning(tiny_data,
     assert optimized_value({"val/proj5_best": 12.5}, "val/proj5_best") == 12.5
 
 
-def test_resume_last_continues_in_a_new_directory_with_wandb_offline(tiny_data, tmp_path, monkeypatch):
+def offline_wandb(monkeypatch, tmp_path: Path) -> None:
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_DIR", str(tmp_path / "wandb"))
     monkeypatch.setenv("WANDB_SILENT", "true")
+
+
+def test_resume_last_continues_in_a_new_directory_with_wandb_offline(tiny_data, tmp_path, monkeypatch):
+    offline_wandb(monkeypatch, tmp_path)
     first = tmp_path / "logs" / "train" / "runs" / "first"
     cfg = compose_run("train", [*tiny_overrides(tiny_data, tmp_path / "logs"), "logger=wandb",
                                 "trainer.max_epochs=1", "test=false"], first)
@@ -387,9 +391,7 @@ def test_pictures_keep_the_aspect_ratio_and_wandb_gets_curves_and_table(tiny_dat
     square network input), and the offline W&B run holds the curves and the per-image table."""
     import cv2
 
-    monkeypatch.setenv("WANDB_MODE", "offline")
-    monkeypatch.setenv("WANDB_DIR", str(tmp_path / "wandb"))
-    monkeypatch.setenv("WANDB_SILENT", "true")
+    offline_wandb(monkeypatch, tmp_path)
     out = tmp_path / "logs" / "train" / "runs" / "pictures"
     cfg = compose_run("train", [*tiny_overrides(tiny_data, tmp_path / "logs"), "logger=wandb",
                                 "trainer.max_epochs=1", "module.visualization.axes=true"], out)
