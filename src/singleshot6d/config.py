@@ -116,6 +116,14 @@ def instantiate_loggers(cfg: DictConfig) -> list:
     return loggers
 
 
+def close_loggers(loggers: list) -> None:
+    """End the W&B runs of ``loggers``: Lightning leaves them open, and the next job of a multirun (same
+    process) would otherwise write into this job's run."""
+    for logger in loggers:
+        if type(logger).__name__ == "WandbLogger" and getattr(logger, "_experiment", None) is not None:
+            logger.experiment.finish()
+
+
 def _is_multirun() -> bool:
     return HydraConfig.initialized() and str(HydraConfig.get().mode) == "RunMode.MULTIRUN"
 

@@ -20,7 +20,7 @@ import lightning.pytorch as pl
 from singleshot6d.model import load_darknet_weights
 from singleshot6d.module import HEADLINE_METRICS, PoseModule
 from singleshot6d.checkpoint import resolve_checkpoint, stored_data_hparams
-from singleshot6d.config import check_data, instantiate_loggers, log_config
+from singleshot6d.config import check_data, close_loggers, instantiate_loggers, log_config
 from singleshot6d.tasks.common import scalar_metrics, write_json
 from singleshot6d.trainer import make_trainer, quiet_third_party
 
@@ -127,8 +127,11 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     log.info("images: %d", len(datamodule.records["test"]))
     loggers = instantiate_loggers(cfg)
     trainer = make_trainer(cfg.trainer, callbacks=[], logger=loggers or False, budget=False)
-    log_config(loggers, cfg, module)
-    trainer.test(module, datamodule=datamodule)
+    try:
+        log_config(loggers, cfg, module)
+        trainer.test(module, datamodule=datamodule)
+    finally:
+        close_loggers(loggers)
     metrics: dict[str, Any] = scalar_metrics(trainer)
     table = results_table(module.test_summary["poses"])
     (out / "results.md").write_text(table + "\n")

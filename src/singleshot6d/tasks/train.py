@@ -10,7 +10,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 
 from singleshot6d.checkpoint import resolve_checkpoint
-from singleshot6d.config import check_data, instantiate_callbacks, instantiate_loggers, log_config
+from singleshot6d.config import check_data, close_loggers, instantiate_callbacks, instantiate_loggers, log_config
 from singleshot6d.tasks.common import optimized_value, scalar_metrics, write_json  # noqa: F401 - optimized_value for train.py
 from singleshot6d.trainer import make_trainer, quiet_third_party
 
@@ -31,14 +31,17 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     module = instantiate(cfg.module)
     loggers = instantiate_loggers(cfg)
     trainer = make_trainer(cfg.trainer, callbacks=instantiate_callbacks(cfg.get("callbacks")), logger=loggers or False)
-    log_config(loggers, cfg, module)
-    if cfg.get("train", True):
-        trainer.fit(module, datamodule=datamodule, ckpt_path=resume)
-    metrics: dict[str, Any] = scalar_metrics(trainer)
-    best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
-    if cfg.get("test", True):
-        trainer.test(module, datamodule=datamodule, ckpt_path=best or None)
-        metrics.update(scalar_metrics(trainer))
+    try:
+        log_config(loggers, cfg, module)
+        if cfg.get("train", True):
+            trainer.fit(module, datamodule=datamodule, ckpt_path=resume)
+        metrics: dict[str, Any] = scalar_metrics(trainer)
+        best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
+        if cfg.get("test", True):
+            trainer.test(module, datamodule=datamodule, ckpt_path=best or None)
+            metrics.update(scalar_metrics(trainer))
+    finally:
+        close_loggers(loggers)
     metrics.update(best_checkpoint=best or None, resumed_from=resume, output_dir=str(out))
     if trainer.is_global_zero:  # under DDP every rank has the same (gathered) metrics; one writes them
         write_json(out / "metrics.json", metrics)
