@@ -1,5 +1,6 @@
 # Optuna (TPE) search over a few hyper-parameters, maximising `optimized_metric` (what train.py returns):
 #   python train.py -m -cd sweeps -cn optuna [overrides]     (hydra.sweeper.n_trials=… to change the budget)
+# → logs/train/multiruns/<time>/optuna.md and optuna.csv (one row per trial: the sampled values, metrics).
 defaults:
   - train
   - override hydra/sweeper: optuna
@@ -23,6 +24,6 @@ hydra:
       loss.weights.conf_object: interval(1.0, 10.0)
   callbacks:
     gather:
-      _target_: sweeps.gather.GatherMetrics
+      _target_: singleshot6d.sweeps.GatherMetrics
       columns: [val/proj5_best, test/proj5, test/add10]
       name: optuna

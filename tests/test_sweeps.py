@@ -21,46 +21,112 @@ TRAIN = ["data.image_size=64", "data.train_sizes=[64]", "data.val_max_images=4",
          "trainer.enable_progress_bar=false", "~callbacks.progress_bar", "loss.pretrain_epochs=0"]
 
 
-def run(script: str, args: list[str]) -> subprocess.CompletedProcess:
+def run(script: str, args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    """``python <repo>/<script> args`` as a user types it, started in ``cwd`` (outputs land under it)."""
     env = {**os.environ, "HYDRA_FULL_ERROR": "1"}
-    proc = subprocess.run([sys.executable, script, *args], cwd=REPO, env=env, capture_output=True, text=True,
-                          timeout=600)
+    proc = subprocess.run([sys.executable, str(REPO / script), *args], cwd=cwd, env=env, capture_output=True,
+                          text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return proc
 
 
+def only(pattern: str, root: Path) -> Path:
+    found = sorted(root.glob(pattern))
+    assert len(found) == 1, (pattern, found)
+    return found[0]
+
+
 @pytest.fixture(scope="module")
 def confidence_sweep(tmp_path_factory):
+    """The documented confidence sweep with no hydra.sweep.dir and no paths.* override, started in a
+    folder other than the repository (the sweep folder comes from that working directory)."""
     tmp = tmp_path_factory.mktemp("sweep")
-    sweep_dir = tmp / "confidence"
-    run("train.py", ["-m", "-cd", "sweeps", "-cn", "confidence", *DATA, *TRAIN, f"paths.data_dir={tmp}/data",
-                     f"paths.log_dir={tmp}/logs", f"hydra.sweep.dir={sweep_dir}"])
-    return tmp, sweep_dir
+    run("train.py", ["-m", "-cd", str(REPO / "sweeps"), "-cn", "confidence", *DATA, *TRAIN], cwd=tmp)
+    return tmp, only("logs/train/multiruns/*", tmp)
 
 
 @pytest.mark.slow
 def test_confidence_multirun_runs_two_jobs_and_gathers_them(confidence_sweep):
-    _, sweep_dir = confidence_sweep
+    tmp, sweep_dir = confidence_sweep
     jobs = sorted(p.parent.name for p in sweep_dir.glob("*/metrics.json"))
     assert jobs == ["0", "1"]
     used = [yaml.safe_load((sweep_dir / j / ".hydra" / "config.yaml").read_text())["loss"]["conf_threshold_px"]
             for j in jobs]
     assert used == [30.0, 80.0]
+    assert (tmp / "data" / "synthetic").is_dir()  # the data cache of the working directory too
     rows = list(csv.DictReader((sweep_dir / "confidence.csv").open()))
     assert [r["loss.conf_threshold_px"] for r in rows] == ["30", "80"]
+    # the swept key and the metrics, not every shared override (model=tiny, data.*, trainer.* …)
+    assert list(rows[0]) == ["job", "job_dir", "loss.conf_threshold_px", "val/proj5_best", "test/proj5",
+                             "test/add10", "test/5cm5deg", "test/iou50"]
+    assert [Path(r["job_dir"]) for r in rows] == [sweep_dir / "0", sweep_dir / "1"]
     assert all(0 <= float(r["test/proj5"]) <= 100 for r in rows)
-    assert (sweep_dir / "confidence.md").read_text().startswith("| job | loss.conf_threshold_px |")
+    md = (sweep_dir / "confidence.md").read_text()
+    assert md.startswith("| job | loss.conf_threshold_px |") and "| [0](0/) | 30 |" in md
+
+
+@pytest.mark.slow
+def test_plain_multirun_of_the_readme_needs_no_sweep_dir(tmp_path):
+    """`python train.py -m debug=fast_dev_run seed=1,2` (issue 16, point 1) with tiny settings."""
+    proc = run("train.py", ["-m", "debug=fast_dev_run", "seed=1,2", *DATA, *TRAIN[:3]], cwd=tmp_path)
+    sweep_dir = only("logs/debug/multiruns/*", tmp_path)
+    assert sorted(p.parent.name for p in sweep_dir.glob("*/metrics.json")) == ["0", "1"]
+    assert "HydraConfig was not set" not in proc.stderr
 
 
 @pytest.mark.slow
 def test_resolution_sweep_evaluates_one_checkpoint_at_each_size(confidence_sweep):
     tmp, sweep_dir = confidence_sweep
     ckpt = json.loads((sweep_dir / "0" / "metrics.json").read_text())["best_checkpoint"]
-    out = tmp / "resolution"
-    run("eval.py", ["-m", "-cd", "sweeps", "-cn", "resolution", f"ckpt_path={ckpt}", *DATA,
-                    f"paths.data_dir={tmp}/data", f"paths.log_dir={tmp}/logs", f"hydra.sweep.dir={out}",
-                    "data.test_size=64,96"])
+    # no data overrides: the checkpoint brings its run's (tiny) data; only the sizes are made small
+    run("eval.py", ["-m", "-cd", str(REPO / "sweeps"), "-cn", "resolution", f"ckpt_path={ckpt}",
+                    "data.test_size=64,96"], cwd=tmp)
+    out = only("logs/eval/multiruns/*", tmp)
     rows = list(csv.DictReader((out / "resolution.csv").open()))
     assert [r["data.test_size"] for r in rows] == ["64", "96"]
+    assert list(rows[0]) == ["job", "job_dir", "data.test_size", "test/proj5", "test/add10", "test/5cm5deg",
+                             "test/iou50", "test/fps"]  # not ckpt_path: every job shares it
     assert all(float(r["test/fps"]) > 0 and 0 <= float(r["test/proj5"]) <= 100 for r in rows)
     assert "test/fps" in (out / "resolution.md").read_text()
+
+
+@pytest.mark.slow
+def test_eval_best_reproduces_the_runs_test_on_its_own_data(confidence_sweep):
+    """`python eval.py ckpt_path=best` (issue 16, point 3): the newest run's best checkpoint, the data
+    that run was tested on (4 images, not the default 200), the same test metrics; the first lines
+    name the checkpoint, the data and the number of images."""
+    tmp, sweep_dir = confidence_sweep
+    proc = run("eval.py", ["ckpt_path=best"], cwd=tmp)
+    log = proc.stdout + proc.stderr
+    ckpt = log.split("checkpoint: ", 1)[1].split()[0]
+    job = Path(ckpt).parents[1]
+    trained = json.loads((job / "metrics.json").read_text())
+    assert trained["best_checkpoint"] == ckpt and job.parent == sweep_dir
+    assert "images: 4" in log and "from the checkpoint's training run" in log
+    assert "_train8_test4_" in log.split("data: ", 1)[1].splitlines()[0]
+    evaluated = json.loads(only("logs/eval/runs/*/metrics.json", tmp).read_text())
+    for key in ("test/proj5", "test/add10", "test/n_missing"):
+        assert evaluated[key] == trained[key], key
+    assert sorted(p.name.split("_")[2] for p in (tmp / "data" / "synthetic").iterdir()) == ["train8"]
+
+
+@pytest.mark.slow
+def test_eval_last_takes_overrides_over_the_stored_data(confidence_sweep, tmp_path):
+    tmp, _ = confidence_sweep
+    proc = run("eval.py", ["ckpt_path=last", "data.test_size=96", f"hydra.run.dir={tmp_path}/out"], cwd=tmp)
+    log = proc.stdout + proc.stderr
+    assert "checkpoints/last.ckpt" in log.split("checkpoint: ", 1)[1].splitlines()[0]
+    assert "at 96 px" in log and "data.test_size from the command line" in log
+
+
+def test_fps_leaves_out_the_warm_up_images():
+    """test/fps (issue 16, point 2): a slow first batch (warm-up) does not count."""
+    from singleshot6d.module import record_time, stage_fps
+
+    state = {"images": 0, "seconds": 0.0, "timed_images": 0, "timed_seconds": 0.0}
+    for seconds in (1.0, 0.5, 0.1, 0.1, 0.1, 0.1):  # batches of 2 images, the first two slow
+        record_time(state, 2, seconds, warmup_images=4)
+    assert state["images"] == 12 and stage_fps(state) == pytest.approx(8 / 0.4)
+    short = {"images": 0, "seconds": 0.0, "timed_images": 0, "timed_seconds": 0.0}
+    record_time(short, 2, 1.0, warmup_images=4)  # too short for a warm-up: every image counts
+    assert stage_fps(short) == pytest.approx(2.0)

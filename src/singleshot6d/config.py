@@ -17,52 +17,8 @@ from singleshot6d.data.meshes import available_objects
 log = logging.getLogger(__name__)
 
 
-# ---------------------------------------------------------------------- config resolvers
-# The `objects` list (object/ configs) is the one place objects are described; the data configs
-# derive PoseDataModule's per-name arguments from it with these resolvers.
-def _names(objects) -> list[str]:
-    return [str(o["name"]) for o in objects]
-
-
-def _by_name(objects, field: str) -> dict:
-    """{name: o[field]} for the objects whose field is set."""
-    return {str(o["name"]): o[field] for o in objects if o.get(field) is not None}
-
-
-def _where(objects, field: str) -> list[str]:
-    """Names of the objects whose boolean ``field`` is true."""
-    return [str(o["name"]) for o in objects if o.get(field)]
-
-
-def _obj_ids(objects) -> list[int] | None:
-    """BOP ids of the objects, or None (the datamodule derives them from the names) if any is unset (0)."""
-    ids = [int(o.get("obj_id") or 0) for o in objects]
-    return ids if all(ids) else None
-
-
-def _positions(objects) -> list[int]:
-    """Class index of each object: its position in the list."""
-    return list(range(len(objects)))
-
-
-def _slug(objects) -> str:
-    return "-".join(_names(objects))
-
-
-def _as_node(fn):
-    """Containers as OmegaConf nodes (OmegaConf.resolve cannot store a plain list or dict)."""
-    def wrapped(*args):
-        value = fn(*args)
-        return OmegaConf.create(value) if isinstance(value, (list, dict)) else value
-    return wrapped
-
-
-RESOLVERS = {"s6d.names": _names, "s6d.by_name": _by_name, "s6d.where": _where, "s6d.obj_ids": _obj_ids,
-             "s6d.positions": _positions,
-             "s6d.slug": _slug}
-for _name, _fn in RESOLVERS.items():
-    if not OmegaConf.has_resolver(_name):
-        OmegaConf.register_new_resolver(_name, _as_node(_fn))
+from singleshot6d.errors import MissingExtraError, has_module
+from singleshot6d.resolvers import RESOLVERS  # noqa: F401 - registers the config resolvers
 
 #: Shown when a real-data config finds no data (keyed by the `data=` choice).
 DATA_HELP = {
@@ -140,14 +96,32 @@ def instantiate_loggers(cfg: DictConfig) -> list:
         if lcfg is None or "_target_" not in lcfg:
             continue
         extra: dict[str, Any] = {}
+        if name == "wandb" and not has_module("wandb"):
+            log.warning("logger=wandb: wandb is not installed, so this run logs to csv only "
+                        "(pip install 'singleshot6d[wandb]' for the offline W&B run)")
+            continue
+        if name == "tensorboard" and not (has_module("tensorboard") or has_module("tensorboardX")):
+            raise MissingExtraError("logger=tensorboard needs tensorboard: pip install 'singleshot6d[tensorboard]'")
         if name == "wandb":
             if lcfg.get("name") is None:
                 extra["name"] = f"{out.parent.name}_{out.name}" if _is_multirun() else out.name
             if lcfg.get("group") is None and _is_multirun():
                 extra["group"] = Path(HydraConfig.get().sweep.dir).name
             out.mkdir(parents=True, exist_ok=True)
-        loggers.append(instantiate(lcfg, **extra))
+        logger = instantiate(lcfg, **extra)
+        if name == "wandb" and getattr(logger, "_wandb_init", {}).get("anonymous", "") is None:
+            # Lightning passes anonymous=None, which wandb (≥0.19) warns about as a removed setting
+            del logger._wandb_init["anonymous"]
+        loggers.append(logger)
     return loggers
+
+
+def close_loggers(loggers: list) -> None:
+    """End the W&B runs of ``loggers``: Lightning leaves them open, and the next job of a multirun (same
+    process) would otherwise write into this job's run."""
+    for logger in loggers:
+        if type(logger).__name__ == "WandbLogger" and getattr(logger, "_experiment", None) is not None:
+            logger.experiment.finish()
 
 
 def _is_multirun() -> bool:

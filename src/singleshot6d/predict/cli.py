@@ -12,6 +12,7 @@ from tqdm import tqdm
 
 import singleshot6d.config  # noqa: F401 - registers the config resolvers the object configs use
 from singleshot6d.camera import camera_from_config, camera_size_warning
+from singleshot6d.errors import as_input_error
 from singleshot6d.predict.auto import backend_name, build_backend
 from singleshot6d.predict.backends import DEFAULT_INPUT_SIZE, export_model, load_model, model_source
 from singleshot6d.predict.int8 import export_int8
@@ -44,7 +45,22 @@ def run_predict(cfg) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
-    net, spec, runner = load_model(cfg)
+    source = camera = None
+    if not cfg.get("export"):  # the inputs first: a wrong path is named before a model loads
+        try:
+            if cfg.get("input") is None:
+                raise ValueError("predict.py needs input=<directory | image | video | webcam:N>")
+            camera = camera_from_config(cfg.get("camera"))
+            source = open_source(cfg.input, skip_unreadable=bool(cfg.get("skip_unreadable")),
+                                 max_frames=cfg.get("max_frames"))
+        except (ValueError, FileNotFoundError) as error:
+            raise as_input_error(error)
+    try:
+        net, spec, runner = load_model(cfg)
+    except BaseException:
+        if source is not None:
+            source.close()
+        raise
     input_size = int(cfg.get("input_size") or spec.input_size or DEFAULT_INPUT_SIZE)
     check_input_size(input_size)
     name = backend_name(cfg)
@@ -61,9 +77,6 @@ def run_predict(cfg) -> dict:
             raise ValueError("export=onnx_int8 needs ckpt_path= (int8 is calibrated on the checkpoint's "
                              "training images)")
         return {"onnx": str(export_int8(net, spec, model_file, cfg.cache_dir, out_dir, input_size, int8))}
-    if cfg.get("input") is None:
-        raise ValueError("predict.py needs input=<directory | image | video | webcam:N>")
-    camera = camera_from_config(cfg.get("camera"))
     if runner is not None:
         if name in ("eager", "fast"):
             log.info("backend=%s has no effect with onnx=: onnxruntime runs the file", name)
@@ -75,8 +88,6 @@ def run_predict(cfg) -> dict:
                                 int8=int8)
     decode_options = OmegaConf.to_container(cfg.decode, resolve=True) if cfg.get("decode") else {}
     predictor = Predictor(backend, spec, camera.K, input_size, decode_options)
-    source = open_source(cfg.input, skip_unreadable=bool(cfg.get("skip_unreadable")),
-                         max_frames=cfg.get("max_frames"))
     display = None
     if cfg.get("show"):
         reason = gui_unavailable_reason()
