@@ -85,6 +85,17 @@ def test_auto_rule_on_each_processor_kind(monkeypatch, kind, int8, expected):
     assert ("bf16" in why) if kind == "amx" else ("2x slower" in why)
 
 
+def test_auto_without_onnxruntime_falls_back_to_eager_and_says_how_to_install_it(monkeypatch):
+    """README command 1 installs no [onnx] extra: predict.py must still run there."""
+    import importlib.util
+
+    monkeypatch.setenv(FAKE_ENV, "avx2")
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "onnxruntime" else real(name, *a))
+    name, why = choose_backend("cpu", int8_available=True)
+    assert name == "eager" and "[onnx]" in why
+
+
 def test_fast_flag_still_works_and_names_the_new_key(caplog):
     with caplog.at_level(logging.WARNING):
         assert backend_name(OmegaConf.create({"backend": "auto", "fast": True})) == "fast"

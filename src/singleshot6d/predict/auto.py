@@ -12,6 +12,7 @@ The rule, from the benchmark on both processor kinds seen (README, "Speed"; full
 """
 from __future__ import annotations
 
+import importlib.util
 import logging
 import tempfile
 from pathlib import Path
@@ -39,6 +40,9 @@ def choose_backend(device: str = "cpu", int8_available: bool = False) -> tuple[s
     if info.native_bf16:
         return "fast", f"{info.describe()}: the fast path in bfloat16 is the fastest (about 2.3x onnxruntime fp32)"
     why = f"{info.describe()}: the fast path would run float32 PyTorch, about 2x slower than onnxruntime"
+    if importlib.util.find_spec("onnxruntime") is None:
+        return "eager", (f"{why}, but onnxruntime is not installed (pip install -e '.[onnx]'); eager float32 "
+                         "PyTorch meanwhile")
     if int8_available:
         return "onnx_int8", f"{why}; an int8 model of this checkpoint exists (about 1.5x onnxruntime fp32)"
     return "onnx", (f"{why}; onnxruntime float32 (no int8 model of this checkpoint yet: make one with "
