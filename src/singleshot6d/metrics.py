@@ -113,7 +113,7 @@ def model_tree(vertices: np.ndarray) -> cKDTree:
     place, or another mesh that shares those vertices, gets a tree of its own points: the cache can
     make ADD-S faster, never different. At most 32 trees are kept (least recently used dropped).
     """
-    v = _vertices(vertices)
+    v = as_vertices(vertices)
     n = len(v)
     key = (v.shape, v[0].tobytes(), v[n // 2].tobytes(), v[-1].tobytes())
     bucket = _tree_cache.pop(key, [])
