@@ -54,3 +54,14 @@ def torch_one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
+
+
+def small_duck_set(root, num_train: int, num_test: int, size=(160, 120)) -> dict:
+    """A synthetic set of the built-in duck at ``size`` under ``root``: ``root``, ``images`` (the LINEMOD
+    layout's JPEGImages), ``camera`` (its BOP camera.json) and the sorted image ``files``."""
+    from singleshot6d.data.synthesize import synthesize
+
+    synthesize(root, objects=["duck"], num_train=num_train, num_test=num_test, image_size=size, progress=False)
+    images = root / "linemod" / "duck" / "JPEGImages"
+    return {"root": root, "images": images, "camera": root / "bop" / "camera.json",
+            "files": sorted(images.glob("*.jpg"))}

@@ -19,7 +19,6 @@ import singleshot6d.config  # noqa: F401 - registers the config resolvers
 from singleshot6d.checkpoint import object_metadata
 from singleshot6d.data.meshes import builtin_mesh
 from singleshot6d.data.sample import read_rgb
-from singleshot6d.data.synthesize import synthesize
 from singleshot6d.decode import decode
 from singleshot6d.export import OnnxPredictor, export_onnx
 from singleshot6d.geometry import LINEMOD_K, ObjectModel
@@ -27,6 +26,8 @@ from singleshot6d.hardware import FAKE_ENV
 from singleshot6d.module import PoseModule
 from singleshot6d.predict import Predictor, backend_name, choose_backend, preprocess, run_predict
 from singleshot6d.quantize import head_nodes, quantize_onnx
+
+from conftest import small_duck_set
 
 REPO = Path(__file__).resolve().parents[1]
 SIZE = (160, 120)
@@ -38,10 +39,7 @@ pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    root = tmp_path_factory.mktemp("int8") / "syn"
-    synthesize(root, objects=["duck"], num_train=6, num_test=2, image_size=SIZE, progress=False)
-    images = root / "linemod" / "duck" / "JPEGImages"
-    return {"root": root, "images": images, "files": sorted(images.glob("*.jpg"))}
+    return small_duck_set(tmp_path_factory.mktemp("int8") / "syn", num_train=6, num_test=2, size=SIZE)
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,6 @@ import singleshot6d.config  # noqa: F401 - registers the config resolvers
 from singleshot6d import predict
 from singleshot6d.predict import cli as predict_cli, sources as predict_sources
 from singleshot6d.data.meshes import builtin_mesh
-from singleshot6d.data.synthesize import synthesize
 from singleshot6d.geometry import LINEMOD_K, ObjectModel, camera_matrix, project
 from singleshot6d.predict import (Camera, CameraFileError, Predictor, TorchBackend, UnreadableImageError,
                                     camera_from_dict, load_camera, load_checkpoint_model, open_source,
@@ -32,6 +31,8 @@ from singleshot6d.metrics import read_bop_csv
 from singleshot6d.model import save_darknet_weights
 from singleshot6d.checkpoint import object_metadata
 from singleshot6d.module import PoseModule
+
+from conftest import small_duck_set
 
 REPO = Path(__file__).resolve().parents[1]
 SIZE = (160, 120)
@@ -44,11 +45,7 @@ pytestmark = pytest.mark.usefixtures("torch_one_thread")
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     """A few synthetic 160×120 images of the built-in duck and their camera (BOP camera.json)."""
-    root = tmp_path_factory.mktemp("predict") / "syn"
-    synthesize(root, objects=["duck"], num_train=1, num_test=3, image_size=SIZE, progress=False)
-    images = root / "linemod" / "duck" / "JPEGImages"
-    return {"root": root, "images": images, "camera": root / "bop" / "camera.json",
-            "files": sorted(images.glob("*.jpg"))}
+    return small_duck_set(tmp_path_factory.mktemp("predict") / "syn", num_train=1, num_test=3, size=SIZE)
 
 
 @pytest.fixture(scope="module")
