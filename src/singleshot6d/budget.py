@@ -150,8 +150,7 @@ class TimeBudget(pl.Callback):
             self._replan(trainer, pl_module, rate, self._validation_s / self._validations)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"budget_s": self.budget_s, "spent_s": self.elapsed(),
-                "plan": asdict(self.plan) if self.plan is not None else None}
+        return {"spent_s": self.elapsed(), "plan": asdict(self.plan) if self.plan is not None else None}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self._spent_before = float(state_dict.get("spent_s", 0.0))
@@ -166,12 +165,11 @@ class TimeBudget(pl.Callback):
                              rate, val_s, int(trainer.check_val_every_n_epoch or 1))
         ref_epochs, ref_pretrain = self._reference
         epochs = max(min(epochs, ref_epochs), trainer.current_epoch + 1)
-        first = self.plan is None
-        if not first and epochs == self.plan.epochs:
-            self.plan = Plan(epochs, self.plan.pretrain_epochs, rate, val_s)
-            return
-        pretrain = scaled_pretrain(ref_pretrain, epochs, ref_epochs) if first else self.plan.pretrain_epochs
+        first, previous = self.plan is None, self.plan
+        pretrain = scaled_pretrain(ref_pretrain, epochs, ref_epochs) if first else previous.pretrain_epochs
         self.plan = Plan(epochs, pretrain, rate, val_s)
+        if not first and epochs == previous.epochs:
+            return  # only the measured rates changed
         self._apply(trainer, pl_module, self.plan, pretrain=first)
         log.info("time budget %.1f min (%.1f spent): ≈ %d steps in %d epochs (confidence loss from epoch %d) at "
                  "%.2f steps/s, %.1f s per validation", self.budget_s / 60, self.elapsed() / 60,

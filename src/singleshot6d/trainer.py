@@ -48,8 +48,9 @@ def make_trainer(cfg: DictConfig, callbacks: list[pl.Callback], logger: Any, bud
         callbacks.append(SummaryWithoutFlops())
         kwargs["enable_model_summary"] = False  # no default summary (and no "already configured" notice)
     if budget and extra["budget_minutes"] is not None:
-        callbacks.append(TimeBudget(float(extra["budget_minutes"]),
-                                    calibration_steps=int(extra["budget_calibration_steps"] or 30)))
+        steps = extra["budget_calibration_steps"]  # None: TimeBudget's own default
+        callbacks.append(TimeBudget(float(extra["budget_minutes"]), **({} if steps is None else
+                                                                        {"calibration_steps": int(steps)})))
     return instantiate(kwargs, callbacks=callbacks, logger=logger, _convert_="all")
 
 

@@ -35,7 +35,7 @@ VARIANTS = ("fp32", "fp32_cl", "bf16")
 
 
 def make_step(width: float, batch: int, size: int, variant: str, seed: int = 0):
-    """A closure running one training step of the given variant, and the model it trains."""
+    """A closure running one training step of the given variant."""
     torch.manual_seed(seed)
     model = YoloPose(num_classes=1, num_anchors=1, width=width).train()
     channels_last = variant == "fp32_cl"
@@ -58,7 +58,7 @@ def make_step(width: float, batch: int, size: int, variant: str, seed: int = 0):
         optimizer.step()
         return loss
 
-    return step, model
+    return step
 
 
 def step_flops(width: float, batch: int, size: int) -> float:
@@ -97,7 +97,7 @@ def main(argv=None) -> None:
     print("|---:|---|---:|---:|---:|---:|---:|")
     for size in args.sizes:
         flops = step_flops(args.width, args.batch, size)
-        steps = {v: make_step(args.width, args.batch, size, v)[0] for v in variants}
+        steps = {v: make_step(args.width, args.batch, size, v) for v in variants}
         times: dict[str, list[float]] = {v: [] for v in variants}
         for step in steps.values():
             for _ in range(args.warmup):
