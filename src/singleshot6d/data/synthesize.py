@@ -69,12 +69,35 @@ class PoseRanges:
     rotation, ``margin`` fraction of the span kept between the centroid and the image border.
 
     The default span is what a 13 cm object spans at LINEMOD's distances (0.65–1.15 m) with its
-    camera; a wider range (e.g. 60–200 px) makes a harder dataset that needs longer training."""
+    camera; a wider range (e.g. 60–200 px) makes a harder dataset that needs longer training.
+
+    Fields for a real dataset's distribution (:mod:`singleshot6d.data.pose_prior`); their defaults
+    draw exactly the poses drawn before they existed: ``azimuth_deg`` (lo, hi) range of the viewpoint's
+    azimuth (None: the full circle), ``inplane_centre_deg`` the centre of the in-plane range,
+    ``centre_box`` (x0, y0, x1, y1) fractions of the image width/height within which the projected
+    origin is drawn uniformly (None: the whole image minus the margin)."""
 
     span_px: tuple[float, float] = (65.0, 120.0)
     elevation_deg: tuple[float, float] = (5.0, 85.0)
     inplane_deg: float = 45.0
     margin: float = 0.3
+    azimuth_deg: tuple[float, float] | None = None
+    inplane_centre_deg: float = 0.0
+    centre_box: tuple[float, float, float, float] | None = None
+
+    def settings(self) -> dict:
+        """JSON-able fields; the distribution fields only where they differ from their defaults, so the
+        settings of the datasets cached before those fields existed still match."""
+        out = {}
+        for name, field_ in self.__dataclass_fields__.items():
+            value = getattr(self, name)
+            if name in _DISTRIBUTION_FIELDS and value == field_.default:
+                continue
+            out[name] = list(value) if isinstance(value, tuple) else value
+        return out
+
+
+_DISTRIBUTION_FIELDS = ("azimuth_deg", "inplane_centre_deg", "centre_box")
 
 
 def pose_ranges(values: dict | None) -> PoseRanges:
@@ -116,11 +139,19 @@ def sample_pose(
     scale = width / LINEMOD_IMAGE_SIZE[0]
     span = rng.uniform(*ranges.span_px) * scale
     depth = K[0, 0] * object_diameter / span
-    if centre_px is None:
+    if centre_px is None and ranges.centre_box is not None:
+        x0, y0, x1, y1 = ranges.centre_box
+        centre_px = np.array([rng.uniform(x0 * width, x1 * width), rng.uniform(y0 * height, y1 * height)])
+    elif centre_px is None:
         m = min(ranges.margin * span + 2, 0.45 * min(width, height))
         centre_px = np.array([rng.uniform(m, width - m), rng.uniform(m, height - m)])
     elevation = np.deg2rad(rng.uniform(*ranges.elevation_deg))
-    R = look_at_rotation(rng.uniform(0, 2 * np.pi), elevation, np.deg2rad(rng.uniform(-1, 1) * ranges.inplane_deg))
+    # the same draws in the same order for the default ranges (cached datasets are keyed on them)
+    azimuth = rng.uniform(0, 2 * np.pi) if ranges.azimuth_deg is None else np.deg2rad(rng.uniform(*ranges.azimuth_deg))
+    inplane = rng.uniform(-1, 1) * ranges.inplane_deg
+    if ranges.inplane_centre_deg:
+        inplane += ranges.inplane_centre_deg
+    R = look_at_rotation(azimuth, elevation, np.deg2rad(inplane))
     t = depth * (np.linalg.inv(K) @ np.array([centre_px[0], centre_px[1], 1.0]))
     return R, t
 
@@ -235,7 +266,8 @@ def _settings(**kwargs) -> dict:
     s["image_size"] = list(s["image_size"])
     s["meshes"] = {k: str(Path(v).resolve()) for k, v in _clean_meshes(s["meshes"]).items()}
     s["backgrounds"] = str(Path(s["backgrounds"]).resolve()) if s["backgrounds"] else None
-    s["pose_ranges"] = {k: list(v) if isinstance(v, tuple) else v for k, v in vars(s["pose_ranges"]).items()}
+    s["pose_ranges"] = s["pose_ranges"].settings()
+    s["camera"] = None if s.get("camera") is None else np.asarray(s["camera"], dtype=np.float64).reshape(3, 3).tolist()
     return s
 
 
@@ -256,6 +288,7 @@ def synthesize(
     jpeg_quality: int = 95,
     overwrite: bool = False,
     progress: bool = True,
+    camera: np.ndarray | None = None,
 ) -> dict:
     """Generate a synthetic dataset in ``out`` (both layouts, see the module doc) and return its manifest.
 
@@ -264,7 +297,8 @@ def synthesize(
         num_train, num_test: single-object frames per object.
         multi_object: objects per frame in the Occlusion-style split (0: no such split).
         num_occlusion: frames of that split (default ``num_test``).
-        image_size: (width, height) px; the camera is LINEMOD_K scaled to it.
+        image_size: (width, height) px; the camera is LINEMOD_K scaled to it unless ``camera`` is given.
+        camera: (3,3) intrinsics of the images (px, for ``image_size``), e.g. a real dataset's camera.
         backgrounds: folder of background images (default: package photos + procedural textures).
         meshes: ``{name: mesh file}`` for objects that are not built-ins (entries with a None file
             are ignored); coordinates times ``mesh_scale`` give metres.
@@ -284,13 +318,13 @@ def synthesize(
         raise ValueError(f"multi_object={multi_object} needs at least that many objects, got {len(objs)}")
     num_occlusion = (num_test if num_occlusion is None else num_occlusion) if multi_object >= 1 else 0
     image_size = (int(image_size[0]), int(image_size[1]))
-    K = scaled_camera(image_size)
+    K = scaled_camera(image_size) if camera is None else _camera_matrix(camera)
     backgrounds_src = BackgroundSource(backgrounds, seed=seed)
     settings = _settings(
         objects=[o.name for o in objs], num_train=num_train, num_test=num_test, seed=seed,
         multi_object=multi_object, num_occlusion=num_occlusion, image_size=image_size,
         backgrounds=backgrounds, meshes=meshes, mesh_scale=mesh_scale, pose_ranges=pose_ranges,
-        min_visible=min_visible, jpeg_quality=jpeg_quality,
+        min_visible=min_visible, jpeg_quality=jpeg_quality, camera=camera,
     )
     linemod, bop = out / "linemod", out / "bop"
     _write_models(objs, linemod, bop, K, image_size)
@@ -339,6 +373,13 @@ def synthesize(
     }
     (out / MANIFEST).write_text(json.dumps(manifest, indent=1))
     return manifest
+
+
+def _camera_matrix(camera) -> np.ndarray:
+    K = np.asarray(camera, dtype=np.float64)
+    if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"camera must be a finite (3,3) intrinsic matrix with positive focal lengths, got {K.tolist()}")
+    return K
 
 
 def _compose(rng, objs, poses, K, image_size, backgrounds_src):
