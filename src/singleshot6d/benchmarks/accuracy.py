@@ -1,0 +1,226 @@
+"""Accuracy of the own-object CPU recipe on the held-out set, within its time budget.
+
+``python -m singleshot6d.benchmarks.accuracy [--budget-minutes M] [--root DIR] [--runs DIR] [--ablation]
+[--dry-run] [-- extra overrides]``
+
+1. makes the held-out set (:mod:`.heldout`) in ``--root`` (default ``data/heldout``) unless it is there;
+2. trains the recipe (:data:`RECIPE`, its placeholders filled in, ``trainer.budget_minutes=M``, the
+   extra overrides last) with ``python train.py`` in a subprocess, one run directory per variant under
+   ``--runs`` (default ``logs/accuracy/<time>``), the output in ``<variant>.log`` beside it;
+3. reads each run's ``metrics.json``, ``test_summary.json`` and ``csv/metrics.csv`` and prints a
+   markdown table: wall time, steps, test proj5, ADD(-S) < 0.1 d, IoU > 0.5, median 2D and rotation
+   errors, and the processor (also written to ``<runs>/accuracy.md``).
+
+``--ablation`` runs every variant of :data:`ABLATIONS` (named overrides on top of the recipe) one after
+the other. ``--dry-run`` prints the commands only. The held-out set must not be used to tune the
+recipe (docs/data.md, "The held-out benchmark set").
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import re
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from singleshot6d.benchmarks.heldout_material import HELDOUT_OBJECT
+
+#: The recipe's overrides. Placeholders: ``{root}`` the held-out LINEMOD root, ``{object}`` its object
+#: folder, ``{camera}`` its camera.json. (To be finalised with the recipe's experiment config.)
+RECIPE = [
+    "experiment=custom_cpu",
+    "object=custom",
+    "object.name={object}",
+    "object.obj_id=1",
+    "data=linemod",
+    "data.root={root}",
+    "data.camera={camera}",
+]
+#: Variants of ``--ablation``: a name and the overrides that turn one part of the recipe off.
+ABLATIONS: dict[str, list[str]] = {
+    "recipe": [],
+    "no mesh views": ["data.synthetic_mix=0"],
+    "no pose-pretrained trunk": ["model.init_weights=null"],
+    "demo input sizes": ["data.image_size=256", "data.train_sizes=[224,256,288]"],
+}
+DEFAULT_ROOT = Path("data") / "heldout"
+DEFAULT_BUDGET_MINUTES = 30.0
+#: The repository's train.py (an editable install from a clone); without it the same entry point by -c.
+TRAIN_SCRIPT = Path(__file__).resolve().parents[3] / "train.py"
+
+
+@dataclass
+class RunResult:
+    """One variant's run: its ``name``, ``run_dir``, the ``wall_s`` of the subprocess, its ``returncode``
+    and what :func:`read_run` found (empty when the run wrote nothing)."""
+
+    name: str
+    run_dir: Path
+    wall_s: float
+    returncode: int
+    metrics: dict = field(default_factory=dict)
+
+
+def recipe_overrides(root: Path, budget_minutes: float, run_dir: Path, extra: list[str] = (),
+                     recipe: list[str] | None = None) -> list[str]:
+    """The overrides of one run: ``recipe`` (default :data:`RECIPE`) with its placeholders filled in for
+    the held-out set in ``root``, the budget, the run directory, then ``extra``."""
+    root = Path(root).resolve()
+    values = {"root": str(root), "object": HELDOUT_OBJECT, "camera": str(root / "camera.json")}
+    filled = [o.format(**values) for o in (RECIPE if recipe is None else recipe)]
+    return [*filled, f"trainer.budget_minutes={budget_minutes:g}", f"hydra.run.dir={Path(run_dir).resolve()}", *extra]
+
+
+def train_command(overrides: list[str]) -> list[str]:
+    """``python train.py OVERRIDES`` (the repository's script, else the same entry point by ``-c``)."""
+    if TRAIN_SCRIPT.is_file():
+        return [sys.executable, str(TRAIN_SCRIPT), *overrides]
+    return [sys.executable, "-c", "from singleshot6d.cli import train_main; train_main()", *overrides]
+
+
+def run_variant(name: str, command: list[str], run_dir: Path, log_file: Path) -> RunResult:
+    """Run one training command (output into ``log_file``), timed, and read its run directory."""
+    log_file.parent.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    with open(log_file, "w") as log:
+        proc = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT)
+    wall = time.perf_counter() - start
+    return RunResult(name, run_dir, wall, proc.returncode, read_run(run_dir))
+
+
+def read_run(run_dir: Path) -> dict:
+    """What a training run directory says (absent values left out): ``proj5``, ``add10``, ``iou50`` (test,
+    %), ``median_px`` and ``median_deg`` (the test's median 2D projection and rotation errors, mean over
+    objects), ``steps`` (the largest ``step`` in ``csv/metrics.csv``) and ``best_checkpoint``."""
+    run_dir = Path(run_dir)
+    out: dict = {}
+    metrics_file = run_dir / "metrics.json"
+    if metrics_file.is_file():
+        metrics = json.loads(metrics_file.read_text())
+        for key in ("proj5", "add10", "iou50"):
+            if _finite(metrics.get(f"test/{key}")):
+                out[key] = float(metrics[f"test/{key}"])
+        if metrics.get("best_checkpoint"):
+            out["best_checkpoint"] = metrics["best_checkpoint"]
+    summary_file = run_dir / "test_summary.json"
+    if summary_file.is_file():
+        objects = json.loads(summary_file.read_text()).get("poses", {}).get("objects", {}).values()
+        for key, name in (("proj_err_median_px", "median_px"), ("rot_err_median_deg", "median_deg")):
+            values = [o[key] for o in objects if _finite(o.get(key))]
+            if values:
+                out[name] = sum(values) / len(values)
+    steps = _max_step(run_dir / "csv" / "metrics.csv")
+    if steps is not None:
+        out["steps"] = steps
+    return out
+
+
+def _finite(value) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value)
+
+
+def _max_step(path: Path) -> int | None:
+    if not path.is_file():
+        return None
+    with open(path, newline="") as f:
+        steps = [int(float(row["step"])) for row in csv.DictReader(f) if row.get("step")]
+    return max(steps) if steps else None
+
+
+def format_duration(seconds: float) -> str:
+    """``12 min 05 s`` (``45 s`` under a minute)."""
+    minutes, secs = divmod(int(round(seconds)), 60)
+    return f"{minutes} min {secs:02d} s" if minutes else f"{secs} s"
+
+
+def format_table(results: list[RunResult], processor: str) -> str:
+    """The markdown table of the runs (``n/a`` where a run wrote no such value, ``failed (exit N)``
+    after the name of a run whose command failed)."""
+    head = ("| run | wall time | steps | test proj5 | add10 (ADD(-S) < 0.1 d) | iou50 | median 2D error "
+            "| median rotation error | processor |")
+    rows = [head, "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+
+    def pct(key, m):
+        return f"{m[key]:.1f} %" if key in m else "n/a"
+
+    for r in results:
+        m = r.metrics
+        name = r.name if r.returncode == 0 else f"{r.name} (failed: exit {r.returncode})"
+        rows.append(" | ".join([
+            f"| {name}", format_duration(r.wall_s), f"{m['steps']:,}" if "steps" in m else "n/a",
+            pct("proj5", m), pct("add10", m), pct("iou50", m),
+            f"{m['median_px']:.1f} px" if "median_px" in m else "n/a",
+            f"{m['median_deg']:.1f}°" if "median_deg" in m else "n/a", f"{processor} |",
+        ]))
+    return "\n".join(rows)
+
+
+def slug(name: str) -> str:
+    """A folder name for a variant: ``no mesh views`` → ``no_mesh_views``."""
+    return re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_").lower() or "run"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The options; everything after ``--`` lands in ``.extra`` (overrides for every run)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    extra = []
+    if "--" in argv:
+        cut = argv.index("--")
+        argv, extra = argv[:cut], argv[cut + 1 :]
+    parser = argparse.ArgumentParser(prog="python -m singleshot6d.benchmarks.accuracy",
+                                     description=__doc__.split("\n\n")[0])
+    parser.add_argument("--budget-minutes", type=float, default=DEFAULT_BUDGET_MINUTES,
+                        help="trainer.budget_minutes of every run (the recipe plans its schedule to fit)")
+    parser.add_argument("--root", type=Path, default=DEFAULT_ROOT,
+                        help="the held-out set (made there when missing; python -m singleshot6d.benchmarks.heldout)")
+    parser.add_argument("--runs", type=Path, default=None, help="where the run directories go (default logs/accuracy/<time>)")
+    parser.add_argument("--ablation", action="store_true", help=f"run every variant: {', '.join(ABLATIONS)}")
+    parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    args = parser.parse_args(argv)
+    if not args.budget_minutes > 0:
+        parser.error(f"--budget-minutes must be positive, got {args.budget_minutes}")
+    args.extra = extra
+    return args
+
+
+def variants(ablation: bool) -> list[tuple[str, list[str]]]:
+    """``[(name, overrides)]``: the recipe alone, or every entry of :data:`ABLATIONS`."""
+    return list(ABLATIONS.items()) if ablation else [("recipe", [])]
+
+
+def main(argv: list[str] | None = None) -> list[RunResult]:
+    args = parse_args(argv)
+    runs = args.runs or Path("logs") / "accuracy" / time.strftime("%Y-%m-%d_%H-%M-%S")
+    plan = []
+    for name, overrides in variants(args.ablation):
+        run_dir = runs / slug(name)
+        command = train_command(recipe_overrides(args.root, args.budget_minutes, run_dir, [*overrides, *args.extra]))
+        plan.append((name, command, run_dir))
+    if args.dry_run:
+        for name, command, _ in plan:
+            print(f"# {name}\n{subprocess.list2cmdline(command)}")
+        return []
+    from singleshot6d.benchmarks.heldout import ensure_heldout
+    from singleshot6d.hardware import cpu_info
+
+    ensure_heldout(args.root)
+    results = []
+    for name, command, run_dir in plan:
+        print(f"training {name!r} ({args.budget_minutes:g} min budget) → {run_dir}", flush=True)
+        result = run_variant(name, command, run_dir, runs / f"{slug(name)}.log")
+        if result.returncode != 0:
+            print(f"  {name!r} failed (exit {result.returncode}); its output: {runs / f'{slug(name)}.log'}", flush=True)
+        results.append(result)
+    table = format_table(results, cpu_info().describe())
+    print(table)
+    (runs / "accuracy.md").write_text(table + "\n")
+    return results
+
+
+if __name__ == "__main__":
+    main()
