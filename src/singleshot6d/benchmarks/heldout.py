@@ -37,7 +37,8 @@ from tqdm import tqdm
 from singleshot6d.benchmarks.heldout_material import HELDOUT_OBJECT, HeldoutScenery, heldout_mesh
 from singleshot6d.data.linemod import mask_name
 from singleshot6d.data.render import RenderMesh, render
-from singleshot6d.data.synthesize import PoseRanges, _write_jpg, _write_png, label_line, sample_pose, scaled_camera
+from singleshot6d.data.synthesize import (PoseRanges, _write_jpg, _write_png, cached_manifest, label_line,
+                                          sample_pose, scaled_camera)
 from singleshot6d.geometry import LINEMOD_IMAGE_SIZE, control_points, diameter, project
 
 MANIFEST = "heldout.json"
@@ -117,18 +118,9 @@ def ensure_heldout(root: str | Path, settings: HeldoutSettings = HeldoutSettings
     """The manifest of the held-out set in ``root``, made there first when ``root`` is missing or empty;
     ValueError when it was made with other settings, FileExistsError when ``root`` is not empty but
     holds no manifest."""
-    root = Path(root)
-    path = root / MANIFEST
-    if path.is_file():
-        manifest = json.loads(path.read_text())
-        wanted = settings.as_json()
-        diff = {k: (manifest["settings"].get(k), v) for k, v in wanted.items() if manifest["settings"].get(k) != v}
-        if diff:
-            lines = ", ".join(f"{k}: stored {a!r} vs requested {b!r}" for k, (a, b) in diff.items())
-            raise ValueError(f"held-out set {root} was made with other settings ({lines}); use another root or delete it")
+    manifest = cached_manifest(root, MANIFEST, settings.as_json(), "held-out set")
+    if manifest is not None:
         return manifest
-    if root.exists() and any(root.iterdir()):
-        raise FileExistsError(f"{root} is not empty but has no {MANIFEST} (an interrupted generation?); delete it")
     return make_heldout(root, settings, progress=progress)
 
 

@@ -32,7 +32,7 @@ from singleshot6d.data.bake import bake_vertex_colors, frames_from_records, has_
 from singleshot6d.data.linemod import linemod_object, read_linemod
 from singleshot6d.data.pose_prior import estimate_pose_ranges
 from singleshot6d.data.sample import FrameRecord
-from singleshot6d.data.synthesize import PoseRanges, pose_ranges, synthesize
+from singleshot6d.data.synthesize import PoseRanges, cached_manifest, pose_ranges, synthesize
 from singleshot6d.geometry import LINEMOD_K, Mesh, ObjectModel, diameter, load_mesh
 
 log = logging.getLogger(__name__)
@@ -149,20 +149,8 @@ def ensure_mesh_views(
 
 def _cached(out: Path, settings: dict) -> MeshViews | None:
     """The views in ``out`` when its manifest has ``settings``; None when ``out`` is empty or missing."""
-    path = out / MANIFEST
-    if path.is_file():
-        manifest = json.loads(path.read_text())
-        stored = manifest.get("settings", {})
-        diff = {k: (stored.get(k), v) for k, v in settings.items() if stored.get(k) != v}
-        if diff:
-            lines = ", ".join(f"{k}: stored {a!r} vs requested {b!r}" for k, (a, b) in diff.items())
-            raise ValueError(f"mesh views in {out} were made with other settings ({lines}); "
-                             f"use another folder or delete {out} to render them again")
-        return _views(out, manifest)
-    if out.exists() and any(out.iterdir()):
-        raise FileExistsError(f"{out} is not empty but has no {MANIFEST} (an interrupted rendering?); "
-                              f"delete it or choose another folder")
-    return None
+    manifest = cached_manifest(out, MANIFEST, settings, "mesh-view cache")
+    return None if manifest is None else _views(out, manifest)
 
 
 def _views(out: Path, manifest: dict) -> MeshViews:

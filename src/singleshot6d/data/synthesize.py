@@ -486,22 +486,30 @@ def ensure_synthetic(root: str | Path, progress: bool = True, **settings) -> dic
     regenerated behind the caller's back: choose another root or delete it). A non-empty ``root``
     without a manifest (an interrupted run) is also an error. Keyword arguments: as :func:`synthesize`.
     """
+    manifest = cached_manifest(root, MANIFEST, _requested_settings(settings), "synthetic dataset")
+    return manifest if manifest is not None else synthesize(root, progress=progress, **settings)
+
+
+def cached_manifest(root: str | Path, name: str, wanted: dict, what: str) -> dict | None:
+    """The manifest ``root/name`` (JSON) of a generated folder when its ``settings`` are ``wanted``; None
+    when ``root`` is missing or empty (generate it). With other settings a ValueError names ``what``,
+    ``root`` and every difference; a non-empty ``root`` without the manifest (an interrupted run) is a
+    FileExistsError. Nothing is deleted or regenerated behind the caller's back."""
     root = Path(root)
-    manifest_path = root / MANIFEST
-    if manifest_path.is_file():
-        manifest = json.loads(manifest_path.read_text())
-        wanted = _requested_settings(settings)
+    path = root / name
+    if path.is_file():
+        manifest = json.loads(path.read_text())
         stored = manifest.get("settings", {})
         diff = {k: (stored.get(k), v) for k, v in wanted.items() if stored.get(k) != v}
         if diff:
             lines = ", ".join(f"{k}: stored {a!r} vs requested {b!r}" for k, (a, b) in diff.items())
-            raise ValueError(f"synthetic dataset {root} was made with other settings ({lines}); "
+            raise ValueError(f"{what} {root} was made with other settings ({lines}); "
                              f"use another root or delete {root} to regenerate")
         return manifest
     if root.exists() and any(root.iterdir()):
-        raise FileExistsError(f"{root} is not empty but has no {MANIFEST} (an interrupted generation?); "
+        raise FileExistsError(f"{root} is not empty but has no {name} (an interrupted generation?); "
                               f"delete it or pass another root")
-    return synthesize(root, progress=progress, **settings)
+    return None
 
 
 def _requested_settings(settings: dict) -> dict:
