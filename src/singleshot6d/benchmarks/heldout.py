@@ -76,6 +76,8 @@ class HeldoutSettings:
 def make_heldout(out: str | Path, settings: HeldoutSettings = HeldoutSettings(), overwrite: bool = False,
                  progress: bool = True) -> dict:
     """Write a held-out set into ``out`` (module doc) and return its manifest."""
+    import trimesh
+
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         if not overwrite:
@@ -89,8 +91,6 @@ def make_heldout(out: str | Path, settings: HeldoutSettings = HeldoutSettings(),
     folder = out / HELDOUT_OBJECT
     for sub in ("JPEGImages", "labels", "mask"):
         (folder / sub).mkdir(parents=True, exist_ok=True)
-    import trimesh
-
     trimesh.Trimesh(mesh.vertices, mesh.faces, vertex_colors=mesh.colors, process=False).export(folder / f"{HELDOUT_OBJECT}.ply")
     scene = _Scene(mesh, K, size, settings,
                    HeldoutScenery(settings.seed, pool=12, table_side=int(np.clip(1.2 * size[0], 256, 768)),
