@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from singleshot6d.data.meshes import available_objects, builtin_mesh
+from singleshot6d.data.meshes import available_objects, builtin_mesh, get_mesh, is_builtin
 from singleshot6d.data.render import RenderMesh, render
 from singleshot6d.data.synthesize import PoseRanges, ensure_synthetic, main, mask_name, pose_ranges, synthesize
 from singleshot6d.geometry import diameter, project
@@ -39,6 +39,21 @@ def test_builtin_objects_are_plausible():
         np.testing.assert_allclose(box_centre, 0, atol=1e-12)
         assert mesh.colors is not None and mesh.colors.shape == mesh.vertices.shape
         assert RenderMesh.from_mesh(mesh).closed
+
+
+def test_random_shapes_are_deterministic_varied_and_renderable():
+    meshes = [builtin_mesh(f"shape_{n}") for n in range(8)]
+    np.testing.assert_array_equal(builtin_mesh("shape_3").vertices, meshes[3].vertices)
+    np.testing.assert_array_equal(get_mesh("shape_3").colors, meshes[3].colors)
+    sizes = [diameter(m.vertices) for m in meshes]
+    assert 0.03 <= min(sizes) and max(sizes) <= 0.45 and max(sizes) / min(sizes) > 1.5  # varied sizes
+    assert len({len(m.vertices) for m in meshes}) > 3  # varied make-up
+    for mesh in meshes:
+        np.testing.assert_allclose((mesh.vertices.min(0) + mesh.vertices.max(0)) / 2, 0, atol=1e-12)
+        assert mesh.colors is not None and len(np.unique(mesh.colors, axis=0)) > 3
+    assert is_builtin("shape_12") and is_builtin("duck") and not is_builtin("shape_x") and not is_builtin("cat")
+    with pytest.raises(KeyError, match="shape_<n>"):
+        builtin_mesh("shape")
 
 
 def test_silhouette_matches_projected_vertices():

@@ -12,7 +12,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from singleshot6d.data.meshes import available_objects
+from singleshot6d.data.meshes import available_objects, is_builtin
 
 log = logging.getLogger(__name__)
 
@@ -64,11 +64,11 @@ def check_data(cfg: DictConfig) -> None:
 def _check_synthetic_objects(data: DictConfig) -> None:
     meshes = data.get("synthetic_meshes") or {}
     for name in data.get("objects") or []:
-        if name in available_objects() or meshes.get(name):
+        if is_builtin(name) or meshes.get(name):
             continue
         raise FileNotFoundError(
             f"object {name!r} has no built-in mesh, so data=synthetic cannot render it "
-            f"(built-in: {', '.join(available_objects())}).\n"
+            f"(built-in: {', '.join(available_objects())}, shape_<n>).\n"
             f"Real data: python train.py object={name} data=linemod data.root=/path/to/LINEMOD\n"
             f"{DATA_HELP['linemod']}\n"
             f"A synthetic stand-in from its CAD model: python train.py object={name} object.mesh=/path/to/{name}.ply "

@@ -1,11 +1,16 @@
 """Built-in asymmetric procedural objects (trimesh primitives) and meshes of installed packages.
 
-Every built-in is 8–15 cm across, in metres, origin at the centre of its axis-aligned box (as LINEMOD
+Besides the named objects there is a family of random ones, ``shape_<n>`` (:func:`random_shape_parts`):
+3–6 primitives of random kinds, sizes, places and colours, seeded by ``n`` — the many shapes the
+pose-pretrained trunk is trained on (docs/training.md).
+
+Every named built-in is 8–15 cm across, in metres, origin at the centre of its axis-aligned box (as LINEMOD
 models), with per-vertex colours so the renderer shades and "textures" it. None of them has a proper
 rotational symmetry, so every pose is identifiable from the image.
 """
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -133,6 +138,40 @@ BUILTIN_OBJECTS: dict[str, Callable[[], list[Part]]] = {
 }
 
 
+#: Names of the random family: ``shape_0``, ``shape_1``, …
+SHAPE_NAME = re.compile(r"shape_(\d+)")
+
+
+def random_shape_parts(seed: int) -> list[Part]:
+    """3–6 random primitives (box, cylinder, cone, ellipsoid) around a box body, 5–25 cm across in
+    all, each with its own random colour: a random asymmetric object (deterministic in ``seed``)."""
+    rng = np.random.default_rng([seed, 7])
+    size = rng.uniform(0.05, 0.25)
+    colours = rng.integers(30, 240, size=(6, 3))
+    parts = [_box(tuple(rng.uniform(0.3, 1.0, 3) * size * 0.6), (0.0, 0.0, 0.0), tuple(colours[0]))]
+    for i in range(1, int(rng.integers(3, 7))):
+        centre = tuple(rng.uniform(-0.35, 0.35, 3) * size)
+        axis = rng.normal(size=3)
+        kind = rng.integers(4)
+        a, b = rng.uniform(0.08, 0.3, 2) * size
+        colour = tuple(colours[i])
+        if kind == 0:
+            parts.append(_box((a, b, rng.uniform(0.08, 0.3) * size), centre, colour,
+                              rot=rotation_matrix(axis / np.linalg.norm(axis), rng.uniform(0, np.pi))))
+        elif kind == 1:
+            parts.append(_cylinder(a / 2, 2 * b, centre, colour, axis=axis))
+        elif kind == 2:
+            parts.append(_cone(a / 2, 2 * b, centre, colour, axis=axis))
+        else:
+            parts.append(_ellipsoid(tuple(rng.uniform(0.05, 0.2, 3) * size), centre, colour))
+    return parts
+
+
+def is_builtin(name: str) -> bool:
+    """``name`` is a built-in object: a named one, a package mesh or ``shape_<n>``."""
+    return name in BUILTIN_OBJECTS or name in PACKAGE_MESHES or SHAPE_NAME.fullmatch(name) is not None
+
+
 def _assemble(parts: list[Part], seed: int) -> Mesh:
     """Concatenate parts, centre on the box, colour vertices with the part colour and a soft pattern."""
     rng = np.random.default_rng(seed)
@@ -177,17 +216,20 @@ PACKAGE_MESHES = _package_meshes()
 
 
 def available_objects() -> list[str]:
-    """Names accepted by :func:`builtin_mesh`: the procedural objects, then package meshes."""
+    """The named objects accepted by :func:`builtin_mesh` (the procedural ones, then package meshes);
+    ``shape_<n>`` names (any n ≥ 0) are accepted too."""
     return list(BUILTIN_OBJECTS) + list(PACKAGE_MESHES)
 
 
 def builtin_mesh(name: str) -> Mesh:
-    """The built-in object ``name`` (see :func:`available_objects`), metres, with vertex colours."""
+    """The built-in object ``name`` (:func:`is_builtin`), metres, with vertex colours."""
     if name in PACKAGE_MESHES:
         return PACKAGE_MESHES[name]()
-    if name not in BUILTIN_OBJECTS:
-        raise KeyError(f"unknown built-in object {name!r}; choose one of {available_objects()}")
-    mesh = _assemble(BUILTIN_OBJECTS[name](), seed=sum(map(ord, name)))
+    shape = SHAPE_NAME.fullmatch(name)
+    if name not in BUILTIN_OBJECTS and shape is None:
+        raise KeyError(f"unknown built-in object {name!r}; choose one of {available_objects()} or shape_<n>")
+    parts = random_shape_parts(int(shape.group(1))) if shape else BUILTIN_OBJECTS[name]()
+    mesh = _assemble(parts, seed=sum(map(ord, name)))
     mesh.path = f"builtin:{name}"
     return mesh
 
@@ -214,7 +256,7 @@ def colour_mesh(mesh: Mesh, base: tuple[int, int, int] | None = None, seed: int 
 
 def get_mesh(name_or_path: str, scale: float = 1.0) -> Mesh:
     """A built-in object by name, or a mesh file (PLY/OBJ/STL) times ``scale`` (to metres), coloured."""
-    if name_or_path in available_objects():
+    if is_builtin(name_or_path):
         return builtin_mesh(name_or_path)
     path = Path(name_or_path)
     if not path.is_file():

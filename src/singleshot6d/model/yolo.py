@@ -88,8 +88,11 @@ class YoloPose(nn.Module):
         bn_momentum: PyTorch BatchNorm momentum (the released code used the default 0.1).
         bn_eps: BatchNorm epsilon (1e-4 as in darknet / the released code).
         leaky_slope: negative slope of the leaky ReLUs (0.1).
-        init_weights: optional darknet ``.weights`` file (a full model or a trunk such as
-            ``darknet19_448.conv.23``) loaded after construction via :func:`load_darknet_weights`.
+        init_weights: optional starting weights loaded after construction
+            (:func:`singleshot6d.model.pretrained.load_init_weights`): a darknet ``.weights`` file (a
+            full model or a trunk such as ``darknet19_448.conv.23``), a checkpoint or state dict of
+            this network (tensors of matching name and shape), or ``pretrained`` (the packaged
+            pose-pretrained trunk of this width).
 
     ``forward(x)`` takes RGB images ``(B, 3, H, W)`` in [0, 1] with H, W multiples of 32 and returns the
     raw head ``(B, A·(19+C), H/32, W/32)`` (no activation), per anchor (anchor-major) the channels
@@ -118,9 +121,9 @@ class YoloPose(nn.Module):
         self.fuse = ConvBNLeaky(4 * cpass + c32, scale_channels(_FUSE, width), 3, **block)
         self.head = nn.Conv2d(scale_channels(_FUSE, width), self.num_outputs, 1, bias=True)
         if init_weights:
-            from .darknet import load_darknet_weights
+            from .pretrained import load_init_weights
 
-            load_darknet_weights(self, init_weights)
+            load_init_weights(self, init_weights)
 
     @property
     def num_outputs(self) -> int:

@@ -15,7 +15,7 @@ from omegaconf import OmegaConf
 from singleshot6d.checkpoint import ModelSpec, ObjectInfo, build_net, load_checkpoint_model, resolve_checkpoint
 from singleshot6d.data.bop import bop_object_models
 from singleshot6d.data.linemod import LINEMOD_BOP_IDS, linemod_object
-from singleshot6d.data.meshes import available_objects, get_mesh
+from singleshot6d.data.meshes import get_mesh, is_builtin
 from singleshot6d.export import OnnxPredictor, export_onnx
 from singleshot6d.geometry import control_points
 from singleshot6d.model import load_darknet_weights
@@ -60,7 +60,7 @@ def objects_from_config(objects: Sequence[dict], mesh_scale: float = 1.0,
                 points = bop_object_models(root, {obj_id: cls})[cls].control_points
             else:
                 points = linemod_object(root, name, cls, obj_id=obj_id or None).control_points
-        elif name in available_objects():
+        elif is_builtin(name):
             points = control_points(get_mesh(name).vertices)
         else:
             raise ValueError(

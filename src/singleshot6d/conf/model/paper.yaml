@@ -8,5 +8,7 @@ anchors: null
 bn_momentum: 0.1  # PyTorch convention (the released code's default)
 bn_eps: 1.0e-4
 leaky_slope: 0.1
-# darknet .weights to start from: a full model or an ImageNet trunk such as darknet19_448.conv.23
+# weights to start from (singleshot6d.model.pretrained): darknet .weights (a full model or an ImageNet
+# trunk such as darknet19_448.conv.23), a .ckpt of this project (e.g. another object's model: the
+# trunk, and the head when the classes match), or `pretrained` (the packaged trunk of this width)
 init_weights: null
