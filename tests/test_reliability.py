@@ -192,7 +192,7 @@ def test_sigkill_mid_epoch_then_resume_from_last(data_dir, tmp_path):
 
 
 class _ConstantMetric(pl.LightningModule):
-    """Trains a linear layer; validation logs a val/proj5 that never improves (a plateau)."""
+    """Trains a linear layer; validation logs a val/proj5(_rank) that never improves (a plateau)."""
 
     def __init__(self):
         super().__init__()
@@ -202,7 +202,7 @@ class _ConstantMetric(pl.LightningModule):
         return self.layer(batch[0]).pow(2).mean()
 
     def validation_step(self, batch, batch_idx):
-        self.log("val/proj5", 0.0)
+        self.log_dict({"val/proj5": 0.0, "val/proj5_rank": 0.0})
 
     def configure_optimizers(self):
         return torch.optim.SGD(self.parameters(), lr=0.1)

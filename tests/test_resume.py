@@ -3,8 +3,9 @@ last.ckpt is written — ``python train.py <same overrides> ckpt_path=last`` res
 record and the early-stopping state, and tests and reports the same best checkpoint as an
 uninterrupted run.
 
-``val/proj5`` of the tiny runs is 0 every epoch, so a prelude replaces it by :data:`SCORES` (per
-epoch): the best epoch is 2, and early stopping (patience 2) ends the run after epoch 4 of 6.
+``val/proj5`` of the tiny runs is 0 every epoch, so a prelude replaces it and ``val/proj5_rank`` (what
+the best checkpoint is chosen by) by :data:`SCORES` (per epoch): the best epoch is 2, and early
+stopping (patience 2) ends the run after epoch 4 of 6.
 """
 from __future__ import annotations
 
@@ -25,7 +26,8 @@ import singleshot6d.module as _module
 _log_dict = _module.PoseModule.log_dict
 def _scored(self, metrics, *args, **kwargs):
     if "val/proj5" in metrics:
-        metrics = dict(metrics, **{{"val/proj5": {SCORES!r}[self.current_epoch]}})
+        score = {SCORES!r}[self.current_epoch]
+        metrics = dict(metrics, **{{"val/proj5": score, "val/proj5_rank": score}})
     return _log_dict(self, metrics, *args, **kwargs)
 _module.PoseModule.log_dict = _scored
 """
@@ -102,7 +104,7 @@ def test_resume_after_sigkill_mid_epoch_keeps_the_best_checkpoint(uninterrupted,
     _killed_run(data_dir, logs, {"+callbacks.stall._target_": "test_reliability.StallAtStep",
                                  "+callbacks.stall.step": step, "+callbacks.stall.marker": str(marker)}, "", marker)
     resumed, output = _resume(data_dir, logs)
-    assert "best checkpoint so far (val/proj5 = 40)" in output
+    assert "best checkpoint so far (val/proj5_rank = 40)" in output
     _same_result(whole, resumed, output, logs)
 
 
@@ -118,7 +120,7 @@ def test_resume_after_sigkill_during_a_checkpoint_write(uninterrupted, tmp_path,
     last = torch.load(killed / "checkpoints/last.ckpt", map_location="cpu", weights_only=True)
     assert last["epoch"] == BEST_EPOCH - 1  # epoch 1's last.ckpt, complete: only epoch 2 is lost
     resumed, output = _resume(data_dir, logs)
-    assert "best checkpoint so far (val/proj5 = 30)" in output  # epoch 1's record, its file kept
+    assert "best checkpoint so far (val/proj5_rank = 30)" in output  # epoch 1's record, its file kept
     _same_result(whole, resumed, output, logs)
     assert json.loads((logs / "train/runs/resumed/metrics.json").read_text())["resumed_from"] == str(
         killed / "checkpoints/last.ckpt")

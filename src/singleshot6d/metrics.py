@@ -294,6 +294,11 @@ class PoseEvaluator:
         """The scalar accuracy keys (percentages): ``proj5 add10 add30 add50 5cm5deg iou50`` by default."""
         return [self.proj_key, *map(self.add_key, self.add_fractions), self.cm_deg_key, self.iou_key]
 
+    def scalar_keys(self) -> list[str]:
+        """:meth:`metric_keys` and ``proj_auc``, the mean of the 2D projection accuracy curve (%, over
+        ``proj_curve_px``): a smooth summary that still moves when ``proj5`` ties."""
+        return [*self.metric_keys(), "proj_auc"]
+
     # accumulation -------------------------------------------------------------------------
     def add(
         self,
@@ -408,6 +413,7 @@ class PoseEvaluator:
             "thresholds_px": self.proj_curve_px.tolist(),
             "accuracy": [_percent(err["proj_px"] < th, n) for th in self.proj_curve_px],
         }
+        res["proj_auc"] = float(np.mean(res["proj_curve"]["accuracy"])) if n else None
         res["add_curve"] = {
             "fractions": self.add_curve_fractions.tolist(),
             "accuracy": [_percent(err["add_m"] < f * obj.diameter, n) for f in self.add_curve_fractions],
@@ -432,7 +438,7 @@ class PoseEvaluator:
             per[name] = self.object_summary(cls)
         used = [s for s in per.values() if s["n"] > 0]
         mean: dict = {"n": sum(s["n"] for s in per.values()), "n_missing": sum(s["n_missing"] for s in per.values())}
-        for key in self.metric_keys():
+        for key in self.scalar_keys():
             vals = [s[key] for s in used if s[key] is not None]
             mean[key] = float(np.mean(vals)) if vals else None
         for curve in ("proj_curve", "add_curve"):
@@ -448,7 +454,7 @@ class PoseEvaluator:
         summary = self.summary() if summary is None else summary
         flat: dict[str, float] = {}
         for prefix, block in [("", summary["mean"])] + [(f"{k}/", v) for k, v in summary["objects"].items()]:
-            for key in self.metric_keys() + ["n_missing"]:
+            for key in self.scalar_keys() + ["n_missing"]:
                 value = block.get(key)
                 if value is not None and not (isinstance(value, float) and math.isnan(value)):
                     flat[prefix + key] = float(value)

@@ -10,7 +10,9 @@ without the dataset.
 Logged metric names (stable): ``train/loss`` and its parts ``train/loss_x`` … , the loss weights in use
 ``train/w_point`` ``train/w_conf_object`` ``train/w_conf_noobject`` ``train/w_cls``; ``val/proj5``
 ``val/add10`` ``val/add30`` ``val/add50`` ``val/5cm5deg`` ``val/iou50`` (percent of correct poses,
-mean over objects), ``val/<metric>_best``, per object ``val/<name>/<metric>``; the same under ``test/``
+mean over objects), ``val/proj_auc`` (mean of the 2D accuracy curve over 0…50 px), ``val/proj5_rank``
+(``proj5 + proj_auc/10⁴``: the best checkpoint's criterion, proj5 with a tie-break),
+``val/<metric>_best``, per object ``val/<name>/<metric>``; the same under ``test/``
 (without ``_best``), plus ``test/fps`` (network + decoding + PnP, images per second after the first
 ``evaluation.fps_warmup_images``) and, for several classes, ``val/map50`` / ``test/map50`` (detection
 AP at 2D-box IoU 0.5).
@@ -405,6 +407,9 @@ class PoseModule(pl.LightningModule):
         metrics = {f"{stage}/{k}": v for k, v in flat.items()}
         for key in HEADLINE_METRICS:
             metrics.setdefault(f"{stage}/{key}", float("nan"))
+        # what the best checkpoint is chosen by: proj5, its ties broken by the whole 2D accuracy curve
+        # (proj_auc ≤ 100 %, so it adds < 0.01 point: less than one image changes proj5 by)
+        metrics[f"{stage}/proj5_rank"] = metrics[f"{stage}/proj5"] + metrics.get(f"{stage}/proj_auc", 0.0) / 1e4
         det_summary = state["detections"].summary() if self.num_classes > 1 else None
         if det_summary is not None:
             for k, v in det_summary.items():
