@@ -150,20 +150,20 @@ def random_shape_parts(seed: int) -> list[Part]:
     colours = rng.integers(30, 240, size=(6, 3))
     parts = [_box(tuple(rng.uniform(0.3, 1.0, 3) * size * 0.6), (0.0, 0.0, 0.0), tuple(colours[0]))]
     for i in range(1, int(rng.integers(3, 7))):
-        centre = tuple(rng.uniform(-0.35, 0.35, 3) * size)
+        centre = tuple(rng.uniform(-0.45, 0.45, 3) * size)
         axis = rng.normal(size=3)
         kind = rng.integers(4)
-        a, b = rng.uniform(0.08, 0.3, 2) * size
+        a, b = rng.uniform(0.15, 0.5, 2) * size
         colour = tuple(colours[i])
         if kind == 0:
-            parts.append(_box((a, b, rng.uniform(0.08, 0.3) * size), centre, colour,
+            parts.append(_box((a, b, rng.uniform(0.15, 0.5) * size), centre, colour,
                               rot=rotation_matrix(axis / np.linalg.norm(axis), rng.uniform(0, np.pi))))
         elif kind == 1:
             parts.append(_cylinder(a / 2, 2 * b, centre, colour, axis=axis))
         elif kind == 2:
             parts.append(_cone(a / 2, 2 * b, centre, colour, axis=axis))
         else:
-            parts.append(_ellipsoid(tuple(rng.uniform(0.05, 0.2, 3) * size), centre, colour))
+            parts.append(_ellipsoid(tuple(rng.uniform(0.08, 0.3, 3) * size), centre, colour))
     return parts
 
 
