@@ -9,7 +9,8 @@ defaults:
   - _self_
 
 data:
-  batch_size: 1
+  loader:
+    batch_size: 1
 hydra:
   sweeper:
     params:

@@ -34,13 +34,38 @@ def one_line_error(proc: subprocess.CompletedProcess) -> str:
     ("model=tinny", "model=tinny: config group model has no option 'tinny'; did you mean model=tiny?"),
     ("object=custom", "object.name is not set"),
     ("logger=null", "logger=null: a config group takes an option name; to leave the group out write ~logger"),
-    ("data.batchsize=2", "did you mean data.batch_size?"),
+    ("data.loader.batchsize=2", "did you mean data.loader.batch_size?"),
+    ("data.augment.hu=0.2", "did you mean data.augment.hue?"),
 ])
 def test_config_errors_are_one_line_with_the_nearest_valid_choice(tmp_path, override, expected):
     line = one_line_error(run([str(REPO / "train.py"), override], cwd=tmp_path))
     assert expected in line
     assert "recipe/synthetic" not in line  # the group the user typed, not the file that lists it
     assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").rglob("*.ckpt"))
+
+
+@pytest.mark.parametrize("override, expected", [
+    ("data.image_size=320", "data.image_size was renamed to data.input_size: write data.input_size=320"),
+    ("data.hue=0.2", "data.hue was renamed to data.augment.hue: write data.augment.hue=0.2"),
+    ("data.batch_size=2", "data.batch_size was renamed to data.loader.batch_size: write data.loader.batch_size=2"),
+    ("data.synthetic_num_train=10",
+     "data.synthetic_num_train was renamed to data.synthetic.num_train: write data.synthetic.num_train=10"),
+    ("data.synthetic_pose.inplane_deg=30",
+     "data.synthetic_pose.inplane_deg was renamed to data.synthetic.pose.inplane_deg: "
+     "write data.synthetic.pose.inplane_deg=30"),
+    ("data.augment=false", "data.augment was renamed to data.augment.enabled: write data.augment.enabled=false"),
+    ("+data.pin_memory=true",
+     "data.pin_memory was renamed to data.loader.pin_memory: write data.loader.pin_memory=true"),
+])
+def test_a_renamed_key_names_the_new_one(tmp_path, override, expected):
+    assert one_line_error(run([str(REPO / "train.py"), override], cwd=tmp_path)) == f"error: {expected}"
+
+
+def test_a_renamed_key_in_a_config_file_names_the_new_one(tmp_path):
+    (tmp_path / "mine.yaml").write_text("defaults:\n  - train\n  - _self_\n\ndata:\n  scale_jitter: 0.1\n")
+    line = one_line_error(run([str(REPO / "train.py"), "-cd", str(tmp_path), "-cn", "mine"], cwd=tmp_path))
+    assert line == ("error: data.scale_jitter was renamed to data.augment.scale_jitter "
+                    "(a key of the config file)")
 
 
 def test_a_typo_in_a_sweep_is_reported_before_any_job(tmp_path):
@@ -95,17 +120,17 @@ NOISE = ("libpng", "💡", "litlogger", "litmodels", "anonymous setting", "LeafS
 def test_train_and_eval_logs_are_quiet(tmp_path):
     """Issue 16 point 5, through the scripts with the default logger (wandb offline + csv): none of the
     noise lines, a short synthesize label, tqdm bars in both tasks, each Lightning line once."""
-    tiny = ["model=tiny", "data.synthetic_num_train=8", "data.synthetic_num_test=4", "data.image_size=64",
-            "data.train_sizes=[64]", "data.batch_size=4", "data.num_workers=0", "data.val_max_images=4",
+    tiny = ["model=tiny", "data.synthetic.num_train=8", "data.synthetic.num_test=4", "data.input_size=64",
+            "data.train_sizes=[64]", "data.loader.batch_size=4", "data.loader.num_workers=0", "data.val_max_images=4",
             "trainer.precision=32", "trainer.max_epochs=1", "trainer.check_val_every_n_epoch=1",
-            "loss.pretrain_epochs=0", "+data.pin_memory=true"]
+            "loss.pretrain_epochs=0", "+data.loader.pin_memory=true"]
     proc = run([str(REPO / "train.py"), *tiny], cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     log = proc.stdout + proc.stderr
     assert [n for n in NOISE if n in log] == []
     assert "synthesize: 100%" in log and "Epoch 0: 100%" in log
     assert log.count("GPU available:") == 1
-    proc = run([str(REPO / "eval.py"), "ckpt_path=best", "data.num_workers=0"], cwd=tmp_path)
+    proc = run([str(REPO / "eval.py"), "ckpt_path=best", "data.loader.num_workers=0"], cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     log = proc.stdout + proc.stderr
     assert [n for n in NOISE if n in log] == []

@@ -18,7 +18,7 @@ from singleshot6d.trainer import make_trainer
 REPO = Path(__file__).resolve().parents[1]
 CONF = REPO / "conf"
 # groups chosen as a whole config (`group=option`); hydra/ and module/ are used as they are
-GROUPS = ["object", "objects", "data", "model", "loss", "decode", "evaluation", "optim", "recipe",
+GROUPS = ["object", "objects", "data", "data/augment", "model", "loss", "decode", "evaluation", "optim", "recipe",
           "trainer", "logger", "callbacks", "experiment", "debug"]
 NEEDS = {"object=custom": ["object.name=myobj"]}
 
@@ -117,9 +117,70 @@ def test_occlusion_experiment_has_13_classes_and_5_anchors(tmp_path):
     names = [o["name"] for o in c["objects"]]
     assert names[:3] == ["ape", "benchvise", "cam"] and len(names) == 13
     assert c["data"]["objects"] == names and set(c["data"]["symmetric"]) == {"eggbox", "glue"}
-    assert c["data"]["layout"] == "occlusion" and c["data"]["paste_max"] > 0
+    assert c["data"]["layout"] == "occlusion" and c["data"]["augment"]["paste_max"] == 3
     assert c["model"]["num_anchors"] == 5 and len(c["model"]["anchors"]) == 5
     assert c["data"]["diameters"]["iron"] == pytest.approx(0.303153)
+
+
+PAPER_JITTER = {"hue": 0.1, "saturation": 1.5, "exposure": 1.5, "scale_jitter": 0.2, "translate_jitter": 0.2}
+NO_JITTER = {"hue": 0.0, "saturation": 1.0, "exposure": 1.0, "scale_jitter": 0.0, "translate_jitter": 0.0}
+
+
+@pytest.mark.parametrize("overrides, jitter", [
+    ([], NO_JITTER),  # the CPU demo recipe picks data/augment=none
+    (["data=linemod"], PAPER_JITTER),
+    (["recipe=paper"], PAPER_JITTER),
+    (["data=linemod", "recipe=synthetic"], NO_JITTER),
+    (["data=linemod", "data/augment=none"], NO_JITTER),
+    (["experiment=occlusion_synthetic"], NO_JITTER),
+])
+def test_the_recipe_picks_the_augmentation(overrides, jitter, tmp_path):
+    augment = resolved(compose_cfg("train", overrides, tmp=tmp_path))["data"]["augment"]
+    assert {k: augment[k] for k in jitter} == jitter
+    assert augment["enabled"] is True and augment["background_prob"] == 1.0
+
+
+def test_the_demo_caches_its_data_under_a_name_of_its_settings(tmp_path):
+    data = resolved(compose_cfg("train", tmp=tmp_path))["data"]
+    assert data["root"] == (f"{tmp_path}/data/synthetic/"
+                            "duck_320x240_train1500_test200_seed0_multi0_span65-120_elev5-85_inplane45")
+    cfg = compose_cfg("train", ["experiment=occlusion_synthetic", "data.synthetic.seed=3"], tmp=tmp_path)
+    data = resolved(cfg)["data"]
+    assert data["root"].endswith("/duck-drill-bracket-camera_320x240_train500_test200_seed3_multi3_span65-120"
+                                 "_elev5-85_inplane45")
+    assert data["augment"]["paste_max"] == 2
+
+
+def test_old_checkpoints_data_settings_are_evaluated_under_the_new_names(tmp_path):
+    """A checkpoint written before data.input_size and the synthetic/augment/loader groups: eval.py
+    rebuilds its datamodule from the stored flat hyper-parameters, migrated in one place."""
+    from singleshot6d.checkpoint import _stored_input_size, migrate_data_hparams, stored_data_hparams
+    from singleshot6d.tasks.evaluate import data_config
+
+    old = {"root": str(tmp_path / "syn"), "layout": "synthetic", "objects": ["duck"], "class_indices": [0],
+           "synthetic_num_train": 3, "synthetic_num_test": 2, "synthetic_image_size": [160, 120],
+           "synthetic_pose": {"span_px": [65, 120], "inplane_deg": 30}, "background_dir": None, "augment": True,
+           "hue": 0.0, "saturation": 1.0, "paste_max": 0, "batch_size": 2, "num_workers": 0, "pin_memory": True,
+           "image_size": 256, "test_size": None, "seed": 5}
+    ckpt = tmp_path / "old.ckpt"
+    torch.save({"datamodule_hyper_parameters": old}, ckpt)
+    stored = stored_data_hparams(ckpt)
+    assert stored == {"root": old["root"], "layout": "synthetic", "objects": ["duck"], "class_indices": [0],
+                      "synthetic": {"num_train": 3, "num_test": 2, "image_size": [160, 120],
+                                    "pose": {"span_px": [65, 120], "inplane_deg": 30}},
+                      "augment": {"background_dir": None, "enabled": True, "hue": 0.0, "saturation": 1.0,
+                                  "paste_max": 0},
+                      "loader": {"batch_size": 2, "num_workers": 0, "pin_memory": True},
+                      "input_size": 256, "test_size": None, "seed": 5}
+    assert migrate_data_hparams(stored) == stored  # today's names come back as they are
+    assert _stored_input_size({"datamodule_hyper_parameters": old}) == 256
+    data, origin = data_config(compose_cfg("eval", ["ckpt_path=x"], tmp=tmp_path), str(ckpt))
+    assert origin == "the checkpoint's training run"
+    dm = instantiate(data)
+    assert dm.hparams.input_size == 256 and dm.synthetic.num_train == 3 and dm.synthetic.pose["inplane_deg"] == 30
+    augmentation = dm.augment.augmentation
+    assert augmentation.hue == 0.0 and augmentation.scale_jitter == 0.2  # absent then: the default
+    assert dm.loader.batch_size == 8 and dm.loader.num_workers == 1  # the eval config's loader, not the run's
 
 
 def test_custom_object_needs_a_name(tmp_path):

@@ -11,10 +11,11 @@ from singleshot6d.geometry import project
 SIZE = (160, 120)
 
 
-def _dm(root, **kw):
-    args = dict(root=str(root), layout="synthetic", objects=["duck", "drill"], synthetic_num_train=4,
-                synthetic_num_test=2, synthetic_multi_object=2, synthetic_image_size=SIZE, batch_size=3,
-                image_size=64, train_sizes=[64, 96, 128], size_period=1, max_objects=4, seed=7)
+def _dm(root, loader=None, **kw):
+    args = dict(root=str(root), layout="synthetic", objects=["duck", "drill"],
+                synthetic=dict(num_train=4, num_test=2, multi_object=2, image_size=SIZE),
+                loader={"batch_size": 3, **(loader or {})}, input_size=64, train_sizes=[64, 96, 128],
+                size_period=1, max_objects=4, seed=7)
     args.update(kw)
     dm = PoseDataModule(**args)
     dm.prepare_data()
@@ -104,7 +105,7 @@ def test_deterministic_by_seed(root):
 @pytest.mark.slow
 def test_workers_give_the_same_batches(root):
     plain = next(iter(_dm(root).train_dataloader()))
-    loader = _dm(root, num_workers=1).train_dataloader()
+    loader = _dm(root, loader=dict(num_workers=1)).train_dataloader()
     worker = next(iter(loader))
     assert torch.equal(plain["image"], worker["image"]) and torch.equal(plain["targets"], worker["targets"])
 
@@ -164,7 +165,7 @@ def test_sampler_shards_by_rank():
 
 
 def test_loaders_shard_by_the_trainers_rank(root):
-    dm = _dm(root, batch_size=2, multiscale=False)
+    dm = _dm(root, loader=dict(batch_size=2), multiscale=False)
     paths = {}
     for rank in (0, 1):
         dm.trainer = SimpleNamespace(world_size=2, global_rank=rank)

@@ -22,6 +22,7 @@ from singleshot6d.data.bop import bop_object_models, read_bop
 from singleshot6d.data.datamodule import PoseDataModule, RecordDataset
 from singleshot6d.data.linemod import linemod_object, read_label_file, read_linemod
 from singleshot6d.data.sample import read_mask
+from singleshot6d.errors import RENAMED_KEYS, ConfigError, renamed_key
 from singleshot6d.geometry import load_mesh
 
 REPO = Path(__file__).resolve().parents[1]
@@ -86,13 +87,37 @@ def test_unknown_object_config_lists_the_available_ones():
 
 def test_unknown_builtin_object_lists_the_builtins(tmp_path):
     dm = PoseDataModule(root=str(tmp_path / "syn"), layout="synthetic", objects=["nope"],
-                        synthetic_num_train=1, synthetic_num_test=1, synthetic_image_size=SIZE)
+                        synthetic=dict(num_train=1, num_test=1, image_size=SIZE))
     with pytest.raises((FileNotFoundError, KeyError, ValueError)) as info:
         dm.prepare_data()
     message = str(info.value)
     assert "'nope'" in message
     for name in ("duck", "bracket", "drill", "camera"):
         assert name in message
+
+
+@pytest.mark.parametrize("group, values, message", [
+    ("augment", {"hu": 0.2}, "data.augment.hu is not a key of data.augment: did you mean data.augment.hue?"),
+    ("loader", {"batchsize": 2}, "data.loader.batchsize is not a key of data.loader: did you mean "
+                                 "data.loader.batch_size?"),
+    ("synthetic", {"num_trains": 2}, "data.synthetic.num_trains is not a key of data.synthetic: did you mean "
+                                     "data.synthetic.num_train?"),
+    ("synthetic", {"xyz": 2}, "data.synthetic.xyz is not a key of data.synthetic: its keys: num_train, num_test"),
+    ("augment", True, "data.augment must be a mapping of enabled, background_dir"),
+])
+def test_an_unknown_key_of_a_data_group_names_the_nearest(tmp_path, group, values, message):
+    with pytest.raises(ConfigError) as info:
+        PoseDataModule(root=str(tmp_path), **{group: values})
+    assert str(info.value).startswith(message)
+
+
+def test_renamed_keys_follow_the_table():
+    assert renamed_key("data.image_size") == "data.input_size"
+    assert renamed_key("data.synthetic_pose.margin") == "data.synthetic.pose.margin"
+    assert renamed_key("data.augment", False) == "data.augment.enabled"
+    assert renamed_key("data.augment", {"hue": 0.1}) is None  # the group itself
+    assert renamed_key("data.augment.hue") is None and renamed_key("data.input_size") is None
+    assert all(renamed_key(old) == new for old, new in RENAMED_KEYS.items())
 
 
 def test_unknown_linemod_object_lists_the_known_ones(duck_dataset):
@@ -214,8 +239,8 @@ def _messages(caplog) -> str:
 
 def test_validation_truncation_is_logged(duck_dataset, caplog):
     root, _ = duck_dataset
-    dm = PoseDataModule(root=str(root), layout="synthetic", objects=["duck"], synthetic_num_train=3,
-                        synthetic_num_test=2, synthetic_image_size=SIZE, val_max_images=1)
+    dm = PoseDataModule(root=str(root), layout="synthetic", objects=["duck"],
+                        synthetic=dict(num_train=3, num_test=2, image_size=SIZE), val_max_images=1)
     with caplog.at_level(logging.INFO):
         dm.setup("fit")
     assert len(dm.records["val"]) == 1

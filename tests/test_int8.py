@@ -57,7 +57,7 @@ def tiny(tmp_path_factory, data):
     module.metadata = [object_metadata(ObjectModel.from_mesh("duck", 0, builtin_mesh("duck")))]
     checkpoint = {"state_dict": module.state_dict(),
                   "datamodule_hyper_parameters": {"root": str(data["root"] / "linemod"), "layout": "linemod",
-                                                  "objects": ["duck"], "image_size": INPUT,
+                                                  "objects": ["duck"], "input_size": INPUT,
                                                   "camera": str(data["root"] / "bop" / "camera.json")}}
     module.on_save_checkpoint(checkpoint)
     torch.save(checkpoint, folder / "tiny.ckpt")

@@ -183,7 +183,8 @@ def test_preprocess_is_the_evaluation_pipeline(data):
     from singleshot6d.data.datamodule import PoseDataModule
 
     dm = PoseDataModule(root=str(data["root"] / "linemod"), layout="linemod", objects=["duck"],
-                        image_size=INPUT, batch_size=1, num_workers=0, augment=False, camera=str(data["camera"]))
+                        input_size=INPUT, loader=dict(batch_size=1), augment=dict(enabled=False),
+                        camera=str(data["camera"]))
     dm.setup("test")
     batch = next(iter(dm.test_dataloader()))
     x = preprocess([read_image(batch["meta"][0]["path"])], INPUT)
@@ -493,9 +494,10 @@ def test_benchmark_alias():
 @pytest.mark.slow
 def test_checkpoint_of_a_tiny_training_run(tmp_path, data):
     """A checkpoint written by ``python train.py`` (2 steps, width 1/8) predicts without any dataset."""
-    result = _run([str(REPO / "train.py"), "logger=csv", "model=tiny", "data.synthetic_num_train=4",
-                   "data.synthetic_num_test=2", "data.synthetic_image_size=[160,120]", "data.image_size=64",
-                   "data.train_sizes=[64]", "data.batch_size=2", "data.num_workers=0", "trainer.max_epochs=1",
+    result = _run([str(REPO / "train.py"), "logger=csv", "model=tiny", "data.synthetic.num_train=4",
+                   "data.synthetic.num_test=2", "data.synthetic.image_size=[160,120]", "data.input_size=64",
+                   "data.train_sizes=[64]", "data.loader.batch_size=2", "data.loader.num_workers=0",
+                   "trainer.max_epochs=1",
                    "+trainer.limit_train_batches=2", "+trainer.limit_val_batches=1",
                    "trainer.check_val_every_n_epoch=1", "test=false", f"hydra.run.dir={tmp_path / 'train'}"],
                   tmp_path)

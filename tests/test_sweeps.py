@@ -14,9 +14,9 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 
-DATA = ["data.synthetic_num_train=8", "data.synthetic_num_test=4", "data.synthetic_image_size=[160,120]",
-        "data.batch_size=4", "data.num_workers=0", "model=tiny", "logger=csv"]
-TRAIN = ["data.image_size=64", "data.train_sizes=[64]", "data.val_max_images=4", "trainer.max_epochs=1",
+DATA = ["data.synthetic.num_train=8", "data.synthetic.num_test=4", "data.synthetic.image_size=[160,120]",
+        "data.loader.batch_size=4", "data.loader.num_workers=0", "model=tiny", "logger=csv"]
+TRAIN = ["data.input_size=64", "data.train_sizes=[64]", "data.val_max_images=4", "trainer.max_epochs=1",
          "trainer.check_val_every_n_epoch=1",
          "trainer.enable_progress_bar=false", "~callbacks.progress_bar", "loss.pretrain_epochs=0"]
 

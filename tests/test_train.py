@@ -39,8 +39,8 @@ def tiny_data(tmp_path_factory) -> Path:
 def tiny_overrides(data_dir: Path, log_dir: Path, train: bool = True) -> list[str]:
     return [*(["~callbacks.progress_bar"] if train else []),
         "model=tiny", "logger=csv", f"paths.data_dir={data_dir}", f"paths.log_dir={log_dir}",
-        "data.synthetic_num_train=8", "data.synthetic_num_test=4", "data.synthetic_image_size=[160,120]",
-        "data.image_size=64", "data.train_sizes=[64]", "data.batch_size=4", "data.num_workers=0",
+        "data.synthetic.num_train=8", "data.synthetic.num_test=4", "data.synthetic.image_size=[160,120]",
+        "data.input_size=64", "data.train_sizes=[64]", "data.loader.batch_size=4", "data.loader.num_workers=0",
         "data.val_max_images=4", "trainer.precision=32", "trainer.max_epochs=2", "trainer.check_val_every_n_epoch=1",
         "trainer.log_every_n_steps=1", "trainer.enable_progress_bar=false",
         "loss.pretrain_epochs=1", "module.visualization.num_images=4",

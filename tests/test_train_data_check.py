@@ -38,7 +38,8 @@ def _camera(K) -> str:
 def _overrides(root: Path, K, logs: Path, *extra: str) -> list[str]:
     return ["data=linemod", "object=duck", f"data.root={root / 'linemod'}", f"data.camera={_camera(K)}",
             "model=tiny", "logger=csv", "~callbacks.progress_bar", f"paths.log_dir={logs}",
-            "data.image_size=64", "data.train_sizes=[64]", "data.batch_size=2", "data.num_workers=0", "data.pin_memory=false",
+            "data.input_size=64", "data.train_sizes=[64]", "data.loader.batch_size=2", "data.loader.num_workers=0",
+            "data.loader.pin_memory=false",
             "trainer.precision=32", "trainer.max_epochs=1", "trainer.enable_progress_bar=false",
             "trainer.log_every_n_steps=1", "module.visualization.num_images=0", "loss.pretrain_epochs=0", *extra]
 

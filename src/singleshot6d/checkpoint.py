@@ -14,6 +14,7 @@ reads the data arguments of the run that wrote it.
 """
 from __future__ import annotations
 
+import copy
 import logging
 import pickle
 import zipfile
@@ -25,6 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from singleshot6d.errors import renamed_key
 from singleshot6d.geometry import ObjectModel
 from singleshot6d.model import YoloPose
 from singleshot6d.model.head import BOX_CHANNELS, NUM_KEYPOINTS, channels_per_anchor
@@ -286,20 +288,37 @@ def load_checkpoint_model(path: str | Path) -> tuple[torch.nn.Module, ModelSpec]
 
 def _stored_input_size(ckpt: Mapping[str, Any]) -> int | None:
     """The datamodule's network input side, if the checkpoint stored its hyper-parameters."""
-    hparams = ckpt.get("datamodule_hyper_parameters") or {}
-    size = hparams.get("input_size", hparams.get("image_size"))  # image_size: checkpoints before the rename
+    size = migrate_data_hparams(ckpt.get("datamodule_hyper_parameters") or {}).get("input_size")
     return int(size) if size else None
 
 
-def checkpoint_data_config(path: str | Path) -> dict | None:
-    """The datamodule hyper-parameters stored in a checkpoint (dataset root, layout, objects, splits),
-    or None when it has none (what int8 calibration reads the training images with)."""
+def stored_data_hparams(path: str | Path) -> dict | None:
+    """The PoseDataModule arguments Lightning stored in a training checkpoint (resolved values, under
+    today's names: :func:`migrate_data_hparams`), or None when it has none. What ``eval.py`` tests on
+    and int8 calibration reads the training images with."""
+    path = _require_file(path)
     try:
-        ckpt = torch.load(_require_file(path), map_location="cpu", weights_only=True)
+        ckpt = _load_any(path)
     except Exception as err:  # torch raises several types for a non-checkpoint file
         raise ValueError(f"cannot read checkpoint {path}: {type(err).__name__}: {err}") from err
     hparams = ckpt.get("datamodule_hyper_parameters") if isinstance(ckpt, dict) else None
-    return dict(hparams) if hparams else None
+    return migrate_data_hparams(hparams) if hparams else None
+
+
+def migrate_data_hparams(hparams: Mapping[str, Any]) -> dict:
+    """Datamodule hyper-parameters of a checkpoint written before keys were renamed or grouped (flat
+    ``image_size``, ``synthetic_*``, ``hue`` …, ``batch_size`` …) under today's names
+    (:data:`singleshot6d.errors.RENAMED_KEYS`: ``input_size``, ``synthetic.*``, ``augment.*``,
+    ``loader.*``); today's hyper-parameters come back as they are (a copy)."""
+    out = copy.deepcopy(dict(hparams))
+    renamed = {key: renamed_key(f"data.{key}", value) for key, value in out.items()}
+    moved = [(new.split(".")[1:], out.pop(key)) for key, new in renamed.items() if new]
+    for (*groups, name), value in moved:
+        node = out
+        for g in groups:
+            node = node.setdefault(g, {})
+        node[name] = value
+    return out
 
 
 # ---------------------------------------------------------------------- finding and verifying
@@ -332,12 +351,6 @@ def resolve_checkpoint(ckpt_path: str | None, search_dir: Path, exclude: Path | 
             raise FileNotFoundError(f"checkpoint not found: {name} (ckpt_path= takes best, last or a .ckpt file)")
     check_checkpoint_file(path)
     return str(path)
-
-
-def stored_data_hparams(path: str | Path) -> dict | None:
-    """The PoseDataModule arguments Lightning stored in a training checkpoint (resolved values), or None."""
-    stored = _load_any(path).get("datamodule_hyper_parameters")
-    return dict(stored) if stored else None
 
 
 def _load_any(path: str | Path) -> Any:

@@ -18,7 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import MissingMandatoryValue
 
 import singleshot6d.resolvers  # noqa: F401 - registers the ${s6d.…:} resolvers before Hydra composes
-from singleshot6d.errors import CONF, check_input_paths, config_error_message
+from singleshot6d.errors import CONF, check_input_paths, check_renamed, config_error_message
 
 #: ``config_path`` of the Hydra apps: the packaged ``singleshot6d/conf`` (an absolute folder, so no
 #: ``__init__.py`` is needed there).
@@ -34,14 +34,15 @@ def _full_error() -> bool:
 
 
 def _checked(config_name: str, task: Callable[[DictConfig], Any]) -> Callable[[DictConfig], Any]:
-    """The task, after a cheap check of the composed config (a ``???`` value not given, an
-    interpolation that cannot resolve) and with its config errors reported as one line and exit
+    """The task, after a cheap check of the composed config (a ``???`` value not given, a renamed key,
+    an interpolation that cannot resolve) and with its config errors reported as one line and exit
     status 1 from inside the job (before Hydra's "Error executing job" banner)."""
     def run(cfg: DictConfig) -> Any:
         try:
             missing = sorted(OmegaConf.missing_keys(cfg))
             if missing:
                 raise MissingMandatoryValue(f"Missing mandatory value: {missing[0]}")
+            check_renamed(cfg, sys.argv[1:])
             return task(cfg)
         except Exception as error:  # noqa: BLE001 - re-raised unless it is a config error
             message = None if _full_error() else config_error_message(error, sys.argv[1:], config_name)
@@ -85,11 +86,12 @@ def app_help(config_name: str) -> str:
         if not line.startswith("#"):
             break
         head.append(line[1:].strip())
-    groups = sorted(p for p in CONF.iterdir() if p.is_dir() and p.name != "hydra" and not p.name.startswith("_"))
+    groups = sorted(p.relative_to(CONF).as_posix() for p in [*CONF.glob("*/"), *CONF.glob("*/*/")]
+                    if p.is_dir() and p.parts[len(CONF.parts)] != "hydra" and not p.name.startswith("_"))
     lines = [*head, "", f"Config groups (group=option) of {CONF}:"]
     for group in groups:
-        options = sorted(f.stem for f in group.glob("*.yaml"))
-        lines.append(f"  {group.name}: {', '.join(options)}")
+        options = sorted(f.stem for f in (CONF / group).glob("*.yaml"))
+        lines.append(f"  {group}: {', '.join(options)}")
     lines += ["", "Any key: key=value (e.g. trainer.max_epochs=2); --cfg job prints the composed config;",
               "-m runs a sweep (comma-separated values); --hydra-help: Hydra's own options."]
     return "\n".join(lines)

@@ -62,7 +62,7 @@ def check_data(cfg: DictConfig) -> None:
 
 
 def _check_synthetic_objects(data: DictConfig) -> None:
-    meshes = data.get("synthetic_meshes") or {}
+    meshes = (data.get("synthetic") or {}).get("meshes") or {}
     for name in data.get("objects") or []:
         if name in available_objects() or meshes.get(name):
             continue
@@ -72,7 +72,7 @@ def _check_synthetic_objects(data: DictConfig) -> None:
             f"Real data: python train.py object={name} data=linemod data.root=/path/to/LINEMOD\n"
             f"{DATA_HELP['linemod']}\n"
             f"A synthetic stand-in from its CAD model: python train.py object={name} object.mesh=/path/to/{name}.ply "
-            "(object.mesh in metres; data.synthetic_mesh_scale=0.001 for millimetres)."
+            "(object.mesh in metres; data.synthetic.mesh_scale=0.001 for millimetres)."
         )
 
 

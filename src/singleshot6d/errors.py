@@ -7,14 +7,82 @@ from __future__ import annotations
 
 import difflib
 import re
+from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator
 
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 #: The packaged configs (singleshot6d/conf).
 CONF = Path(__file__).resolve().parent / "conf"
+
+_AUGMENT_KEYS = ("background_dir", "background_prob", "hue", "saturation", "exposure", "scale_jitter",
+                 "translate_jitter", "paste_max", "max_overlap")
+_LOADER_KEYS = ("batch_size", "num_workers", "pin_memory")
+_SYNTHETIC_KEYS = ("num_train", "num_test", "seed", "multi_object", "meshes", "mesh_scale", "image_size",
+                   "backgrounds", "pose")
+
+#: Renamed config keys, old dotted key → new. The one table behind the command-line overrides
+#: (:func:`config_error_message`), the keys of a composed config (:func:`check_renamed`) and the
+#: hyper-parameters of older checkpoints (:func:`singleshot6d.checkpoint.migrate_data_hparams`).
+RENAMED_KEYS: dict[str, str] = {
+    "data.image_size": "data.input_size",
+    "data.augment": "data.augment.enabled",  # the on/off flag; data.augment is its group now
+    **{f"data.{key}": f"data.augment.{key}" for key in _AUGMENT_KEYS},
+    **{f"data.{key}": f"data.loader.{key}" for key in _LOADER_KEYS},
+    **{f"data.synthetic_{key}": f"data.synthetic.{key}" for key in _SYNTHETIC_KEYS},
+}
+
+
+class ConfigError(ValueError):
+    """A config key or value that cannot be used (a renamed key, an unknown key of a settings group):
+    reported as one line, without a traceback."""
+
+
+def renamed_key(key: str, value: Any = None) -> str | None:
+    """The new name of the dotted ``key`` under :data:`RENAMED_KEYS` (a key below a renamed one
+    follows it), or None. A key whose new name lies below it (``data.augment`` →
+    ``data.augment.enabled``) names a group now: renamed only when its ``value`` is not a mapping."""
+    for old, new in RENAMED_KEYS.items():
+        now_group = new.startswith(old + ".")
+        if key == old and not (now_group and isinstance(value, Mapping)):
+            return new
+        if key.startswith(old + ".") and not now_group:
+            return new + key[len(old):]
+    return None
+
+
+def renamed_message(key: str, new: str, typed: str | None = None) -> str:
+    """``KEY was renamed to NEW``, with the override ``typed`` as it is written now when given."""
+    hint = f": write {typed.lstrip('+').replace(key, new, 1)}" if typed else ""
+    return f"{key} was renamed to {new}{hint}"
+
+
+def check_renamed(cfg: DictConfig, argv: list[str] = ()) -> None:
+    """Raise :class:`ConfigError` for a key of :data:`RENAMED_KEYS` in a composed config (a config file
+    written before the rename, or ``+key=…`` on the command line ``argv``), naming the new key."""
+    missing = object()
+    for old in RENAMED_KEYS:
+        value = OmegaConf.select(cfg, old, default=missing, throw_on_resolution_failure=False)
+        if value is missing or not renamed_key(old, value):
+            continue
+        for key, item in _override_keys(argv):
+            if key == old or key.startswith(old + "."):
+                raise ConfigError(renamed_message(key, renamed_key(key, value if key == old else None), item))
+        raise ConfigError(f"{renamed_message(old, renamed_key(old, value))} (a key of the config file)")
+
+
+def check_keys(given: Iterable[str], known: Iterable[str], what: str) -> None:
+    """Raise :class:`ConfigError` for the first of ``given`` that is not in ``known``, naming the nearest
+    known key (``data.augment.hu is not a key of data.augment: did you mean data.augment.hue?``)."""
+    known = [str(k) for k in known]
+    for key in given:
+        if key not in known:
+            near = _nearest(str(key), known)
+            hint = f"did you mean {what}.{near}?" if near else f"its keys: {', '.join(known)}"
+            raise ConfigError(f"{what}.{key} is not a key of {what}: {hint}")
+
 
 class InputError(ValueError):
     """A command-line input that cannot be used (a path that does not exist, a folder without images,
@@ -146,6 +214,9 @@ def suggest_key(cfg: DictConfig | None, key: str) -> str | None:
 
 
 def _unknown_key_message(key: str, argv: list[str], config_name: str) -> str:
+    new = renamed_key(key)
+    if new:
+        return renamed_message(key, new, next((item for k, item in _override_keys(argv) if k == key), None))
     near = suggest_key(_compose(argv, config_name, key), key)
     hint = f"did you mean {near}?" if near else "`--cfg job` lists the keys"
     return f"{key} is not a config key: {hint}"
@@ -166,6 +237,9 @@ def config_error_message(error: BaseException, argv: list[str], config_name: str
     """One line for a config error (or a missing input file), or None for anything else (a bug: the
     caller re-raises it with its traceback)."""
     errors = list(_chain(error))
+    for e in errors:  # ours first: Hydra wraps an error of a config's target in its own
+        if isinstance(e, (InputError, ConfigError, MissingExtraError)) or getattr(e, "singleshot6d_input_error", False):
+            return str(e)
     text = "\n".join(str(e) for e in errors)
     match = _UNKNOWN_KEY.search(text)
     if match:
@@ -187,8 +261,6 @@ def config_error_message(error: BaseException, argv: list[str], config_name: str
         return (f"{typed[0] if typed else 'GROUP=null'}: a config group takes an option name; "
                 f"to leave the group out write ~{group}")
     for e in errors:
-        if isinstance(e, (InputError, MissingExtraError)) or getattr(e, "singleshot6d_input_error", False):
-            return str(e)
         if isinstance(e, FileNotFoundError):  # a data folder, checkpoint or input the command names
             return str(e)
         if type(e).__name__ in ("ConfigCompositionException", "OverrideParseException", "MissingConfigException",

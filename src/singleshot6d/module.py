@@ -165,7 +165,7 @@ class PoseModule(pl.LightningModule):
         if stage == "fit" and self.auto_anchors and self.anchors is None:
             from singleshot6d.anchors import kmeans_anchors, record_box_sizes
 
-            grid = int(dm.hparams.image_size) // self.net.stride  # anchors in cells of the test-size grid
+            grid = int(dm.hparams.input_size) // self.net.stride  # anchors in cells of the test-size grid
             sizes = record_box_sizes(dm.records["train"], grid=grid,
                                      points=self._loss_kwargs.get("anchor_box_points", "corners"))
             self.anchors = [[float(w), float(h)] for w, h in kmeans_anchors(sizes, self.net.num_anchors)]

@@ -44,6 +44,18 @@ def _slug(objects) -> str:
     return "-".join(_names(objects))
 
 
+def _synthetic_root(data_dir: str, objects, synthetic) -> str:
+    """The cache folder of a synthetic dataset under ``data_dir``/synthetic, named by its objects and the
+    ``data.synthetic`` settings that matter most, e.g.
+    ``duck_320x240_train1500_test200_seed0_multi0_span65-120_elev5-85_inplane45`` (the datamodule
+    refuses a folder made with other settings)."""
+    (width, height), pose = synthetic["image_size"], synthetic["pose"]
+    (span_lo, span_hi), (elev_lo, elev_hi) = pose["span_px"], pose["elevation_deg"]
+    return (f"{data_dir}/synthetic/{_slug(objects)}_{width}x{height}_train{synthetic['num_train']}"
+            f"_test{synthetic['num_test']}_seed{synthetic['seed']}_multi{synthetic['multi_object']}"
+            f"_span{span_lo}-{span_hi}_elev{elev_lo}-{elev_hi}_inplane{pose['inplane_deg']}")
+
+
 def _cwd() -> str:
     return os.getcwd()
 
@@ -57,7 +69,7 @@ def _as_node(fn):
 
 
 RESOLVERS = {"s6d.names": _names, "s6d.by_name": _by_name, "s6d.where": _where, "s6d.obj_ids": _obj_ids,
-             "s6d.positions": _positions, "s6d.slug": _slug, "s6d.cwd": _cwd}
+             "s6d.positions": _positions, "s6d.synthetic_root": _synthetic_root, "s6d.cwd": _cwd}
 for _name, _fn in RESOLVERS.items():
     if not OmegaConf.has_resolver(_name):
         OmegaConf.register_new_resolver(_name, _as_node(_fn))

@@ -45,7 +45,7 @@ def run(ckpt: str, calibration_images: int = 64, variants=tuple(VARIANTS), max_i
         input_size: int | None = None, method: str = "minmax") -> dict:
     """float32 and int8 ``variants`` of ``ckpt`` on its test split: proj2/5/10/15/20 (%) and the median
     2D projection error (px) of each, and each variant's proj5 drop in points."""
-    from singleshot6d.checkpoint import checkpoint_data_config, load_checkpoint_model
+    from singleshot6d.checkpoint import load_checkpoint_model, stored_data_hparams
     from singleshot6d.data.datamodule import PoseDataModule
     from singleshot6d.export import OnnxPredictor
     from singleshot6d.predict.backends import DEFAULT_INPUT_SIZE
@@ -54,7 +54,7 @@ def run(ckpt: str, calibration_images: int = 64, variants=tuple(VARIANTS), max_i
 
     net, spec = load_checkpoint_model(ckpt)
     size = int(input_size or spec.input_size or DEFAULT_INPUT_SIZE)
-    hp = checkpoint_data_config(ckpt)
+    hp = stored_data_hparams(ckpt)
     data = PoseDataModule(**hp)
     data.setup()
     records = data.records["test"]

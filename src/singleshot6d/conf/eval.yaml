@@ -7,12 +7,12 @@ defaults:
   - _self_
   - object: builtin_duck
   - objects: single
-  - data: synthetic
   - loss: paper
   - decode: paper
   - evaluation: paper
   - module: default
   - recipe: ${data}
+  - data: synthetic
   - logger: csv
   - paths: default
   - hydra: default

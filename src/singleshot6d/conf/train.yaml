@@ -4,14 +4,15 @@ defaults:
   - _self_
   - object: builtin_duck
   - objects: single  # single: the one `object`; linemod13: the 13 LINEMOD classes
-  - data: synthetic  # synthetic | linemod | occlusion | bop
   - loss: paper  # paper | reference
   - decode: paper  # paper | reference
   - evaluation: paper  # paper | reference
   - module: default
-  # the training recipe (model/, optim/, trainer/ and schedule values) follows the data:
+  # the training recipe (model/, optim/, trainer/, data/augment/ and schedule values) follows the data:
   # synthetic → the CPU demo; linemod, occlusion, bop → the paper's recipe. Choose one with recipe=…
+  # (before data: a data config's own augment keys, e.g. occlusion's paste_max, win)
   - recipe: ${data}
+  - data: synthetic  # synthetic | linemod | occlusion | bop
   - callbacks: default
   - logger: wandb  # wandb (offline) + csv | csv | tensorboard | all; no logger: ~logger
   - paths: default

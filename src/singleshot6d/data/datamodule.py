@@ -18,14 +18,14 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 
 from singleshot6d.geometry import ObjectModel, project
 from singleshot6d.data.augment import Augmentation, resize_sample, squash_matrix
-from singleshot6d.data.backgrounds import BackgroundSource
 from singleshot6d.camera import Camera, camera_from_config
 from singleshot6d.data.bop import bop_object_models, read_bop, read_models_info
 from singleshot6d.data.check.training import VALIDATE_MODES, SplitRecords, check_records, enforce
 from singleshot6d.data.linemod import LINEMOD_BOP_IDS, LINEMOD_OBJECTS, linemod_object, read_linemod, read_occlusion
 from singleshot6d.data.records import record_box_sizes
 from singleshot6d.data.sample import FrameRecord, Sample
-from singleshot6d.data.synthesize import ensure_synthetic, pose_ranges
+from singleshot6d.data.settings import AugmentSettings, LoaderSettings, SyntheticSettings, group
+from singleshot6d.data.synthesize import ensure_synthetic
 from singleshot6d.model.head import LABEL_CLASS, LABEL_COLUMNS, LABEL_POINTS
 
 LAYOUTS = ("synthetic", "linemod", "occlusion", "bop")
@@ -217,7 +217,7 @@ class PoseDataModule(L.LightningDataModule):
             ``bop``: the BOP dataset folder (models/, train/, test/ …).
         layout: ``synthetic`` | ``linemod`` | ``occlusion`` | ``bop``. ``occlusion`` = LINEMOD
             training lists of every object (+ pasting) and the Occlusion split for val/test.
-        objects: object names (synthetic: built-in names or keys of ``synthetic_meshes``; linemod:
+        objects: object names (synthetic: built-in names or keys of ``synthetic.meshes``; linemod:
             folder names; bop: LINEMOD names, ``obj_000005`` style names, or None with ``obj_ids``
             or for every object of ``models_info.json``). Default ``["duck"]`` for synthetic.
         class_indices: class index of each object; default 0 for one object, the LINEMOD order
@@ -240,17 +240,14 @@ class PoseDataModule(L.LightningDataModule):
         occlusion_folder: the LINEMOD object folder holding the Occlusion split.
         diameters: {name: metres} overriding the mesh diameters; symmetric: names evaluated with ADD-S
             (default: eggbox, glue for LINEMOD layouts, models_info symmetries for BOP).
-        synthetic_*: settings of :func:`synthesize.ensure_synthetic` (the cache is reused only with
-            identical settings; otherwise an error asks for another root); ``synthetic_pose`` holds
-            the :class:`synthesize.PoseRanges` fields (None: their defaults).
-        background_dir: folder of background images for augmentation (e.g. VOC JPEGImages);
-            None: package photos + procedural textures.
-        augment: train-time augmentation on/off; background_prob, hue, saturation, exposure,
-            scale_jitter, translate_jitter, paste_max, max_overlap: see :class:`Augmentation`.
-        batch_size, num_workers, pin_memory: DataLoader settings.
-        image_size: val/test input side; train_sizes: multi-scale set; size_period: batches per size;
-            multiscale False trains at ``image_size``.
-        test_size: val/test input side when given (overrides ``image_size`` for val/test only, e.g.
+        synthetic: :class:`~singleshot6d.data.settings.SyntheticSettings` (a mapping of its fields):
+            what is rendered into ``root`` (the cache is reused only with identical settings; otherwise
+            an error asks for another root).
+        augment: :class:`~singleshot6d.data.settings.AugmentSettings`: the training augmentation.
+        loader: :class:`~singleshot6d.data.settings.LoaderSettings`: batch size, workers, pinned memory.
+        input_size: the network's (square) val/test input side; train_sizes: multi-scale set;
+            size_period: batches per size; multiscale False trains at ``input_size``.
+        test_size: val/test input side when given (overrides ``input_size`` for val/test only, e.g.
             ``data.test_size=544`` to evaluate a model trained at 416 at another resolution).
         max_objects: N, objects per image after padding. seed: order, sizes and augmentation seed.
         camera: the intrinsics of every image: ``"fx,fy,cx,cy"``, a list of those 4 numbers, or a
@@ -284,29 +281,10 @@ class PoseDataModule(L.LightningDataModule):
         occlusion_folder: str = "benchvise",
         diameters: dict[str, float] | None = None,
         symmetric: list[str] | None = None,
-        synthetic_num_train: int = 1500,
-        synthetic_num_test: int = 200,
-        synthetic_seed: int = 0,
-        synthetic_multi_object: int = 0,
-        synthetic_meshes: dict[str, str] | None = None,
-        synthetic_mesh_scale: float = 1.0,
-        synthetic_image_size: tuple[int, int] = (640, 480),
-        synthetic_backgrounds: str | None = None,
-        synthetic_pose: dict | None = None,
-        background_dir: str | None = None,
-        augment: bool = True,
-        background_prob: float = 1.0,
-        hue: float = 0.1,
-        saturation: float = 1.5,
-        exposure: float = 1.5,
-        scale_jitter: float = 0.2,
-        translate_jitter: float = 0.2,
-        paste_max: int = 0,
-        max_overlap: float = 0.5,
-        batch_size: int = 8,
-        num_workers: int = 0,
-        pin_memory: bool = False,
-        image_size: int = 416,
+        synthetic: SyntheticSettings | dict | None = None,
+        augment: AugmentSettings | dict | None = None,
+        loader: LoaderSettings | dict | None = None,
+        input_size: int = 416,
         test_size: int | None = None,
         train_sizes: Sequence[int] = DEFAULT_TRAIN_SIZES,
         size_period: int = 10,
@@ -325,6 +303,9 @@ class PoseDataModule(L.LightningDataModule):
                              f"nearest: {low} or {low + 32}")
         if validate not in VALIDATE_MODES:
             raise ValueError(f"data.validate must be one of {'|'.join(VALIDATE_MODES)}, got {validate!r}")
+        self.synthetic = group(SyntheticSettings, synthetic, "data.synthetic")
+        self.augment = group(AugmentSettings, augment, "data.augment")
+        self.loader = group(LoaderSettings, loader, "data.loader")
         self.save_hyperparameters(logger=False)
         self.root = Path(root)
         self.layout = layout
@@ -336,27 +317,20 @@ class PoseDataModule(L.LightningDataModule):
         self._manifest: dict | None = None
 
     # ------------------------------------------------------------------ data preparation
-    def _synthetic_settings(self) -> dict:
-        hp = self.hp
-        return dict(
-            objects=list(hp.objects or ["duck"]), num_train=hp.synthetic_num_train, num_test=hp.synthetic_num_test,
-            seed=hp.synthetic_seed, multi_object=hp.synthetic_multi_object,
-            image_size=tuple(hp.synthetic_image_size), backgrounds=hp.synthetic_backgrounds,
-            meshes=dict(hp.synthetic_meshes) if hp.synthetic_meshes else None, mesh_scale=hp.synthetic_mesh_scale,
-            pose_ranges=pose_ranges(hp.synthetic_pose),
-        )
+    def _ensure_synthetic(self) -> None:
+        self._manifest = ensure_synthetic(self.root, **self.synthetic.ensure_arguments(self.hp.objects or ["duck"]))
 
     def prepare_data(self) -> None:
         """Synthetic layout: generate the dataset once (cached by settings)."""
         if self.layout == "synthetic":
-            self._manifest = ensure_synthetic(self.root, **self._synthetic_settings())
+            self._ensure_synthetic()
 
     def setup(self, stage: str | None = None) -> None:
         """Read the records of every split (cheap: labels only) and build the object models."""
         if self._objects is not None:
             return
         if self.layout == "synthetic" and self._manifest is None:
-            self._manifest = ensure_synthetic(self.root, **self._synthetic_settings())
+            self._ensure_synthetic()
         self._objects, self._stored_cls = self._build_objects()
         for name in ("train", "val", "test"):
             if (name == "test" and self._split_name("test") == self._split_name("val")
@@ -508,12 +482,7 @@ class PoseDataModule(L.LightningDataModule):
 
     # ------------------------------------------------------------------ loaders
     def augmentation(self) -> Augmentation | None:
-        hp = self.hp
-        if not hp.augment:
-            return None
-        backgrounds = BackgroundSource(hp.background_dir, seed=hp.seed) if hp.background_prob > 0 else None
-        return Augmentation(backgrounds, hp.background_prob, hp.hue, hp.saturation, hp.exposure,
-                            hp.scale_jitter, hp.translate_jitter, hp.paste_max, hp.max_overlap)
+        return self.augment.build(self.hp.seed)
 
     def _replicas(self) -> tuple[int, int]:
         """(world size, global rank) of the attached trainer, else of ``torch.distributed``, else (1, 0)."""
@@ -529,21 +498,22 @@ class PoseDataModule(L.LightningDataModule):
         hp = self.hp
         records = self.records[which]
         train = which == "train"
-        size = hp.image_size if train or not hp.test_size else hp.test_size
+        size = hp.input_size if train or not hp.test_size else hp.test_size
         sizes = list(hp.train_sizes) if train and hp.multiscale else [size]
         dataset = RecordDataset(records, size, hp.max_objects,
                                 self.augmentation() if train else None,
-                                donors=records if train and hp.paste_max > 0 else None)
+                                donors=records if train and self.augment.augmentation.paste_max > 0 else None)
         num_replicas, rank = self._replicas()
         per_rank = len(records) // num_replicas
-        sampler = MultiScaleBatchSampler(len(records), hp.batch_size, sizes, hp.size_period,
-                                         shuffle=train, drop_last=train and per_rank > hp.batch_size,
+        batch_size, workers = self.loader.batch_size, self.loader.num_workers
+        sampler = MultiScaleBatchSampler(len(records), batch_size, sizes, hp.size_period,
+                                         shuffle=train, drop_last=train and per_rank > batch_size,
                                          seed=hp.seed, num_replicas=num_replicas, rank=rank, pad=train)
-        if hp.num_workers > 0:
+        if workers > 0:
             cv2.setNumThreads(1)  # inherited by the forked workers: one core each, no pool to deadlock
-        return DataLoader(dataset, batch_sampler=sampler, collate_fn=collate, num_workers=hp.num_workers,
-                          pin_memory=bool(hp.pin_memory) and torch.cuda.is_available(), worker_init_fn=seed_worker,
-                          persistent_workers=hp.num_workers > 0)
+        return DataLoader(dataset, batch_sampler=sampler, collate_fn=collate, num_workers=workers,
+                          pin_memory=bool(self.loader.pin_memory) and torch.cuda.is_available(),
+                          worker_init_fn=seed_worker, persistent_workers=workers > 0)
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train")

@@ -17,7 +17,7 @@ from typing import Iterator
 import numpy as np
 import torch
 
-from singleshot6d.checkpoint import ModelSpec, checkpoint_data_config
+from singleshot6d.checkpoint import ModelSpec, stored_data_hparams
 from singleshot6d.data.sample import read_rgb
 from singleshot6d.predict.backends import export_model, spec_sidecar
 from singleshot6d.predict.predictor import preprocess
@@ -106,7 +106,7 @@ def build_int8(net: torch.nn.Module, spec: ModelSpec, ckpt_path: str | Path, cac
     if cached is not None:
         return cached
     options = {**INT8_DEFAULTS, **(settings or {})}
-    data_config = checkpoint_data_config(ckpt_path)
+    data_config = stored_data_hparams(ckpt_path)
     if data_config is None:
         raise ValueError(f"{ckpt_path} stores no datamodule settings, so its training images are unknown; "
                          f"int8 needs a checkpoint written by train.py")

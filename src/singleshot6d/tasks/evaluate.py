@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 
 TABLE_COLUMNS = ("n", *HEADLINE_METRICS, "add30", "add50", "proj_err_median_px")
 #: Data arguments of how to load, not what: the eval config's own values (batch 1 in the resolution sweep).
-LOADER_KEYS = ("batch_size", "num_workers", "pin_memory", "seed")
+LOADER_KEYS = ("loader", "seed")
 
 
 def load_module(cfg: DictConfig) -> tuple[PoseModule, str | None]:
@@ -119,7 +119,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         cfg.data = data
     log.info("checkpoint: %s", ckpt or f"darknet weights {cfg.weights}")
     log.info("data: %s layout, root %s, %s split at %s px (from %s)", data.layout, data.root,
-             data.get("test_split") or "test", data.get("test_size") or data.image_size, origin)
+             data.get("test_split") or "test", data.get("test_size") or data.input_size, origin)
     pl.seed_everything(cfg.seed, workers=True)
     check_data(cfg)
     datamodule = instantiate(cfg.data)

@@ -9,4 +9,5 @@ layout: occlusion
 val_split: test_occlusion
 test_split: test_occlusion
 occlusion_folder: benchvise
-paste_max: 3  # multi-object augmentation: up to this many pasted objects per training image
+augment:
+  paste_max: 3  # multi-object augmentation: up to this many pasted objects per training image

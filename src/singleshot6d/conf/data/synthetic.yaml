@@ -3,46 +3,40 @@
 _target_: singleshot6d.data.datamodule.PoseDataModule
 _convert_: all  # plain lists/dicts: the checkpoint stores these hyper-parameters
 layout: synthetic
-# one cache folder per object set and size; other changed settings make the datamodule ask for a new root
-root: ${paths.data_dir}/synthetic/${s6d.slug:${objects}}_${.synthetic_image_size.0}x${.synthetic_image_size.1}_train${.synthetic_num_train}_test${.synthetic_num_test}_seed${.synthetic_seed}_multi${.synthetic_multi_object}_span${.synthetic_pose.span_px.0}-${.synthetic_pose.span_px.1}_elev${.synthetic_pose.elevation_deg.0}-${.synthetic_pose.elevation_deg.1}_inplane${.synthetic_pose.inplane_deg}
+# one cache folder per object set and rendering settings (named by singleshot6d.resolvers._synthetic_root);
+# other changed settings make the datamodule ask for a new root
+root: ${s6d.synthetic_root:${paths.data_dir},${objects},${.synthetic}}
 objects: ${s6d.names:${objects}}
 class_indices: ${s6d.positions:${objects}}  # class index in the model = position in `objects`
 diameters: ${s6d.by_name:${objects},diameter}
 symmetric: ${s6d.where:${objects},symmetric}
-synthetic_meshes: ${s6d.by_name:${objects},mesh}
-synthetic_mesh_scale: 1.0  # unit of a custom object.mesh → metres
-synthetic_num_train: 1500  # frames per object
-synthetic_num_test: 200
-synthetic_seed: 0
-synthetic_multi_object: 0  # >0: also an Occlusion-style split with this many objects per frame
-# (width, height) of the rendered images, LINEMOD's camera scaled to it. The CPU demo renders 320×240:
-# a 256 px network input then keeps the full resolution and loading stays cheap on 2 cores. Pixel
-# thresholds (proj5) are in pixels of these images: 5 px here is as strict as 10 px at 640×480.
-# data.synthetic_image_size=[640,480] renders LINEMOD-sized frames.
-synthetic_image_size: [320, 240]
-synthetic_backgrounds: null  # folder of background photos; null: package photos + procedural textures
-synthetic_pose:  # random poses (singleshot6d.data.synthesize.PoseRanges)
-  span_px: [65, 120]  # projected diameter, px of a 640-wide image: a 13 cm object at LINEMOD's 0.65–1.15 m
-  elevation_deg: [5, 85]  # viewpoint above the object's xy plane (upper hemisphere, as LINEMOD)
-  inplane_deg: 45  # ± rotation about the optical axis
-  margin: 0.3  # fraction of the span kept between the projected origin and the image border
+synthetic:  # what is rendered (singleshot6d.data.settings.SyntheticSettings)
+  meshes: ${s6d.by_name:${objects},mesh}
+  mesh_scale: 1.0  # unit of a custom object.mesh → metres
+  num_train: 1500  # frames per object
+  num_test: 200
+  seed: 0
+  multi_object: 0  # >0: also an Occlusion-style split with this many objects per frame
+  # (width, height) of the rendered images, LINEMOD's camera scaled to it. The CPU demo renders 320×240:
+  # a 256 px network input then keeps the full resolution and loading stays cheap on 2 cores. Pixel
+  # thresholds (proj5) are in pixels of these images: 5 px here is as strict as 10 px at 640×480.
+  # data.synthetic.image_size=[640,480] renders LINEMOD-sized frames.
+  image_size: [320, 240]
+  backgrounds: null  # folder of background photos; null: package photos + procedural textures
+  pose:  # random poses (singleshot6d.data.synthesize.PoseRanges)
+    span_px: [65, 120]  # projected diameter, px of a 640-wide image: a 13 cm object at LINEMOD's 0.65–1.15 m
+    elevation_deg: [5, 85]  # viewpoint above the object's xy plane (upper hemisphere, as LINEMOD)
+    inplane_deg: 45  # ± rotation about the optical axis
+    margin: 0.3  # fraction of the span kept between the projected origin and the image border
 val_split: null  # null: the test split (as singleshotpose); test_occlusion for the multi-object split
 test_split: null
 val_max_images: 64  # validation on the first images only (the final test uses the whole split)
-background_dir: null
-augment: true
-background_prob: 1.0
-hue: 0.1
-saturation: 1.5
-exposure: 1.5
-scale_jitter: 0.2
-translate_jitter: 0.2
-paste_max: 0
-max_overlap: 0.5
-batch_size: 8
-num_workers: 1
-image_size: 256  # validation / test input side (multiple of 32)
-test_size: null  # val/test input side if set (e.g. data.test_size=544: evaluate at another size); null: image_size
+# augment: the training augmentation (data/augment/, picked by the recipe)
+loader:
+  batch_size: 8
+  num_workers: 1
+input_size: 256  # the network's val/test input side (multiple of 32)
+test_size: null  # val/test input side if set (e.g. data.test_size=544: evaluate at another size); null: input_size
 train_sizes: [224, 256, 288]
 size_period: 10
 multiscale: true

@@ -10,4 +10,5 @@ trainer:
   deterministic: true
   detect_anomaly: false
 data:
-  num_workers: 0
+  loader:
+    num_workers: 0

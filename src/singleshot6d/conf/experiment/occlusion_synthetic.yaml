@@ -10,9 +10,11 @@ defaults:
 model:
   width: 0.25
 data:
-  synthetic_multi_object: 3
-  synthetic_num_train: 500
+  synthetic:
+    multi_object: 3
+    num_train: 500
   val_split: test_occlusion
   test_split: test_occlusion
-  paste_max: 2
+  augment:
+    paste_max: 2
 tags: [occlusion, multi-object, synthetic]

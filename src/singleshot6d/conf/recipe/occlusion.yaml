@@ -4,3 +4,4 @@ defaults:
   - /model: multi
   - /optim: sgd
   - /trainer: default
+  - /data/augment@data.augment: paper

@@ -6,6 +6,9 @@ defaults:
   - /model: cpu
   - /optim: adam_cosine
   - /trainer: cpu
+  # no colour or geometric jitter (backgrounds are still replaced every time): in this short
+  # schedule it costs more than it gives (docs/training.md, "Results")
+  - /data/augment@data.augment: none
 
 trainer:
   # the run plans its epochs to fit the budget on this machine (singleshot6d.budget); max_epochs and
@@ -15,11 +18,3 @@ trainer:
   check_val_every_n_epoch: 2
 loss:
   pretrain_epochs: 5  # 1/6 of max_epochs: validation accuracy stays ~0 until the confidence is trained
-data:
-  # no colour or geometric jitter (backgrounds are still replaced every time): in this short
-  # schedule it costs more than it gives (docs/training.md, "Results")
-  hue: 0.0
-  saturation: 1.0
-  exposure: 1.0
-  scale_jitter: 0.0
-  translate_jitter: 0.0

@@ -1,0 +1,109 @@
+"""The grouped arguments of :class:`~singleshot6d.data.datamodule.PoseDataModule`: ``data.synthetic``,
+``data.augment`` and ``data.loader`` (docs/data.md). Each group is a small dataclass built from the
+config's mapping by :func:`group`; a key it does not have is an error naming the nearest one.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, TypeVar
+
+from singleshot6d.data.augment import Augmentation
+from singleshot6d.data.backgrounds import BackgroundSource
+from singleshot6d.data.synthesize import pose_ranges
+from singleshot6d.errors import ConfigError, check_keys
+
+T = TypeVar("T")
+
+
+class _Group:
+    """A settings group: its keys and how it is made from a mapping of them (checked by :func:`group`)."""
+
+    @classmethod
+    def keys(cls) -> list[str]:
+        return [f.name for f in fields(cls)]
+
+    @classmethod
+    def from_mapping(cls, values: dict):
+        return cls(**values)
+
+
+@dataclass(frozen=True)
+class SyntheticSettings(_Group):
+    """``data.synthetic``: what :func:`singleshot6d.data.synthesize.ensure_synthetic` renders (the cache is
+    reused only with identical settings). ``num_train``, ``num_test``: frames per object;
+    ``multi_object`` > 0 also renders an Occlusion-style split with that many objects per frame;
+    ``meshes``: {name: mesh file} for objects that are not built in, ``mesh_scale`` its unit → metres;
+    ``image_size``: (width, height) px of the rendered images; ``backgrounds``: a folder of background
+    photos (None: package photos + procedural textures); ``pose``: the
+    :class:`~singleshot6d.data.synthesize.PoseRanges` fields (None: their defaults)."""
+
+    num_train: int = 1500
+    num_test: int = 200
+    seed: int = 0
+    multi_object: int = 0
+    meshes: dict[str, str] | None = None
+    mesh_scale: float = 1.0
+    image_size: tuple[int, int] = (640, 480)
+    backgrounds: str | None = None
+    pose: dict | None = None
+
+    def ensure_arguments(self, objects: list[str]) -> dict:
+        """The keyword arguments of ``ensure_synthetic`` for these object names."""
+        return dict(objects=list(objects), num_train=self.num_train, num_test=self.num_test, seed=self.seed,
+                    multi_object=self.multi_object, image_size=tuple(self.image_size),
+                    backgrounds=self.backgrounds, meshes=dict(self.meshes) if self.meshes else None,
+                    mesh_scale=self.mesh_scale, pose_ranges=pose_ranges(self.pose))
+
+
+@dataclass(frozen=True)
+class AugmentSettings(_Group):
+    """``data.augment``: ``enabled`` (False: the plain resize), ``background_dir`` (the photos of the
+    masked background replacement, e.g. VOC JPEGImages; None: package photos + procedural textures) and
+    the keyword arguments of :class:`~singleshot6d.data.augment.Augmentation` (``background_prob``, the
+    jitter, ``paste_max``, ``max_overlap`` …; its defaults are the paper's), kept in ``augmentation``."""
+
+    enabled: bool = True
+    background_dir: str | None = None
+    augmentation: Augmentation = field(default_factory=Augmentation)
+
+    @classmethod
+    def keys(cls) -> list[str]:
+        return ["enabled", "background_dir", *(f.name for f in fields(Augmentation) if f.name != "backgrounds")]
+
+    @classmethod
+    def from_mapping(cls, values: dict) -> "AugmentSettings":
+        own = {key: values.pop(key) for key in ("enabled", "background_dir") if key in values}
+        return cls(**own, augmentation=Augmentation(**values))
+
+    def build(self, seed: int) -> Augmentation | None:
+        """The augmentation (None when disabled), its backgrounds drawn from ``seed``."""
+        if not self.enabled:
+            return None
+        if self.augmentation.background_prob <= 0:
+            return self.augmentation
+        return replace(self.augmentation, backgrounds=BackgroundSource(self.background_dir, seed=seed))
+
+
+@dataclass(frozen=True)
+class LoaderSettings(_Group):
+    """``data.loader``: the DataLoader's ``batch_size``, ``num_workers`` and ``pin_memory`` (used only
+    with CUDA)."""
+
+    batch_size: int = 8
+    num_workers: int = 0
+    pin_memory: bool = False
+
+
+def group(cls: type[T], values: Mapping[str, Any] | T | None, what: str) -> T:
+    """``cls`` from the mapping ``values`` (None: the defaults; an instance is returned as is);
+    :class:`~singleshot6d.errors.ConfigError` for a value that is no mapping or a key ``cls`` lacks,
+    named as ``what``.KEY."""
+    if values is None:
+        return cls()
+    if isinstance(values, cls):
+        return values
+    if not isinstance(values, Mapping):
+        raise ConfigError(f"{what} must be a mapping of {', '.join(cls.keys())}, got {values!r}")
+    check_keys(values, cls.keys(), what)
+    return cls.from_mapping(dict(values))
