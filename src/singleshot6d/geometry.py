@@ -149,8 +149,8 @@ PNP_METHODS = ("sqpnp_lm", "epnp_lm", "iterative", "sqpnp")
 #: The default PnP: SQPnP's globally optimal start, then the least-squares reprojection pose.
 DEFAULT_PNP_METHOD = "sqpnp_lm"
 #: Up to this many problems the ``_lm`` methods refine with OpenCV's ``solvePnPRefineLM`` one at a
-#: time (~55 µs each on the development CPU); more go to the batched :func:`refine_pose_lm` (~0.25 ms
-#: for 1–20). Both reach the same least-squares pose (to ~1e-7).
+#: time; more go to the batched :func:`refine_pose_lm`, which costs less from there on (timings:
+#: docs/loss.md, "Measured"). Both reach the same least-squares pose (to ~1e-7).
 OPENCV_LM_MAX_PROBLEMS = 4
 
 

@@ -7,7 +7,7 @@ test can fake one processor kind for all of them with :func:`fake_cpu` (or the e
 * :func:`cpu_info` — model name, vendor, core count, clock, SIMD class and bf16 support, read from
   ``/proc/cpuinfo`` / ``lscpu`` and torch's oneDNN probes.
 * :func:`cpu_native_bf16` — True when bfloat16 convolutions run in hardware (AMX or AVX512-BF16).
-  Without it oneDNN emulates bf16, about 10× slower than float32 (docs/hardware.md).
+  Without it oneDNN emulates bf16, far slower than float32 (docs/training.md, "Training details").
 * :func:`choose_precision` — the Lightning ``precision`` for ``"auto"``, with its reason.
 * :func:`peak_gflops` — the float32 peak of the cores torch uses: cores × FLOP/cycle × clock.
 """

@@ -456,8 +456,7 @@ class RegionLoss(nn.Module):
         points (r = 3, or need when need < 3), those within d_th of every (prediction, object) pair.
         The squared distances of all pairs and points come from one batched matrix product,
         |p − g|² − d_th² = [px, py, |p|², 1] · [−2gx, −2gy, 1, |g|² − d_th²], images in chunks of ~2^21
-        distances. At sil_thresh 0.6 (need 6, s 6) on the benchmark's batch, r = 3 passes 5× fewer pairs
-        than r = 2 (s 5) and 30× fewer than r = 1 (s 4), for 20 % more distances than r = 2.
+        distances. Why r = 3: docs/loss.md, "Measured".
         """
         B, A, _, H, W = raw.shape
         K, N = self.num_keypoints, points.shape[1]

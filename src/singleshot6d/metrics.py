@@ -98,8 +98,7 @@ def add_errors(vertices, R_gt, t_gt, R_est, t_est) -> np.ndarray:
     return _norms(_transform(v, R_gt - R_est, t_gt - t_est)).mean(-1)
 
 
-#: Leaf size of the cached model k-d trees (:func:`model_tree`). Measured on the 4,802-vertex benchmark
-#: mesh: 32 is 10–20 % faster to query than scipy's default 16; 8 and ≥ 128 are slower.
+#: Leaf size of the cached model k-d trees (:func:`model_tree`); why 32: docs/metrics.md, "Speed".
 KDTREE_LEAFSIZE = 32
 _TREE_CACHE_SIZE = 32
 _tree_cache: dict[tuple, list[cKDTree]] = {}
@@ -109,7 +108,7 @@ def model_tree(vertices: np.ndarray) -> cKDTree:
     """The k-d tree of the model vertices (N,3), built once per distinct vertex array and cached.
 
     The cache is keyed by the array's shape and three of its vertices and checked against the tree's
-    own copy of the points (``np.array_equal``, ≈ 10 µs for 5,000 vertices), so an array changed in
+    own copy of the points (``np.array_equal``), so an array changed in
     place, or another mesh that shares those vertices, gets a tree of its own points: the cache can
     make ADD-S faster, never different. At most 32 trees are kept (least recently used dropped).
     """
@@ -235,7 +234,7 @@ class PoseEvaluator:
         iou_threshold: silhouette IoU must exceed it (0.5), key ``iou50``.
         adds_for_symmetric: ADD-S for objects flagged symmetric (True); False reproduces the
             released code, which scored eggbox and glue with plain ADD.
-        compute_iou: render silhouettes (a few ms per pose); False leaves ``iou50`` None.
+        compute_iou: render silhouettes (the slowest metric, docs/metrics.md); False leaves ``iou50`` None.
             Watertight outward meshes are rendered front faces only (:func:`is_closed_outward`).
         image_size: default (width, height) px of the silhouettes; ``add`` may override it per pose.
 

@@ -159,7 +159,7 @@ def _link(src: Path, dst: Path) -> None:
 
 
 def _write_png(path: Path, mask: np.ndarray) -> None:
-    """A 0/255 mask as a 1-bit PNG (reads back as 0/255 grey; 6× faster to write than 8-bit)."""
+    """A 0/255 mask as a 1-bit PNG (reads back as 0/255 grey; written faster than 8-bit, docs/data.md)."""
     if not cv2.imwrite(str(path), mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_BILEVEL, 1, cv2.IMWRITE_PNG_COMPRESSION, 1]):
         raise OSError(f"cannot write {path}")
 

@@ -68,7 +68,7 @@ class FastPredictor:
         dtype: compute dtype, see :func:`resolve_dtype`.
         channels_last: use the channels_last memory format (faster with oneDNN and on tensor cores).
         jit: trace and freeze the folded network on the first call (TorchScript; lets oneDNN prepack
-            the weights, ~15 % faster on CPU). The traced graph is shape-generic.
+            the weights, docs/model.md). The traced graph is shape-generic.
 
     ``predictor(images)`` takes float32 RGB images ``(B, 3, H, W)`` in [0, 1] (tensor or numpy, H and W
     multiples of 32) and returns the raw head ``(B, A·(19+C), H/32, W/32)`` as a float32 CPU tensor.

@@ -1,14 +1,13 @@
 """``backend=auto`` and the backends by name (docs/model.md, "Backends").
 
-The rule, from the benchmark on both processor kinds seen (README, "Speed"; full width, 416, batch 1):
+The rule, from the benchmark on both processor kinds seen (the timings: docs/model.md, "Backends", and
+README, "Speed"):
 
 * CUDA → the fast path (float16).
-* a CPU with native bf16 (AMX / AVX512-BF16) → the fast path in bfloat16 (AMX Xeon: 45.6 ms end to end
-  against 105 ms for onnxruntime float32);
+* a CPU with native bf16 (AMX / AVX512-BF16) → the fast path in bfloat16;
 * any other CPU (AVX2, AVX-512 without bf16) → onnxruntime: int8 when an int8 model of this checkpoint
-  exists (``export=onnx_int8`` made it; about 1.5× faster than float32 on the AMD EPYC AVX2), else
-  float32. The fast path there falls back to float32 PyTorch, about 2× slower than onnxruntime float32,
-  so ``auto`` never picks it without native bf16.
+  exists (``export=onnx_int8`` made it), else float32. The fast path there falls back to float32
+  PyTorch, slower than onnxruntime float32, so ``auto`` never picks it without native bf16.
 """
 from __future__ import annotations
 

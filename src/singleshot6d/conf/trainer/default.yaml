@@ -6,7 +6,7 @@ min_epochs: 1
 accelerator: auto
 devices: 1
 # auto: bf16-mixed on a GPU with bf16 or a CPU with native bf16 (AMX, AVX512-BF16), else 32 (bf16 is
-# emulated and ~10x slower there); 32, 16-mixed, bf16-mixed: as given (singleshot6d.hardware)
+# emulated and far slower there, docs/training.md); 32, 16-mixed, bf16-mixed: as given (singleshot6d.hardware)
 precision: auto
 # minutes of training (validations included) to fit the schedule into; null: train for max_epochs
 # (singleshot6d.budget: max_epochs, the cosine T_max and loss.pretrain_epochs are scaled to fit)
