@@ -92,7 +92,7 @@ def test_main_dry_run_lists_every_variant_and_makes_nothing(tmp_path, capsys):
     out = capsys.readouterr().out
     assert [line[2:] for line in out.splitlines() if line.startswith("# ")] == list(ABLATIONS)
     assert out.count("train.py") == len(ABLATIONS) and out.count("seed=7") == len(ABLATIONS)
-    assert "data.synthetic_mix=0" in out and not (tmp_path / "set").exists() and not (tmp_path / "r").exists()
+    assert "data.mesh_views.mix=0" in out and not (tmp_path / "set").exists() and not (tmp_path / "r").exists()
 
 
 def test_main_runs_the_variants_and_prints_the_table(tmp_path, capsys, monkeypatch):

@@ -30,23 +30,22 @@ from pathlib import Path
 
 from singleshot6d.benchmarks.heldout_material import HELDOUT_OBJECT
 
-#: The recipe's overrides. Placeholders: ``{root}`` the held-out LINEMOD root, ``{object}`` its object
-#: folder, ``{camera}`` its camera.json. (To be finalised with the recipe's experiment config.)
+#: The recipe's overrides (README, "Your own object"). Placeholders: ``{root}`` the held-out LINEMOD
+#: root, ``{object}`` its object folder, ``{camera}`` its camera.json.
 RECIPE = [
     "experiment=custom_cpu",
-    "object=custom",
     "object.name={object}",
     "object.obj_id=1",
-    "data=linemod",
     "data.root={root}",
     "data.camera={camera}",
 ]
 #: Variants of ``--ablation``: a name and the overrides that turn one part of the recipe off.
 ABLATIONS: dict[str, list[str]] = {
     "recipe": [],
-    "no mesh views": ["data.synthetic_mix=0"],
+    "no mesh views": ["data.mesh_views.mix=0"],
     "no pose-pretrained trunk": ["model.init_weights=null"],
-    "demo input sizes": ["data.image_size=256", "data.train_sizes=[224,256,288]"],
+    "demo input sizes (no wide multi-scale)": ["data.input_size=256", "data.train_sizes=[224,256,288]"],
+    "no jitter (the demo's augmentation)": ["data/augment=none"],
 }
 DEFAULT_ROOT = Path("data") / "heldout"
 DEFAULT_BUDGET_MINUTES = 30.0

@@ -6,6 +6,7 @@ So the batches do not depend on the number of workers.
 """
 from __future__ import annotations
 
+import hashlib
 import logging
 from collections.abc import Sequence
 from pathlib import Path
@@ -19,12 +20,14 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 from singleshot6d.geometry import ObjectModel, project
 from singleshot6d.data.augment import Augmentation, resize_sample, squash_matrix
 from singleshot6d.camera import Camera, camera_from_config
+from singleshot6d.errors import ConfigError
 from singleshot6d.data.bop import bop_object_models, read_bop, read_models_info
 from singleshot6d.data.check.training import VALIDATE_MODES, SplitRecords, check_records, enforce
 from singleshot6d.data.linemod import LINEMOD_BOP_IDS, LINEMOD_OBJECTS, linemod_object, read_linemod, read_occlusion
 from singleshot6d.data.records import record_box_sizes
 from singleshot6d.data.sample import FrameRecord, Sample
-from singleshot6d.data.settings import AugmentSettings, LoaderSettings, SyntheticSettings, group
+from singleshot6d.data.mesh_views import ensure_mesh_views, views_for_mix
+from singleshot6d.data.settings import AugmentSettings, LoaderSettings, MeshViewSettings, SyntheticSettings, group
 from singleshot6d.data.synthesize import ensure_synthetic
 from singleshot6d.model.head import LABEL_CLASS, LABEL_COLUMNS, LABEL_POINTS
 
@@ -245,6 +248,8 @@ class PoseDataModule(L.LightningDataModule):
             an error asks for another root).
         augment: :class:`~singleshot6d.data.settings.AugmentSettings`: the training augmentation.
         loader: :class:`~singleshot6d.data.settings.LoaderSettings`: batch size, workers, pinned memory.
+        mesh_views: :class:`~singleshot6d.data.settings.MeshViewSettings`: training views rendered from
+            the dataset's own meshes (linemod and bop layouts), ``mix`` their share of the training set.
         input_size: the network's (square) val/test input side; train_sizes: multi-scale set;
             size_period: batches per size; multiscale False trains at ``input_size``.
         test_size: val/test input side when given (overrides ``input_size`` for val/test only, e.g.
@@ -284,6 +289,7 @@ class PoseDataModule(L.LightningDataModule):
         synthetic: SyntheticSettings | dict | None = None,
         augment: AugmentSettings | dict | None = None,
         loader: LoaderSettings | dict | None = None,
+        mesh_views: MeshViewSettings | dict | None = None,
         input_size: int = 416,
         test_size: int | None = None,
         train_sizes: Sequence[int] = DEFAULT_TRAIN_SIZES,
@@ -306,6 +312,10 @@ class PoseDataModule(L.LightningDataModule):
         self.synthetic = group(SyntheticSettings, synthetic, "data.synthetic")
         self.augment = group(AugmentSettings, augment, "data.augment")
         self.loader = group(LoaderSettings, loader, "data.loader")
+        self.mesh_views = group(MeshViewSettings, mesh_views, "data.mesh_views")
+        if self.mesh_views.mix > 0 and layout not in ("linemod", "bop"):
+            raise ConfigError(f"data.mesh_views.mix={self.mesh_views.mix}: views rendered from the dataset's meshes "
+                              f"are for the linemod and bop layouts; data={layout} gets no views")
         self.save_hyperparameters(logger=False)
         self.root = Path(root)
         self.layout = layout
@@ -340,6 +350,8 @@ class PoseDataModule(L.LightningDataModule):
             self.records[name] = self._read_split(name)
         if self.hp.validate != "off":
             self._check()
+        if self.mesh_views.mix > 0:  # after the check: the views' labels are exact by construction
+            self._add_mesh_views()
         limit = self.hp.val_max_images
         total = len(self.records["val"])
         if limit is not None and limit < total:  # evenly spaced: every object keeps a share
@@ -368,6 +380,28 @@ class PoseDataModule(L.LightningDataModule):
             hint = (f"--camera {given}" if isinstance(given, str) and Path(given).is_file()
                     else f"--camera {K[0, 0]:.6g},{K[1, 1]:.6g},{K[0, 2]:.6g},{K[1, 2]:.6g}")
         enforce(report, self.hp.validate, hint)
+
+    def _add_mesh_views(self) -> None:
+        """Render (once, cached) and append to the training records views of each object from its mesh:
+        ``mesh_views.mix`` of the training set, poses like the object's labels, the photos' camera."""
+        settings = self.mesh_views
+        bop = self.layout == "bop"
+        for cls, m in self._objects.items():
+            real = [r for r in self.records["train"] if any(o.cls == cls for o in r.objects)]
+            if not real:
+                continue
+            mesh = self.root / "models" / f"obj_{m.obj_id:06d}.ply" if bop else self.root / m.name / f"{m.name}.ply"
+            count = views_for_mix(len(real), settings.mix)
+            key = hashlib.sha256(f"{self.root.resolve()}|{m.name}|{count}|{settings.seed}".encode()).hexdigest()[:10]
+            views = ensure_mesh_views(
+                Path(settings.cache_dir) / f"{m.name}_{count}views_{key}", m.name, mesh, real, count,
+                mesh_scale=0.001 if bop else 1.0, seed=settings.seed, backgrounds=settings.backgrounds,
+                obj_id=m.obj_id if bop else None)
+            rendered = views.records(model=m)
+            self.records["train"] = self.records["train"] + rendered
+            self._sources["train"].append((str(views.linemod_root / m.name / "train.txt"), len(rendered)))
+            log.info("training set of %s: %d photos + %d views rendered from its mesh (data.mesh_views.mix=%g)",
+                     m.name, len(real), len(rendered), settings.mix)
 
     def _names(self) -> list[str]:
         hp = self.hp

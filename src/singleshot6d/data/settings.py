@@ -1,5 +1,5 @@
 """The grouped arguments of :class:`~singleshot6d.data.datamodule.PoseDataModule`: ``data.synthetic``,
-``data.augment`` and ``data.loader`` (docs/data.md). Each group is a small dataclass built from the
+``data.augment``, ``data.loader`` and ``data.mesh_views`` (docs/data.md). Each group is a small dataclass built from the
 config's mapping by :func:`group`; a key it does not have is an error naming the nearest one.
 """
 from __future__ import annotations
@@ -93,6 +93,25 @@ class LoaderSettings(_Group):
     batch_size: int = 8
     num_workers: int = 0
     pin_memory: bool = False
+
+
+@dataclass(frozen=True)
+class MeshViewSettings(_Group):
+    """``data.mesh_views``: training views rendered from the dataset's own mesh, mixed with its photos
+    (:mod:`singleshot6d.data.mesh_views`; LINEMOD and BOP layouts). ``mix``: their share of the training
+    images (0: none; 0.5: as many views as photos); ``cache_dir``: where they are rendered once (one
+    folder per object, dataset and settings); ``seed``: the renders' seed; ``backgrounds``: a folder of
+    background photos (None: the generator's package photos and textures)."""
+
+    mix: float = 0.0
+    cache_dir: str = "data/mesh_views"
+    seed: int = 0
+    backgrounds: str | None = None
+
+    def __post_init__(self):
+        if not 0.0 <= self.mix < 1.0:
+            raise ConfigError(f"data.mesh_views.mix is the share of rendered views in the training set, in [0, 1); "
+                              f"got {self.mix}")
 
 
 def group(cls: type[T], values: Mapping[str, Any] | T | None, what: str) -> T:

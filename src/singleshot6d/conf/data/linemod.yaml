@@ -15,6 +15,11 @@ test_split: test
 val_max_images: null
 allow_missing_masks: false  # true: objects without a mask file are used without (no background replacement), their number logged
 # augment: the training augmentation (data/augment/, picked by the recipe)
+mesh_views:  # training views rendered from each object's own mesh (docs/data.md, "Views from the dataset's mesh")
+  mix: 0.0  # their share of the training images (0: none; 0.5: as many views as photos)
+  cache_dir: ${paths.data_dir}/mesh_views  # rendered once, one folder per object, dataset and settings
+  seed: 0
+  backgrounds: null  # folder of background photos; null: the generator's package photos + textures
 loader:
   batch_size: 16
   num_workers: 4

@@ -1,0 +1,40 @@
+"""experiment=custom_cpu, as the README gives it: one object of a LINEMOD-layout folder, views rendered
+from its mesh mixed in, a scoreable BOP CSV (the object's obj_id). Shrunk only in size (⅛ width, 64 px,
+one epoch): the recipe's own keys (budget, jitter, mesh views, input sizes) are what the user gets."""
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from conftest import small_duck_set
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_the_custom_cpu_recipe_trains_on_a_linemod_folder(tmp_path):
+    real = small_duck_set(tmp_path / "set", num_train=8, num_test=4)
+    run = tmp_path / "run"
+    overrides = [
+        "experiment=custom_cpu", "object.name=duck", "object.obj_id=1", f"data.root={real['root'] / 'linemod'}",
+        f"data.camera={real['camera']}",
+        # smaller and shorter, for a test
+        "model.width=0.125", "data.input_size=64", "data.train_sizes=[64]", "data.loader.batch_size=4",
+        "data.loader.num_workers=0", "data.val_max_images=4", "trainer.budget_minutes=null", "trainer.max_epochs=1",
+        "trainer.check_val_every_n_epoch=1", "loss.pretrain_epochs=0", "trainer.precision=32", "logger=csv",
+        f"paths.data_dir={tmp_path / 'data'}", f"paths.log_dir={tmp_path / 'logs'}", f"hydra.run.dir={run}",
+    ]
+    env = dict(os.environ, WANDB_MODE="disabled", OMP_NUM_THREADS="1")
+    proc = subprocess.run([sys.executable, str(REPO / "train.py"), *overrides], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    log = proc.stdout + proc.stderr
+    assert "training set of duck: 8 photos + 8 views rendered from its mesh (data.mesh_views.mix=0.5)" in log
+    assert list((tmp_path / "data" / "mesh_views").glob("duck_8views_*/mesh_views.json"))
+    config = (run / ".hydra" / "config.yaml").read_text()
+    assert "hue: 0.1" in config and "width: 0.125" in config  # the paper's jitter; the network as given
+    assert json.loads((run / "metrics.json").read_text())["test/proj5"] >= 0
+    with open(run / "bop_results.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert {r["obj_id"] for r in rows} <= {"1"}  # scoreable as it is (rows: whatever the tiny model found)
