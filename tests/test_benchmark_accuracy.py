@@ -11,7 +11,7 @@ import pytest
 from singleshot6d.benchmarks import accuracy
 from singleshot6d.benchmarks.accuracy import (ABLATIONS, RECIPE, RunResult, format_duration, format_table,
                                               parse_args, read_run, recipe_overrides, run_variant, slug,
-                                              train_command)
+                                              train_command, variants)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -52,10 +52,16 @@ def test_the_table(tmp_path):
 
 def test_parse_args():
     args = parse_args([])
-    assert args.budget_minutes == 30 and args.root == Path("data/heldout") and not args.ablation and args.extra == []
+    assert args.budget_minutes == 30 and args.root == Path("data/heldout") and args.ablation is None and args.extra == []
+    assert variants(args.ablation) == [("recipe", [])]
     args = parse_args(["--budget-minutes", "20", "--root", "/x", "--ablation", "--", "seed=3", "trainer.max_epochs=2"])
-    assert (args.budget_minutes, args.root, args.ablation) == (20, Path("/x"), True)
+    assert (args.budget_minutes, args.root, args.ablation) == (20, Path("/x"), [])
+    assert [name for name, _ in variants(args.ablation)] == list(ABLATIONS)
     assert args.extra == ["seed=3", "trainer.max_epochs=2"]
+    some = parse_args(["--ablation", "recipe", "no_mesh_views"])
+    assert [name for name, _ in variants(some.ablation)] == ["recipe", "no mesh views"]
+    with pytest.raises(SystemExit):
+        parse_args(["--ablation", "no_such_variant"])
     with pytest.raises(SystemExit):
         parse_args(["--budget-minutes", "0"])
     with pytest.raises(SystemExit):

@@ -1,6 +1,6 @@
 """Accuracy of the own-object CPU recipe on the held-out set, within its time budget.
 
-``python -m singleshot6d.benchmarks.accuracy [--budget-minutes M] [--root DIR] [--runs DIR] [--ablation]
+``python -m singleshot6d.benchmarks.accuracy [--budget-minutes M] [--root DIR] [--runs DIR] [--ablation [VARIANT …]]
 [--dry-run] [-- extra overrides]``
 
 1. makes the held-out set (:mod:`.heldout`) in ``--root`` (default ``data/heldout``) unless it is there;
@@ -12,7 +12,7 @@
    errors, and the processor (also written to ``<runs>/accuracy.md``).
 
 ``--ablation`` runs every variant of :data:`ABLATIONS` (named overrides on top of the recipe) one after
-the other. ``--dry-run`` prints the commands only. The held-out set must not be used to tune the
+the other; ``--ablation recipe no_mesh_views`` only those (by :func:`slug`). ``--dry-run`` prints the commands only. The held-out set must not be used to tune the
 recipe (docs/data.md, "The held-out benchmark set").
 """
 from __future__ import annotations
@@ -178,18 +178,25 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--root", type=Path, default=DEFAULT_ROOT,
                         help="the held-out set (made there when missing; python -m singleshot6d.benchmarks.heldout)")
     parser.add_argument("--runs", type=Path, default=None, help="where the run directories go (default logs/accuracy/<time>)")
-    parser.add_argument("--ablation", action="store_true", help=f"run every variant: {', '.join(ABLATIONS)}")
+    parser.add_argument("--ablation", nargs="*", default=None, metavar="VARIANT",
+                        help=f"run every variant ({', '.join(map(slug, ABLATIONS))}), or the ones named")
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     args = parser.parse_args(argv)
     if not args.budget_minutes > 0:
         parser.error(f"--budget-minutes must be positive, got {args.budget_minutes}")
+    unknown = sorted(set(args.ablation or ()) - set(map(slug, ABLATIONS)))
+    if unknown:
+        parser.error(f"unknown variant(s) {', '.join(unknown)}; known: {', '.join(map(slug, ABLATIONS))}")
     args.extra = extra
     return args
 
 
-def variants(ablation: bool) -> list[tuple[str, list[str]]]:
-    """``[(name, overrides)]``: the recipe alone, or every entry of :data:`ABLATIONS`."""
-    return list(ABLATIONS.items()) if ablation else [("recipe", [])]
+def variants(ablation: list[str] | None) -> list[tuple[str, list[str]]]:
+    """``[(name, overrides)]``: the recipe alone (None), every entry of :data:`ABLATIONS` (an empty
+    list) or those whose :func:`slug` is listed."""
+    if ablation is None:
+        return [("recipe", [])]
+    return [(name, o) for name, o in ABLATIONS.items() if not ablation or slug(name) in ablation]
 
 
 def main(argv: list[str] | None = None) -> list[RunResult]:
