@@ -19,8 +19,8 @@ def test_the_custom_cpu_recipe_trains_on_a_linemod_folder(tmp_path):
     overrides = [
         "experiment=custom_cpu", "object.name=duck", "object.obj_id=1", f"data.root={real['root'] / 'linemod'}",
         f"data.camera={real['camera']}",
-        # smaller and shorter, for a test
-        "model.width=0.125", "data.input_size=64", "data.train_sizes=[64]", "data.loader.batch_size=4",
+        # smaller and shorter, for a test (the packaged trunk is for the recipe's ¼ width: none at ⅛)
+        "model.width=0.125", "model.init_weights=null", "data.input_size=64", "data.train_sizes=[64]", "data.loader.batch_size=4",
         "data.loader.num_workers=0", "data.val_max_images=4", "trainer.budget_minutes=null", "trainer.max_epochs=1",
         "trainer.check_val_every_n_epoch=1", "loss.pretrain_epochs=0", "trainer.precision=32", "logger=csv",
         f"paths.data_dir={tmp_path / 'data'}", f"paths.log_dir={tmp_path / 'logs'}", f"hydra.run.dir={run}",
@@ -38,3 +38,26 @@ def test_the_custom_cpu_recipe_trains_on_a_linemod_folder(tmp_path):
     with open(run / "bop_results.csv") as f:
         rows = list(csv.DictReader(f))
     assert {r["obj_id"] for r in rows} <= {"1"}  # scoreable as it is (rows: whatever the tiny model found)
+
+
+def test_the_recipe_starts_from_the_packaged_trunk():
+    """The packaged pose-pretrained trunk fits the recipe's network: every trunk tensor loads, the head
+    (one class here, 16 in the trunk's training) keeps its initialisation."""
+    import torch
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from singleshot6d.checkpoint import build_net
+    from singleshot6d.model.pretrained import TRUNK_PREFIXES, packaged_trunk
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        cfg = compose("train", ["experiment=custom_cpu", "object.name=duck", "data.root=/nowhere"])
+    assert cfg.model.init_weights == "pretrained"
+    stored = torch.load(packaged_trunk(cfg.model.width))
+    assert packaged_trunk(cfg.model.width).stat().st_size < 15e6
+    net = build_net(cfg.model, num_classes=1)
+    own = net.state_dict()
+    assert set(stored) == {k for k in own if k.startswith(TRUNK_PREFIXES)}
+    for k, v in stored.items():
+        assert torch.equal(own[k], v.to(own[k].dtype)), k
