@@ -20,7 +20,7 @@ CONF = REPO / "conf"
 # groups chosen as a whole config (`group=option`); hydra/ and module/ are used as they are
 GROUPS = ["object", "objects", "data", "data/augment", "model", "loss", "decode", "evaluation", "optim", "recipe",
           "trainer", "logger", "callbacks", "experiment", "debug"]
-NEEDS = {"object=custom": ["object.name=myobj"]}
+NEEDS = {"object=custom": ["object.name=myobj"], "experiment=custom_cpu": ["object.name=myobj"]}
 
 
 def options(group: str) -> list[str]:
