@@ -85,3 +85,14 @@ def test_pretrained_reads_the_packaged_trunk_of_the_width(tmp_path, monkeypatch)
     assert torch.allclose(target.stage1[0].conv.weight, source.stage1[0].conv.weight.half().float())
     with pytest.raises(SystemExit):  # nothing is overwritten
         pretrained.main(["--width", str(WIDTH), str(tmp_path / "src.pt")])
+
+
+def test_darknet_files_are_read_whatever_their_name_and_torch_files_by_content(tmp_path):
+    from singleshot6d.model.darknet import save_darknet_weights
+
+    source = randomised(0)
+    save_darknet_weights(source, tmp_path / "darknet19_448.conv.23", num_layers=18)
+    torch.save(source.state_dict(), tmp_path / "weights.bin")  # a torch file with no torch suffix
+    for name in ("darknet19_448.conv.23", "weights.bin"):
+        target = YoloPose(width=WIDTH, init_weights=str(tmp_path / name))
+        assert torch.equal(target.stage1[0].conv.weight, source.stage1[0].conv.weight), name

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +30,9 @@ log = logging.getLogger(__name__)
 PRETRAINED = "pretrained"
 #: Folder of the packaged trunks, one file per network width (:func:`packaged_trunk`).
 PACKAGED_DIR = Path(__file__).resolve().parent / "weights"
+#: Suffixes read as PyTorch files (any other file is read as a PyTorch zip archive if it is one, else
+#: as darknet weights: darknet trunks are named like ``darknet19_448.conv.23``).
+TORCH_SUFFIXES = (".ckpt", ".pt", ".pth")
 #: Parameter-name prefixes of the trunk: everything but the head.
 TRUNK_PREFIXES = ("stage1.", "stage2.", "passthrough.", "fuse.")
 
@@ -101,17 +105,18 @@ def load_torch_weights(model: YoloPose, path: str | Path) -> TorchLoadReport:
 
 
 def load_init_weights(model: YoloPose, init_weights: str | Path) -> None:
-    """Load ``model.init_weights`` into ``model``: ``pretrained``, a darknet ``.weights`` file or a
-    PyTorch file (see the module doc). FileNotFoundError names a missing file."""
+    """Load ``model.init_weights`` into ``model``: ``pretrained``, a PyTorch file (a ``.ckpt``/``.pt``/
+    ``.pth`` name or a zip archive as ``torch.save`` writes) or else a darknet file (see the module doc).
+    FileNotFoundError names a missing file."""
     path = packaged_trunk(model.width) if str(init_weights) == PRETRAINED else Path(init_weights)
     if not path.is_file():
         raise FileNotFoundError(f"model.init_weights: no such file {path}")
-    if path.suffix == ".weights":
+    if path.suffix in TORCH_SUFFIXES or zipfile.is_zipfile(path):  # torch.save writes a zip archive
+        load_torch_weights(model, path)
+    else:  # darknet, whatever the name (darknet19_448.conv.23)
         from .darknet import load_darknet_weights
 
         load_darknet_weights(model, path)
-    else:
-        load_torch_weights(model, path)
 
 
 def save_trunk(source: str | Path, out: str | Path) -> dict[str, int]:
