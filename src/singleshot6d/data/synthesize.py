@@ -42,6 +42,7 @@ from singleshot6d.geometry import (
     project,
     rotation_matrix,
 )
+from singleshot6d.camera import camera_from_config
 from singleshot6d.data.backgrounds import BackgroundSource
 from singleshot6d.data.linemod import OCCLUSION_ORDER, mask_name
 from singleshot6d.data.meshes import available_objects, get_mesh
@@ -318,7 +319,7 @@ def synthesize(
         raise ValueError(f"multi_object={multi_object} needs at least that many objects, got {len(objs)}")
     num_occlusion = (num_test if num_occlusion is None else num_occlusion) if multi_object >= 1 else 0
     image_size = (int(image_size[0]), int(image_size[1]))
-    K = scaled_camera(image_size) if camera is None else _camera_matrix(camera)
+    K = scaled_camera(image_size) if camera is None else camera_from_config({"K": camera}, what="synthesize(camera=…)").K
     backgrounds_src = BackgroundSource(backgrounds, seed=seed)
     settings = _settings(
         objects=[o.name for o in objs], num_train=num_train, num_test=num_test, seed=seed,
@@ -373,13 +374,6 @@ def synthesize(
     }
     (out / MANIFEST).write_text(json.dumps(manifest, indent=1))
     return manifest
-
-
-def _camera_matrix(camera) -> np.ndarray:
-    K = np.asarray(camera, dtype=np.float64)
-    if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ValueError(f"camera must be a finite (3,3) intrinsic matrix with positive focal lengths, got {K.tolist()}")
-    return K
 
 
 def _compose(rng, objs, poses, K, image_size, backgrounds_src):
