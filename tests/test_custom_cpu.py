@@ -61,3 +61,19 @@ def test_the_recipe_starts_from_the_packaged_trunk():
     assert set(stored) == {k for k in own if k.startswith(TRUNK_PREFIXES)}
     for k, v in stored.items():
         assert torch.equal(own[k], v.to(own[k].dtype)), k
+
+
+def test_the_demo_starts_from_a_trunk_that_never_saw_its_object():
+    """``python train.py`` (the demo: the ¼-width network on the duck) starts from the packaged trunk,
+    and the trunk's own run (experiment=trunk) trains from scratch on 16 classes without the duck."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        demo = compose("train")
+        trunk = compose("train", ["experiment=trunk"])
+    assert demo.model.width == 0.25 and demo.model.init_weights == "pretrained"
+    assert [o.name for o in demo.objects] == ["duck"]
+    names = [o.name for o in trunk.objects]
+    assert trunk.model.init_weights is None and len(names) == 16 and "duck" not in names

@@ -141,6 +141,7 @@ def test_export_onnx_int8_then_auto_uses_it(tmp_path, data, tiny, monkeypatch, c
     out = Path(summary["onnx"])
     assert out.name == "model_int8.onnx" and out.with_suffix(".json").is_file()
     assert "calibration" in OnnxPredictor(out).session.get_modelmeta().custom_metadata_map["quantization"]
+    assert OnnxPredictor(out).name == "onnx_int8"
     caplog.clear()
     with caplog.at_level(logging.INFO):
         run_predict(predict_cfg(tmp_path / "after", ckpt, f"input={data['images']}", f"cache_dir={cache}"))
@@ -152,10 +153,31 @@ def test_export_onnx_int8_then_auto_uses_it(tmp_path, data, tiny, monkeypatch, c
     assert "backend=auto chose fast:" in caplog.text
 
 
+def test_int8_cache_is_keyed_by_the_calibration_settings(tmp_path):
+    """A model calibrated with other settings is never taken for the one asked for; auto takes any."""
+    from singleshot6d.predict.int8 import INT8_DEFAULTS, cache_folder, cached_int8, int8_name
+
+    model = tmp_path / "model.ckpt"
+    model.write_bytes(b"weights")
+    cache = tmp_path / "cache"
+    assert int8_name(96) == int8_name(96, dict(INT8_DEFAULTS)) == int8_name(96, {"method": "percentile"})
+    assert int8_name(96, {"method": "minmax"}) != int8_name(96) != int8_name(96, {"calibration_images": 4})
+    assert int8_name(96) != int8_name(128)
+    assert cached_int8(cache, model, 96) is None
+    made = cache_folder(cache, model) / int8_name(96, {"method": "minmax"})
+    made.parent.mkdir(parents=True)
+    made.write_bytes(b"int8")
+    assert cached_int8(cache, model, 96, {"method": "minmax"}) == made
+    assert cached_int8(cache, model, 96, {}) is None  # the defaults (percentile) were not made
+    assert cached_int8(cache, model, 96) == made and cached_int8(cache, model, 128) is None
+
+
 def test_every_backend_by_name_gives_the_same_detections(data, tiny):
     images = [read_rgb(p) for p in data["files"][:2]]
-    results = {name: Predictor.from_checkpoint(tiny["ckpt"], LINEMOD_K, backend=name)(images)
-               for name in ("eager", "fast", "onnx", "onnx_int8")}
+    predictors = {name: Predictor.from_checkpoint(tiny["ckpt"], LINEMOD_K, backend=name)
+                  for name in ("eager", "fast", "onnx", "onnx_int8")}
+    assert all(p.backend.name == name for name, p in predictors.items())  # each runner says what it is
+    results = {name: p(images) for name, p in predictors.items()}
     for name, dets in results.items():
         for a, b in zip(results["eager"], dets):
             assert a[0].cls == b[0].cls

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import math
 from pathlib import Path
 from types import SimpleNamespace
@@ -113,15 +114,39 @@ def test_checkpoint_rebuilds_model_without_the_dataset(trained):
 
 
 def test_eval_on_the_checkpoint_reproduces_test_metrics(trained, tiny_data, tmp_path):
+    """``backend=eager`` (README: the training run's own float32 test) gives the run's test metrics."""
     out, metrics, logs = trained
-    cfg = compose_run("eval", [*tiny_overrides(tiny_data, logs, train=False), f"ckpt_path={metrics['best_checkpoint']}"],
-                      tmp_path / "eval")
+    cfg = compose_run("eval", [*tiny_overrides(tiny_data, logs, train=False), f"ckpt_path={metrics['best_checkpoint']}",
+                               "backend=eager"], tmp_path / "eval")
     result = evaluate(cfg)
     for key in [k for k in metrics if k.startswith("test/") and k != "test/fps"]:
         assert result[key] == pytest.approx(metrics[key], abs=1e-9), key
     assert (tmp_path / "eval" / "results.md").read_text().startswith("| object |")
     assert (tmp_path / "eval" / "bop_results.csv").is_file()
-    assert json.loads((tmp_path / "eval" / "metrics.json").read_text())["checkpoint"] == metrics["best_checkpoint"]
+    written = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert written["checkpoint"] == metrics["best_checkpoint"] and written["backend"] == "eager"
+
+
+@pytest.mark.parametrize("kind, expected", [("avx2", "onnx"), ("amx", "fast")])
+def test_eval_runs_the_network_with_the_backend_auto_picks(trained, tiny_data, tmp_path, monkeypatch, caplog,
+                                                           kind, expected):
+    """The default ``backend=auto`` follows the processor (faked): onnxruntime on AVX2, the fast path
+    where bf16 is native. onnxruntime float32 gives the eager run's metrics (within float rounding); bf16
+    the same metrics, of a slightly different network."""
+    monkeypatch.setenv("SINGLESHOT6D_CPU", kind)
+    out, metrics, logs = trained
+    cfg = compose_run("eval", [*tiny_overrides(tiny_data, logs, train=False), f"ckpt_path={metrics['best_checkpoint']}"],
+                      tmp_path / "eval")
+    with caplog.at_level(logging.INFO):
+        result = evaluate(cfg)
+    assert f"backend=auto chose {expected}" in caplog.text
+    assert json.loads((tmp_path / "eval" / "metrics.json").read_text())["backend"] == expected
+    assert result["test/fps"] > 0
+    tested = [k for k in metrics if k.startswith("test/") and k != "test/fps"]
+    assert tested and all(k in result for k in tested)
+    if expected == "onnx":
+        for key in tested:
+            assert result[key] == pytest.approx(metrics[key], abs=1e-4, nan_ok=True), key
 
 
 def test_fast_dev_run(tiny_data, tmp_path):
@@ -362,14 +387,32 @@ def test_time_budget_plan_is_kept_on_resume(monkeypatch):
 
 
 def test_plan_arithmetic():
-    # 100 s left, nothing done, 10 steps an epoch at 2 steps/s (5 s), validation 5 s every 2 epochs:
-    # a period is 15 s → 6 periods → 12 epochs
-    assert budget.plan_epochs(100, 0, 0, 10, 2.0, 5.0, 2) == 12
-    # work already done counts: 40 s spent on 20 steps (10 s) + 1 validation (5 s) of the same 12 epochs
-    assert budget.plan_epochs(100 - 15, 20, 1, 10, 2.0, 5.0, 2) == 12
-    assert budget.plan_epochs(1, 0, 0, 10, 2.0, 5.0, 2) == 2  # at least one validated period
+    # 100 s left, nothing done, 10 steps an epoch at 2 steps/s (5 s), validation 5 s every 2 epochs and
+    # on the last: 13 epochs = 65 s + 7 validations (35 s) fit exactly, 14 (70 + 35 s) do not; the
+    # validation period (2) does not round the plan down to 12
+    assert budget.plan_epochs(100, 0, 0, 10, 2.0, 5.0, 2) == 13
+    assert budget.plan_epochs(99.9, 0, 0, 10, 2.0, 5.0, 2) == 12
+    assert budget.validations(13, 2) == 7 and budget.validations(12, 2) == 6 and budget.validations(1, 5) == 1
+    # work already done counts: 20 steps (10 s) + 1 validation (5 s) done, 85 s left: the same 13 epochs
+    assert budget.plan_epochs(100 - 15, 20, 1, 10, 2.0, 5.0, 2) == 13
+    assert budget.plan_epochs(1, 0, 0, 10, 2.0, 5.0, 2) == 1  # at least one epoch
     assert budget.scaled_pretrain(3, 36, 18) == 6 and budget.scaled_pretrain(0, 36, 18) == 0
     assert budget.scaled_pretrain(3, 2, 18) == 1
+
+
+def test_the_last_planned_epoch_is_validated_whatever_the_period():
+    """A 5-epoch plan with validation every 2 epochs validates epochs 2, 4 and 5 (Lightning reads
+    ``check_val_every_n_epoch`` at each epoch; the callback sets it to 1 for the last one only)."""
+    callback = budget.TimeBudget(10)
+    callback.plan = budget.Plan(epochs=5, pretrain_epochs=1, steps_per_second=1.0, seconds_per_validation=1.0)
+    trainer = SimpleNamespace(check_val_every_n_epoch=2, current_epoch=0)
+    validated = []
+    for epoch in range(5):
+        trainer.current_epoch = epoch
+        callback.on_train_epoch_start(trainer, None)
+        if (epoch + 1) % trainer.check_val_every_n_epoch == 0:  # Lightning's test
+            validated.append(epoch + 1)
+    assert validated == [2, 4, 5]
 
 
 def test_time_budget_never_trains_longer_than_max_epochs(tiny_data, tmp_path, monkeypatch):

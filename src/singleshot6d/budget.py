@@ -7,8 +7,9 @@ validations end within M minutes of the start of training (data rendering and th
 counted). ``trainer.max_epochs`` stays the most it trains: the budget only shortens a schedule that
 would not fit. The plan sets, in proportion to the configured ``trainer.max_epochs``:
 
-* ``trainer.max_epochs`` — the planned count: what fits, a multiple of ``check_val_every_n_epoch`` so
-  the last epoch is validated, and at most the configured count;
+* ``trainer.max_epochs`` — the planned count: what fits, at most the configured count. Validation
+  runs every ``check_val_every_n_epoch`` epochs and on the last planned epoch (the callback validates
+  it whatever the period), so no part of the budget goes unused to reach a multiple of the period;
 * the cosine schedule's ``T_max`` (``CosineAnnealingLR``; other schedulers are left as they are);
 * the confidence-pretraining phase ``loss.pretrain_epochs`` (the same fraction of the run).
 
@@ -50,21 +51,27 @@ class Plan:
     seconds_per_validation: float
 
 
+def validations(epochs: int, val_every: int) -> int:
+    """Validations of an ``epochs``-epoch run: every ``val_every``-th epoch and the last one."""
+    return math.ceil(epochs / max(1, int(val_every)))
+
+
 def plan_epochs(remaining_s: float, steps_done: int, validations_done: int, steps_per_epoch: int,
                 steps_per_second: float, seconds_per_validation: float, val_every: int) -> int:
-    """Total epochs (a multiple of ``val_every``, at least one validation period) whose training steps
-    and validations not yet done take at most ``remaining_s`` seconds.
+    """The most total epochs E (at least 1) whose training steps and validations not yet done take at
+    most ``remaining_s`` seconds.
 
     With E epochs the work left is ``E·steps_per_epoch − steps_done`` steps and
-    ``E/val_every − validations_done`` validations.
+    :func:`validations` ``(E, val_every) − validations_done`` validations.
     """
     if steps_per_second <= 0 or steps_per_epoch <= 0:
         raise ValueError(f"need a positive step rate and epoch length, got {steps_per_second}, {steps_per_epoch}")
-    val_every = max(1, int(val_every))
-    period_s = val_every * steps_per_epoch / steps_per_second + seconds_per_validation  # one validation period
-    done_s = steps_done / steps_per_second + validations_done * seconds_per_validation
-    periods = math.floor((remaining_s + done_s) / period_s)
-    return max(1, periods) * val_every
+    epoch_s = steps_per_epoch / steps_per_second
+    budget_s = remaining_s + steps_done / steps_per_second + validations_done * seconds_per_validation
+    epochs = max(1, math.floor(budget_s / epoch_s))  # the training steps alone: an upper bound
+    while epochs > 1 and epochs * epoch_s + validations(epochs, val_every) * seconds_per_validation > budget_s:
+        epochs -= 1
+    return epochs
 
 
 def scaled_pretrain(pretrain_epochs: int, epochs: int, reference_epochs: int) -> int:
@@ -98,6 +105,7 @@ class TimeBudget(pl.Callback):
         self._validation_start: float | None = None
         self._reference: tuple[int, int] = (1, 0)
         self._stopped = False
+        self._val_every: int | None = None  # the configured check_val_every_n_epoch
 
     # -------------------------------------------------------------------- clock
     def elapsed(self) -> float:
@@ -118,6 +126,14 @@ class TimeBudget(pl.Callback):
             self._apply(trainer, pl_module, self.plan, pretrain=True)
             log.info("time budget: resumed with the plan of %d epochs, %.1f of %.1f min spent",
                      self.plan.epochs, self._spent_before / 60, self.budget_s / 60)
+
+    def on_train_epoch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        # the last planned epoch is validated whatever the period (Lightning reads the period each epoch)
+        if self._val_every is None:
+            self._val_every = trainer.check_val_every_n_epoch
+        last = self.plan is not None and trainer.current_epoch == self.plan.epochs - 1
+        if self._val_every is not None:
+            trainer.check_val_every_n_epoch = 1 if last else self._val_every
 
     def on_train_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, *args: Any) -> None:
         self._steps += 1
@@ -162,7 +178,7 @@ class TimeBudget(pl.Callback):
     def _replan(self, trainer: pl.Trainer, pl_module: pl.LightningModule, rate: float, val_s: float) -> None:
         steps_per_epoch = int(trainer.num_training_batches)
         epochs = plan_epochs(self.budget_s - self.elapsed(), self._steps, self._validations, steps_per_epoch,
-                             rate, val_s, int(trainer.check_val_every_n_epoch or 1))
+                             rate, val_s, int(self._val_every or trainer.check_val_every_n_epoch or 1))
         ref_epochs, ref_pretrain = self._reference
         epochs = max(min(epochs, ref_epochs), trainer.current_epoch + 1)
         first, previous = self.plan is None, self.plan

@@ -133,6 +133,8 @@ class OnnxPredictor:
             providers = [p for p in ("CUDAExecutionProvider", "CPUExecutionProvider") if p in available]
         self.session = ort.InferenceSession(str(path), options, providers=providers)
         meta = self.session.get_modelmeta().custom_metadata_map
+        #: the backend name (singleshot6d.predict.auto.BACKENDS): int8 models carry ``quantization`` metadata
+        self.name = "onnx_int8" if "quantization" in meta else "onnx"
         self.num_classes = int(meta["num_classes"]) if "num_classes" in meta else None
         self.num_anchors = int(meta["num_anchors"]) if "num_anchors" in meta else None
         self.width = float(meta["width"]) if "width" in meta else None

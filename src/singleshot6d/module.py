@@ -131,6 +131,9 @@ class PoseModule(pl.LightningModule):
         self.metadata: list[dict] | None = None  # per class, from the datamodule or the checkpoint
         self.best: dict[str, float] = {}
         self._stage_state: dict[str, Any] = {}
+        #: what evaluation runs the network with: None is ``self.net``; eval.py sets the backend it chose
+        #: (a callable ``images (B,3,S,S) → raw head``, :func:`singleshot6d.predict.auto.build_backend`)
+        self.runner: Any = None
 
     # ------------------------------------------------------------------ construction helpers
     def _make_criterion(self, anchors: list[list[float]] | None) -> RegionLoss:
@@ -269,7 +272,8 @@ class PoseModule(pl.LightningModule):
     def predict_poses(self, images: torch.Tensor, image_size, K) -> list[list]:
         """Decoded detections with poses for a batch: per image a list of
         :class:`~singleshot6d.decode.Detection` (points in px of the original image, R, t)."""
-        return self.pipeline(self.net(images), image_size, self.control_points, K)
+        network = self.net if self.runner is None else self.runner
+        return self.pipeline(network(images), image_size, self.control_points, K)
 
     @property
     def pnp_method(self) -> str:

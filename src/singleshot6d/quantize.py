@@ -25,6 +25,9 @@ log = logging.getLogger(__name__)
 
 #: onnxruntime calibration methods by config name.
 CALIBRATION_METHODS = ("minmax", "entropy", "percentile")
+#: The default: percentile ranges (onnxruntime's 99.999th percentile of |activation|) kept the demo's
+#: proj5 within 1 point of float32 where min/max ranges lost 1.5–4.5 points (docs/model.md, "int8").
+DEFAULT_CALIBRATION = "percentile"
 
 
 def head_nodes(path: str | Path) -> list[str]:
@@ -63,7 +66,7 @@ class _Reader:
 
 
 def quantize_onnx(fp32_path: str | Path, out_path: str | Path, calibration: Iterable[np.ndarray],
-                  per_channel: bool = True, exclude_head: bool = False, method: str = "minmax",
+                  per_channel: bool = True, exclude_head: bool = False, method: str = DEFAULT_CALIBRATION,
                   overwrite: bool = False) -> Path:
     """Write the int8 QDQ model of ``fp32_path`` (an :func:`singleshot6d.export.export_onnx` file) to
     ``out_path``, with activation ranges calibrated on ``calibration``.

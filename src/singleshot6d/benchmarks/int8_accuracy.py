@@ -17,6 +17,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from singleshot6d.quantize import DEFAULT_CALIBRATION
+
 VARIANTS = {"head_fp32": True, "all_int8": False}  # name → exclude_head
 
 
@@ -42,7 +44,7 @@ def _evaluate(predictor, data, records) -> dict:
 
 
 def run(ckpt: str, calibration_images: int = 64, variants=tuple(VARIANTS), max_images: int | None = None,
-        input_size: int | None = None, method: str = "minmax") -> dict:
+        input_size: int | None = None, method: str = DEFAULT_CALIBRATION) -> dict:
     """float32 and int8 ``variants`` of ``ckpt`` on its test split: proj2/5/10/15/20 (%) and the median
     2D projection error (px) of each, and each variant's proj5 drop in points."""
     from singleshot6d.checkpoint import load_checkpoint_model, stored_data_hparams
@@ -81,7 +83,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--ckpt", required=True, help="a PoseModule checkpoint written by train.py")
     parser.add_argument("--calibration-images", type=int, default=64)
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
-    parser.add_argument("--method", default="minmax", help="activation calibration: minmax | entropy | percentile")
+    parser.add_argument("--method", default=DEFAULT_CALIBRATION, help="activation calibration: minmax | entropy | percentile")
     parser.add_argument("--max-images", type=int, help="only the first N test images")
     parser.add_argument("--input-size", type=int, help="network input (default: the checkpoint's)")
     parser.add_argument("--json", help="write the result here")

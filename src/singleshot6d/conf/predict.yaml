@@ -35,7 +35,7 @@ int8:  # export=onnx_int8 / backend=onnx_int8: onnxruntime static QDQ quantizati
   data_root: null  # null: the dataset folder stored in the checkpoint
   per_channel: true  # one int8 weight scale per output channel
   exclude_head: false  # true: the final 1×1 head conv stays float32 (measured: no accuracy gain, docs/model.md)
-  method: minmax  # minmax | entropy | percentile (activation range calibration)
+  method: percentile  # percentile | minmax | entropy (activation ranges; percentile: within 1 point of float32, docs/model.md)
 show: false  # open a window with the overlays (needs opencv-python with GUI and a display)
 overlays: true  # write overlay PNGs (images) or an mp4 (video / webcam)
 skip_unreadable: false  # true: unreadable images are logged and listed in summary.json, not an error

@@ -84,6 +84,7 @@ class FastPredictor:
         self.num_classes, self.num_anchors, self.stride = model.num_classes, model.num_anchors, model.stride
         self.jit = jit
         self._run = None if jit else self.net
+        self.name = "fast"  # the backend name (singleshot6d.predict.auto.BACKENDS)
         log.info("FastPredictor on %s in %s", self.device, self.dtype)
 
     @torch.inference_mode()

@@ -57,7 +57,7 @@ def packaged_trunk(width: float) -> Path:
             f"model.init_weights={PRETRAINED}: no pose-pretrained trunk for width {width:g} in {PACKAGED_DIR} "
             f"(it has: {', '.join(have) or 'none'}). Train one (docs/training.md, \"A pose-pretrained trunk\") "
             f"and write it there with `python -m singleshot6d.model.pretrained CKPT`, or give "
-            f"model.init_weights=<file.ckpt|file.pt|file.weights>")
+            f"model.init_weights=<file.ckpt|file.pt|file.weights>, or model.init_weights=null to train from scratch")
     return path
 
 

@@ -64,6 +64,20 @@ def backend_name(cfg) -> str:
     return name
 
 
+def resolve_backend(name: str, device: str = "cpu", cache_dir: str | Path | None = None,
+                    model_file: str | Path | None = None, input_size: int | None = None) -> str:
+    """The backend ``name`` stands for: itself, or for ``auto`` the choice of :func:`choose_backend`
+    (int8 when ``cache_dir`` holds an int8 model of ``model_file`` at ``input_size``, whatever its
+    calibration settings), logged with why."""
+    if name not in BACKENDS:
+        raise ValueError(f"backend={name!r}: choose one of {', '.join(BACKENDS)}")
+    if name != "auto":
+        return name
+    name, why = choose_backend(device, cached_int8(cache_dir, model_file, input_size) is not None)
+    log.info("backend=auto chose %s: %s", name, why)
+    return name
+
+
 def build_backend(name: str, net: torch.nn.Module, spec: ModelSpec, input_size: int,
                   model_file: str | Path | None = None, cache_dir: str | Path | None = None,
                   device: str = "cpu", fast_dtype: str = "auto", threads: int | None = None,
@@ -74,11 +88,10 @@ def build_backend(name: str, net: torch.nn.Module, spec: ModelSpec, input_size: 
     without ``cache_dir`` the float32 export goes to a temporary folder and int8 is never picked by auto.
     ``onnx_int8`` needs a checkpoint (its training images calibrate the model; ``int8``: those settings).
     """
-    if name not in BACKENDS:
-        raise ValueError(f"backend={name!r}: choose one of {', '.join(BACKENDS)}")
-    if name == "auto":
-        name, why = choose_backend(device, cached_int8(cache_dir, model_file, input_size) is not None)
-        log.info("backend=auto chose %s: %s", name, why)
+    chosen = resolve_backend(name, device, cache_dir, model_file, input_size)
+    if name == "auto" and chosen == "onnx_int8":  # the int8 model the user made, as it is
+        return OnnxPredictor(cached_int8(cache_dir, model_file, input_size), threads=threads)
+    name = chosen
     if name in ("eager", "fast"):
         return make_backend(net, fast=name == "fast", device=device, fast_dtype=fast_dtype)
     if name == "onnx_int8":

@@ -108,6 +108,8 @@ def onnx_spec(path: str | Path, runner, objects: list[ObjectInfo] | None) -> Mod
 class TorchBackend:
     """Eager PyTorch: ``backend(images (B,3,S,S))`` → raw head float32 CPU tensor (eval mode)."""
 
+    name = "eager"  # the backend name (singleshot6d.predict.auto.BACKENDS)
+
     def __init__(self, net: torch.nn.Module, device: str | torch.device = "cpu"):
         self.device = torch.device(device)
         self.net = net.eval().to(self.device)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import inspect
+import json
 import logging
 import shutil
 import tempfile
@@ -21,13 +22,13 @@ from singleshot6d.checkpoint import ModelSpec, stored_data_hparams
 from singleshot6d.data.sample import read_rgb
 from singleshot6d.predict.backends import export_model, spec_sidecar
 from singleshot6d.predict.predictor import preprocess
-from singleshot6d.quantize import quantize_onnx
+from singleshot6d.quantize import DEFAULT_CALIBRATION, quantize_onnx
 
 log = logging.getLogger(__name__)
 
 #: ``int8`` settings when the config gives none (conf/predict.yaml holds the same values).
 INT8_DEFAULTS = dict(calibration_images=64, split=None, data_root=None, per_channel=True, exclude_head=False,
-                     method="minmax")
+                     method=DEFAULT_CALIBRATION)
 
 
 def model_key(path: str | Path) -> str:
@@ -39,8 +40,17 @@ def model_key(path: str | Path) -> str:
     return digest.hexdigest()[:16]
 
 
-def int8_name(input_size: int) -> str:
-    return f"model_int8_{int(input_size)}.onnx"
+def int8_settings(settings: dict | None = None) -> dict:
+    """The ``int8`` config completed with :data:`INT8_DEFAULTS`."""
+    return {**INT8_DEFAULTS, **(settings or {})}
+
+
+def int8_name(input_size: int, settings: dict | None = None) -> str:
+    """The cache file of an int8 model at ``input_size`` made with ``settings``: its name holds a hash
+    of the complete settings, so a model calibrated otherwise (another method, other images) is never
+    taken for the one asked for."""
+    options = json.dumps(int8_settings(settings), sort_keys=True, default=str)
+    return f"model_int8_{int(input_size)}_{hashlib.sha256(options.encode()).hexdigest()[:8]}.onnx"
 
 
 def cache_folder(cache_dir: str | Path, model_file: str | Path) -> Path:
@@ -89,12 +99,19 @@ def fp32_onnx(net: torch.nn.Module, spec: ModelSpec, model_file: str | Path, cac
     return path
 
 
-def cached_int8(cache_dir: str | Path | None, model_file: str | Path | None, input_size: int) -> Path | None:
-    """The cached int8 model of ``model_file`` at ``input_size``, or None."""
+def cached_int8(cache_dir: str | Path | None, model_file: str | Path | None, input_size: int,
+                settings: dict | None = None) -> Path | None:
+    """The cached int8 model of ``model_file`` at ``input_size`` made with ``settings`` (the ``int8``
+    config), or None. ``settings`` None: any int8 model of it at that size (``backend=auto`` takes what
+    ``export=onnx_int8`` made), the one of the default settings first, else the newest."""
     if not cache_dir or not model_file:
         return None
-    path = cache_folder(cache_dir, model_file) / int8_name(input_size)
-    return path if path.is_file() else None
+    folder = cache_folder(cache_dir, model_file)
+    path = folder / int8_name(input_size, settings)
+    if path.is_file() or settings is not None:
+        return path if path.is_file() else None
+    made = sorted(folder.glob(f"model_int8_{int(input_size)}_*.onnx"), key=lambda p: p.stat().st_mtime)
+    return made[-1] if made else None
 
 
 def build_int8(net: torch.nn.Module, spec: ModelSpec, ckpt_path: str | Path, cache_dir: str | Path,
@@ -102,16 +119,16 @@ def build_int8(net: torch.nn.Module, spec: ModelSpec, ckpt_path: str | Path, cac
     """The int8 model of a checkpoint at ``input_size`` from the cache, made first if absent: float32
     export, then :func:`singleshot6d.quantize.quantize_onnx` calibrated on
     :func:`calibration_batches` (``settings``: the ``int8`` config, see :data:`INT8_DEFAULTS`)."""
-    cached = cached_int8(cache_dir, ckpt_path, input_size)
+    options = int8_settings(settings)
+    cached = cached_int8(cache_dir, ckpt_path, input_size, options)
     if cached is not None:
         return cached
-    options = {**INT8_DEFAULTS, **(settings or {})}
     data_config = stored_data_hparams(ckpt_path)
     if data_config is None:
         raise ValueError(f"{ckpt_path} stores no datamodule settings, so its training images are unknown; "
                          f"int8 needs a checkpoint written by train.py")
     fp32 = fp32_onnx(net, spec, ckpt_path, cache_dir, input_size)
-    out = fp32.parent / int8_name(input_size)
+    out = fp32.parent / int8_name(input_size, options)
     partial = out.with_suffix(".partial")
     partial.unlink(missing_ok=True)
     batches = calibration_batches(data_config, input_size, options["calibration_images"], options["split"],

@@ -4,6 +4,10 @@ Writes into the run directory: ``metrics.json`` (scalars), ``test_summary.json``
 accuracy, the curves, mean/median errors), ``results.md`` (the table printed at the end),
 ``bop_results.csv`` (BOP format), ``plots/`` (accuracy vs threshold, precision-recall for several
 classes) and ``images/test.png`` (overlays).
+
+The network runs with ``backend`` (default ``auto``: the fastest on this machine, the rule of
+:func:`singleshot6d.predict.auto.choose_backend`), so ``test/fps`` and the accuracies are those of what
+``predict.py`` runs; ``backend=eager`` is the float32 PyTorch network the training run tested.
 """
 from __future__ import annotations
 
@@ -19,7 +23,8 @@ import lightning.pytorch as pl
 
 from singleshot6d.model import load_darknet_weights
 from singleshot6d.module import HEADLINE_METRICS, PoseModule
-from singleshot6d.checkpoint import resolve_checkpoint, stored_data_hparams
+from singleshot6d.checkpoint import load_checkpoint_model, resolve_checkpoint, stored_data_hparams
+from singleshot6d.predict.auto import backend_name, build_backend
 from singleshot6d.config import check_data, close_loggers, instantiate_loggers, log_config
 from singleshot6d.tasks.common import scalar_metrics, write_json
 from singleshot6d.trainer import make_trainer, quiet_third_party
@@ -109,6 +114,25 @@ def data_config(cfg: DictConfig, ckpt: str | None) -> tuple[DictConfig, str]:
     return data, "the checkpoint's training run" + (f", with {', '.join(given)} from the command line" if given else "")
 
 
+def attach_backend(module: PoseModule, cfg: DictConfig, ckpt: str | None, input_size: int, device: str) -> str:
+    """Run the module's network with ``cfg.backend`` (one of
+    :data:`singleshot6d.predict.auto.BACKENDS`); returns the backend's name as logged. darknet
+    ``weights=`` run eager (the other backends key their models by checkpoint)."""
+    name = backend_name(cfg)
+    if ckpt is None:
+        if name not in ("auto", "eager"):
+            raise ValueError(f"backend={name} needs ckpt_path= (weights= runs eager PyTorch)")
+        return "eager"
+    if name != "eager":
+        _, spec = load_checkpoint_model(ckpt)
+        runner = build_backend(name, module.net, spec, input_size, ckpt, cfg.get("cache_dir"), device=device,
+                               fast_dtype=str(cfg.get("fast_dtype", "auto")), threads=cfg.get("threads"))
+        name = runner.name
+        module.runner = None if name == "eager" else runner  # eager: the module's own network
+    log.info("network: backend %s", name)
+    return name
+
+
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
     """Test a model; returns the scalar metrics (also in ``<run dir>/metrics.json``)."""
     out = Path(cfg.paths.output_dir)
@@ -127,6 +151,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     log.info("images: %d", len(datamodule.records["test"]))
     loggers = instantiate_loggers(cfg)
     trainer = make_trainer(cfg.trainer, callbacks=[], logger=loggers or False, budget=False)
+    backend = attach_backend(module, cfg, ckpt, int(data.get("test_size") or data.input_size),
+                             trainer.strategy.root_device.type)
     try:
         log_config(loggers, cfg, module)
         trainer.test(module, datamodule=datamodule)
@@ -136,6 +162,6 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     table = results_table(module.test_summary["poses"])
     (out / "results.md").write_text(table + "\n")
     print(table)
-    metrics.update(checkpoint=ckpt, weights=cfg.get("weights"), output_dir=str(out))
+    metrics.update(checkpoint=ckpt, weights=cfg.get("weights"), backend=backend, output_dir=str(out))
     write_json(out / "metrics.json", metrics)
     return metrics

@@ -11,8 +11,6 @@ defaults:
   - override /recipe: synthetic
   - override /data/augment@data.augment: paper
 
-model:
-  init_weights: pretrained  # the packaged pose-pretrained trunk (docs/training.md); null: from scratch
 data:
   # 640×480 photos at half resolution: a 30–300 px object spans 15–150 px of the network input
   input_size: 320

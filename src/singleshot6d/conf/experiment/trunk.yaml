@@ -1,7 +1,7 @@
 # @package _global_
 # The pose-pretrained trunk that model.init_weights=pretrained starts from (docs/training.md, "A
-# pose-pretrained trunk"): the CPU recipe on renders of 16 objects (the 4 built-ins and 12 random
-# shapes, objects/trunk.yaml), 30–300 px across in a 640-wide frame, the paper's jitter, in a 45-minute
+# pose-pretrained trunk"): the CPU recipe on renders of 16 objects (3 built-ins and 13 random
+# shapes, objects/trunk.yaml; not the demo's duck), 30–300 px across in a 640-wide frame, the paper's jitter, in a 45-minute
 # budget (with the rendering, under an hour on 2 CPU cores). Then its trunk goes into the package:
 #   python train.py experiment=trunk
 #   python -m singleshot6d.model.pretrained logs/train/runs/<run>/checkpoints/last.ckpt
@@ -9,6 +9,9 @@ defaults:
   - override /objects: trunk
   - override /data: synthetic
   - override /data/augment@data.augment: paper
+
+model:
+  init_weights: null  # from scratch: this run makes the packaged trunk
 
 data:
   synthetic:

@@ -4,3 +4,6 @@ defaults:
   - _self_
 
 width: 0.25
+# starts from the packaged pose-pretrained trunk of this width (docs/training.md, "A pose-pretrained
+# trunk"; trained on 16 other objects, never the demo's duck); null: from scratch
+init_weights: pretrained

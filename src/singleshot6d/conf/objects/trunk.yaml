@@ -1,8 +1,8 @@
 # @package _global_
-# The classes of the pose-pretrained trunk's training (experiment=trunk): the 4 named built-ins and 12
-# random shapes shape_0 … shape_11 (singleshot6d.data.meshes.random_shape_parts), one class each.
+# The classes of the pose-pretrained trunk's training (experiment=trunk): 3 named built-ins and 13
+# random shapes shape_0 … shape_12 (singleshot6d.data.meshes.random_shape_parts), one class each. Not the
+# duck: the demo (python train.py) starts from this trunk and is tested on the duck.
 defaults:
-  - /object@trunk_objects.duck: builtin_duck
   - /object@trunk_objects.drill: builtin_drill
   - /object@trunk_objects.bracket: builtin_bracket
   - /object@trunk_objects.camera: builtin_camera
@@ -20,4 +20,5 @@ trunk_objects:
   shape_9: {name: shape_9, obj_id: 0, diameter: null, symmetric: false, mesh: null}
   shape_10: {name: shape_10, obj_id: 0, diameter: null, symmetric: false, mesh: null}
   shape_11: {name: shape_11, obj_id: 0, diameter: null, symmetric: false, mesh: null}
+  shape_12: {name: shape_12, obj_id: 0, diameter: null, symmetric: false, mesh: null}
 objects: ${oc.dict.values:trunk_objects}

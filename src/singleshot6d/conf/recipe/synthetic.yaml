@@ -15,6 +15,6 @@ trainer:
   # loss.pretrain_epochs give the proportions (pretraining = 1/6 of the run). budget_minutes=null: 30 epochs.
   budget_minutes: 10
   max_epochs: 30
-  check_val_every_n_epoch: 2
+  check_val_every_n_epoch: 1  # the plan ends on a validated epoch: a coarser period wastes the rest
 loss:
   pretrain_epochs: 5  # 1/6 of max_epochs: validation accuracy stays ~0 until the confidence is trained
