@@ -26,8 +26,8 @@ seed: 12345
 ckpt_path: null
 data_from_checkpoint: true  # the data of the checkpoint's run (see above); false: the data of this config
 weights: null  # a darknet .weights file (with object=/objects= and model= for the architecture)
-train_task_name: train
+train_task_name: train  # where ckpt_path=best|last look: paths.log_dir/<train_task_name>/
 backend: auto  # auto | eager | fast | onnx | onnx_int8: what runs the network (docs/model.md, "Backends"); eager: the training run's float32 test
 fast_dtype: auto  # backend=fast: auto | float32 | bfloat16 | float16
 threads: null  # CPU threads of onnxruntime (null: its default)
-cache_dir: ${paths.log_dir}/cache  # ONNX / int8 models per checkpoint, shared with predict.py  # where ckpt_path=best|last look: paths.log_dir/<train_task_name>/
+cache_dir: ${paths.log_dir}/cache  # ONNX / int8 models per checkpoint, shared with predict.py
