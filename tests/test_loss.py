@@ -365,18 +365,30 @@ def test_gradients_of_every_part_and_repeated_backward():
     torch.testing.assert_close(raw.grad, first)
 
 
-def _loss_by_definition(out, t, w, scale):
+def _points_by_definition(out, A):
+    """The predicted x and y (K,B,A,H,W) in grid cells relative to each cell (σ for the centroid)."""
+    B, _, H, W = out.shape
+    head = out.view(B, A, -1, H, W)
+    x = torch.cat([torch.sigmoid(head[:, :, 0:1]), head[:, :, 2:18:2]], 2).movedim(2, 0)
+    y = torch.cat([torch.sigmoid(head[:, :, 1:2]), head[:, :, 3:18:2]], 2).movedim(2, 0)
+    return x, y
+
+
+def _loss_by_definition(out, t, w, scale, point_loss="mse", beta=0.0):
     """The loss terms of the module docstring, written densely in the released code's layout with
-    autograd: (total, x, y, conf, cls)."""
+    autograd: (total, x, y, conf, cls); ρ is ½e² (mse) or torch's smooth L1 of the given β."""
+    def rho(e):
+        return 0.5 * e**2 if point_loss == "mse" else torch.nn.functional.smooth_l1_loss(
+            e, torch.zeros_like(e), reduction="none", beta=beta)
+
     B, _, H, W = out.shape
     A = t.conf.shape[1]
     head = out.view(B, A, -1, H, W)
     maps = t.dense()
     mask = maps["coord_mask"]
-    x = torch.cat([torch.sigmoid(head[:, :, 0:1]), head[:, :, 2:18:2]], 2).movedim(2, 0)  # (K,B,A,H,W)
-    y = torch.cat([torch.sigmoid(head[:, :, 1:2]), head[:, :, 3:18:2]], 2).movedim(2, 0)
-    loss_x = w.point * 0.5 * (mask * (x - maps["tx"]) ** 2).sum() * scale
-    loss_y = w.point * 0.5 * (mask * (y - maps["ty"]) ** 2).sum() * scale
+    x, y = _points_by_definition(out, A)
+    loss_x = w.point * (mask * rho(x - maps["tx"])).sum() * scale
+    loss_y = w.point * (mask * rho(y - maps["ty"])).sum() * scale
     conf = torch.sigmoid(head[:, :, 18])
     loss_conf = 0.5 * (t.conf_weight(w) * (conf - t.conf_target()) ** 2).sum() * scale
     logits = head[:, :, 19:].movedim(2, -1)[maps["cls_mask"] > 0]
@@ -385,14 +397,17 @@ def _loss_by_definition(out, t, w, scale):
     return loss_x + loss_y + loss_conf + loss_cls, loss_x, loss_y, loss_conf, loss_cls
 
 
-@pytest.mark.parametrize("reduction", REDUCTIONS)
-def test_analytic_gradient_of_every_part_equals_autograd_of_the_definition(reduction):
+@pytest.mark.parametrize("reduction, point_loss, beta", [
+    *((r, "mse", 0.0) for r in REDUCTIONS), ("image_mean", "smooth_l1", 0.3), ("sum", "smooth_l1", 0.0)])
+def test_analytic_gradient_of_every_part_equals_autograd_of_the_definition(reduction, point_loss, beta):
     """The values and analytic derivatives of all five returned terms equal autograd's of the loss
     written out by definition, on a head with kept objects, a dropped duplicate (same cell and
-    anchor), padding, silenced cells and a prediction near its object (so that tconf > 0)."""
+    anchor), padding, silenced cells and a prediction near its object (so that tconf > 0); for the
+    paper's squared point error and for the smooth L1 (β = 0.3 cells: errors on both sides of β; β = 0: L1)."""
     B, A, C, S = 2, 2, 3, 4
     w = LossWeights(point=1.3, conf_object=5.0, conf_noobject=0.1, cls=0.7)
-    loss = RegionLoss(num_classes=C, num_anchors=A, anchors=[[1, 1], [2, 3]], reduction=reduction, weights=w)
+    loss = RegionLoss(num_classes=C, num_anchors=A, anchors=[[1, 1], [2, 3]], reduction=reduction, weights=w,
+                      point_loss=point_loss, point_beta=beta)
     g = torch.Generator().manual_seed(5)
     raw = torch.randn(B, A, 19 + C, S, S, generator=g, dtype=torch.float64)
     targets = torch.full((B, 4, 19), -1.0, dtype=torch.float64)
@@ -413,7 +428,12 @@ def test_analytic_gradient_of_every_part_equals_autograd_of_the_definition(reduc
     assert t.keep.sum() == 3 and t.valid.sum() == 4 and (t.tconf > 0.3).any() and (t.silenced & ~t.responsible).any()
     x = raw.clone().requires_grad_(True)
     ours = loss.loss_from_targets(x, t)
-    expected = _loss_by_definition(x, t, w, 1 / B if reduction == "image_mean" else 1.0)
+    expected = _loss_by_definition(x, t, w, 1 / B if reduction == "image_mean" else 1.0, point_loss, beta)
+    if beta > 0:  # the point errors straddle β: both branches of the smooth L1 are exercised
+        px, _ = _points_by_definition(x.detach(), A)
+        maps = t.dense()
+        errors = (px - maps["tx"]).abs()[maps["coord_mask"].expand_as(px) > 0]
+        assert (errors < beta).any() and (errors > beta).any()
     for k, e in zip(("loss", "loss_x", "loss_y", "loss_conf", "loss_cls"), expected):
         torch.testing.assert_close(ours[k], e, rtol=1e-12, atol=1e-12)
         torch.testing.assert_close(torch.autograd.grad(ours[k], x, retain_graph=True)[0],

@@ -10,10 +10,11 @@ points. The raw head is ``(B, A·(2K+1+C), H, W)`` with per-anchor channels
 
 Loss (all squared errors carry the conventional ½, as in the released code)::
 
-    L = λ_pt · ½ Σ_resp Σ_k [(x̂_k − tx_k)² + (ŷ_k − ty_k)²]
+    L = λ_pt · Σ_resp Σ_k [ρ(x̂_k − tx_k) + ρ(ŷ_k − ty_k)]
       + ½ Σ_cells w_conf · (σ(conf) − tconf)²
       + λ_id · Σ_resp CE(cls logits, class)
 
+``ρ(e) = ½ e²`` (the paper's MSE; ``point_loss="smooth_l1"``: the Huber form of :data:`POINT_LOSSES`),
 ``x̂_0 = σ(t)`` for the centroid, ``x̂_k = t`` for the corners; targets in grid-cell units relative to the
 responsible cell (the cell holding the projected centroid, anchor chosen by centre-aligned IoU).
 ``w_conf`` is λ_conf,obj at responsible cells, 0 at other cells whose prediction already scores above
@@ -37,6 +38,9 @@ from singleshot6d.threads import one_thread
 
 ANCHOR_BOX_POINTS = BOX_POINTS
 REDUCTIONS = ("image_mean", "sum")
+#: Per-coordinate point losses: ``mse`` (the paper's ½ e²) or ``smooth_l1`` (½ e²/β for |e| < β, else
+#: |e| − ½β; β = 0 is L1), e in grid cells.
+POINT_LOSSES = ("mse", "smooth_l1")
 
 
 @dataclass(frozen=True)
@@ -169,6 +173,9 @@ class RegionLoss(nn.Module):
             released multi-object code recomputes them).
         reduction: ``"image_mean"`` (sums over cells divided by the batch size, so the gradient scale
             does not depend on the batch size) or ``"sum"`` (the released code).
+        point_loss: ``"mse"`` (the paper) or ``"smooth_l1"`` (:data:`POINT_LOSSES`), per coordinate in
+            grid cells.
+        point_beta: β of ``smooth_l1``, grid cells (the half-width of its quadratic zone; 0: L1).
         weights: default :class:`LossWeights`, used when ``forward`` gets none.
     """
 
@@ -183,6 +190,8 @@ class RegionLoss(nn.Module):
         centroid_clamp: Sequence[float] = (0.0, 0.999),
         anchor_box_points: str = "corners",
         reduction: str = "image_mean",
+        point_loss: str = "mse",
+        point_beta: float = 0.0,
         weights: LossWeights | None = None,
         num_keypoints: int = NUM_KEYPOINTS,
     ) -> None:
@@ -193,6 +202,10 @@ class RegionLoss(nn.Module):
             raise ValueError(f"anchor_box_points must be one of {ANCHOR_BOX_POINTS}, got {anchor_box_points!r}")
         if reduction not in REDUCTIONS:
             raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}")
+        if point_loss not in POINT_LOSSES:
+            raise ValueError(f"point_loss must be one of {POINT_LOSSES}, got {point_loss!r}")
+        if point_beta < 0:
+            raise ValueError(f"point_beta must be >= 0 (grid cells), got {point_beta}")
         if conf_threshold_px <= 0 or conf_sharpness <= 0:
             raise ValueError("conf_threshold_px and conf_sharpness must be positive")
         self.num_classes = int(num_classes)
@@ -205,6 +218,8 @@ class RegionLoss(nn.Module):
         self.centroid_clamp = (lo, hi)
         self.anchor_box_points = anchor_box_points
         self.reduction = reduction
+        self.point_loss = point_loss
+        self.point_beta = float(point_beta)
         self.weights = weights if weights is not None else LossWeights()
         self.register_buffer("anchors", parse_anchors(anchors, self.num_anchors), persistent=False)
         # the channels the loss reads at an object's cell (all but conf), and the term each one feeds:
@@ -367,7 +382,8 @@ class RegionLoss(nn.Module):
 
         Derivatives with respect to the raw channels (s = 1/B for ``image_mean``, else 1; σ' = σ(1 − σ)):
         a confidence logit  s·w_conf·(σ(c) − tconf)·σ'(c); a centroid coordinate at a kept object's cell
-        s·λ_pt·(σ(t) − target)·σ'(t); a corner coordinate  s·λ_pt·(t − target); the class logits
+        s·λ_pt·ρ'(σ(t) − target)·σ'(t); a corner coordinate  s·λ_pt·ρ'(t − target) (ρ'(e) = e for
+        ``mse``, clamp(e/β, −1, 1) for ``smooth_l1``, sign(e) at β = 0); the class logits
         s·λ_id·(softmax − one-hot). All other channels get 0.
         """
         raw = self._split(output)
@@ -391,8 +407,8 @@ class RegionLoss(nn.Module):
         centroid = torch.sigmoid(picked[..., :2])
         diff = torch.cat([centroid, picked[..., 2 : 2 * K]], -1)  # x̂0, ŷ0, x̂1, … (B,N,2K)
         diff.sub_(torch.stack([t.tx, t.ty], dim=-1).flatten(-2)).mul_(keep)
-        sq = diff.square().sum((0, 1)).view(K, 2).sum(0)  # (2,) Σ over x and over y
-        loss_x, loss_y = (0.5 * w.point * scale) * sq
+        rho, diff = self._point_loss(diff)
+        loss_x, loss_y = (w.point * scale) * rho.sum((0, 1)).view(K, 2).sum(0)  # Σ over x and over y
         diff.mul_(w.point * scale)
         diff[..., :2].mul_(centroid * (1.0 - centroid))
 
@@ -410,6 +426,16 @@ class RegionLoss(nn.Module):
         return (total, loss_x, loss_y, loss_conf, loss_cls), gradient
 
     # ------------------------------------------------------------------ helpers
+    def _point_loss(self, e: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """ρ(e) and ρ'(e) of the point errors ``e`` (grid cells, any shape; ``e`` is reused)."""
+        if self.point_loss == "mse":
+            return 0.5 * e.square(), e
+        beta, size = self.point_beta, e.abs()
+        if beta == 0:
+            return size, e.sign_()
+        rho = torch.where(size < beta, (0.5 / beta) * e.square(), size - 0.5 * beta)
+        return rho, e.div_(beta).clamp_(-1.0, 1.0)
+
     def _split(self, output: torch.Tensor) -> torch.Tensor:
         return split_head(output, self.num_classes, self.num_anchors, self.num_keypoints)
 
