@@ -1,7 +1,7 @@
 # @package _global_
 # The CPU demo recipe: a quarter-width network, precision by the hardware (bf16 autocast where the CPU
-# has it), Adam + cosine decay, short confidence pretraining, an L1 point loss, fitted into a 12-minute
-# training budget so that README command 1 takes at most 15 minutes on 2 CPU cores of either kind
+# has it), Adam + cosine decay, short confidence pretraining, fitted into a 12-minute training
+# budget so that README command 1 takes at most 15 minutes on 2 CPU cores of either kind
 # (install, rendering, test and eval: about 1.5 minutes; docs/training.md).
 defaults:
   - /model: cpu
@@ -19,7 +19,3 @@ trainer:
   check_val_every_n_epoch: 1  # the plan ends on a validated epoch: a coarser period wastes the rest
 loss:
   pretrain_epochs: 5  # 1/6 of max_epochs: validation accuracy stays ~0 until the confidence is trained
-  # |e| per coordinate instead of the paper's ½e² (docs/training.md, "Results"): the points' gradient
-  # stays at full strength as their errors shrink below a tenth of a cell
-  point_loss: smooth_l1
-  point_beta: 0.0
