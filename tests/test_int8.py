@@ -129,6 +129,21 @@ def test_int8_stays_close_to_float32_and_is_deterministic(tmp_path, data, tiny):
         quantize_onnx(fp32, tmp_path / "none.onnx", [])
 
 
+def test_calibration_reads_the_checkpoints_training_images_and_names_settings_it_drops(data, tiny, caplog):
+    """Evenly spaced training images, preprocessed as the Predictor does; a stored data setting this
+    version no longer has is named in a warning, not dropped silently."""
+    from singleshot6d.checkpoint import stored_data_hparams
+    from singleshot6d.predict.int8 import calibration_batches
+
+    stored = stored_data_hparams(tiny["ckpt"])
+    batches = list(calibration_batches(stored, INPUT, 3))
+    assert len(batches) == 3 and all(b.shape == (1, 3, INPUT, INPUT) and b.dtype == np.float32 for b in batches)
+    assert not np.array_equal(batches[0], batches[-1])  # different images, first and last of the split
+    with caplog.at_level(logging.WARNING, logger="singleshot6d.predict.int8"):
+        again = list(calibration_batches({**stored, "retired_option": 1}, INPUT, 3))
+    assert "retired_option" in caplog.text and all(np.array_equal(a, b) for a, b in zip(batches, again))
+
+
 def test_export_onnx_int8_then_auto_uses_it(tmp_path, data, tiny, monkeypatch, caplog):
     monkeypatch.setenv(FAKE_ENV, "avx2")
     cache = tmp_path / "cache"

@@ -1,6 +1,7 @@
 """RegionLoss: parity with the released code on the reference fixtures, and behaviour by definition."""
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -294,6 +295,30 @@ def test_bad_inputs_raise_clear_errors():
         RegionLoss(num_anchors=3)
     with pytest.raises(ValueError, match="image_size"):
         loss(torch.zeros(2, 21, 13, 13), torch.zeros(2, 1, 19), torch.zeros(3, 2))
+    with pytest.raises(ValueError, match="point_loss must be one of"):
+        RegionLoss(point_loss="l2")
+    with pytest.raises(ValueError, match="point_beta must be >= 0"):
+        RegionLoss(point_loss="smooth_l1", point_beta=-0.1)
+
+
+def test_the_point_loss_key_reaches_the_training_criterion():
+    """``loss.point_loss`` / ``loss.point_beta`` (conf/loss/paper.yaml: the paper's mse) configure the
+    module's RegionLoss; the composed default is the paper's."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from singleshot6d.module import PoseModule
+
+    GlobalHydra.instance().clear()
+    conf = Path(__file__).resolve().parents[1] / "conf"
+    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+        assert compose("train").loss.point_loss == "mse"
+        cfg = compose("train", ["loss.point_loss=smooth_l1", "loss.point_beta=0.05"])
+    from omegaconf import OmegaConf
+
+    module = PoseModule(objects=[{"name": "duck"}], net={"width": 0.125}, loss=OmegaConf.to_container(cfg.loss))
+    criterion = module._make_criterion(None)
+    assert (criterion.point_loss, criterion.point_beta) == ("smooth_l1", 0.05)
 
 
 def test_two_phase_weights():

@@ -76,7 +76,11 @@ def calibration_batches(data_config: dict, input_size: int, count: int, split: s
     if not Path(hp["root"]).is_dir():
         raise FileNotFoundError(f"int8 calibration reads the checkpoint's training images from {hp['root']}, "
                                 f"which does not exist here; give int8.data_root=<dataset folder>")
-    known = inspect.signature(PoseDataModule).parameters  # keys of older checkpoints that are gone: dropped
+    known = inspect.signature(PoseDataModule).parameters
+    gone = sorted(set(hp) - set(known))
+    if gone:  # stored by an older version under a name that no longer exists (renamed ones are migrated)
+        log.warning("int8 calibration: the checkpoint's data settings %s are no PoseDataModule arguments of "
+                    "this version; reading the training images without them", ", ".join(gone))
     data = PoseDataModule(**{k: v for k, v in hp.items() if k in known})
     data.setup()
     records = data.records["train"]
