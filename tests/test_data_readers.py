@@ -8,7 +8,7 @@ import pytest
 
 from singleshot6d.data.bop import bop_object_models, read_bop
 from singleshot6d.data.sample import read_mask
-from singleshot6d.data.linemod import linemod_object, read_label_file, read_linemod, read_occlusion
+from singleshot6d.data.linemod import LINEMOD_BOP_IDS, linemod_object, read_label_file, read_linemod, read_occlusion
 from singleshot6d.data.synthesize import scaled_camera, synthesize
 from singleshot6d.geometry import diameter, load_mesh, project
 
@@ -72,6 +72,14 @@ def test_occlusion_reader_reorders_points(dataset):
         for ann, (obj_id, R, t) in zip(sample.objects, truth):
             assert ann.obj_id == obj_id
             assert np.abs(ann.points - project(models[ann.cls].control_points, K, R, t)).max() < 1e-3
+    assert {rec.scene_id for rec in records} == {LINEMOD_BOP_IDS.get(manifest["occlusion_folder"], 0)}
+    # BOP scene of the frames: real Occlusion (benchvise/) is scene 2 of BOP's lmo; or as given
+    lmo = out / "lmo_like"
+    lmo.mkdir(exist_ok=True)
+    (lmo / "benchvise").symlink_to((out / "linemod" / manifest["occlusion_folder"]).resolve(), target_is_directory=True)
+    assert {r.scene_id for r in read_occlusion(lmo, models, folder="benchvise", K=K)} == {2}
+    assert {r.scene_id for r in read_occlusion(out / "linemod", models, folder=manifest["occlusion_folder"], K=K,
+                                               scene_id=7)} == {7}
     raw = read_occlusion(out / "linemod", models, folder=manifest["occlusion_folder"], K=K, order=tuple(range(9)))
     obj_id, R, t = gt[("test", 0, raw[0].im_id)][0]
     ann = raw[0].objects[0]

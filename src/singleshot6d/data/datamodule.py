@@ -488,7 +488,9 @@ class PoseDataModule(L.LightningDataModule):
         if split.endswith("occlusion"):
             folder = (self._manifest or {}).get("occlusion_folder") or self.hp.occlusion_folder
             models = {s: self._objects[c] for s, c in self._stored_cls.items()}
-            records = read_occlusion(root, models, folder=folder, split=split, **kwargs)
+            # a synthetic set's multi-object frames are BOP scene 0 of its BOP copy; real ones lmo's (2)
+            scene = 0 if self._manifest else None
+            records = read_occlusion(root, models, folder=folder, split=split, scene_id=scene, **kwargs)
             self._sources[which] = [(str(root / folder / f"{split}.txt"), len(records))]
             return records
         records, self._sources[which] = [], []

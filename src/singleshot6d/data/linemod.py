@@ -204,13 +204,17 @@ def read_occlusion(
     order: tuple[int, ...] = OCCLUSION_ORDER,
     K: np.ndarray = LINEMOD_K,
     image_size: tuple[int, int] | None = None,
+    scene_id: int | None = None,
 ) -> list[FrameRecord]:
     """Records of the Occlusion split: ``root/folder/{split}.txt`` with labels in ``labels/``.
 
     ``models`` maps the label files' class field to the object; objects of other classes are left
     out (Occlusion labels only the 8 Occlusion objects). Points are reordered with
-    ``fixed = stored[order]``. No masks (the layout has none for these frames).
+    ``fixed = stored[order]``. No masks (the layout has none for these frames). ``scene_id``: the BOP
+    scene of the frames (their BOP CSV rows); None: the LINEMOD id of ``folder`` (benchvise → 2, the
+    scene of BOP's lmo), 0 for a folder of another name.
     """
+    scene_id = LINEMOD_BOP_IDS.get(folder, 0) if scene_id is None else int(scene_id)
     root = Path(root)
     _require_dir(root, "LINEMOD root")
     index = list(order)
@@ -227,7 +231,7 @@ def read_occlusion(
                 objects.append(ObjectRecord(m.cls, m.obj_id, points, control_points=m.control_points,
                                             label=(str(label_path), line)))
         records.append(FrameRecord(str(image_path), np.asarray(K, dtype=np.float64), size, objects,
-                                   scene_id=0, im_id=_frame_id(image_path)))
+                                   scene_id=scene_id, im_id=_frame_id(image_path)))
     return records
 
 
