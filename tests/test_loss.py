@@ -306,6 +306,7 @@ def test_the_point_loss_key_reaches_the_training_criterion():
     module's RegionLoss; the composed default is the paper's."""
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
 
     from singleshot6d.module import PoseModule
 
@@ -314,8 +315,6 @@ def test_the_point_loss_key_reaches_the_training_criterion():
     with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
         assert compose("train").loss.point_loss == "mse"
         cfg = compose("train", ["loss.point_loss=smooth_l1", "loss.point_beta=0.05"])
-    from omegaconf import OmegaConf
-
     module = PoseModule(objects=[{"name": "duck"}], net={"width": 0.125}, loss=OmegaConf.to_container(cfg.loss))
     criterion = module._make_criterion(None)
     assert (criterion.point_loss, criterion.point_beta) == ("smooth_l1", 0.05)
