@@ -16,13 +16,13 @@ def test_reduced_benchmark_writes_tables_json_and_plot(tmp_path, capsys):
     inference.main(["--sizes", "160", "--width", "0.125", "--repeats", "2", "--warmup", "1",
                     "--max-objects", "3", "--in-process", "--json", str(out)])
     printed = capsys.readouterr().out
-    for label in inference.BACKEND_LABELS.values():
-        assert label in printed
+    for backend in inference.DEFAULT_BACKENDS:
+        assert inference.BACKEND_LABELS[backend] in printed
     assert "network ms" in printed and "peak RSS" in printed
     assert "speed-up vs released" in printed and "% of fp32 peak" in printed and "backend=auto here:" in printed
     assert "FLOP/cycle" in printed and "GFLOP at 160" in printed
     result = json.loads(out.read_text())
-    assert [b["backend"] for b in result["backends"]] == list(inference.BACKENDS)
+    assert [b["backend"] for b in result["backends"]] == list(inference.DEFAULT_BACKENDS)
     for b in result["backends"]:
         (row,) = b["sizes"]
         assert row["size"] == 160 and row["objects"] == 1
@@ -75,3 +75,44 @@ def test_rounds_keep_each_timing_s_best():
     best = inference._best_of_rounds([result(30.0), result(20.0), result(25.0)])
     assert best["sizes"][0]["end_to_end_ms"] == 20.0 and best["sizes"][0]["fps"] == pytest.approx(50.0)
     assert best["rounds"] == 3 and best["peak_rss_mib"] == 30.0
+
+
+def _tiny_net():
+    """A width-1/8 network with BatchNorm statistics away from 0/1 (folding and ranges matter)."""
+    from singleshot6d.model import YoloPose
+
+    torch.manual_seed(0)
+    net = YoloPose(width=0.125)
+    g = torch.Generator().manual_seed(1)
+    for bn in net.modules():
+        if isinstance(bn, torch.nn.BatchNorm2d):
+            bn.running_var.copy_(torch.rand(bn.num_features, generator=g) * 1.5 + 0.5)
+            bn.running_mean.copy_(torch.rand(bn.num_features, generator=g) * 0.2 - 0.1)
+    return net.eval()
+
+
+def test_pytorch_int8_stays_close_to_float32():
+    pytest.importorskip("torchao")
+    from singleshot6d.quantize import quantize_pt2e
+
+    net = _tiny_net()
+    images = inference.calibration_images(64)
+    x = torch.from_numpy(np.concatenate(images[:2]))  # a batch of 2: the batch dimension stays dynamic
+    with torch.no_grad():
+        ref = net(x)
+        out = quantize_pt2e(net, images)(x)
+    assert out.shape == ref.shape
+    assert np.corrcoef(out.flatten().numpy(), ref.flatten().numpy())[0, 1] > 0.99
+    assert (out - ref).abs().max() > 0  # it is quantized, not the float32 network
+    with pytest.raises(ValueError, match="at least one"):
+        quantize_pt2e(net, [])
+
+
+@pytest.mark.slow
+def test_benchmark_times_pytorch_int8_beside_onnxruntime_int8(tmp_path, capsys):
+    pytest.importorskip("torchao")
+    inference.main(["--sizes", "64", "--width", "0.125", "--repeats", "2", "--warmup", "1", "--max-objects", "1",
+                    "--in-process", "--backends", "released", "onnx_int8", "torch_int8"])
+    printed = capsys.readouterr().out
+    assert "PyTorch int8 (PT2E, AOTInductor)" in printed and "onnxruntime int8" in printed
+    assert "backend=auto here: torch_int8" in printed

@@ -72,14 +72,18 @@ def predict_cfg(out_dir: Path, *overrides: str):
 
 # ------------------------------------------------------------------------------------------ the auto rule
 
+BOTH = ("onnx_int8", "torch_int8")
+
+
 @pytest.mark.parametrize("kind, int8, expected", [
-    ("amx", False, "fast"), ("amx", True, "fast"),
-    ("avx512", False, "onnx"), ("avx512", True, "onnx_int8"),
-    ("avx2", False, "onnx"), ("avx2", True, "onnx_int8"),
+    ("amx", (), "fast"), ("amx", BOTH, "fast"),
+    ("avx512", (), "onnx"), ("avx512", ("onnx_int8",), "onnx_int8"), ("avx512", BOTH, "torch_int8"),
+    ("avx2", (), "onnx"), ("avx2", ("onnx_int8",), "onnx_int8"), ("avx2", ("torch_int8",), "torch_int8"),
+    ("avx2", BOTH, "torch_int8"),
 ])
 def test_auto_rule_on_each_processor_kind(monkeypatch, kind, int8, expected):
     monkeypatch.setenv(FAKE_ENV, kind)
-    name, why = choose_backend("cpu", int8_available=int8)
+    name, why = choose_backend("cpu", int8)
     assert name == expected and why
     assert ("bf16" in why) if kind == "amx" else ("2x slower" in why)
 
@@ -91,8 +95,9 @@ def test_auto_without_onnxruntime_falls_back_to_eager_and_says_how_to_install_it
     monkeypatch.setenv(FAKE_ENV, "avx2")
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "onnxruntime" else real(name, *a))
-    name, why = choose_backend("cpu", int8_available=True)
+    name, why = choose_backend("cpu", ("onnx_int8",))
     assert name == "eager" and "[onnx]" in why
+    assert choose_backend("cpu", BOTH)[0] == "torch_int8"  # runs on torch alone
 
 
 def test_fast_flag_still_works_and_names_the_new_key(caplog):
@@ -168,6 +173,40 @@ def test_export_onnx_int8_then_auto_uses_it(tmp_path, data, tiny, monkeypatch, c
     assert "backend=auto chose fast:" in caplog.text
 
 
+@pytest.mark.slow
+def test_export_torch_int8_then_auto_uses_it_and_it_stays_close_to_float32(tmp_path, data, tiny, monkeypatch, caplog):
+    """PyTorch's int8 (PT2E, AOTInductor package): made once by export=torch_int8 (about 20 s for this
+    tiny network), preferred by auto over onnxruntime, within the onnxruntime int8 test's bounds."""
+    pytest.importorskip("torchao")
+    from singleshot6d.quantize import TorchInt8Predictor
+
+    monkeypatch.setenv(FAKE_ENV, "avx2")
+    cache = tmp_path / "cache"
+    ckpt = f"ckpt_path={tiny['ckpt']}"
+    with pytest.raises(ValueError, match="onnx_int8 only"):
+        run_predict(predict_cfg(tmp_path / "bad", ckpt, "export=torch_int8", "int8.method=minmax"))
+    summary = run_predict(predict_cfg(tmp_path / "export", ckpt, "export=torch_int8", f"cache_dir={cache}",
+                                      "int8.calibration_images=4"))
+    out = Path(summary["torch_int8"])
+    assert out.name == "model_torch_int8.pt2" and out.with_suffix(".json").is_file()
+    runner = TorchInt8Predictor(out)
+    assert (runner.name, runner.input_size, runner.num_classes, runner.width) == ("torch_int8", INPUT, 1, 0.125)
+    with pytest.raises(ValueError, match=f"3, {INPUT}, {INPUT}"):
+        runner(torch.zeros(1, 3, INPUT + 32, INPUT + 32))
+    with caplog.at_level(logging.INFO):
+        run_predict(predict_cfg(tmp_path / "after", ckpt, f"input={data['images']}", f"cache_dir={cache}"))
+    assert "backend=auto chose torch_int8:" in caplog.text
+    predictor = Predictor.from_checkpoint(tiny["ckpt"], LINEMOD_K, INPUT, backend="torch_int8", cache_dir=cache)
+    assert predictor.backend.name == "torch_int8"  # the cached model, not made again
+    x = preprocess([read_rgb(p) for p in data["files"]], INPUT)  # a batch of all images
+    with torch.no_grad():
+        ref = tiny["net"](x)
+    got = predictor.backend(x)
+    assert got.shape == ref.shape and np.corrcoef(ref.flatten(), got.flatten())[0, 1] > 0.999
+    for r, g in zip(decode(ref, 1, 1, SIZE, detection_threshold=0.0), decode(got, 1, 1, SIZE, detection_threshold=0.0)):
+        assert np.abs(r[0].points - g[0].points).max() < 2.0
+
+
 def test_int8_cache_is_keyed_by_the_calibration_settings(tmp_path):
     """A model calibrated with other settings is never taken for the one asked for; auto takes any."""
     from singleshot6d.predict.int8 import INT8_DEFAULTS, cache_folder, cached_int8, int8_name
@@ -185,6 +224,37 @@ def test_int8_cache_is_keyed_by_the_calibration_settings(tmp_path):
     assert cached_int8(cache, model, 96, {"method": "minmax"}) == made
     assert cached_int8(cache, model, 96, {}) is None  # the defaults (percentile) were not made
     assert cached_int8(cache, model, 96) == made and cached_int8(cache, model, 128) is None
+
+
+def test_model_key_hashes_each_file_version_once(tmp_path):
+    from singleshot6d.predict.int8 import _file_digest, model_key
+
+    model = tmp_path / "model.ckpt"
+    model.write_bytes(b"weights v1")
+    misses = _file_digest.cache_info().misses
+    assert model_key(model) == hashlib.sha256(b"weights v1").hexdigest()[:16]
+    assert model_key(tmp_path / "." / "model.ckpt") == model_key(model)  # the same file by another path
+    assert _file_digest.cache_info().misses == misses + 1
+    model.write_bytes(b"weights v2, longer")  # another version: hashed anew
+    assert model_key(model) == hashlib.sha256(b"weights v2, longer").hexdigest()[:16]
+
+
+@pytest.mark.parametrize("net, names", [({"width": 0.125}, ["duck"]),
+                                        ({"width": 0.125, "num_anchors": 5}, ["duck", "shape_3"])])
+def test_module_spec_is_the_spec_its_checkpoint_reloads_with(tmp_path, net, names):
+    """eval.py builds its backend from the loaded module's spec instead of reading the checkpoint again."""
+    from singleshot6d.checkpoint import load_checkpoint_model
+
+    objects = [ObjectModel.from_mesh(n, i, builtin_mesh(n)) for i, n in enumerate(names)]
+    module = PoseModule(objects=[{"name": o.name} for o in objects], net=net, loss={})
+    module.metadata = [object_metadata(o) for o in objects]
+    checkpoint = {"state_dict": module.state_dict()}
+    module.on_save_checkpoint(checkpoint)
+    torch.save(checkpoint, tmp_path / "m.ckpt")
+    _, reloaded = load_checkpoint_model(tmp_path / "m.ckpt")
+    spec = module.model_spec()
+    assert spec.input_size is None and (spec.num_classes, spec.num_anchors) == (len(objects), net.get("num_anchors", 1))
+    assert spec.to_dict() == reloaded.to_dict()
 
 
 def test_every_backend_by_name_gives_the_same_detections(data, tiny):

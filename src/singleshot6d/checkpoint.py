@@ -280,10 +280,15 @@ def load_checkpoint_model(path: str | Path) -> tuple[torch.nn.Module, ModelSpec]
         net.load_state_dict(state, strict=True)
     except RuntimeError as err:
         raise ValueError(f"{path}: network weights do not fit the stored architecture: {err}") from err
+    return net.eval(), entry_spec(meta, net, _stored_input_size(ckpt))
+
+
+def entry_spec(meta: Mapping[str, Any], net: torch.nn.Module, input_size: int | None = None) -> ModelSpec:
+    """The :class:`ModelSpec` of ``net`` and its ``"singleshot6d"`` entry (:func:`metadata_entry`);
+    ``input_size``: the side the model was trained at, when known."""
     objects = [ObjectInfo.from_dict(o) for o in meta["objects"]]
-    spec = ModelSpec(int(meta["num_classes"]), net.num_anchors, net.width, objects,
-                     [tuple(a) for a in meta.get("anchors") or []], _stored_input_size(ckpt))
-    return net.eval(), spec
+    return ModelSpec(int(meta["num_classes"]), net.num_anchors, net.width, objects,
+                     [tuple(a) for a in meta.get("anchors") or []], input_size)
 
 
 def _stored_input_size(ckpt: Mapping[str, Any]) -> int | None:

@@ -32,8 +32,8 @@ import lightning.pytorch as pl
 import numpy as np
 import torch
 
-from singleshot6d.checkpoint import (CHECKPOINT_KEY, build_net, checkpoint_metadata,  # noqa: F401 - re-exported
-                                     metadata_entry, object_metadata, read_entry)
+from singleshot6d.checkpoint import (CHECKPOINT_KEY, ModelSpec, build_net,  # noqa: F401 - re-exported
+                                     checkpoint_metadata, entry_spec, metadata_entry, object_metadata, read_entry)
 from singleshot6d.geometry import ObjectModel, solve_pnp
 from singleshot6d.loss import LossWeights, RegionLoss
 from singleshot6d.metrics import (BopResult, DetectionEvaluator, PoseEvaluator, add_error, adds_error, detection_box,
@@ -189,10 +189,20 @@ class PoseModule(pl.LightningModule):
         hparams = checkpoint.get("hyper_parameters")
         if hparams is not None and hparams.get("net", {}).get("init_weights"):
             hparams["net"] = {**hparams["net"], "init_weights": None}
-        checkpoint[CHECKPOINT_KEY] = metadata_entry(
+        checkpoint[CHECKPOINT_KEY] = self.checkpoint_entry()
+
+    def checkpoint_entry(self) -> dict:
+        """The ``"singleshot6d"`` entry of this module's checkpoints (:func:`metadata_entry`)."""
+        return metadata_entry(
             self.metadata, self.num_classes, self.net.num_anchors, self.criterion.anchors.cpu().tolist(),
             self.net.width, self.hparams["net"], self.hparams.get("decode"), self.best,
             self.loss_guard.state_dict())
+
+    def model_spec(self) -> ModelSpec:
+        """The :class:`ModelSpec` a reload of this module's checkpoint gives
+        (:func:`singleshot6d.checkpoint.load_checkpoint_model`, less the training input size), without
+        reading a file."""
+        return entry_spec(self.checkpoint_entry(), self.net)
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         meta = read_entry(checkpoint)

@@ -2,9 +2,10 @@
 
 ``python -m singleshot6d.benchmarks.inference [--json out.json]`` prints two tables:
 
-1. single-object model (A = 1, C = 1), batch 1, per input size and backend (eager float32 PyTorch, the
-   fast path of :mod:`singleshot6d.model.fast`, onnxruntime float32): preprocessing (resize a 640×480
-   uint8 image, to float), network, decoding (:func:`singleshot6d.decode.decode`, 3×3 averaging on),
+1. single-object model (A = 1, C = 1), batch 1, per input size and backend (the released code's way,
+   eager float32 PyTorch, the fast path of :mod:`singleshot6d.model.fast`, onnxruntime float32 and int8;
+   with ``--backends … torch_int8`` PyTorch's int8, :func:`singleshot6d.quantize.package_pt2e`):
+   preprocessing (resize a 640×480 uint8 image, to float), network, decoding (:func:`singleshot6d.decode.decode`, 3×3 averaging on),
    PnP per object (:func:`singleshot6d.decode.estimate_poses`), end-to-end ms and fps;
 2. a 13-class 5-anchor model at one size: end-to-end time against the number of objects 1…13 (PNG
    plot beside the JSON).
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import importlib.util
 import json
 import multiprocessing
 import os
@@ -37,10 +39,15 @@ from tqdm import tqdm
 
 from singleshot6d.benchmarks.released import released_decode, released_network, released_poses
 from singleshot6d.benchmarks.timing import time_ms
+from singleshot6d.quantize import TORCHAO_HINT
 
-BACKENDS = ("released", "eager", "fast", "onnx", "onnx_int8")
+BACKENDS = ("released", "eager", "fast", "onnx", "onnx_int8", "torch_int8")
+#: What runs without ``--backends``: all, less PyTorch's int8 (needs torchao, and compiles for about
+#: half a minute per input size and model; ``--backends … torch_int8`` adds it).
+DEFAULT_BACKENDS = BACKENDS[:-1]
 BACKEND_LABELS = {"released": "released code's way (baseline)", "eager": "eager fp32", "fast": "fast path",
-                  "onnx": "onnxruntime fp32", "onnx_int8": "onnxruntime int8"}
+                  "onnx": "onnxruntime fp32", "onnx_int8": "onnxruntime int8",
+                  "torch_int8": "PyTorch int8 (PT2E, AOTInductor)"}
 #: Random benchmark-like images the int8 models of the benchmark are calibrated on (weights are random too).
 CALIBRATION_IMAGES = 4
 #: The paper's Table 4 sizes, except its 688, which is no multiple of 32 (the fifth max-pool would
@@ -100,11 +107,31 @@ def _predictor(backend: str, files: dict, variant: str, width: float, threads: i
         return FastPredictor(model, "cpu")
     if backend == "released":
         return released_network(model)
+    if backend == "torch_int8":
+        return _torch_int8(model)
 
     def eager(x):
         with torch.inference_mode():
             return model(x)
     return eager
+
+
+def _torch_int8(model: torch.nn.Module):
+    """``images → raw head`` through :func:`singleshot6d.quantize.package_pt2e` packages, made on the first
+    call at each input size (the benchmark's warm-up calls absorb it) from :func:`calibration_images`."""
+    from singleshot6d.quantize import TorchInt8Predictor, package_pt2e, quantize_pt2e
+
+    runners: dict[int, TorchInt8Predictor] = {}
+    folder = tempfile.TemporaryDirectory(prefix="ss6d-bench-pt2e-")  # removed with the runner
+
+    def run(images: torch.Tensor) -> torch.Tensor:
+        size = int(images.shape[-1])
+        if size not in runners:
+            path = package_pt2e(quantize_pt2e(model, calibration_images(size)), size,
+                                f"{folder.name}/{size}.pt2", {"input_size": size})
+            runners[size] = TorchInt8Predictor(path)
+        return runners[size](images)
+    return run
 
 
 def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int, max_objects: int,
@@ -153,7 +180,7 @@ def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int,
                     fps=1e3 / total, fps_best=1e3 / best)
 
     single = _predictor(backend, files, "single", width, threads)
-    dtype = "int8" if backend == "onnx_int8" else str(getattr(single, "dtype", "float32")).replace("torch.", "")
+    dtype = "int8" if backend.endswith("int8") else str(getattr(single, "dtype", "float32")).replace("torch.", "")
     rows = []
     for size in sizes:
         prep_ms, net_ms, raw = prep_and_network(single, size)
@@ -169,6 +196,13 @@ def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int,
                 peak_rss_mib=peak_rss_mib())
 
 
+def calibration_images(size: int, seed: int = 0) -> list[np.ndarray]:
+    """:data:`CALIBRATION_IMAGES` random float32 images (1,3,size,size) in [0, 1], the same for every
+    int8 backend."""
+    rng = np.random.default_rng(seed)
+    return [rng.random((1, 3, size, size), dtype=np.float32) for _ in range(CALIBRATION_IMAGES)]
+
+
 def prepare_models(folder: Path, width: float, weights: str | None, export_size: int, seed: int = 0,
                    int8: bool = True) -> dict:
     """Write the single and multi models as darknet weights and ONNX (and with ``int8`` their int8 QDQ
@@ -178,9 +212,7 @@ def prepare_models(folder: Path, width: float, weights: str | None, export_size:
     from singleshot6d.model import YoloPose, load_darknet_weights, save_darknet_weights
     from singleshot6d.quantize import quantize_onnx
 
-    rng = np.random.default_rng(seed)
-    calibration = [rng.random((1, 3, export_size, export_size), dtype=np.float32) for _ in range(CALIBRATION_IMAGES)]
-
+    calibration = calibration_images(export_size, seed)
     torch.manual_seed(seed)
     files = {}
     for variant, kwargs in (("single", {}), ("multi", MULTI)):
@@ -231,7 +263,7 @@ def _best_of_rounds(rounds: list[dict]) -> dict:
     return best
 
 
-def run(sizes=SIZES, width: float = 1.0, repeats: int = 10, warmup: int = 3, backends=BACKENDS,
+def run(sizes=SIZES, width: float = 1.0, repeats: int = 10, warmup: int = 3, backends=DEFAULT_BACKENDS,
         max_objects: int = 13, object_size: int | None = None, weights: str | None = None,
         threads: int | None = None, isolate: bool = True, rounds: int = 1) -> dict:
     """Run the benchmark; returns the JSON-able result dict (see the module docstring). ``rounds``:
@@ -250,6 +282,8 @@ def run(sizes=SIZES, width: float = 1.0, repeats: int = 10, warmup: int = 3, bac
     unknown = set(backends) - set(BACKENDS)
     if unknown:
         raise ValueError(f"unknown backends {sorted(unknown)}; choose from {BACKENDS}")
+    if "torch_int8" in backends and importlib.util.find_spec("torchao") is None:
+        raise ImportError(TORCHAO_HINT)
     object_size = object_size or (416 if 416 in sizes else sizes[0])
     per_backend: dict[str, list[dict]] = {b: [] for b in backends}
     load = [os.getloadavg()]
@@ -269,7 +303,7 @@ def run(sizes=SIZES, width: float = 1.0, repeats: int = 10, warmup: int = 3, bac
 
     info = cpu_info()
     peak, how = peak_gflops(info)
-    auto, why = choose_backend("cpu", int8_available="onnx_int8" in backends)
+    auto, why = choose_backend("cpu", tuple(b for b in backends if b.endswith("int8")))
     return dict(
         config=dict(sizes=sizes, width=width, repeats=repeats, warmup=warmup, batch=1, rounds=rounds,
                     object_size=object_size, max_objects=max_objects, weights=weights,
@@ -382,7 +416,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--width", type=float, default=1.0, help="channel width multiplier (1 = paper)")
     parser.add_argument("--repeats", type=int, default=10, help="timed calls per measurement (median)")
     parser.add_argument("--warmup", type=int, default=3, help="untimed calls before timing")
-    parser.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=BACKENDS)
+    parser.add_argument("--backends", nargs="+", default=list(DEFAULT_BACKENDS), choices=BACKENDS,
+                        help="torch_int8 (PyTorch's int8) needs torchao and is not in the default set")
     parser.add_argument("--max-objects", type=int, default=13, help="object counts 1..N for the multi model")
     parser.add_argument("--object-size", type=int, help="input size of the object sweep (default 416)")
     parser.add_argument("--weights", help="darknet weights for the single-object model (default: random)")

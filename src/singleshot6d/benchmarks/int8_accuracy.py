@@ -1,15 +1,17 @@
-"""The int8 accuracy guard: a checkpoint's test split through onnxruntime float32 and int8, same decode
-and PnP, the 2D projection accuracy of both (docs/model.md, "int8").
+"""The int8 accuracy guard: a checkpoint's test split through onnxruntime float32 and the int8 models,
+same decode and PnP, the 2D projection accuracy of each (docs/model.md, "int8").
 
 ``python -m singleshot6d.benchmarks.int8_accuracy --ckpt logs/train/runs/<run>/checkpoints/last.ckpt``
 prints ``proj5`` (and proj10 / proj20 / the median error) for float32 and for each int8 variant
-(``--variants``: ``head_fp32`` keeps the final head convolution in float32, ``all_int8`` quantizes it
-too), calibrated on ``--calibration-images`` training images of the checkpoint's own dataset. The
-guard: int8's proj5 within 1 point of float32's.
+(``--variants``: onnxruntime's ``head_fp32``, which keeps the final head convolution in float32, and
+``all_int8``, which quantizes it too; PyTorch's ``torch_int8``, by default where torchao is installed),
+calibrated on ``--calibration-images`` training images of the checkpoint's own dataset. The guard:
+int8's proj5 within 1 point of float32's.
 """
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import tempfile
 from pathlib import Path
@@ -19,7 +21,14 @@ from tqdm import tqdm
 
 from singleshot6d.quantize import DEFAULT_CALIBRATION
 
-VARIANTS = {"head_fp32": True, "all_int8": False}  # name → exclude_head
+#: name → (backend, its int8 settings; ``--method`` is added for onnxruntime's)
+VARIANTS = {"head_fp32": ("onnx_int8", {"exclude_head": True}), "all_int8": ("onnx_int8", {"exclude_head": False}),
+            "torch_int8": ("torch_int8", {})}
+
+
+def default_variants() -> tuple[str, ...]:
+    """Every variant, less ``torch_int8`` where torchao (needed to make it) is not installed."""
+    return tuple(v for v in VARIANTS if v != "torch_int8" or importlib.util.find_spec("torchao"))
 
 
 def _evaluate(predictor, data, records) -> dict:
@@ -43,7 +52,7 @@ def _evaluate(predictor, data, records) -> dict:
     return at
 
 
-def run(ckpt: str, calibration_images: int = 64, variants=tuple(VARIANTS), max_images: int | None = None,
+def run(ckpt: str, calibration_images: int = 64, variants=None, max_images: int | None = None,
         input_size: int | None = None, method: str = DEFAULT_CALIBRATION) -> dict:
     """float32 and int8 ``variants`` of ``ckpt`` on its test split: proj2/5/10/15/20 (%) and the median
     2D projection error (px) of each, and each variant's proj5 drop in points."""
@@ -51,8 +60,11 @@ def run(ckpt: str, calibration_images: int = 64, variants=tuple(VARIANTS), max_i
     from singleshot6d.data.datamodule import PoseDataModule
     from singleshot6d.export import OnnxPredictor
     from singleshot6d.predict.backends import DEFAULT_INPUT_SIZE
+    from singleshot6d.predict.auto import int8_runner
     from singleshot6d.predict.int8 import build_int8, fp32_onnx
     from singleshot6d.predict.predictor import Predictor
+
+    variants = default_variants() if variants is None else tuple(variants)
 
     net, spec = load_checkpoint_model(ckpt)
     size = int(input_size or spec.input_size or DEFAULT_INPUT_SIZE)
@@ -67,9 +79,11 @@ def run(ckpt: str, calibration_images: int = 64, variants=tuple(VARIANTS), max_i
     with tempfile.TemporaryDirectory(prefix="ss6d-int8-acc-") as tmp:
         runners = {"fp32": OnnxPredictor(fp32_onnx(net, spec, ckpt, tmp, size))}
         for name in variants:
-            folder = Path(tmp) / name
-            runners[name] = OnnxPredictor(build_int8(net, spec, ckpt, folder, size, dict(
-                calibration_images=calibration_images, exclude_head=VARIANTS[name], method=method)))
+            backend, settings = VARIANTS[name]
+            settings = {**settings, "calibration_images": calibration_images,
+                        **({"method": method} if backend == "onnx_int8" else {})}
+            path = build_int8(net, spec, ckpt, Path(tmp) / name, size, settings, backend)
+            runners[name] = int8_runner(backend, path)
         for name, runner in runners.items():
             out[name] = _evaluate(Predictor(runner, spec, np.eye(3), size), data, records)
     for name in variants:
@@ -82,8 +96,10 @@ def main(argv: list[str] | None = None) -> dict:
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("--ckpt", required=True, help="a PoseModule checkpoint written by train.py")
     parser.add_argument("--calibration-images", type=int, default=64)
-    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
-    parser.add_argument("--method", default=DEFAULT_CALIBRATION, help="activation calibration: minmax | entropy | percentile")
+    parser.add_argument("--variants", nargs="+", choices=list(VARIANTS),
+                        help="default: all (torch_int8 only where torchao is installed)")
+    parser.add_argument("--method", default=DEFAULT_CALIBRATION,
+                        help="onnxruntime's activation calibration: minmax | entropy | percentile")
     parser.add_argument("--max-images", type=int, help="only the first N test images")
     parser.add_argument("--input-size", type=int, help="network input (default: the checkpoint's)")
     parser.add_argument("--json", help="write the result here")

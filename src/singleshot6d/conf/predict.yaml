@@ -3,6 +3,7 @@
 # python predict.py onnx=<model.onnx> input=…              (model.json beside it, or object=…)
 # python predict.py ckpt_path=… export=onnx                (writes model.onnx + model.json, exits)
 # python predict.py ckpt_path=… export=onnx_int8           (int8 calibrated on the run's training images)
+# python predict.py ckpt_path=… export=torch_int8          (PyTorch's int8, the same images; needs .[torchao])
 # Outputs go to a new run directory (conf/hydra/default.yaml); see docs/predict.md.
 defaults:
   - _self_
@@ -22,14 +23,14 @@ input: null  # a folder of images (sorted), one image, a video file, or webcam:N
 camera: null  # null: LINEMOD_K (640×480); or a JSON file: {fx, fy, cx, cy} or {K: 3×3} (+ width, height)
 input_size: null  # square network input (multiple of 32); null: the checkpoint's test size, else 416
 batch_size: 1
-backend: auto  # auto | eager | fast | onnx | onnx_int8 (docs/model.md, "Backends"); auto logs its choice
+backend: auto  # auto | eager | fast | onnx | onnx_int8 | torch_int8 (docs/model.md, "Backends"); auto logs its choice
 fast: null  # deprecated: fast=true is backend=fast, fast=false is backend=eager
 fast_dtype: auto  # auto | float32 | bfloat16 | float16
 device: cpu  # cpu | cuda (PyTorch backends)
 threads: null  # CPU threads of torch and onnxruntime (null: their defaults; 1 is fastest on a busy machine)
-export: null  # onnx: write <run dir>/model.onnx and model.json; onnx_int8: model_int8.onnx (+ .json); then exit
+export: null  # onnx: write <run dir>/model.onnx and model.json; onnx_int8: model_int8.onnx, torch_int8: model_torch_int8.pt2 (+ .json); then exit
 cache_dir: ${paths.log_dir}/cache  # ONNX / int8 models per checkpoint (backend=auto uses a cached int8 model); null: none
-int8:  # export=onnx_int8 / backend=onnx_int8: onnxruntime static QDQ quantization (singleshot6d.quantize)
+int8:  # export=/backend= onnx_int8 (onnxruntime static QDQ) and torch_int8 (PT2E; the first three keys only) (singleshot6d.quantize)
   calibration_images: 64  # training images of the checkpoint's dataset, evenly spaced over the split
   split: null  # null: the checkpoint's training split
   data_root: null  # null: the dataset folder stored in the checkpoint

@@ -5,8 +5,9 @@ README, "Speed"):
 
 * CUDA → the fast path (float16).
 * a CPU with native bf16 (AMX / AVX512-BF16) → the fast path in bfloat16;
-* any other CPU (AVX2, AVX-512 without bf16) → onnxruntime: int8 when an int8 model of this checkpoint
-  exists (``export=onnx_int8`` made it), else float32. The fast path there falls back to float32
+* any other CPU (AVX2, AVX-512 without bf16) → an int8 model of this checkpoint where one exists
+  (``export=torch_int8`` or ``export=onnx_int8`` made it): PyTorch's (0.97–1.28× onnxruntime int8 on
+  the AVX2 EPYC, and steadier) before onnxruntime's; else onnxruntime float32. The fast path there falls back to float32
   PyTorch, slower than onnxruntime float32, so ``auto`` never picks it without native bf16.
 """
 from __future__ import annotations
@@ -22,30 +23,36 @@ from singleshot6d.checkpoint import ModelSpec
 from singleshot6d.export import OnnxPredictor
 from singleshot6d.hardware import cpu_info
 from singleshot6d.predict.backends import export_model, make_backend
-from singleshot6d.predict.int8 import build_int8, cached_int8, fp32_onnx
+from singleshot6d.predict.int8 import INT8_FORMATS, build_int8, cached_int8, fp32_onnx
+from singleshot6d.quantize import TorchInt8Predictor
 
 log = logging.getLogger(__name__)
 
 #: Every backend ``predict.py backend=…`` and :meth:`Predictor.from_checkpoint` accept.
-BACKENDS = ("auto", "eager", "fast", "onnx", "onnx_int8")
+BACKENDS = ("auto", "eager", "fast", "onnx", "onnx_int8", "torch_int8")
 
 
-def choose_backend(device: str = "cpu", int8_available: bool = False) -> tuple[str, str]:
+def choose_backend(device: str = "cpu", int8: tuple[str, ...] = ()) -> tuple[str, str]:
     """``(backend name, why)`` for ``backend=auto`` on this machine (:func:`singleshot6d.hardware.cpu_info`,
-    which ``SINGLESHOT6D_CPU=amx|avx512|avx2`` fakes)."""
+    which ``SINGLESHOT6D_CPU=amx|avx512|avx2`` fakes); ``int8``: the int8 backends (``torch_int8``,
+    ``onnx_int8``) with a model of this checkpoint at hand."""
     if torch.device(device).type == "cuda":
         return "fast", "CUDA device: the fast path in float16"
     info = cpu_info()
     if info.native_bf16:
         return "fast", f"{info.describe()}: the fast path in bfloat16 is the fastest (about 2.3x onnxruntime fp32)"
     why = f"{info.describe()}: the fast path would run float32 PyTorch, about 2x slower than onnxruntime"
+    if "torch_int8" in int8:
+        return "torch_int8", (f"{why}; a PyTorch int8 model of this checkpoint exists (as fast as onnxruntime "
+                              "int8 or up to 1.3x faster, about 1.8x onnxruntime fp32)")
     if importlib.util.find_spec("onnxruntime") is None:
         return "eager", (f"{why}, but onnxruntime is not installed (pip install -e '.[onnx]'); eager float32 "
                          "PyTorch meanwhile")
-    if int8_available:
-        return "onnx_int8", f"{why}; an int8 model of this checkpoint exists (about 1.5x onnxruntime fp32)"
+    if "onnx_int8" in int8:
+        return "onnx_int8", (f"{why}; an onnxruntime int8 model of this checkpoint exists (about 1.6x onnxruntime "
+                             "fp32; export=torch_int8 makes one that is as fast or faster, and steadier)")
     return "onnx", (f"{why}; onnxruntime float32 (no int8 model of this checkpoint yet: make one with "
-                    f"export=onnx_int8, about 1.5x faster)")
+                    f"export=torch_int8 or export=onnx_int8, about 1.6-1.8x faster)")
 
 
 def backend_name(cfg) -> str:
@@ -64,18 +71,22 @@ def backend_name(cfg) -> str:
     return name
 
 
-def resolve_backend(name: str, device: str = "cpu", cache_dir: str | Path | None = None,
-                    model_file: str | Path | None = None, input_size: int | None = None) -> str:
+def resolve_backend(name: str, device: str = "cpu", int8: tuple[str, ...] = ()) -> str:
     """The backend ``name`` stands for: itself, or for ``auto`` the choice of :func:`choose_backend`
-    (int8 when ``cache_dir`` holds an int8 model of ``model_file`` at ``input_size``, whatever its
-    calibration settings), logged with why."""
+    (``int8``: the int8 backends with a cached model of the checkpoint at the input size), logged
+    with why."""
     if name not in BACKENDS:
         raise ValueError(f"backend={name!r}: choose one of {', '.join(BACKENDS)}")
     if name != "auto":
         return name
-    name, why = choose_backend(device, cached_int8(cache_dir, model_file, input_size) is not None)
+    name, why = choose_backend(device, int8)
     log.info("backend=auto chose %s: %s", name, why)
     return name
+
+
+def int8_runner(backend: str, path: Path, threads: int | None = None):
+    """The raw-head callable of an int8 model file of ``backend`` (``onnx_int8`` or ``torch_int8``)."""
+    return TorchInt8Predictor(path) if backend == "torch_int8" else OnnxPredictor(path, threads=threads)
 
 
 def build_backend(name: str, net: torch.nn.Module, spec: ModelSpec, input_size: int,
@@ -86,21 +97,24 @@ def build_backend(name: str, net: torch.nn.Module, spec: ModelSpec, input_size: 
 
     ``model_file`` (the checkpoint) and ``cache_dir`` key the ONNX models (:mod:`singleshot6d.predict.int8`);
     without ``cache_dir`` the float32 export goes to a temporary folder and int8 is never picked by auto.
-    ``onnx_int8`` needs a checkpoint (its training images calibrate the model; ``int8``: those settings).
+    The int8 backends (``onnx_int8``, ``torch_int8``) need a checkpoint (its training images calibrate the
+    model; ``int8``: those settings); ``torch_int8`` runs on torch's threads, not ``threads``.
     """
-    chosen = resolve_backend(name, device, cache_dir, model_file, input_size)
-    if name == "auto" and chosen == "onnx_int8":  # the int8 model the user made, as it is
-        return OnnxPredictor(cached_int8(cache_dir, model_file, input_size), threads=threads)
-    name = chosen
+    made = {} if name != "auto" else {
+        b: path for b in INT8_FORMATS if (path := cached_int8(cache_dir, model_file, input_size, backend=b))}
+    name = resolve_backend(name, device, tuple(made))
+    if name in made:  # auto: the int8 model the user made, as it is
+        return int8_runner(name, made[name], threads)
     if name in ("eager", "fast"):
         return make_backend(net, fast=name == "fast", device=device, fast_dtype=fast_dtype)
-    if name == "onnx_int8":
+    if name in INT8_FORMATS:
         if model_file is None:
-            raise ValueError("backend=onnx_int8 needs a checkpoint (ckpt_path=) to calibrate on, or onnx=<int8 model>")
+            raise ValueError(f"backend={name} needs a checkpoint (ckpt_path=) to calibrate on"
+                             + (", or onnx=<int8 model>" if name == "onnx_int8" else ""))
         if cache_dir is None:
             with tempfile.TemporaryDirectory(prefix="ss6d-int8-") as tmp:
-                return OnnxPredictor(build_int8(net, spec, model_file, tmp, input_size, int8), threads=threads)
-        return OnnxPredictor(build_int8(net, spec, model_file, cache_dir, input_size, int8), threads=threads)
+                return int8_runner(name, build_int8(net, spec, model_file, tmp, input_size, int8, name), threads)
+        return int8_runner(name, build_int8(net, spec, model_file, cache_dir, input_size, int8, name), threads)
     if cache_dir is None or model_file is None:
         with tempfile.TemporaryDirectory(prefix="ss6d-onnx-") as tmp:
             return OnnxPredictor(export_model(net, spec, tmp, input_size), threads=threads)

@@ -39,7 +39,7 @@ def run_predict(cfg) -> dict:
     :class:`ResultWriter`), or with ``export=onnx`` write the ONNX model there and stop.
 
     Returns the run summary (``frames``, ``detections``, ``pnp_failed``, ``skipped_unreadable``,
-    ``outputs`` …; for an export ``{"onnx": path}``).
+    ``outputs`` …; for an export ``{"onnx": path}``, ``{"torch_int8": path}`` for export=torch_int8).
     """
     out_dir = Path(cfg.paths.output_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -67,16 +67,17 @@ def run_predict(cfg) -> dict:
     int8 = OmegaConf.to_container(cfg.int8, resolve=True) if cfg.get("int8") else None
     model_file = model_source(cfg) if cfg.get("ckpt_path") else None
     if cfg.get("export"):
-        if cfg.export not in ("onnx", "onnx_int8"):
-            raise ValueError(f"export={cfg.export!r}: the export formats are onnx and onnx_int8")
+        if cfg.export not in ("onnx", "onnx_int8", "torch_int8"):
+            raise ValueError(f"export={cfg.export!r}: the export formats are onnx, onnx_int8 and torch_int8")
         if net is None:
             raise ValueError(f"export={cfg.export} needs a PyTorch model (ckpt_path= or weights=), not onnx=")
         if cfg.export == "onnx":
             return {"onnx": str(export_model(net, spec, out_dir, input_size))}
         if not model_file:
-            raise ValueError("export=onnx_int8 needs ckpt_path= (int8 is calibrated on the checkpoint's "
+            raise ValueError(f"export={cfg.export} needs ckpt_path= (int8 is calibrated on the checkpoint's "
                              "training images)")
-        return {"onnx": str(export_int8(net, spec, model_file, cfg.cache_dir, out_dir, input_size, int8))}
+        made = export_int8(net, spec, model_file, cfg.cache_dir, out_dir, input_size, int8, cfg.export)
+        return {"onnx" if cfg.export == "onnx_int8" else "torch_int8": str(made)}
     if runner is not None:
         if name in ("eager", "fast"):
             log.info("backend=%s has no effect with onnx=: onnxruntime runs the file", name)

@@ -80,7 +80,7 @@ class Predictor:
                         int8: dict | None = None) -> "Predictor":
         """A predictor for a PoseModule checkpoint with backend ``backend`` (``auto`` by default: the
         fastest for this machine, see :func:`singleshot6d.predict.auto.choose_backend`; or ``eager``,
-        ``fast``, ``onnx``, ``onnx_int8``). ``K`` default: :data:`singleshot6d.geometry.LINEMOD_K`;
+        ``fast``, ``onnx``, ``onnx_int8``, ``torch_int8``). ``K`` default: :data:`singleshot6d.geometry.LINEMOD_K`;
         ``input_size`` default: the checkpoint's test size, else 416; ``cache_dir``: where ONNX / int8
         models of the checkpoint are kept (``auto`` uses a cached int8 model)."""
         from singleshot6d.checkpoint import load_checkpoint_model

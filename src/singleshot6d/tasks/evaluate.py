@@ -23,7 +23,7 @@ import lightning.pytorch as pl
 
 from singleshot6d.model import load_darknet_weights
 from singleshot6d.module import HEADLINE_METRICS, PoseModule
-from singleshot6d.checkpoint import load_checkpoint_model, resolve_checkpoint, stored_data_hparams
+from singleshot6d.checkpoint import resolve_checkpoint, stored_data_hparams
 from singleshot6d.predict.auto import backend_name, build_backend
 from singleshot6d.config import check_data, close_loggers, instantiate_loggers, log_config
 from singleshot6d.tasks.common import scalar_metrics, write_json
@@ -124,8 +124,7 @@ def attach_backend(module: PoseModule, cfg: DictConfig, ckpt: str | None, input_
             raise ValueError(f"backend={name} needs ckpt_path= (weights= runs eager PyTorch)")
         return "eager"
     if name != "eager":
-        _, spec = load_checkpoint_model(ckpt)
-        runner = build_backend(name, module.net, spec, input_size, ckpt, cfg.get("cache_dir"), device=device,
+        runner = build_backend(name, module.net, module.model_spec(), input_size, ckpt, cfg.get("cache_dir"), device=device,
                                fast_dtype=str(cfg.get("fast_dtype", "auto")), threads=cfg.get("threads"))
         name = runner.name
         module.runner = None if name == "eager" else runner  # eager: the module's own network
