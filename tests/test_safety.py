@@ -451,3 +451,29 @@ def test_real_network_under_two_process_ddp_skips_without_trace_on_every_rank(tm
     assert result.returncode == 0, result.stderr[-3000:]
     assert result.stdout.count("RANK OK") == 2 and "DONE" in result.stdout  # each rank's checks passed
     assert "finite here, non-finite on another process" in result.stderr
+
+
+class _InfGradientAt(_NanOnce):
+    """Finite loss at every step, but at the listed steps the backward pass "overflows": one weight's
+    gradient is inf (what a float overflow in a backward pass leaves)."""
+
+    def training_step(self, batch, batch_idx):
+        x, y = batch
+        return self.guard.filter(torch.nn.functional.mse_loss(self.layer(x), y), self)
+
+    def on_after_backward(self):
+        if self.global_step in self.nan_steps:
+            self.layer.weight.grad[0, 0] = float("inf")
+
+
+def test_guard_drops_an_update_whose_gradients_are_not_finite(tmp_path, caplog):
+    L.seed_everything(0)
+    model = _InfGradientAt(nan_steps=(2,))
+    with caplog.at_level(logging.WARNING, logger="singleshot6d.safety"):
+        _trainer(tmp_path, max_epochs=1, callbacks=[_AssertUnchangedAt(2)]).fit(model, _loader())
+    assert model.dropped == [2] and model.guard.skipped_total == 1 and model.guard.consecutive == 0
+    assert "finite loss but 1 of 2 gradient tensors are not finite" in caplog.text
+    assert all(torch.isfinite(p).all() for p in model.parameters())
+    stuck = _InfGradientAt(nan_steps=range(100), max_consecutive=3)
+    with pytest.raises(NonFiniteLossError, match="3 non-finite losses in a row"):
+        _trainer(tmp_path, max_epochs=1).fit(stuck, _loader())

@@ -6,8 +6,8 @@
   power loss after the fsync) leaves either the previous complete file or the new complete file,
   never a truncated ``last.ckpt`` that would make ``ckpt_path=last`` fail.
   Hydra: ``trainer.plugins: [{_target_: singleshot6d.safety.AtomicCheckpointIO}]``.
-* :class:`NonFiniteLossGuard` — decides per training step whether the loss, the outputs and the
-  BatchNorm statistics are finite, and makes a step where one is not (on any process) leave no
+* :class:`NonFiniteLossGuard` — decides per training step whether the loss, the outputs, the
+  BatchNorm statistics and the gradients are finite, and makes a step where one is not (on any process) leave no
   trace: no parameter update, no optimizer-state change, the BatchNorm buffers put back as they
   were before its forward pass. After ``max_consecutive`` such steps in a row it raises a
   :class:`RuntimeError` naming the usual causes instead of training on garbage. Works the same in
@@ -140,6 +140,7 @@ class NonFiniteLossGuard:
         self.consecutive = 0
         self.skipped_total = 0
         self._finite_since_update = False
+        self._streak_before = 0
         self._saved: list[tuple[torch.Tensor, torch.Tensor]] = []
         self._fresh = False  # a snapshot of this step that filter has not used yet
 
@@ -187,7 +188,7 @@ class NonFiniteLossGuard:
 
     def check(
         self,
-        loss: torch.Tensor | float,
+        loss: torch.Tensor | float | None,
         step: int,
         all_ranks: Callable[[bool], bool] | None = None,
         problem: str | None = None,
@@ -198,7 +199,8 @@ class NonFiniteLossGuard:
         Logs a warning for every skipped step.
 
         Args:
-            loss: the scalar training loss (tensor or float).
+            loss: the scalar training loss (tensor or float); None when it was finite and only
+                ``problem`` is not (the gradients, checked after the backward pass).
             step: the global step, named in the warning and the error.
             all_ranks: optional reduction ``decision -> bool`` that is True iff ``decision`` is True
                 on every process (Lightning's ``strategy.reduce_boolean_decision``); every process
@@ -209,13 +211,19 @@ class NonFiniteLossGuard:
         Raises:
             NonFiniteLossError: on the ``max_consecutive``-th non-finite loss in a row.
         """
-        value = loss.detach().float() if isinstance(loss, torch.Tensor) else torch.tensor(float(loss))
+        given = loss is not None  # None: decided after the backward pass, the loss was finite
+        if not given and problem is None:
+            raise ValueError("NonFiniteLossGuard.check without a loss needs the problem")
+        value = torch.zeros(()) if not given else (
+            loss.detach().float() if isinstance(loss, torch.Tensor) else torch.tensor(float(loss)))
         if value.numel() != 1:
             raise ValueError(f"NonFiniteLossGuard.check expects a scalar loss, got shape {tuple(value.shape)}")
         loss_finite = bool(torch.isfinite(value).item())
         finite_here = loss_finite and problem is None
         finite = all_ranks(finite_here) if all_ranks is not None else finite_here
         if finite:
+            if not self._finite_since_update:  # the streak a non-finite gradient would continue
+                self._streak_before = self.consecutive
             self.consecutive = 0
             self._finite_since_update = True
             return False
@@ -223,7 +231,7 @@ class NonFiniteLossGuard:
         if not loss_finite:
             where = f"{value.item()}"
         elif problem is not None:
-            where = f"loss {value.item():.6g} but {problem}"
+            where = f"loss {value.item():.6g} but {problem}" if given else f"finite loss but {problem}"
         else:
             where = "finite here, non-finite on another process"
         if self.consecutive >= self.max_consecutive:
@@ -274,13 +282,24 @@ class NonFiniteLossGuard:
         return torch.stack([p.sum() for p in params]).sum() * 0.0
 
     def drop_gradients_if_skipped(self, module: torch.nn.Module) -> bool:
-        """Clear all gradients (``grad = None``) when every loss since the last update was skipped.
+        """Clear all gradients (``grad = None``) when every loss since the last update was skipped, or
+        when the loss was finite but a gradient is not (an overflow in the backward pass): that step
+        counts as a non-finite one (warned, counted, and the ``max_consecutive``-th in a row raises).
 
-        Call from ``on_before_optimizer_step``; the optimizer then leaves every parameter and its
-        state unchanged. Returns True when the update was dropped.
+        Call from ``on_before_optimizer_step`` (after the DDP all-reduce: every rank sees the same
+        gradients and decides alike); the optimizer then leaves every parameter and its state
+        unchanged. Returns True when the update was dropped.
         """
         dropped = not self._finite_since_update
         self._finite_since_update = False
+        if not dropped:
+            grads = [p.grad for p in module.parameters() if p.grad is not None]
+            finite = torch.stack([torch.isfinite(g).all() for g in grads]) if grads else torch.ones(1, dtype=torch.bool)
+            if not bool(finite.all()):
+                bad = int((~finite).sum())
+                self.consecutive = self._streak_before  # this step continues the streak of non-finite ones
+                dropped = self.check(None, int(getattr(module, "global_step", 0)),
+                                     problem=f"{bad} of {len(grads)} gradient tensors are not finite")
         if dropped:
             for p in module.parameters():
                 p.grad = None
