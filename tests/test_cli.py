@@ -145,10 +145,10 @@ def test_heavy_parts_are_extras_and_the_test_extra_pulls_them():
     extras = project["optional-dependencies"]
     for package, extra in (("wandb", "wandb"), ("tensorboard", "tensorboard"), ("onnxruntime", "onnx"),
                            ("onnxscript", "onnx"), ("hydra-optuna-sweeper", "sweeps"),
-                           ("hydra-submitit-launcher", "sweeps")):
+                           ("hydra-submitit-launcher", "sweeps"), ("torchao", "torchao")):
         assert package not in required and any(d.startswith(package) for d in extras[extra]), package
     assert any(d.startswith("optuna>=2.10,<3") for d in extras["sweeps"])  # what the sweeper resolves to
-    assert "singleshot6d[wandb,tensorboard,onnx,sweeps]" in extras["test"]
+    assert "singleshot6d[wandb,tensorboard,onnx,sweeps,torchao]" in extras["test"]
     assert project["scripts"]["singleshot6d"] == "singleshot6d.cli:main"
     command_1 = next(line for line in (REPO / "README.md").read_text().splitlines() if "python train.py &&" in line)
     assert 'pip install -e ".[wandb]"' in command_1  # the default logger=wandb gets its package
