@@ -1,4 +1,4 @@
-"""Shared test fixtures: paths to the reference parity fixtures."""
+"""Shared test fixtures: the reference parity fixtures' folder, small synthetic datasets."""
 from pathlib import Path
 
 import pytest
@@ -7,13 +7,13 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _find_reference() -> Path:
+    """A ``shared/fixtures/reference`` folder beside (or inside) the repository, where an independent set of
+    the same layout may be put, else the copy in ``tests/fixtures/reference`` (its PROVENANCE.md)."""
     for base in (REPO.parent / "shared", REPO / "shared"):
         ref = base / "fixtures" / "reference"
         if ref.is_dir():
             return ref
-    raise FileNotFoundError(
-        "reference fixtures not found: expected ../shared/fixtures/reference beside the repository"
-    )
+    return REPO / "tests" / "fixtures" / "reference"
 
 
 @pytest.fixture(scope="session")

@@ -1,6 +1,5 @@
 """YoloPose: architecture, shapes, and parity with the released code's network (reference fixtures)."""
 import hashlib
-import importlib.util
 import json
 
 import numpy as np
@@ -21,12 +20,11 @@ VARIANTS = {"single": dict(num_classes=1, num_anchors=1), "multi": dict(num_clas
 
 
 @pytest.fixture(scope="module")
-def generator(reference_dir):
-    """The fixture folder's ``make_darknet_weights`` module, imported by path."""
-    spec = importlib.util.spec_from_file_location("make_darknet_weights", reference_dir / "make_darknet_weights.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def generator():
+    """The seeded weights and inputs of the fixtures (tests/reference_generator.py)."""
+    import reference_generator
+
+    return reference_generator
 
 
 def reference_weights(generator, variant, seed=0):
