@@ -7,8 +7,9 @@ README, "Speed"):
 * a CPU with native bf16 (AMX / AVX512-BF16) → the fast path in bfloat16;
 * any other CPU (AVX2, AVX-512 without bf16) → an int8 model of this checkpoint where one exists
   (``export=torch_int8`` or ``export=onnx_int8`` made it): PyTorch's (0.97–1.28× onnxruntime int8 on
-  the AVX2 EPYC, and steadier) before onnxruntime's; else onnxruntime float32. The fast path there falls back to float32
-  PyTorch, slower than onnxruntime float32, so ``auto`` never picks it without native bf16.
+  the AVX2 EPYC, and steadier) before onnxruntime's; else onnxruntime float32. The fast path there
+  falls back to float32 PyTorch, slower than onnxruntime float32, so ``auto`` never picks it without
+  native bf16.
 """
 from __future__ import annotations
 
