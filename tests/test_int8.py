@@ -226,6 +226,13 @@ def test_int8_cache_is_keyed_by_the_calibration_settings(tmp_path):
     assert cached_int8(cache, model, 96) == made and cached_int8(cache, model, 128) is None
 
 
+def test_torch_int8_on_a_gpu_is_a_clear_error(tiny):
+    from singleshot6d.predict.auto import build_backend
+
+    with pytest.raises(ValueError, match="compiled for the CPU"):
+        build_backend("torch_int8", tiny["net"], None, INPUT, tiny["ckpt"], device="cuda")
+
+
 def test_model_key_hashes_each_file_version_once(tmp_path):
     from singleshot6d.predict.int8 import _file_digest, model_key
 

@@ -101,6 +101,9 @@ def build_backend(name: str, net: torch.nn.Module, spec: ModelSpec, input_size: 
     The int8 backends (``onnx_int8``, ``torch_int8``) need a checkpoint (its training images calibrate the
     model; ``int8``: those settings); ``torch_int8`` runs on torch's threads, not ``threads``.
     """
+    if name == "torch_int8" and torch.device(device).type != "cpu":
+        raise ValueError(f"backend=torch_int8 is compiled for the CPU, not device={device}; on a GPU use "
+                         "backend=fast (float16) or auto")
     made = {} if name != "auto" else {
         b: path for b in INT8_FORMATS if (path := cached_int8(cache_dir, model_file, input_size, backend=b))}
     name = resolve_backend(name, device, tuple(made))
