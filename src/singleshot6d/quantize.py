@@ -32,7 +32,6 @@ import numpy as np
 import torch
 
 from .export import INPUT_NAME, OUTPUT_NAME
-from .model import YoloPose
 
 log = logging.getLogger(__name__)
 
@@ -145,9 +144,9 @@ def _batch_dim():
 
 
 def quantize_pt2e(model: torch.nn.Module, calibration: Iterable[np.ndarray | torch.Tensor]) -> torch.nn.Module:
-    """The int8 (PT2E, X86 Inductor quantizer) graph module of ``model`` (float32; not changed), exported
-    at the image size of the first calibration batch (the batch dimension dynamic, 1 … :data:`MAX_BATCH`)
-    and calibrated on all of them.
+    """The int8 (PT2E, X86 Inductor quantizer) graph module of ``model`` (float32; put in eval mode, its
+    weights not changed), exported at the image size of the first calibration batch (the batch
+    dimension dynamic, 1 … :data:`MAX_BATCH`) and calibrated on all of them.
 
     ``calibration``: float32 images ``(1, 3, S, S)`` in [0, 1], all of one size; at least one. The result
     runs eagerly (reference int8 arithmetic, slow); :func:`package_pt2e` makes it fast. ImportError with
@@ -208,7 +207,6 @@ class TorchInt8Predictor:
     """
 
     name = "torch_int8"
-    stride = YoloPose.stride
 
     def __init__(self, path: str | Path):
         path = Path(path)
