@@ -65,3 +65,16 @@ def small_duck_set(root, num_train: int, num_test: int, size=(160, 120)) -> dict
     images = root / "linemod" / "duck" / "JPEGImages"
     return {"root": root, "images": images, "camera": root / "bop" / "camera.json",
             "files": sorted(images.glob("*.jpg"))}
+
+
+def spread_batchnorm_statistics(net, seed: int = 1):
+    """Set every BatchNorm running variance to U(0.5, 2) and mean to U(−0.1, 0.1) (in module order,
+    from ``seed``), so that folding and int8 activation ranges matter; returns ``net``."""
+    import torch
+
+    g = torch.Generator().manual_seed(seed)
+    for bn in net.modules():
+        if isinstance(bn, torch.nn.BatchNorm2d):
+            bn.running_var.copy_(torch.rand(bn.num_features, generator=g) * 1.5 + 0.5)
+            bn.running_mean.copy_(torch.rand(bn.num_features, generator=g) * 0.2 - 0.1)
+    return net

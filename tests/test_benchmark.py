@@ -9,6 +9,8 @@ from singleshot6d.benchmarks import inference
 from singleshot6d.benchmarks.released import released_decode
 from singleshot6d.decode import decode
 
+from conftest import spread_batchnorm_statistics
+
 
 @pytest.mark.slow
 def test_reduced_benchmark_writes_tables_json_and_plot(tmp_path, capsys):
@@ -82,13 +84,7 @@ def _tiny_net():
     from singleshot6d.model import YoloPose
 
     torch.manual_seed(0)
-    net = YoloPose(width=0.125)
-    g = torch.Generator().manual_seed(1)
-    for bn in net.modules():
-        if isinstance(bn, torch.nn.BatchNorm2d):
-            bn.running_var.copy_(torch.rand(bn.num_features, generator=g) * 1.5 + 0.5)
-            bn.running_mean.copy_(torch.rand(bn.num_features, generator=g) * 0.2 - 0.1)
-    return net.eval()
+    return spread_batchnorm_statistics(YoloPose(width=0.125)).eval()
 
 
 def test_pytorch_int8_stays_close_to_float32():

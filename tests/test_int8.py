@@ -27,7 +27,7 @@ from singleshot6d.module import PoseModule
 from singleshot6d.predict import Predictor, backend_name, choose_backend, preprocess, run_predict
 from singleshot6d.quantize import head_nodes, quantize_onnx
 
-from conftest import small_duck_set
+from conftest import small_duck_set, spread_batchnorm_statistics
 
 REPO = Path(__file__).resolve().parents[1]
 SIZE = (160, 120)
@@ -49,11 +49,7 @@ def tiny(tmp_path_factory, data):
     folder = tmp_path_factory.mktemp("int8_models")
     torch.manual_seed(0)
     module = PoseModule(objects=[{"name": "duck"}], net={"width": 0.125}, loss={})
-    g = torch.Generator().manual_seed(1)
-    for bn in module.net.modules():
-        if isinstance(bn, torch.nn.BatchNorm2d):
-            bn.running_var.copy_(torch.rand(bn.num_features, generator=g) * 1.5 + 0.5)
-            bn.running_mean.copy_(torch.rand(bn.num_features, generator=g) * 0.2 - 0.1)
+    spread_batchnorm_statistics(module.net)
     module.metadata = [object_metadata(ObjectModel.from_mesh("duck", 0, builtin_mesh("duck")))]
     checkpoint = {"state_dict": module.state_dict(),
                   "datamodule_hyper_parameters": {"root": str(data["root"] / "linemod"), "layout": "linemod",

@@ -7,9 +7,9 @@
   never a truncated ``last.ckpt`` that would make ``ckpt_path=last`` fail.
   Hydra: ``trainer.plugins: [{_target_: singleshot6d.safety.AtomicCheckpointIO}]``.
 * :class:`NonFiniteLossGuard` — decides per training step whether the loss, the outputs, the
-  BatchNorm statistics and the gradients are finite, and makes a step where one is not (on any process) leave no
-  trace: no parameter update, no optimizer-state change, the BatchNorm buffers put back as they
-  were before its forward pass. After ``max_consecutive`` such steps in a row it raises a
+  BatchNorm statistics and the gradients are finite, and makes a step where one is not (on any
+  process) leave no trace: no parameter update, no optimizer-state change, the BatchNorm buffers put
+  back as they were before its forward pass. After ``max_consecutive`` such steps in a row it raises a
   :class:`RuntimeError` naming the usual causes instead of training on garbage. Works the same in
   one process and under DDP.
 """
@@ -294,9 +294,8 @@ class NonFiniteLossGuard:
         self._finite_since_update = False
         if not dropped:
             grads = [p.grad for p in module.parameters() if p.grad is not None]
-            finite = torch.stack([torch.isfinite(g).all() for g in grads]) if grads else torch.ones(1, dtype=torch.bool)
-            if not bool(finite.all()):
-                bad = int((~finite).sum())
+            bad = int(torch.stack([~torch.isfinite(g).all() for g in grads]).sum()) if grads else 0
+            if bad:
                 self.consecutive = self._streak_before  # this step continues the streak of non-finite ones
                 dropped = self.check(None, int(getattr(module, "global_step", 0)),
                                      problem=f"{bad} of {len(grads)} gradient tensors are not finite")

@@ -5,8 +5,8 @@
 1. single-object model (A = 1, C = 1), batch 1, per input size and backend (the released code's way,
    eager float32 PyTorch, the fast path of :mod:`singleshot6d.model.fast`, onnxruntime float32 and int8;
    with ``--backends … torch_int8`` PyTorch's int8, :func:`singleshot6d.quantize.package_pt2e`):
-   preprocessing (resize a 640×480 uint8 image, to float), network, decoding (:func:`singleshot6d.decode.decode`, 3×3 averaging on),
-   PnP per object (:func:`singleshot6d.decode.estimate_poses`), end-to-end ms and fps;
+   preprocessing (resize a 640×480 uint8 image, to float), network, decoding
+   (:func:`singleshot6d.decode.decode`, 3×3 averaging on), PnP per object (:func:`singleshot6d.decode.estimate_poses`), end-to-end ms and fps;
 2. a 13-class 5-anchor model at one size: end-to-end time against the number of objects 1…13 (PNG
    plot beside the JSON).
 
