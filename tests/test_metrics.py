@@ -137,14 +137,14 @@ def test_adds_equals_brute_force_on_random_poses_and_a_symmetric_object(duck):
     assert adds_error(cyl, R, T0, R @ rotation_matrix([0, 0, 1], 5 * 2 * np.pi / 24), T0) == pytest.approx(0.0, abs=1e-12)
 
 
-def test_cached_model_tree_never_changes_the_result():
-    from singleshot6d.metrics import model_tree
+def test_cached_model_grid_never_changes_the_result():
+    from singleshot6d.metrics import model_grid
 
     rng = np.random.default_rng(12)
     v = rng.normal(size=(300, 3)) * 0.05
     pose = (random_rotation(rng), T0, random_rotation(rng), T0 + 0.01)
     first = adds_error(v, *pose)
-    assert model_tree(v) is model_tree(v.copy())  # the same points: one tree
+    assert model_grid(v) is model_grid(v.copy())  # the same points: one index
     v[5:50] += 0.02  # changed in place, first/middle/last vertex kept: the cache key is the same
     changed = adds_error(v, *pose)
     assert changed == pytest.approx(_brute_adds(v, *pose), rel=1e-12) and changed != pytest.approx(first)

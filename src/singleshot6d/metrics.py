@@ -10,15 +10,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Hashable, Mapping, Sequence
+from typing import TYPE_CHECKING, Hashable, Mapping, Sequence
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .geometry import LINEMOD_IMAGE_SIZE, ObjectModel
 from .bop_csv import BOP_HEADER, BopResult, read_bop_csv, write_bop_csv  # noqa: F401 - re-exported
 from .detection import (DetectionEvaluator, average_precision, box_iou, detection_box,  # noqa: F401 - re-exported
                         match_detections)
+if TYPE_CHECKING:
+    from .nearest import VertexGrid
 from .raster import (NEAR_PLANE_M, as_vertices, is_closed_outward, rasterize_triangles,  # noqa: F401 - re-exported
                      render_mask)
 
@@ -98,50 +99,53 @@ def add_errors(vertices, R_gt, t_gt, R_est, t_est) -> np.ndarray:
     return _norms(_transform(v, R_gt - R_est, t_gt - t_est)).mean(-1)
 
 
-#: Leaf size of the cached model k-d trees (:func:`model_tree`); why 32: docs/metrics.md, "Speed".
-KDTREE_LEAFSIZE = 32
-_TREE_CACHE_SIZE = 32
-_tree_cache: dict[tuple, list[cKDTree]] = {}
+_GRID_CACHE_SIZE = 32
+_grid_cache: dict[tuple, list[VertexGrid]] = {}
 
 
-def model_tree(vertices: np.ndarray) -> cKDTree:
-    """The k-d tree of the model vertices (N,3), built once per distinct vertex array and cached.
+def model_grid(vertices: np.ndarray) -> VertexGrid:
+    """The nearest-neighbour index (:class:`~singleshot6d.nearest.VertexGrid`) of the model vertices
+    (N,3), built once per distinct vertex array and cached.
 
-    The cache is keyed by the array's shape and three of its vertices and checked against the tree's
-    own copy of the points (``np.array_equal``), so an array changed in
-    place, or another mesh that shares those vertices, gets a tree of its own points: the cache can
-    make ADD-S faster, never different. At most 32 trees are kept (least recently used dropped).
+    The cache is keyed by the array's shape and three of its vertices and checked against the index's
+    own copy of the points (``np.array_equal``), so an array changed in place, or another mesh that
+    shares those vertices, gets an index of its own points: the cache can make ADD-S faster, never
+    different. At most 32 are kept (least recently used dropped).
     """
+    from .nearest import vertex_grid  # numba: imported when ADD-S is first needed
+
     v = as_vertices(vertices)
     n = len(v)
     key = (v.shape, v[0].tobytes(), v[n // 2].tobytes(), v[-1].tobytes())
-    bucket = _tree_cache.pop(key, [])
-    tree = next((t for t in bucket if np.array_equal(t.data, v)), None)
-    if tree is None:
-        tree = cKDTree(v.copy(), leafsize=KDTREE_LEAFSIZE)  # a private copy: later edits of v cannot reach it
-        bucket.append(tree)
-    _tree_cache[key] = bucket  # re-inserted last: dict order is the recency order
-    while len(_tree_cache) > _TREE_CACHE_SIZE:
-        del _tree_cache[next(iter(_tree_cache))]
-    return tree
+    bucket = _grid_cache.pop(key, [])
+    grid = next((g for g in bucket if np.array_equal(g.tree.data, v)), None)
+    if grid is None:
+        grid = vertex_grid(v)
+        bucket.append(grid)
+    _grid_cache[key] = bucket  # re-inserted last: dict order is the recency order
+    while len(_grid_cache) > _GRID_CACHE_SIZE:
+        del _grid_cache[next(iter(_grid_cache))]
+    return grid
 
 
-def adds_errors(vertices, R_gt, t_gt, R_est, t_est, tree: cKDTree | None = None) -> np.ndarray:
+def adds_errors(vertices, R_gt, t_gt, R_est, t_est, grid: VertexGrid | None = None) -> np.ndarray:
     """ADD-S (B,) m: mean over x of min over y ‖(R x + t) − (R̂ y + t̂)‖ (exact nearest neighbour).
 
     The distance is rigid-invariant, so each ground-truth point is mapped into the estimated model
-    frame, ``R̂ᵀ (R x + t − t̂)``, and looked up in one k-d tree of the model vertices, the same for
-    every pose: :func:`model_tree` builds it once per vertex array and caches it. ``tree`` (a
-    ``cKDTree`` of exactly ``vertices``) overrides the cache.
+    frame, ``R̂ᵀ (R x + t − t̂)``, and looked up in one index of the model vertices, the same for
+    every pose (:mod:`singleshot6d.nearest`): :func:`model_grid` builds it once per vertex array and
+    caches it. ``grid`` (:func:`~singleshot6d.nearest.vertex_grid` of exactly ``vertices``) overrides
+    the cache.
     """
+    from .nearest import nearest_distances
+
     v = as_vertices(vertices)
     R_gt, t_gt, R_est, t_est = _batch(R_gt, t_gt, R_est, t_est)
-    tree = model_tree(v) if tree is None else tree
+    grid = model_grid(v) if grid is None else grid
     R_rel = np.transpose(R_est, (0, 2, 1)) @ R_gt
     t_rel = np.einsum("bji,bj->bi", R_est, t_gt - t_est)
     query = _transform(v, R_rel, t_rel).transpose(0, 2, 1).reshape(-1, 3)
-    dist, _ = tree.query(query, k=1)
-    return dist.reshape(len(R_gt), len(v)).mean(-1)
+    return nearest_distances(grid, query).reshape(len(R_gt), len(v)).mean(-1)
 
 
 def rotation_errors_deg(R_gt, R_est) -> np.ndarray:
