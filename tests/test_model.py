@@ -163,6 +163,36 @@ def test_bad_constructor_arguments():
             YoloPose(**kwargs)
 
 
+def test_narrow_channels_last_batchnorm_trains_on_an_nchw_copy(monkeypatch):
+    """Below 16 channels a channels_last training input is normalised by the NCHW kernel (PyTorch's
+    channels_last one is 5-7x slower there): the same numbers, statistics and gradients, channels_last out."""
+    from singleshot6d.model.yolo import CHANNELS_LAST_BN_MIN_CHANNELS, BatchNorm2d
+
+    seen = []
+    plain_forward = torch.nn.BatchNorm2d.forward
+    monkeypatch.setattr(torch.nn.BatchNorm2d, "forward", lambda self, x: seen.append(x.is_contiguous()) or plain_forward(self, x))
+    torch.manual_seed(0)
+    for channels, train, nchw_kernel in ((8, True, True), (CHANNELS_LAST_BN_MIN_CHANNELS, True, False), (8, False, False)):
+        ours, ref = BatchNorm2d(channels, eps=1e-4), torch.nn.BatchNorm2d(channels, eps=1e-4)
+        ours.running_mean.normal_(), ours.running_var.uniform_(0.5, 2)
+        ref.load_state_dict(ours.state_dict())
+        ours.train(train), ref.train(train)
+        x = torch.randn(4, channels, 16, 16, requires_grad=True)
+        x_cl = x.detach().contiguous(memory_format=torch.channels_last).requires_grad_(True)
+        seen.clear()
+        out = ours(x_cl)
+        assert seen == [nchw_kernel]
+        assert out.is_contiguous(memory_format=torch.channels_last)
+        expected = ref(x)
+        torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(ours.running_mean, ref.running_mean)
+        torch.testing.assert_close(ours.running_var, ref.running_var)
+        g = torch.randn_like(x)
+        out.backward(g), expected.backward(g)
+        torch.testing.assert_close(x_cl.grad, x.grad, rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(ours.weight.grad, ref.weight.grad, rtol=1e-4, atol=1e-4)
+
+
 def test_channels_last_training_computes_the_same_step():
     """module.channels_last changes the memory layout only: outputs and gradients match NCHW."""
     torch.manual_seed(0)

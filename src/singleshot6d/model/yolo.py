@@ -30,6 +30,29 @@ def scale_channels(channels: int, width: float) -> int:
     return max(1, int(round(channels * width)))
 
 
+#: Below this many channels a channels_last CPU tensor is batch-normalised in NCHW while training:
+#: PyTorch's channels_last BatchNorm kernels are 5–7× slower than its NCHW ones there (AMD EPYC AVX2,
+#: torch 2.13; 8 channels, 256² × 8: 55 against 8 ms forward + backward) and faster from 16 on.
+CHANNELS_LAST_BN_MIN_CHANNELS = 16
+
+
+class BatchNorm2d(nn.BatchNorm2d):
+    """``nn.BatchNorm2d`` that, while training on the CPU, computes a channels_last input with fewer
+    than :data:`CHANNELS_LAST_BN_MIN_CHANNELS` channels on an NCHW copy and returns channels_last.
+
+    The same parameters, buffers and results (the arithmetic is PyTorch's NCHW kernel's); the two
+    copies cost less than the slow kernel saves: the demo's ¼-width training step is ≈ 1.2× faster
+    (docs/training.md, "Training speed").
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if (self.training and x.device.type == "cpu" and x.dim() == 4
+                and self.num_features < CHANNELS_LAST_BN_MIN_CHANNELS
+                and not x.is_contiguous() and x.is_contiguous(memory_format=torch.channels_last)):
+            return super().forward(x.contiguous()).contiguous(memory_format=torch.channels_last)
+        return super().forward(x)
+
+
 class ConvBNLeaky(nn.Sequential):
     """3×3 or 1×1 "same" conv without bias → BatchNorm → LeakyReLU (a darknet ``[convolutional]`` block).
 
@@ -41,7 +64,7 @@ class ConvBNLeaky(nn.Sequential):
                  bn_momentum: float = 0.1, bn_eps: float = 1e-4, leaky_slope: float = 0.1):
         super().__init__()
         self.conv = nn.Conv2d(in_channels, out_channels, kernel_size, padding=kernel_size // 2, bias=False)
-        self.bn = nn.BatchNorm2d(out_channels, eps=bn_eps, momentum=bn_momentum)
+        self.bn = BatchNorm2d(out_channels, eps=bn_eps, momentum=bn_momentum)
         self.act = nn.LeakyReLU(leaky_slope, inplace=True)
 
 
