@@ -477,3 +477,16 @@ def test_guard_drops_an_update_whose_gradients_are_not_finite(tmp_path, caplog):
     stuck = _InfGradientAt(nan_steps=range(100), max_consecutive=3)
     with pytest.raises(NonFiniteLossError, match="3 non-finite losses in a row"):
         _trainer(tmp_path, max_epochs=1).fit(stuck, _loader())
+
+
+def test_count_nonfinite_is_exact_for_nan_inf_and_overflowing_sums():
+    from singleshot6d.safety import count_nonfinite
+
+    big = torch.full((10,), 3e38)  # finite, but its float32 sum overflows: must not be counted
+    tensors = [torch.randn(50), big, torch.randn(3, 4), torch.zeros(0)]
+    assert count_nonfinite(tensors) == 0 and count_nonfinite([]) == 0
+    tensors[0][7], tensors[2][1, 2] = float("nan"), -float("inf")
+    assert count_nonfinite(tensors) == 2
+    big[3] = float("inf")
+    assert count_nonfinite(tensors) == 3
+    assert count_nonfinite([torch.tensor([float("inf"), -float("inf")])]) == 1  # the sum is NaN, not inf
