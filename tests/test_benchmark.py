@@ -112,3 +112,26 @@ def test_benchmark_times_pytorch_int8_beside_onnxruntime_int8(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "PyTorch int8 (PT2E, AOTInductor)" in printed and "onnxruntime int8" in printed
     assert "backend=auto here: torch_int8" in printed
+
+
+def test_ceiling_benchmark_prints_the_four_kernels(capsys):
+    from singleshot6d.benchmarks import ceiling
+
+    rows = ceiling.main(["--size", "64", "--channels", "8", "--spatial", "8", "--repeats", "2"])
+    assert [name.split(" (")[0] for name, _ in rows] == ["float32 matmul", "float32 conv 3x3", "int8 matmul", "int8 conv 3x3"]
+    assert all(rate > 0 for _, rate in rows)
+    printed = capsys.readouterr().out
+    assert "FLOP/cycle" in printed and "| int8 conv 3x3" in printed
+
+
+def test_ceiling_benchmark_restores_the_quantized_engine():
+    from singleshot6d.benchmarks import ceiling
+
+    before = torch.backends.quantized.engine
+    other = next(e for e in torch.backends.quantized.supported_engines if e not in ("x86", "none"))
+    torch.backends.quantized.engine = other
+    try:
+        ceiling.measure(size=32, channels=4, spatial=4, repeats=1)
+        assert torch.backends.quantized.engine == other
+    finally:
+        torch.backends.quantized.engine = before
