@@ -87,3 +87,25 @@ def test_bad_input_is_named():
         vertex_grid(np.zeros((0, 3)))
     with pytest.raises(ValueError, match="finite"):
         vertex_grid(np.array([[0.0, 0.0, np.inf], [1.0, 0.0, 0.0]]))
+
+
+def test_without_a_writable_cache_folder_the_search_still_compiles(monkeypatch):
+    """A read-only install with no writable home: numba cannot cache; the search compiles per process."""
+    import importlib
+
+    import numba.core.caching as caching
+
+    monkeypatch.setattr(caching.CacheImpl, "_locator_classes", [])
+    monkeypatch.delenv("NUMBA_CACHE_LOCATOR_CLASSES", raising=False)
+    with pytest.raises(RuntimeError, match="no locator"):  # what numba does without the fallback
+        import numba
+
+        numba.njit(cache=True)(lambda x: x)
+    try:
+        uncached = importlib.reload(nearest)
+        v = _surface(300)
+        q = v + 0.003
+        np.testing.assert_allclose(uncached.nearest_distances(uncached.vertex_grid(v), q), _brute(v, q), rtol=1e-12)
+    finally:
+        monkeypatch.undo()
+        importlib.reload(nearest)

@@ -104,7 +104,19 @@ def nearest_distances(grid: VertexGrid, queries: np.ndarray) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+def _jit(**options):
+    """``numba.njit`` cached on disk (next to this file, else numba's user cache), or compiled once per
+    process where no cache folder is writable (a read-only install and home; ``NUMBA_CACHE_DIR=…``
+    names one)."""
+    def wrap(fn):
+        try:
+            return numba.njit(cache=True, nogil=True, **options)(fn)
+        except RuntimeError:  # numba: "cannot cache function …: no locator available"
+            return numba.njit(cache=False, nogil=True, **options)(fn)
+    return wrap
+
+
+@_jit(inline="always")
 def _scan(points, lo, hi, x, y, z, best, nearest):
     """The smaller of (``best``, ``nearest``) and the squared distance / index of points ``lo:hi``."""
     for j in range(lo, hi):
@@ -114,7 +126,7 @@ def _scan(points, lo, hi, x, y, z, best, nearest):
     return best, nearest
 
 
-@numba.njit(cache=True, nogil=True)
+@_jit()
 def _search_range(q, points, origin, cell, dims, start, seed, max_reach, lo, hi, out, unsettled):
     """Queries ``lo:hi`` (finite): write each distance to ``out``, or flag the query in ``unsettled``
     when its starting bound is beyond ``max_reach`` (point units)."""
@@ -151,7 +163,7 @@ def _search_range(q, points, origin, cell, dims, start, seed, max_reach, lo, hi,
         out[i] = np.sqrt(best)
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
+@_jit(parallel=True)
 def _search(q, points, origin, cell, dims, start, seed, max_reach, chunks, out, unsettled):
     """:func:`_search_range` over the query ``chunks`` (boundaries), in parallel."""
     for k in numba.prange(len(chunks) - 1):
