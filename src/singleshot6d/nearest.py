@@ -4,10 +4,10 @@ ADD-S (docs/metrics.md) asks, for every vertex of the ground-truth pose, the dis
 vertex of the estimated pose. Mapped into the estimate's model frame the point set is always the
 model's own vertices, so :func:`vertex_grid` indexes them once: a uniform grid of cubic cells
 (``GRID_CELL_SPACINGS`` times the median vertex spacing on a side), vertices sorted by cell, and for
-every cell the vertex nearest to its centre. A query starts from the nearer of that vertex (of its
-own cell) and the previous query's nearest vertex, a distance bound d, and scans the vertices of
-every cell that the ball of radius d touches, skipping the cells farther than its best so far: the
-result is the exact minimum. A query whose bound is over ``GRID_MAX_REACH`` cells (far from the
+every cell the vertex nearest to its centre. A query takes as its distance bound d the nearest of
+that vertex (of its own cell), the previous query's nearest vertex and its own cell's vertices, then
+scans the vertices of every other cell that the ball of radius d touches, skipping the cells no
+nearer than its best so far: the result is the exact minimum. A query whose bound is over ``GRID_MAX_REACH`` cells (far from the
 model: a very wrong pose) is answered by the k-d tree kept beside the grid, so every answer is
 exact. The search is compiled with numba (on first use, then cached on disk) and runs on all cores;
 why: docs/metrics.md, "Speed". :mod:`singleshot6d.metrics` imports this module only when it needs ADD-S.
@@ -33,7 +33,8 @@ GRID_MAX_CELLS_PER_POINT = 64
 GRID_MAX_REACH = 4
 #: The queries are split into this many chunks, searched in parallel (numba threads).
 GRID_CHUNKS = 16
-#: Leaf size of the k-d tree beside the grid.
+#: Leaf size of the k-d tree beside the grid (10–20 % faster to query than scipy's default 16 on the
+#: benchmark mesh when it was chosen).
 KDTREE_LEAFSIZE = 32
 
 
