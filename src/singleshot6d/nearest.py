@@ -7,9 +7,9 @@ model's own vertices, so :func:`vertex_grid` indexes them once: a uniform grid o
 every cell the vertex nearest to its centre. A query takes as its distance bound d the nearest of
 that vertex (of its own cell), the previous query's nearest vertex and its own cell's vertices, then
 scans the vertices of every other cell that the ball of radius d touches, skipping the cells no
-nearer than its best so far: the result is the exact minimum. A query whose bound is over ``GRID_MAX_REACH`` cells (far from the
-model: a very wrong pose) is answered by the k-d tree kept beside the grid, so every answer is
-exact. The search is compiled with numba (on first use, then cached on disk) and runs on all cores;
+nearer than its best so far: the result is the exact minimum. A query whose bound is over
+``GRID_MAX_REACH`` cells (far from the model: a very wrong pose) is answered by the k-d tree kept
+beside the grid, so every answer is exact. The search is compiled with numba (on first use, then cached on disk) and runs on all cores;
 why: docs/metrics.md, "Speed". :mod:`singleshot6d.metrics` imports this module only when it needs ADD-S.
 
 Units are those of the points (metres in this package); shapes: points and queries (N,3) / (M,3),
@@ -71,7 +71,7 @@ def vertex_grid(points: np.ndarray) -> VertexGrid:
     order = np.argsort(flat, kind="stable")
     start = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
     start[1:] = np.cumsum(np.bincount(flat, minlength=len(start) - 1))
-    sorted_points = p[order].copy()
+    sorted_points = p[order]
     centres = origin + (np.stack(np.meshgrid(*[np.arange(n) for n in dims], indexing="ij"), -1).reshape(-1, 3) + 0.5) * cell
     rank = np.empty(len(p), dtype=np.int64)
     rank[order] = np.arange(len(p))
@@ -98,8 +98,8 @@ def nearest_distances(grid: VertexGrid, queries: np.ndarray) -> np.ndarray:
     out = np.empty(len(q))
     unsettled = np.zeros(len(q), dtype=np.bool_)
     chunks = np.linspace(0, len(q), min(len(q), GRID_CHUNKS) + 1).astype(np.int64)
-    _search(q, grid.points, grid.origin, grid.cell, grid.dims, grid.start, grid.seed,
-               GRID_MAX_REACH * grid.cell, chunks, out, unsettled)
+    _search(q, grid.points, grid.origin, grid.cell, grid.dims, grid.start, grid.seed, GRID_MAX_REACH,
+            chunks, out, unsettled)
     if unsettled.any():
         out[unsettled] = grid.tree.query(q[unsettled], k=1)[0]
     return out
@@ -130,7 +130,7 @@ def _scan(points, lo, hi, x, y, z, best, nearest):
 @_jit()
 def _search_range(q, points, origin, cell, dims, start, seed, max_reach, lo, hi, out, unsettled):
     """Queries ``lo:hi`` (finite): write each distance to ``out``, or flag the query in ``unsettled``
-    when its starting bound is beyond ``max_reach`` (point units)."""
+    when its starting bound is beyond ``max_reach`` cells."""
     last = seed[0]  # the previous query's nearest point: consecutive vertices are mostly close
     for i in range(lo, hi):
         x, y, z = q[i, 0], q[i, 1], q[i, 2]
@@ -144,7 +144,7 @@ def _search_range(q, points, origin, cell, dims, start, seed, max_reach, lo, hi,
         best, nearest = _scan(points, last, last + 1, x, y, z, best, nearest)
         best, nearest = _scan(points, start[own], start[own + 1], x, y, z, best, nearest)
         reach = np.sqrt(best) * (1 + 1e-12) / cell  # in cells; the margin covers rounding
-        if reach * cell > max_reach:
+        if reach > max_reach:
             unsettled[i] = True
             continue
         # every other cell that the ball of radius ``reach`` touches, but those beyond the best so far

@@ -176,14 +176,12 @@ class NonFiniteLossGuard:
     def _problem(self, outputs: Any) -> str | None:
         """What besides the loss is not finite: ``outputs`` or a floating-point buffer saved by
         :meth:`snapshot` (as the forward pass left it); None when all are finite."""
-        tensors = [o for o in _tensors(outputs) if o.is_floating_point()]
-        if tensors and not bool(torch.stack([torch.isfinite(o).all() for o in tensors]).all()):
+        if count_nonfinite([o for o in _tensors(outputs) if o.is_floating_point()]):
             return "the network outputs are not finite"
         floats = [b for b, _ in self._saved if b.is_floating_point()] if self._fresh else []
-        if floats:
-            finite = torch.stack([torch.isfinite(b).all() for b in floats])
-            if not bool(finite.all()):
-                return f"{int((~finite).sum())} of {len(floats)} buffers (BatchNorm statistics) are not finite"
+        bad = count_nonfinite(floats)
+        if bad:
+            return f"{bad} of {len(floats)} buffers (BatchNorm statistics) are not finite"
         return None
 
     def check(
