@@ -93,13 +93,12 @@ def test_without_a_writable_cache_folder_the_search_still_compiles(monkeypatch):
     """A read-only install with no writable home: numba cannot cache; the search compiles per process."""
     import importlib
 
+    import numba
     import numba.core.caching as caching
 
     monkeypatch.setattr(caching.CacheImpl, "_locator_classes", [])
     monkeypatch.delenv("NUMBA_CACHE_LOCATOR_CLASSES", raising=False)
     with pytest.raises(RuntimeError, match="no locator"):  # what numba does without the fallback
-        import numba
-
         numba.njit(cache=True)(lambda x: x)
     try:
         uncached = importlib.reload(nearest)

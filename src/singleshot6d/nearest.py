@@ -9,8 +9,9 @@ that vertex (of its own cell), the previous query's nearest vertex and its own c
 scans the vertices of every other cell that the ball of radius d touches, skipping the cells no
 nearer than its best so far: the result is the exact minimum. A query whose bound is over
 ``GRID_MAX_REACH`` cells (far from the model: a very wrong pose) is answered by the k-d tree kept
-beside the grid, so every answer is exact. The search is compiled with numba (on first use, then cached on disk) and runs on all cores;
-why: docs/metrics.md, "Speed". :mod:`singleshot6d.metrics` imports this module only when it needs ADD-S.
+beside the grid, so every answer is exact. The search is compiled with numba (on first use, then
+cached on disk) and runs on all cores; why: docs/metrics.md, "Speed". :mod:`singleshot6d.metrics`
+imports this module only when it needs ADD-S.
 
 Units are those of the points (metres in this package); shapes: points and queries (N,3) / (M,3),
 distances (M,).
