@@ -3,11 +3,8 @@
 # pose-pretrained trunk"): the CPU recipe on renders of 16 objects (3 built-ins and 13 random
 # shapes, objects/trunk.yaml; not the demo's duck), 30–300 px across in a 640-wide frame, the paper's jitter, in a 45-minute
 # budget (with the rendering, under an hour on 2 CPU cores). The packaged trunk had 60 minutes more,
-# started from this run's last checkpoint, before going into the package:
-#   python train.py experiment=trunk
-#   python train.py experiment=trunk model.init_weights=logs/train/runs/<run>/checkpoints/last.ckpt \
-#       trainer.budget_minutes=60 loss.pretrain_epochs=0
-#   python -m singleshot6d.model.pretrained logs/train/runs/<second run>/checkpoints/last.ckpt
+# started from this run's last checkpoint, before going into the package: the commands are in
+# docs/training.md, "A pose-pretrained trunk".
 defaults:
   - override /objects: trunk
   - override /data: synthetic
