@@ -8,6 +8,7 @@ import torch
 from singleshot6d.benchmarks import inference
 from singleshot6d.benchmarks.released import released_decode
 from singleshot6d.decode import decode
+from singleshot6d.hardware import FAKE_ENV
 
 from conftest import spread_batchnorm_statistics
 
@@ -105,13 +106,16 @@ def test_pytorch_int8_stays_close_to_float32():
 
 
 @pytest.mark.slow
-def test_benchmark_times_pytorch_int8_beside_onnxruntime_int8(tmp_path, capsys):
+def test_benchmark_times_pytorch_int8_beside_onnxruntime_int8(tmp_path, capsys, monkeypatch):
+    """Both int8 kinds are timed, and ``auto`` picks PyTorch's on a CPU without native bf16 (faked, so that
+    an AMX machine, where auto picks the bf16 fast path, tests the same; that choice: tests/test_int8.py)."""
     pytest.importorskip("torchao")
+    monkeypatch.setenv(FAKE_ENV, "avx2")
     inference.main(["--sizes", "64", "--width", "0.125", "--repeats", "2", "--warmup", "1", "--max-objects", "1",
                     "--in-process", "--backends", "released", "onnx_int8", "torch_int8"])
     printed = capsys.readouterr().out
     assert "PyTorch int8 (PT2E, AOTInductor)" in printed and "onnxruntime int8" in printed
-    assert "backend=auto here: torch_int8" in printed
+    assert "backend=auto here: torch_int8 (" in printed
 
 
 def test_ceiling_benchmark_prints_the_four_kernels(capsys):

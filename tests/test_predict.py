@@ -209,10 +209,10 @@ def test_predict_folder_with_checkpoint(tmp_path, data, tiny):
     assert overlay.shape == (SIZE[1], SIZE[0], 3)
     assert (overlay != read_image(data["files"][0])).any()  # a cuboid was drawn
 
-    # the records are the Predictor's output for the same images
-    net, spec = load_checkpoint_model(tiny["ckpt"])
+    # the records are the Predictor's output for the same images, through the backend that auto picks on
+    # this processor kind (SINGLESHOT6D_CPU fakes it: bfloat16 on AMX, float32 elsewhere)
     cam = load_camera(data["camera"])
-    predictor = Predictor(TorchBackend(net), spec, cam.K, INPUT)
+    predictor = Predictor.from_checkpoint(tiny["ckpt"], K=cam.K, input_size=INPUT)
     expected = predictor([read_image(p) for p in data["files"]])
     for path, dets in zip(data["files"], expected):
         rec = records[path.stem]

@@ -193,10 +193,20 @@ def _assemble(parts: list[Part], seed: int) -> Mesh:
 
 
 def _pybullet_duck() -> Mesh:
-    """pybullet_data's duck, rescaled to 12 cm across and box-centred."""
+    """pybullet_data's duck, rescaled to 12 cm across and box-centred, its vertices welded.
+
+    The OBJ file repeats a vertex for every texture coordinate it carries, so as read it is a set of
+    open patches; welding the coincident vertices makes it the closed surface it is, which the
+    renderer needs to cull back faces (:attr:`singleshot6d.data.render.RenderMesh.closed`).
+    """
     import pybullet_data
+    import trimesh
 
     mesh = load_mesh(Path(pybullet_data.getDataPath()) / "duck.obj")
+    welded = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    welded.merge_vertices()
+    mesh = Mesh(vertices=np.asarray(welded.vertices, dtype=np.float64),
+                faces=np.asarray(welded.faces, dtype=np.int64), path=mesh.path, colors=None)
     return colour_mesh(normalise_mesh(mesh, 0.12), (230, 190, 40), seed=1)
 
 
