@@ -28,6 +28,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from singleshot6d.benchmarks.results import add_option, write as write_result
 from singleshot6d.benchmarks.heldout_material import HELDOUT_OBJECT
 
 #: The recipe's overrides (README, "Your own object"). Placeholders: ``{root}`` the held-out LINEMOD
@@ -181,6 +182,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--ablation", nargs="*", default=None, metavar="VARIANT",
                         help=f"run every variant ({', '.join(map(slug, ABLATIONS))}), or the ones named")
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    add_option(parser)
     args = parser.parse_args(argv)
     if not args.budget_minutes > 0:
         parser.error(f"--budget-minutes must be positive, got {args.budget_minutes}")
@@ -225,6 +227,9 @@ def main(argv: list[str] | None = None) -> list[RunResult]:
     table = format_table(results, cpu_info().describe())
     print(table)
     (runs / "accuracy.md").write_text(table + "\n")
+    name = "accuracy_ablation" if args.ablation is not None else "accuracy"
+    write_result(args.results, "accuracy", f"The own-object CPU recipe on the held-out set, "
+                 f"{args.budget_minutes:g}-minute budget", table.split("\n"), argv, name=name)
     return results
 
 

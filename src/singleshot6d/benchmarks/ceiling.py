@@ -19,6 +19,7 @@ import warnings
 
 import torch
 
+from singleshot6d.benchmarks import results
 from singleshot6d.benchmarks.timing import time_ms
 from singleshot6d.hardware import cpu_info, peak_gflops
 
@@ -61,19 +62,22 @@ def main(argv: list[str] | None = None) -> list[tuple[str, float]]:
     parser.add_argument("--spatial", type=int, default=26)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=None)
+    results.add_option(parser)
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     rows = measure(args.size, args.channels, args.spatial, args.repeats)
     info = cpu_info()
     peak, how = peak_gflops(info)
-    print(f"Processor: {info.describe()}; {torch.get_num_threads()} threads; float32 peak: {how}")
-    print(f"matmul {args.size}^3, conv {args.channels} -> {2 * args.channels} channels at {args.spatial}x{args.spatial}, "
-          f"best of {args.repeats}")
-    print("| kernel | G operations/s | % of the nominal float32 peak |\n|---|---:|---:|")
+    out = results.Printer()
+    out(f"Processor: {info.describe()}; {torch.get_num_threads()} threads; float32 peak: {how}")
+    out(f"matmul {args.size}^3, conv {args.channels} -> {2 * args.channels} channels at {args.spatial}x{args.spatial}, "
+        f"best of {args.repeats}")
+    out("| kernel | G operations/s | % of the nominal float32 peak |\n|---|---:|---:|")
     for name, rate in rows:
         share = f"{100 * rate / peak:.0f} %" if peak else "–"
-        print(f"| {name} | {rate:.1f} | {share} |")
+        out(f"| {name} | {rate:.1f} | {share} |")
+    results.write(args.results, "ceiling", "What this CPU's float32 and int8 kernels deliver alone", out.lines, argv)
     return rows
 
 

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 import torch
 
+from singleshot6d.benchmarks import results
 from singleshot6d.data.augment import Augmentation
 from singleshot6d.data.backgrounds import BackgroundSource, package_photos
 from singleshot6d.data.check.training import SplitRecords, check_records
@@ -85,6 +86,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m singleshot6d.benchmarks.data", description=__doc__.split("\n")[0])
     parser.add_argument("--images", type=int, default=80, help="images per measurement")
     parser.add_argument("--size", type=int, default=416, help="network input side")
+    results.add_option(parser)
     args = parser.parse_args(argv)
     cv2.setNumThreads(1)
     torch.set_num_threads(1)
@@ -111,15 +113,17 @@ def main(argv: list[str] | None = None) -> None:
         labels = [np.loadtxt(Path(r.image_path).parent.parent / "labels" / (Path(r.image_path).stem + ".txt")) for r in records]
         pil_rate = _rate(lambda i: pil(records[i % len(records)].image_path, records[i % len(records)].objects[0].mask_path,
                                        labels[i % len(records)], rng), n)
-    print(f"data pipeline throughput per core (images per CPU-second, cv2 and torch threads = 1), {n} images each; "
-          f"{len(package_photos())} package photos as backgrounds")
-    print(f"{'stage':<58}{'images/s':>10}")
-    print(f"{'generator 640x480, single-object frames (both layouts)':<58}{single:>10.1f}")
-    print(f"{'generator 640x480, 3-object occlusion frames':<58}{multi:>10.1f}")
-    print(f"{f'training pipeline -> {args.size}, OpenCV/numpy (this package)':<58}{ours_rate:>10.1f}")
-    print(f"{f'training pipeline -> {args.size}, PIL (released-code style)':<58}{pil_rate:>10.1f}")
-    print(f"{'speed-up over PIL':<58}{ours_rate / pil_rate:>9.2f}x")
-    print(f"{f'training data check, s per 1,000 frames ({len(fresh)} timed)':<58}{check_s:>10.2f}")
+    out = results.Printer()
+    out(f"data pipeline throughput per core (images per CPU-second, cv2 and torch threads = 1), {n} images each; "
+        f"{len(package_photos())} package photos as backgrounds")
+    out("| stage | images/s |\n|---|---:|")
+    out(f"| generator 640x480, single-object frames (both layouts) | {single:.1f} |")
+    out(f"| generator 640x480, 3-object occlusion frames | {multi:.1f} |")
+    out(f"| training pipeline -> {args.size}, OpenCV/numpy (this package) | {ours_rate:.1f} |")
+    out(f"| training pipeline -> {args.size}, PIL (released-code style) | {pil_rate:.1f} |")
+    out(f"| speed-up over PIL | {ours_rate / pil_rate:.2f}x |")
+    out(f"| training data check, s per 1,000 frames ({len(fresh)} timed) | {check_s:.2f} |")
+    results.write(args.results, "data", "Data generator and training pipeline, one core", out.lines, argv)
 
 
 if __name__ == "__main__":

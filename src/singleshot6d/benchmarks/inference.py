@@ -37,6 +37,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from singleshot6d.benchmarks import results
 from singleshot6d.benchmarks.released import released_decode, released_network, released_poses
 from singleshot6d.benchmarks.timing import time_ms
 from singleshot6d.quantize import TORCHAO_HINT
@@ -428,15 +429,18 @@ def main(argv: list[str] | None = None) -> dict:
                         help="run the backends in turn this many times; each timing is the best round's")
     parser.add_argument("--json", help="write the results here (and the plot beside it as .png)")
     parser.add_argument("--plot", help="PNG of runtime vs number of objects (default: beside --json)")
+    results.add_option(parser)
     args = parser.parse_args(argv)
     result = run(args.sizes, args.width, args.repeats, args.warmup, args.backends, args.max_objects,
                  args.object_size, args.weights, args.threads, isolate=not args.in_process, rounds=args.rounds)
-    print(format_tables(result))
-    print()
-    print(format_ratios(result))
+    out = results.Printer()
+    out(format_tables(result))
+    out()
+    out(format_ratios(result))
     low, high = result["machine"]["load_average_during"]
-    print(f"\nload average (1 min) {low:.2f}–{high:.2f} during the run on {result['machine']['cpus']} CPUs "
-          "(a shared machine gives noisy numbers)")
+    out(f"\nload average (1 min) {low:.2f}–{high:.2f} during the run on {result['machine']['cpus']} CPUs "
+        "(a shared machine gives noisy numbers)")
+    results.write(args.results, "inference", "Inference speed per backend, batch 1", out.lines, argv)
     plot = args.plot or (str(Path(args.json).with_suffix(".png")) if args.json else None)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

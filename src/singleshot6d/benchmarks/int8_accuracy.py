@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from singleshot6d.benchmarks import results
 from singleshot6d.quantize import DEFAULT_CALIBRATION
 
 #: name → (backend, its int8 settings; ``--method`` is added for onnxruntime's)
@@ -103,13 +104,30 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--max-images", type=int, help="only the first N test images")
     parser.add_argument("--input-size", type=int, help="network input (default: the checkpoint's)")
     parser.add_argument("--json", help="write the result here")
+    results.add_option(parser)
     args = parser.parse_args(argv)
     result = run(args.ckpt, args.calibration_images, args.variants, max_images=args.max_images,
                  input_size=args.input_size, method=args.method)
     print(json.dumps(result, indent=1))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1))
+    if args.results:
+        results.write(args.results, "int8_accuracy", "int8 accuracy against onnxruntime float32", format_table(result), argv)
     return result
+
+
+def format_table(result: dict) -> list[str]:
+    """The Markdown lines of :func:`run`'s result: one row per model, proj5 / proj10 (%), median 2D
+    error (px) and the proj5 drop against float32 (points)."""
+    lines = [f"{result['ckpt']}: {result['test_images']} test images at {result['input_size']} px, "
+             f"calibrated on {result['calibration_images']} training images",
+             "| model | proj5 | proj10 | median 2D error | proj5 drop |", "|---|---:|---:|---:|---:|"]
+    for name, value in result.items():
+        if isinstance(value, dict) and "proj5" in value:
+            drop = f"{value['proj5_drop_points']:.1f}" if "proj5_drop_points" in value else ""
+            lines.append(f"| {name} | {value['proj5']:.1f} % | {value['proj10']:.1f} % | "
+                         f"{value['proj_err_median_px']:.2f} px | {drop} |")
+    return lines
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ import os
 import numpy as np
 import torch
 
+from singleshot6d.benchmarks import results
 from singleshot6d.benchmarks.timing import Timing, time_ms
 from singleshot6d.decode import decode, estimate_poses
 from singleshot6d.geometry import LINEMOD_IMAGE_SIZE, LINEMOD_K, PNP_METHODS, control_points, project, random_rotation
@@ -83,6 +84,7 @@ def main(argv=None) -> None:
     parser.add_argument("--batch", type=int, default=32)
     parser.add_argument("--objects", type=int, default=8, help="objects per image in the loss batch")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    results.add_option(parser)
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -122,13 +124,15 @@ def main(argv=None) -> None:
         rows.append((f"decode + PnP ({method}), {n} objects", total, "≤ 2 (released decoder alone ~89)"))
 
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average {load}, "
-          f"medians of {args.repeats} after {args.warmup} warm-up calls")
+    out = results.Printer()
+    out(f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average {load}, "
+        f"medians of {args.repeats} after {args.warmup} warm-up calls")
     width = max(len(r[0]) for r in rows)
-    print(f"| {'what'.ljust(width)} | wall ms | CPU ms | min wall ms | target ms |")
-    print(f"|{'-' * (width + 2)}|--------:|-------:|------------:|-----------|")
+    out(f"| {'what'.ljust(width)} | wall ms | CPU ms | min wall ms | target ms |")
+    out(f"|{'-' * (width + 2)}|--------:|-------:|------------:|-----------|")
     for what, t, target in rows:
-        print(f"| {what.ljust(width)} | {t.median:7.2f} | {t.cpu:6.2f} | {t.best:11.2f} | {target} |")
+        out(f"| {what.ljust(width)} | {t.median:7.2f} | {t.cpu:6.2f} | {t.best:11.2f} | {target} |")
+    results.write(args.results, "loss", "Targets, region loss, decoding and PnP", out.lines, argv)
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ import argparse
 
 import numpy as np
 
+from singleshot6d.benchmarks import results
 from singleshot6d.benchmarks.timing import time_ms
 from singleshot6d.geometry import LINEMOD_K, ObjectModel, random_rotation, rotation_matrix
 from singleshot6d.metrics import (
@@ -45,6 +46,7 @@ def main(argv: list[str] | None = None) -> list[tuple[str, tuple[float, float], 
     parser.add_argument("--vertices", type=int, default=5000)
     parser.add_argument("--repeats", type=int, default=50)
     parser.add_argument("--batch", type=int, default=256)
+    results.add_option(parser)
     args = parser.parse_args(argv)
 
     rng = np.random.default_rng(0)
@@ -102,10 +104,12 @@ def main(argv: list[str] | None = None) -> list[tuple[str, tuple[float, float], 
         ("mask_iou 640x480 (all faces)", time_ms(lambda: mask_iou(v, f, K, *pose), r)[0], "< 5 ms"),
         ("mask_iou 640x480 (closed mesh: front faces, as the evaluator)", time_ms(lambda: mask_iou(v, f, K, *pose, closed=True), r)[0], "< 5 ms"),
     ]
-    print(f"pose metrics, mesh {len(v)} vertices / {len(f)} faces at 0.5 m, {r} runs")
-    print(f"{'what':64s} {'median ms':>10s} {'best ms':>9s}  target")
+    out = results.Printer()
+    out(f"pose metrics, mesh {len(v)} vertices / {len(f)} faces at 0.5 m, {r} runs")
+    out("| what | median ms | best ms | target |\n|---|---:|---:|---|")
     for name, timing, target in rows:
-        print(f"{name:64s} {timing.median:10.3f} {timing.best:9.3f}  {target}")
+        out(f"| {name} | {timing.median:.3f} | {timing.best:.3f} | {target} |")
+    results.write(args.results, "metrics", "Pose metrics per pose", out.lines, argv)
     return rows
 
 

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from singleshot6d.benchmarks import results
 from singleshot6d.benchmarks.loss import _targets
 from singleshot6d.geometry import LINEMOD_IMAGE_SIZE
 from singleshot6d.hardware import cpu_info, peak_gflops
@@ -82,19 +83,21 @@ def main(argv=None) -> None:
     parser.add_argument("--variants", nargs="+", choices=VARIANTS, default=None,
                         help="default: fp32 and fp32_cl, plus bf16 where the CPU has native bf16")
     parser.add_argument("--threads", type=int, default=None)
+    results.add_option(parser)
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     info = cpu_info()
     variants = args.variants or ["fp32", "fp32_cl"] + (["bf16"] if info.native_bf16 else [])
     peak, how = peak_gflops(info)
-    print(f"{info.describe()}; torch {torch.__version__}, {torch.get_num_threads()} threads, "
-          f"load average {', '.join(f'{v:.1f}' for v in os.getloadavg())}")
-    print(f"float32 peak: {how}")
-    print(f"width {args.width}, batch {args.batch}; median of {args.repeats} steps after {args.warmup} "
-          f"warm-up steps, {args.rounds} interleaved rounds")
-    print("| size | variant | ms / step (min) | images/s | GFLOP / step | GFLOP/s | % of fp32 peak |")
-    print("|---:|---|---:|---:|---:|---:|---:|")
+    out = results.Printer()
+    out(f"{info.describe()}; torch {torch.__version__}, {torch.get_num_threads()} threads, "
+        f"load average {', '.join(f'{v:.1f}' for v in os.getloadavg())}")
+    out(f"float32 peak: {how}")
+    out(f"width {args.width}, batch {args.batch}; median of {args.repeats} steps after {args.warmup} "
+        f"warm-up steps, {args.rounds} interleaved rounds")
+    out("| size | variant | ms / step (min) | images/s | GFLOP / step | GFLOP/s | % of fp32 peak |")
+    out("|---:|---|---:|---:|---:|---:|---:|")
     for size in args.sizes:
         flops = step_flops(args.width, args.batch, size)
         steps = {v: make_step(args.width, args.batch, size, v) for v in variants}
@@ -113,8 +116,9 @@ def main(argv=None) -> None:
             med, best = statistics.median(times[v]), min(times[v])
             gflops = flops / 1e9 / med
             share = f"{100 * gflops / peak:.0f} %" if peak else "–"
-            print(f"| {size} | {v} | {1e3 * med:.0f} ({1e3 * best:.0f}) | {args.batch / med:.1f} | "
-                  f"{flops / 1e9:.1f} | {gflops:.0f} | {share} |")
+            out(f"| {size} | {v} | {1e3 * med:.0f} ({1e3 * best:.0f}) | {args.batch / med:.1f} | "
+                f"{flops / 1e9:.1f} | {gflops:.0f} | {share} |")
+    results.write(args.results, "train", "One training step of the demo's network", out.lines, argv)
 
 
 if __name__ == "__main__":
