@@ -1,4 +1,4 @@
-"""Resume is exact (issue 17.5): after SIGKILL — mid-epoch, while the best checkpoint is written, while
+"""Resume is exact: after SIGKILL — mid-epoch, while the best checkpoint is written, while
 last.ckpt is written — ``python train.py <same overrides> ckpt_path=last`` restores the best-checkpoint
 record and the early-stopping state, and tests and reports the same best checkpoint as an
 uninterrupted run.

@@ -67,7 +67,7 @@ def test_confidence_multirun_runs_two_jobs_and_gathers_them(confidence_sweep):
 
 @pytest.mark.slow
 def test_plain_multirun_of_the_readme_needs_no_sweep_dir(tmp_path):
-    """`python train.py -m debug=fast_dev_run seed=1,2` (issue 16, point 1) with tiny settings."""
+    """`python train.py -m debug=fast_dev_run seed=1,2` with tiny settings."""
     proc = run("train.py", ["-m", "debug=fast_dev_run", "seed=1,2", *DATA, *TRAIN[:3]], cwd=tmp_path)
     sweep_dir = only("logs/debug/multiruns/*", tmp_path)
     assert sorted(p.parent.name for p in sweep_dir.glob("*/metrics.json")) == ["0", "1"]
@@ -92,7 +92,7 @@ def test_resolution_sweep_evaluates_one_checkpoint_at_each_size(confidence_sweep
 
 @pytest.mark.slow
 def test_eval_best_reproduces_the_runs_test_on_its_own_data(confidence_sweep):
-    """`python eval.py ckpt_path=best` (issue 16, point 3): the newest run's best checkpoint, the data
+    """`python eval.py ckpt_path=best`: the newest run's best checkpoint, the data
     that run was tested on (4 images, not the default 200), the same test metrics; the first lines
     name the checkpoint, the data and the number of images."""
     tmp, sweep_dir = confidence_sweep
@@ -120,7 +120,7 @@ def test_eval_last_takes_overrides_over_the_stored_data(confidence_sweep, tmp_pa
 
 
 def test_fps_leaves_out_the_warm_up_images():
-    """test/fps (issue 16, point 2): a slow first batch (warm-up) does not count."""
+    """test/fps: a slow first batch (warm-up) does not count."""
     from singleshot6d.module import record_time, stage_fps
 
     state = {"images": 0, "seconds": 0.0, "timed_images": 0, "timed_seconds": 0.0}

@@ -1,5 +1,5 @@
-"""Training refuses bad data (issue 17.1), takes a camera for every layout (17.2) and writes BOP ids for
-the LINEMOD layout (17.3). Every row of the issue's corruption table is a corrupted copy of the
+"""Training refuses bad data, takes a camera for every layout and writes BOP ids for
+the LINEMOD layout. Every row of the corruption table is a corrupted copy of the
 synthetic duck dataset (tests/conftest.py) run through ``tasks.train.train`` — what ``python train.py``
 calls — with ``data=linemod``; one run goes through ``train.py`` itself for the exit status.
 """
@@ -64,7 +64,7 @@ def _rewrite_points(path: Path, transform) -> None:
     path.write_text(f"{int(values[0])} " + " ".join(f"{v:.6f}" for v in [*points.reshape(-1), *values[19:]]) + "\n")
 
 
-# ------------------------------------------------------------------------------ the issue's table
+# ------------------------------------------------------------------------------ the corruption table
 def test_mesh_in_millimetres(duck_dataset_copy, tmp_path):
     root, K = duck_dataset_copy
     path = root / DUCK / "duck.ply"

@@ -25,7 +25,7 @@ tags: [dev]
 seed: 12345
 train: true
 test: true  # test the best checkpoint after training
-# resume: a .ckpt file, or `last` = the newest last.ckpt of an earlier run of this task (under
+# resume: a .ckpt file, or `last` = the newest last.ckpt of an earlier training run (under
 # paths.log_dir/<task_name>/); the resumed run writes into its own new run directory
 ckpt_path: null
 # the value main() returns (for hparams sweeps): a key of metrics.json
