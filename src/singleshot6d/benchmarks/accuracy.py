@@ -31,7 +31,7 @@ from pathlib import Path
 from singleshot6d.benchmarks.results import add_option, write as write_result
 from singleshot6d.benchmarks.heldout_material import HELDOUT_OBJECT
 
-#: The recipe's overrides (README, "Your own object"). Placeholders: ``{root}`` the held-out LINEMOD
+#: The recipe's overrides (docs/training.md, "Your own object on a CPU"). Placeholders: ``{root}`` the held-out LINEMOD
 #: root, ``{object}`` its object folder, ``{camera}`` its camera.json.
 RECIPE = [
     "experiment=custom_cpu",

@@ -21,7 +21,8 @@ onnx: null  # an .onnx file written by export=onnx (or python -m singleshot6d.ex
 train_task_name: train
 input: null  # a folder of images (sorted), one image, a video file, or webcam:N
 camera: null  # null: LINEMOD_K (640×480); or a JSON file: {fx, fy, cx, cy} or {K: 3×3} (+ width, height)
-input_size: null  # square network input (multiple of 32); null: the checkpoint's test size, else 416
+# null: the checkpoint's data.input_size (its training run's input side; data.test_size is not read), else 416
+input_size: null  # square network input (multiple of 32)
 batch_size: 1
 backend: auto  # auto | eager | fast | onnx | onnx_int8 | torch_int8 (docs/model.md, "Backends"); auto logs its choice
 fast: null  # deprecated: fast=true is backend=fast, fast=false is backend=eager

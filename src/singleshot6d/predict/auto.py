@@ -1,7 +1,6 @@
 """``backend=auto`` and the backends by name (docs/model.md, "Backends").
 
-The rule, from the benchmark on both processor kinds seen (the timings: docs/model.md, "Backends", and
-README, "Speed"):
+The rule, from the benchmark on both processor kinds seen (the timings: docs/results.md):
 
 * CUDA → the fast path (float16).
 * a CPU with native bf16 (AMX / AVX512-BF16) → the fast path in bfloat16;

@@ -1,6 +1,6 @@
 # @package _global_
-# Your own object on a CPU (README, "Your own object"): one object of a LINEMOD-layout folder (or a BOP
-# one: data=bop), the CPU recipe (¼-width network, precision by the hardware, Adam + cosine) fitted into
+# Your own object on a CPU (docs/training.md, "Your own object on a CPU"): one object of a LINEMOD-layout
+# folder (or a BOP one: data=bop), the CPU recipe (¼-width network, precision by the hardware, Adam + cosine) fitted into
 # a 30-minute budget, the paper's jitter, training views rendered from the dataset's own mesh mixed with
 # the photos, multi-scale training for objects 30–300 px across in a 640×480 photo:
 #   python train.py experiment=custom_cpu object.name=OBJ object.obj_id=1 data.root=ROOT [data.camera=…]

@@ -8,7 +8,7 @@ defaults:
   - /optim: adam_cosine
   - /trainer: cpu
   # no colour or geometric jitter (backgrounds are still replaced every time): in this short
-  # schedule it costs more than it gives (docs/training.md, "Results")
+  # schedule it costs more than it gives (docs/training.md, "Appendix: how the recipes were chosen")
   - /data/augment@data.augment: none
 
 trainer:
