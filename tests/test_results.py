@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 from pathlib import Path
 
 import pytest
@@ -58,3 +59,21 @@ def test_a_malformed_result_file_is_named(tmp_path):
     with pytest.raises(ValueError, match="x-avx2.json"):
         report.render(tmp_path)
     assert report.main(["--results", str(tmp_path), "--out", str(tmp_path / "r.md")]) == 1
+
+
+@pytest.mark.parametrize("benchmark, argv", [
+    ("metrics", ["--vertices", "200", "--repeats", "2", "--batch", "4"]),
+    ("loss", ["--repeats", "1", "--warmup", "0", "--batch", "2", "--objects", "1"]),
+])
+def test_the_timing_benchmarks_write_a_table_of_what_and_milliseconds(benchmark, argv, tmp_path, monkeypatch):
+    import importlib
+
+    monkeypatch.setenv("SINGLESHOT6D_CPU", "amx")
+    importlib.import_module(f"singleshot6d.benchmarks.{benchmark}").main([*argv, "--results", str(tmp_path)])
+    record = results.read(tmp_path / f"{benchmark}-amx.json")
+    table = next(item for item in record["figures"] if isinstance(item, dict))
+    assert table["columns"][0] == "what" and table["align"][1] == "right" and len(table["rows"]) >= 5
+    assert all(float(row[1]) >= 0 for row in table["rows"])
+    assert "target" not in " ".join(table["columns"])
+    assert record["command"] == shlex.join(["python", "-m", f"singleshot6d.benchmarks.{benchmark}", *argv])
+    assert report.render(tmp_path).count("| what |") == 1

@@ -105,9 +105,9 @@ def main(argv=None) -> None:
             loss(raw, targets, LINEMOD_IMAGE_SIZE, LossWeights())["loss"].backward()
 
         rows.append((f"targets only, {label}, batch {args.batch} x {n_obj} obj, 416",
-                     timing(lambda: loss.build_targets(raw, targets, LINEMOD_IMAGE_SIZE)), "—"))
+                     timing(lambda: loss.build_targets(raw, targets, LINEMOD_IMAGE_SIZE))))
         rows.append((f"targets + loss fwd+bwd, {label}, batch {args.batch} x {n_obj} obj, 416",
-                     timing(step), "≤ 5" if A > 1 else "—"))
+                     timing(step)))
 
     out = _multi_output_with_objects(rng)
     dets = decode(out, 13, 5, LINEMOD_IMAGE_SIZE)
@@ -115,23 +115,23 @@ def main(argv=None) -> None:
     object_points = {c: BOX for c in range(13)}
     for nb in (True, False):
         rows.append((f"decode, 13 classes, 3x3 averaging {'on' if nb else 'off'} ({n} objects)",
-                     timing(lambda: decode(out, 13, 5, LINEMOD_IMAGE_SIZE, neighbourhood=nb)), "—"))
+                     timing(lambda: decode(out, 13, 5, LINEMOD_IMAGE_SIZE, neighbourhood=nb))))
     for method in PNP_METHODS:
         pnp = timing(lambda: estimate_poses(dets, object_points, LINEMOD_K, method=method))
         total = timing(lambda: estimate_poses(decode(out, 13, 5, LINEMOD_IMAGE_SIZE), object_points, LINEMOD_K,
                                               method=method))
-        rows.append((f"PnP ({method}) of {n} objects", pnp, "—"))
-        rows.append((f"decode + PnP ({method}), {n} objects", total, "≤ 2 (released decoder alone ~89)"))
+        rows.append((f"PnP ({method}) of {n} objects", pnp))
+        rows.append((f"decode + PnP ({method}), {n} objects", total))
 
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     out = results.Printer()
     out(f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average {load}, "
         f"medians of {args.repeats} after {args.warmup} warm-up calls")
     width = max(len(r[0]) for r in rows)
-    out(f"| {'what'.ljust(width)} | wall ms | CPU ms | min wall ms | target ms |")
-    out(f"|{'-' * (width + 2)}|--------:|-------:|------------:|-----------|")
-    for what, t, target in rows:
-        out(f"| {what.ljust(width)} | {t.median:7.2f} | {t.cpu:6.2f} | {t.best:11.2f} | {target} |")
+    out(f"| {'what'.ljust(width)} | wall ms | CPU ms | min wall ms |")
+    out(f"|{'-' * (width + 2)}|--------:|-------:|------------:|")
+    for what, t in rows:
+        out(f"| {what.ljust(width)} | {t.median:7.2f} | {t.cpu:6.2f} | {t.best:11.2f} |")
     results.write(args.results, "loss", "Targets, region loss, decoding and PnP", out.lines, argv)
 
 

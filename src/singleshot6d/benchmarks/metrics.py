@@ -1,8 +1,8 @@
 """Benchmark of the pose metrics: ``python -m singleshot6d.benchmarks.metrics``.
 
 Prints one table (median and best of repeated runs, milliseconds per pose) for a 5,000-vertex mesh at
-0.5 m: each per-pose metric, the whole per-pose set except IoU (target < 1 ms), the batched path
-the evaluator uses, and the silhouette IoU at 640×480 (target < 5 ms).
+0.5 m: each per-pose metric, the whole per-pose set except IoU, the batched path
+the evaluator uses, and the silhouette IoU at 640×480.
 """
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import argparse
 import numpy as np
 
 from singleshot6d.benchmarks import results
-from singleshot6d.benchmarks.timing import time_ms
+from singleshot6d.benchmarks.timing import Timing, time_ms
 from singleshot6d.geometry import LINEMOD_K, ObjectModel, random_rotation, rotation_matrix
 from singleshot6d.metrics import (
     PoseEvaluator,
@@ -41,7 +41,7 @@ def benchmark_mesh(num_vertices: int = 5000) -> tuple[np.ndarray, np.ndarray]:
     return v, np.asarray(m.faces)
 
 
-def main(argv: list[str] | None = None) -> list[tuple[str, tuple[float, float], str]]:
+def main(argv: list[str] | None = None) -> list[tuple[str, Timing]]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--vertices", type=int, default=5000)
     parser.add_argument("--repeats", type=int, default=50)
@@ -93,22 +93,22 @@ def main(argv: list[str] | None = None) -> list[tuple[str, tuple[float, float], 
 
     r = args.repeats
     rows = [
-        ("projection_error", time_ms(lambda: projection_error(v, K, *pose), r)[0], ""),
-        ("add_error", time_ms(lambda: add_error(v, *pose), r)[0], ""),
-        ("adds_error (vertex grid cached per mesh)", time_ms(lambda: adds_error(v, *pose), r)[0], ""),
-        ("rotation_error_deg + translation_error", time_ms(lambda: (rotation_error_deg(R_gt, R_est), translation_error(t_gt, t_est)), r)[0], ""),
-        ("all per-pose metrics except IoU", time_ms(all_but_iou, r)[0], "< 1 ms"),
-        ("all per-pose metrics except IoU and ADD-S (asymmetric object)", time_ms(all_but_iou_adds, r)[0], "< 1 ms"),
-        (f"batched, all except IoU (B={B}, cached grid), per pose", time_ms(batched, max(3, r // 10), per=B)[0], "< 1 ms"),
-        (f"PoseEvaluator add+summary without IoU (B={B}), per pose", time_ms(evaluate, max(3, r // 10), per=B)[0], ""),
-        ("mask_iou 640x480 (all faces)", time_ms(lambda: mask_iou(v, f, K, *pose), r)[0], "< 5 ms"),
-        ("mask_iou 640x480 (closed mesh: front faces, as the evaluator)", time_ms(lambda: mask_iou(v, f, K, *pose, closed=True), r)[0], "< 5 ms"),
+        ("projection_error", time_ms(lambda: projection_error(v, K, *pose), r)[0]),
+        ("add_error", time_ms(lambda: add_error(v, *pose), r)[0]),
+        ("adds_error (vertex grid cached per mesh)", time_ms(lambda: adds_error(v, *pose), r)[0]),
+        ("rotation_error_deg + translation_error", time_ms(lambda: (rotation_error_deg(R_gt, R_est), translation_error(t_gt, t_est)), r)[0]),
+        ("all per-pose metrics except IoU", time_ms(all_but_iou, r)[0]),
+        ("all per-pose metrics except IoU and ADD-S (asymmetric object)", time_ms(all_but_iou_adds, r)[0]),
+        (f"batched, all except IoU (B={B}, cached grid), per pose", time_ms(batched, max(3, r // 10), per=B)[0]),
+        (f"PoseEvaluator add+summary without IoU (B={B}), per pose", time_ms(evaluate, max(3, r // 10), per=B)[0]),
+        ("mask_iou 640x480 (all faces)", time_ms(lambda: mask_iou(v, f, K, *pose), r)[0]),
+        ("mask_iou 640x480 (closed mesh: front faces, as the evaluator)", time_ms(lambda: mask_iou(v, f, K, *pose, closed=True), r)[0]),
     ]
     out = results.Printer()
     out(f"pose metrics, mesh {len(v)} vertices / {len(f)} faces at 0.5 m, {r} runs")
-    out("| what | median ms | best ms | target |\n|---|---:|---:|---|")
-    for name, timing, target in rows:
-        out(f"| {name} | {timing.median:.3f} | {timing.best:.3f} | {target} |")
+    out("| what | median ms | best ms |\n|---|---:|---:|")
+    for name, timing in rows:
+        out(f"| {name} | {timing.median:.3f} | {timing.best:.3f} |")
     results.write(args.results, "metrics", "Pose metrics per pose", out.lines, argv)
     return rows
 
