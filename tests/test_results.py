@@ -77,3 +77,13 @@ def test_the_timing_benchmarks_write_a_table_of_what_and_milliseconds(benchmark,
     assert "target" not in " ".join(table["columns"])
     assert record["command"] == shlex.join(["python", "-m", f"singleshot6d.benchmarks.{benchmark}", *argv])
     assert report.render(tmp_path).count("| what |") == 1
+
+
+def test_the_int8_accuracy_result_is_one_row_per_model():
+    from singleshot6d.benchmarks.int8_accuracy import format_table
+
+    scores = dict(proj5=58.0, proj10=94.0, proj_err_median_px=4.55)
+    result = dict(ckpt="last.ckpt", input_size=256, test_images=200, calibration_images=64, fp32=scores,
+                  all_int8={**dict(scores, proj5=59.0), "proj5_drop_points": -1.0})
+    table = results.parse_markdown(format_table(result))[1]
+    assert table["rows"] == [["fp32", "58.0 %", "94.0 %", "4.55 px", ""], ["all_int8", "59.0 %", "94.0 %", "4.55 px", "-1.0"]]
