@@ -87,3 +87,14 @@ def test_the_int8_accuracy_result_is_one_row_per_model():
                   all_int8={**dict(scores, proj5=59.0), "proj5_drop_points": -1.0})
     table = results.parse_markdown(format_table(result))[1]
     assert table["rows"] == [["fp32", "58.0 %", "94.0 %", "4.55 px", ""], ["all_int8", "59.0 %", "94.0 %", "4.55 px", "-1.0"]]
+
+
+def test_the_readme_quotes_command_1_as_its_result_file_records_it():
+    import re
+
+    readme = (ROOT / "README.md").read_text()
+    table = readme[readme.index("| command 1 from a fresh clone"):].split("\n\n")[0]
+    record = (RESULTS / "demo-avx2.json").read_text()
+    figures = re.findall(r"\d+(?:[.,]\d+)*(?: min \d+ s| %)?", table.split("\n", 2)[2])
+    assert len(figures) >= 6
+    assert [f for f in figures if f not in record] == []
