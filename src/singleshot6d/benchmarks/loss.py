@@ -21,6 +21,7 @@ import os
 import numpy as np
 import torch
 
+from singleshot6d.benchmarks import results
 from singleshot6d.benchmarks.timing import Timing, time_ms
 from singleshot6d.decode import decode, estimate_poses
 from singleshot6d.geometry import LINEMOD_IMAGE_SIZE, LINEMOD_K, PNP_METHODS, control_points, project, random_rotation
@@ -83,6 +84,7 @@ def main(argv=None) -> None:
     parser.add_argument("--batch", type=int, default=32)
     parser.add_argument("--objects", type=int, default=8, help="objects per image in the loss batch")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    results.add_option(parser)
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -103,9 +105,9 @@ def main(argv=None) -> None:
             loss(raw, targets, LINEMOD_IMAGE_SIZE, LossWeights())["loss"].backward()
 
         rows.append((f"targets only, {label}, batch {args.batch} x {n_obj} obj, 416",
-                     timing(lambda: loss.build_targets(raw, targets, LINEMOD_IMAGE_SIZE)), "—"))
+                     timing(lambda: loss.build_targets(raw, targets, LINEMOD_IMAGE_SIZE))))
         rows.append((f"targets + loss fwd+bwd, {label}, batch {args.batch} x {n_obj} obj, 416",
-                     timing(step), "≤ 5" if A > 1 else "—"))
+                     timing(step)))
 
     out = _multi_output_with_objects(rng)
     dets = decode(out, 13, 5, LINEMOD_IMAGE_SIZE)
@@ -113,22 +115,24 @@ def main(argv=None) -> None:
     object_points = {c: BOX for c in range(13)}
     for nb in (True, False):
         rows.append((f"decode, 13 classes, 3x3 averaging {'on' if nb else 'off'} ({n} objects)",
-                     timing(lambda: decode(out, 13, 5, LINEMOD_IMAGE_SIZE, neighbourhood=nb)), "—"))
+                     timing(lambda: decode(out, 13, 5, LINEMOD_IMAGE_SIZE, neighbourhood=nb))))
     for method in PNP_METHODS:
         pnp = timing(lambda: estimate_poses(dets, object_points, LINEMOD_K, method=method))
         total = timing(lambda: estimate_poses(decode(out, 13, 5, LINEMOD_IMAGE_SIZE), object_points, LINEMOD_K,
                                               method=method))
-        rows.append((f"PnP ({method}) of {n} objects", pnp, "—"))
-        rows.append((f"decode + PnP ({method}), {n} objects", total, "≤ 2 (released decoder alone ~89)"))
+        rows.append((f"PnP ({method}) of {n} objects", pnp))
+        rows.append((f"decode + PnP ({method}), {n} objects", total))
 
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average {load}, "
-          f"medians of {args.repeats} after {args.warmup} warm-up calls")
+    out = results.Printer()
+    out(f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average {load}, "
+        f"medians of {args.repeats} after {args.warmup} warm-up calls")
     width = max(len(r[0]) for r in rows)
-    print(f"| {'what'.ljust(width)} | wall ms | CPU ms | min wall ms | target ms |")
-    print(f"|{'-' * (width + 2)}|--------:|-------:|------------:|-----------|")
-    for what, t, target in rows:
-        print(f"| {what.ljust(width)} | {t.median:7.2f} | {t.cpu:6.2f} | {t.best:11.2f} | {target} |")
+    out(f"| {'what'.ljust(width)} | wall ms | CPU ms | min wall ms |")
+    out(f"|{'-' * (width + 2)}|--------:|-------:|------------:|")
+    for what, t in rows:
+        out(f"| {what.ljust(width)} | {t.median:7.2f} | {t.cpu:6.2f} | {t.best:11.2f} |")
+    results.write(args.results, "loss", "Targets, region loss, decoding and PnP", out.lines, argv)
 
 
 if __name__ == "__main__":
