@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import torch
 
+from singleshot6d.data.augment import resize_sample
 from singleshot6d.data.datamodule import MultiScaleBatchSampler, PoseDataModule, collate
 from singleshot6d.geometry import project
 
@@ -92,6 +93,34 @@ def test_multiscale_sampler_one_size_per_batch_and_period():
     assert list(resumed) == list(fresh) != batches
     with pytest.raises(ValueError, match="multiples of 32"):
         MultiScaleBatchSampler(10, 2, [300])
+
+
+def test_training_batches_are_augmented_and_pasted_into(root):
+    """The datamodule's own training batches: no image is the plain resize of its frame, its own
+    objects keep their poses, and objects pasted from other training frames (labels without a pose:
+    R is NaN) are in them; validation batches are the plain resize."""
+    dm = _dm(root, augment={"paste_max": 2})
+    frames = {r.image_path: r for r in dm.records["train"]}
+    pasted = 0
+    for batch in dm.train_dataloader():
+        size = batch["image"].shape[-1]
+        for i, meta in enumerate(batch["meta"]):
+            frame = frames[meta["path"]].load(masks=False)
+            plain = torch.from_numpy(resize_sample(frame, size).image).permute(2, 0, 1) / 255.0
+            assert (batch["image"][i] - plain).abs().mean() > 0.05, meta["path"]  # jitter, background
+            labelled = batch["targets"][i, :, 0] >= 0
+            own = len(frame.objects)
+            assert labelled[:own].all() and labelled.sum() >= own
+            for k, o in enumerate(frame.objects):
+                np.testing.assert_allclose(batch["R"][i, k].numpy(), o.R, atol=1e-12)
+            assert torch.isnan(batch["R"][i, own:][labelled[own:]]).all()  # the pasted objects
+            pasted += int(labelled[own:].sum())
+    assert pasted >= 2
+    batch = next(iter(dm.val_dataloader()))
+    frames = {r.image_path: r for r in dm.records["val"]}
+    for i, meta in enumerate(batch["meta"]):
+        plain = resize_sample(frames[meta["path"]].load(masks=False), 64).image
+        assert torch.equal((batch["image"][i] * 255).round().byte(), torch.from_numpy(plain).permute(2, 0, 1))
 
 
 def test_deterministic_by_seed(root):

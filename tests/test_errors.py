@@ -244,8 +244,8 @@ def test_validation_truncation_is_logged(duck_dataset, caplog):
     with caplog.at_level(logging.INFO):
         dm.setup("fit")
     assert len(dm.records["val"]) == 1
-    lines = [m for m in _messages(caplog).splitlines() if "val" in m.lower()]
-    assert any(re.search(r"\b1\b", m) and re.search(r"\b2\b", m) for m in lines)  # "first 1 of 2 images"
+    assert "validation split 'test': 1 of 2 images kept (val_max_images=1, evenly spaced), 1 left out" in \
+        _messages(caplog)
 
 
 def test_bop_objects_left_out_are_counted(duck_dataset_copy, caplog):
@@ -258,17 +258,19 @@ def test_bop_objects_left_out_are_counted(duck_dataset_copy, caplog):
     with caplog.at_level(logging.INFO):
         records = read_bop(root / "bop", "train", models)
     assert sum(len(r.objects) for r in records) == 3
-    lines = [m.replace(str(root), "") for m in _messages(caplog).splitlines()]
-    assert any(re.search(r"\b1\b", m) for m in lines)  # "1 annotation of obj_id 5 left out"
+    assert f"{root / 'bop' / 'train'}: 1 annotations left out (objects not among the models [1]): 1 of obj_id 5" \
+        in _messages(caplog)
 
 
 def test_linemod_missing_masks_are_reported(duck_dataset_copy, caplog):
     root, K = duck_dataset_copy
     (root / "linemod/duck/mask/0001.png").unlink()
+    missing = root / "linemod/duck/mask/0001.png"
+    what = f"1 of 3 frames of {root / 'linemod/duck/train.txt'} have no mask (first: {missing})"
+    with pytest.raises(FileNotFoundError, match=re.escape(f"{what}; give allow_missing_masks=True")):
+        read_linemod(root / "linemod", "duck", "train", K=K)
     with caplog.at_level(logging.INFO):
-        try:
-            read_linemod(root / "linemod", "duck", "train", K=K)
-        except FileNotFoundError as err:
-            assert "0001.png" in str(err)
-            return
-    assert "mask" in _messages(caplog)
+        records = read_linemod(root / "linemod", "duck", "train", K=K, allow_missing_masks=True)
+    assert f"{what}: used without mask (no background replacement)" in _messages(caplog)
+    masks = [r.objects[0].mask_path for r in records]
+    assert masks.count(None) == 1 and all(Path(m).is_file() for m in masks if m is not None)

@@ -1,7 +1,7 @@
 """Resume is exact (issue 17.5): after SIGKILL — mid-epoch, while the best checkpoint is written, while
 last.ckpt is written — ``python train.py <same overrides> ckpt_path=last`` restores the best-checkpoint
-record and the early-stopping state, and tests and reports the same best checkpoint as an
-uninterrupted run.
+record and the early-stopping state, and ends with the same weights, optimizer and scheduler state
+(bit for bit), the same best checkpoint (bit for bit) and the same final loss as an uninterrupted run.
 
 ``val/proj5`` of the tiny runs is 0 every epoch, so a prelude replaces it and ``val/proj5_rank`` (what
 the best checkpoint is chosen by) by :data:`SCORES` (per epoch): the best epoch is 2, and early
@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from test_reliability import REPO, STEPS_PER_EPOCH, _metrics, _overrides, _run_until_killed, _train
+from test_reliability import REPO, STEPS_PER_EPOCH, _checkpoint, _metrics, _overrides, _run_until_killed, _train
 
 SCORES = [10.0, 30.0, 40.0, 25.0, 15.0, 12.0]
 BEST_EPOCH, LAST_EPOCH = 2, 4
@@ -85,14 +85,43 @@ def uninterrupted(tmp_path_factory):
     return data_dir, metrics
 
 
+def _tensors(value, where: str):
+    """(path, tensor or number) of every leaf of a checkpoint entry, in a fixed order."""
+    if isinstance(value, dict):
+        for key in sorted(value, key=str):
+            yield from _tensors(value[key], f"{where}.{key}")
+    elif isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            yield from _tensors(item, f"{where}[{i}]")
+    else:
+        yield where, value
+
+
+def _assert_bitwise_equal(whole: Path, resumed: Path) -> None:
+    """The weights (BatchNorm statistics included), the optimizer and the scheduler state of two
+    checkpoints are bit for bit the same."""
+    a, b = _checkpoint(whole), _checkpoint(resumed)
+    assert (a["epoch"], a["global_step"]) == (b["epoch"], b["global_step"])
+    for entry in ("state_dict", "optimizer_states", "lr_schedulers"):
+        left, right = list(_tensors(a[entry], entry)), list(_tensors(b[entry], entry))
+        assert [k for k, _ in left] == [k for k, _ in right], entry
+        assert left, entry
+        for (key, x), (_, y) in zip(left, right):
+            same = torch.equal(x, y) if isinstance(x, torch.Tensor) else x == y
+            assert same, f"{key} differs between {whole} and {resumed}"
+
+
 def _same_result(whole: dict, resumed: dict, output: str, logs: Path) -> None:
     best = Path(resumed["best_checkpoint"])
     assert best.name == Path(whole["best_checkpoint"]).name  # the same best epoch, tested and reported
     assert best.parent == logs / "train/runs/resumed/checkpoints" and best.is_file()
     assert "won't be reloaded" not in output and "no longer exists" not in output
     assert _last_epoch(logs / "train/runs/resumed") == LAST_EPOCH  # early stopping state restored
-    for key in ("test/proj5", "test/add10", "val/proj5_best"):
-        assert resumed[key] == pytest.approx(whole[key], abs=1e-9), key
+    # the same training, bit for bit: the final weights and optimizer state, and the best checkpoint
+    _assert_bitwise_equal(Path(whole["output_dir"]) / "checkpoints/last.ckpt", logs / "train/runs/resumed/checkpoints/last.ckpt")
+    _assert_bitwise_equal(Path(whole["best_checkpoint"]), best)
+    for key in ("train/loss", "val/proj5_best"):
+        assert resumed[key] == whole[key], key
 
 
 @pytest.mark.slow
