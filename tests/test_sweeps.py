@@ -75,6 +75,31 @@ def test_plain_multirun_of_the_readme_needs_no_sweep_dir(tmp_path):
 
 
 @pytest.mark.slow
+def test_multirun_job_k_runs_the_kth_value_and_gets_its_result(tmp_path):
+    """`python train.py -m … data.synthetic.num_test=3,1,2` as a user types it: job k's folder holds the
+    k-th value, and that value's result (its test set of that many images); the gathered table pairs
+    each value with its own job's metrics, in job order."""
+    values = [3, 1, 2]
+    run("train.py", ["-m", "debug=fast_dev_run", f"data.synthetic.num_test={','.join(map(str, values))}",
+                     *(d for d in DATA if not d.startswith("data.synthetic.num_test=")), *TRAIN[:3]], cwd=tmp_path)
+    sweep_dir = only("logs/debug/multiruns/*", tmp_path)
+    assert sorted(p.name for p in sweep_dir.iterdir() if p.is_dir()) == ["0", "1", "2"]
+    for k, value in enumerate(values):
+        job = sweep_dir / str(k)
+        config = yaml.safe_load((job / ".hydra" / "config.yaml").read_text())
+        assert config["data"]["synthetic"]["num_test"] == value
+        assert f"data.synthetic.num_test={value}" in yaml.safe_load((job / ".hydra" / "overrides.yaml").read_text())
+        summary = json.loads((job / "test_summary.json").read_text())
+        assert summary["poses"]["mean"]["n"] == value  # tested on that many images
+        assert json.loads((job / "metrics.json").read_text())["output_dir"] == str(job)
+    run("sweeps/gather.py", [str(sweep_dir), "test/n_missing"], cwd=tmp_path)
+    rows = list(csv.DictReader((sweep_dir / "summary.csv").open()))
+    assert [(r["job"], r["data.synthetic.num_test"]) for r in rows] == [("0", "3"), ("1", "1"), ("2", "2")]
+    missing = [json.loads((sweep_dir / r["job"] / "metrics.json").read_text())["test/n_missing"] for r in rows]
+    assert [float(r["test/n_missing"]) for r in rows] == missing
+
+
+@pytest.mark.slow
 def test_resolution_sweep_evaluates_one_checkpoint_at_each_size(confidence_sweep):
     tmp, sweep_dir = confidence_sweep
     ckpt = json.loads((sweep_dir / "0" / "metrics.json").read_text())["best_checkpoint"]
