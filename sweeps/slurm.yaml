@@ -1,7 +1,8 @@
 # Run a multirun's jobs as SLURM jobs (hydra-submitit-launcher), e.g. the 13 LINEMOD objects at once:
 #   python train.py -m -cd sweeps -cn slurm experiment=linemod data.root=/data/LINEMOD \
 #       object=ape,benchvise,cam,can,cat,driller,duck,eggbox,glue,holepuncher,iron,lamp,phone
-# Set partition/account for your cluster: hydra.launcher.partition=gpu hydra.launcher.account=…
+# Set partition/account for your cluster: hydra.launcher.partition=gpu hydra.launcher.account=… (both
+# unset here, so that the same jobs also run on this machine: hydra/launcher=submitit_local)
 defaults:
   - train
   - override hydra/launcher: submitit_slurm
@@ -18,6 +19,4 @@ hydra:
     gpus_per_node: 1
     cpus_per_task: 8
     mem_gb: 32
-    partition: null
-    account: null
     submitit_folder: ${hydra.sweep.dir}/.submitit/%j

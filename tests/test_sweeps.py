@@ -99,6 +99,57 @@ def test_multirun_job_k_runs_the_kth_value_and_gets_its_result(tmp_path):
     assert [float(r["test/n_missing"]) for r in rows] == missing
 
 
+OPTUNA_PARAMS = ["optim.optimizer.lr", "optim.optimizer.weight_decay", "loss.pretrain_epochs", "loss.weights.conf_object"]
+
+
+@pytest.mark.slow
+def test_optuna_sweep_runs_two_trials_and_keeps_the_best(tmp_path):
+    """The documented Optuna sweep for 2 trials (minimising the training loss, which the sampled
+    learning rates make differ): each job trains with its sampled values, the sweeper gets each job's
+    result (its best is the job with the lower loss) and the table has every sampled key."""
+    run("train.py", ["-m", "-cd", str(REPO / "sweeps"), "-cn", "optuna", "hydra.sweeper.n_trials=2",
+                     "optimized_metric=train/loss", "hydra.sweeper.direction=minimize", *DATA,
+                     *(t for t in TRAIN if not t.startswith("loss.pretrain_epochs="))], cwd=tmp_path)
+    sweep_dir = only("logs/train/multiruns/*", tmp_path)
+    sampled, losses = [], []
+    for job in (sweep_dir / "0", sweep_dir / "1"):
+        given = dict(o.split("=", 1) for o in yaml.safe_load((job / ".hydra" / "overrides.yaml").read_text()))
+        config = yaml.safe_load((job / ".hydra" / "config.yaml").read_text())
+        values = {k: float(given[k]) for k in OPTUNA_PARAMS}
+        assert values["optim.optimizer.lr"] == config["optim"]["optimizer"]["lr"]
+        assert values["loss.weights.conf_object"] == config["loss"]["weights"]["conf_object"]
+        assert values["loss.pretrain_epochs"] == config["loss"]["pretrain_epochs"] in (2, 4, 8)
+        assert 1e-4 <= values["optim.optimizer.lr"] <= 3e-3 and 1.0 <= values["loss.weights.conf_object"] <= 10.0
+        sampled.append(values)
+        losses.append(json.loads((job / "metrics.json").read_text())["train/loss"])
+    assert sampled[0] != sampled[1] and losses[0] != losses[1]
+    result = yaml.safe_load((sweep_dir / "optimization_results.yaml").read_text())
+    best = losses.index(min(losses))
+    assert result["best_value"] == pytest.approx(losses[best], rel=1e-12)
+    assert {k: float(v) for k, v in result["best_params"].items()} == sampled[best]
+    rows = list(csv.DictReader((sweep_dir / "optuna.csv").open()))
+    assert list(rows[0])[:6] == ["job", "job_dir", *OPTUNA_PARAMS]
+    assert [{k: float(r[k]) for k in OPTUNA_PARAMS} for r in rows] == sampled
+
+
+@pytest.mark.slow
+def test_slurm_sweep_runs_through_submitit_on_this_machine(tmp_path):
+    """sweeps/slurm.yaml with submitit's local launcher: each value a submitit job, which runs train.py
+    with it (the jobs' results differ as the values do)."""
+    data = [d for d in DATA if not d.startswith("data.synthetic.num_test=")]
+    run("train.py", ["-m", "-cd", str(REPO / "sweeps"), "-cn", "slurm", "hydra/launcher=submitit_local",
+                     "trainer.accelerator=cpu", "debug=fast_dev_run", "data.synthetic.num_test=2,1", *data, *TRAIN[:3]],
+        cwd=tmp_path)
+    sweep_dir = only("logs/debug/multiruns/*", tmp_path)
+    hydra = yaml.safe_load((sweep_dir / "multirun.yaml").read_text())["hydra"]
+    assert hydra["launcher"]["_target_"].endswith("LocalLauncher") and hydra["launcher"]["cpus_per_task"] == 8
+    assert len(list(sweep_dir.glob(".submitit/*/*_0_result.pkl"))) == 2  # two submitit jobs, each finished
+    for k, value in enumerate([2, 1]):
+        job = sweep_dir / str(k)
+        assert yaml.safe_load((job / ".hydra" / "config.yaml").read_text())["data"]["synthetic"]["num_test"] == value
+        assert json.loads((job / "test_summary.json").read_text())["poses"]["mean"]["n"] == value
+
+
 @pytest.mark.slow
 def test_resolution_sweep_evaluates_one_checkpoint_at_each_size(confidence_sweep):
     tmp, sweep_dir = confidence_sweep

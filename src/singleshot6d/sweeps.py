@@ -40,8 +40,10 @@ def _split(item: str) -> tuple[str, str]:
 def swept_keys(sweep_dir: Path, job_overrides: list[list[str]]) -> list[str]:
     """The keys a multirun varies, in command-line order (see the module docstring)."""
     keys: list[str] = []
-    multirun = sweep_dir / "multirun.yaml"
-    if multirun.is_file():
+    # the multirun's Hydra settings: multirun.yaml (the Optuna sweeper writes none), else a job's copy
+    multirun = next((p for p in [sweep_dir / "multirun.yaml", *sorted(sweep_dir.glob("*/.hydra/hydra.yaml"))]
+                     if p.is_file()), None)
+    if multirun is not None:
         hydra = (yaml.safe_load(multirun.read_text()) or {}).get("hydra", {})
         parsed = OverridesParser.create().parse_overrides([str(o) for o in
                                                            (hydra.get("overrides") or {}).get("task") or []])
