@@ -146,6 +146,6 @@ def test_augmentation_is_deterministic(samples):
     a = aug(loaded[1], np.random.default_rng(9), 64, donor)
     b = aug(loaded[1], np.random.default_rng(9), 64, donor)
     np.testing.assert_array_equal(a.image, b.image)
-    assert len(a.objects) == len(b.objects)
+    assert len(a.objects) == len(b.objects) > len(loaded[1].objects)  # objects were pasted, the same
     for x, y in zip(a.objects, b.objects):
         np.testing.assert_array_equal(x.points, y.points)

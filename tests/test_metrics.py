@@ -268,10 +268,20 @@ def test_mask_iou_needs_faces(duck):
         mask_iou(v, np.zeros((0, 3), int), K, np.eye(3), T0, np.eye(3), T0)
 
 
-def test_faces_behind_the_camera_are_dropped(duck):
-    v, f = duck
-    mask = render_mask(v, f, K, np.eye(3), [0, 0, 0.01], LINEMOD_SIZE)  # the camera is inside the object
-    assert mask.dtype == bool and mask.shape == (480, 640)
+def test_faces_behind_the_camera_are_dropped():
+    """A face in front of the camera, one behind it (its mirror image would fall in view) and one
+    reaching behind it: only the first is drawn."""
+    v = np.array([[-0.05, -0.05, 0.5], [0.05, -0.05, 0.5], [0.0, 0.05, 0.5],  # in front
+                  [-0.05, -0.05, -0.5], [0.05, -0.05, -0.5], [0.0, 0.05, -0.5],  # behind
+                  [0.1, 0.0, 0.5], [0.2, 0.0, 0.5], [0.15, 0.05, -0.01]])  # one vertex behind
+    front, behind, across = [[0, 1, 2]], [[3, 4, 5]], [[6, 7, 8]]
+    draw = lambda faces, vertices=v: render_mask(vertices, faces, K, np.eye(3), np.zeros(3), LINEMOD_SIZE)  # noqa: E731
+    mask = draw(front + behind + across)
+    assert mask.dtype == bool and mask.shape == (480, 640) and mask.any()
+    np.testing.assert_array_equal(mask, draw(front))
+    assert not draw(behind).any() and not draw(across).any()
+    assert draw(behind, v * [1, 1, -1]).any()  # the behind face, brought in front, is in view
+    assert draw(across, np.where(v[:, 2:] < 0, v * [1, 1, -1] + [0, 0, 0.5], v)).any()
 
 
 # ----------------------------------------------------------------------------- reference parity
