@@ -31,7 +31,11 @@ def test_reduced_benchmark_writes_tables_json_and_plot(tmp_path, capsys):
         for key in ("prep_ms", "network_ms", "network_min_ms", "network_cpu_ms", "decode_ms", "pnp_ms_per_object",
                     "end_to_end_ms", "end_to_end_min_ms", "fps", "fps_best"):
             assert row[key] > 0, (b["backend"], key)
-        assert row["end_to_end_ms"] >= row["network_ms"]
+        # end to end is the sum of the timed parts, and fps its inverse
+        parts = row["prep_ms"] + row["network_ms"] + row["decode_ms"] + row["pnp_ms"]
+        assert row["end_to_end_ms"] == pytest.approx(parts, rel=1e-12)
+        assert row["pnp_ms"] == pytest.approx(row["pnp_ms_per_object"] * row["objects"], rel=1e-12)
+        assert row["fps"] == pytest.approx(1e3 / row["end_to_end_ms"], rel=1e-12)
         assert [r["objects"] for r in b["objects"]] == [1, 2, 3]
         assert all(r["size"] == 160 for r in b["objects"])
         assert b["peak_rss_mib"] > 0
