@@ -34,10 +34,14 @@ def test_the_custom_cpu_recipe_trains_on_a_linemod_folder(tmp_path):
     assert list((tmp_path / "data" / "mesh_views").glob("duck_8views_*/mesh_views.json"))
     config = (run / ".hydra" / "config.yaml").read_text()
     assert "hue: 0.1" in config and "width: 0.125" in config  # the paper's jitter; the network as given
-    assert json.loads((run / "metrics.json").read_text())["test/proj5"] >= 0
+    metrics = json.loads((run / "metrics.json").read_text())
     with open(run / "bop_results.csv") as f:
         rows = list(csv.DictReader(f))
-    assert {r["obj_id"] for r in rows} <= {"1"}  # scoreable as it is (rows: whatever the tiny model found)
+    # scoreable as it is: each of the 4 test images has one estimate of obj_id 1, or is counted missing
+    # (the tiny model's poses may all fail), and only an estimate can be a correct pose
+    assert len(rows) + metrics["test/n_missing"] == 4
+    assert all(r["obj_id"] == "1" for r in rows) and len({r["im_id"] for r in rows}) == len(rows)
+    assert metrics["test/proj5"] <= 100 * len(rows) / 4
 
 
 def test_the_recipe_starts_from_the_packaged_trunk():

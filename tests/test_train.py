@@ -19,6 +19,7 @@ from hydra.utils import instantiate
 from omegaconf import open_dict
 
 from singleshot6d import budget
+from singleshot6d.bop_csv import read_bop_csv
 from singleshot6d.checkpoint import checkpoint_metadata
 from singleshot6d.loss import RegionLoss
 from singleshot6d.module import PoseModule
@@ -282,6 +283,14 @@ def test_oracle_predictions_score_every_pose_correct(trained, tiny_data, tmp_pat
     result = evaluate(cfg)
     for key in HEADLINE + ("test/add30", "test/add50"):
         assert result[key] == 100.0, key
+    # the BOP CSV: one row per test image, the object's BOP id, the ground-truth pose
+    rows = read_bop_csv(tmp_path / "eval" / "bop_results.csv")
+    truth = {(r.scene_id, r.im_id): r for r in dm.records["test"]}
+    assert sorted((r.scene_id, r.im_id) for r in rows) == sorted(truth) and len(rows) == 4
+    for row in rows:
+        rec = truth[row.scene_id, row.im_id]
+        assert row.obj_id == rec.objects[0].obj_id == dm.objects[0].obj_id != 0
+        np.testing.assert_allclose(row.t, rec.objects[0].t, atol=1e-5)  # written in mm with 6 decimals
 
 
 def test_eval_of_darknet_weights_matches_the_checkpoint(trained, tiny_data, tmp_path):
