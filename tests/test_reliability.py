@@ -148,6 +148,32 @@ def _checkpoint(path: Path) -> dict:
     return torch.load(path, map_location="cpu", weights_only=True)
 
 
+def _tensors(value, where: str):
+    """(path, tensor or number) of every leaf of a checkpoint entry, in a fixed order."""
+    if isinstance(value, dict):
+        for key in sorted(value, key=str):
+            yield from _tensors(value[key], f"{where}.{key}")
+    elif isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            yield from _tensors(item, f"{where}[{i}]")
+    else:
+        yield where, value
+
+
+def _assert_bitwise_equal(whole: Path, resumed: Path) -> None:
+    """The weights (BatchNorm statistics included), the optimizer and the scheduler state of two
+    checkpoints are bit for bit the same."""
+    a, b = _checkpoint(whole), _checkpoint(resumed)
+    assert (a["epoch"], a["global_step"]) == (b["epoch"], b["global_step"])
+    for entry in ("state_dict", "optimizer_states", "lr_schedulers"):
+        left, right = list(_tensors(a[entry], entry)), list(_tensors(b[entry], entry))
+        assert [k for k, _ in left] == [k for k, _ in right], entry
+        assert left, entry
+        for (key, x), (_, y) in zip(left, right):
+            same = torch.equal(x, y) if isinstance(x, torch.Tensor) else x == y
+            assert same, f"{key} differs between {whole} and {resumed}"
+
+
 # ---------------------------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_sigkill_mid_epoch_then_resume_from_last(data_dir, tmp_path):
@@ -286,5 +312,4 @@ def test_same_seed_gives_the_same_metrics(data_dir, tmp_path):
     numbers = [{k: v for k, v in m.items() if isinstance(v, float) and "fps" not in k} for m in runs]
     assert "train/loss" in numbers[0] and "test/proj5" in numbers[0]
     assert numbers[0] == numbers[1]
-    weights = [_checkpoint(logs / "train/runs" / name / "checkpoints/last.ckpt")["state_dict"] for name in ("a", "b")]
-    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+    _assert_bitwise_equal(*(logs / "train/runs" / name / "checkpoints/last.ckpt" for name in ("a", "b")))

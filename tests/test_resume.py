@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from test_reliability import REPO, STEPS_PER_EPOCH, _checkpoint, _metrics, _overrides, _run_until_killed, _train
+from test_reliability import REPO, STEPS_PER_EPOCH, _assert_bitwise_equal, _metrics, _overrides, _run_until_killed, _train
 
 SCORES = [10.0, 30.0, 40.0, 25.0, 15.0, 12.0]
 BEST_EPOCH, LAST_EPOCH = 2, 4
@@ -83,32 +83,6 @@ def uninterrupted(tmp_path_factory):
     assert Path(metrics["best_checkpoint"]).name == f"best_epoch{BEST_EPOCH:03d}.ckpt"
     assert _last_epoch(run) == LAST_EPOCH  # early stopping after epoch 4
     return data_dir, metrics
-
-
-def _tensors(value, where: str):
-    """(path, tensor or number) of every leaf of a checkpoint entry, in a fixed order."""
-    if isinstance(value, dict):
-        for key in sorted(value, key=str):
-            yield from _tensors(value[key], f"{where}.{key}")
-    elif isinstance(value, (list, tuple)):
-        for i, item in enumerate(value):
-            yield from _tensors(item, f"{where}[{i}]")
-    else:
-        yield where, value
-
-
-def _assert_bitwise_equal(whole: Path, resumed: Path) -> None:
-    """The weights (BatchNorm statistics included), the optimizer and the scheduler state of two
-    checkpoints are bit for bit the same."""
-    a, b = _checkpoint(whole), _checkpoint(resumed)
-    assert (a["epoch"], a["global_step"]) == (b["epoch"], b["global_step"])
-    for entry in ("state_dict", "optimizer_states", "lr_schedulers"):
-        left, right = list(_tensors(a[entry], entry)), list(_tensors(b[entry], entry))
-        assert [k for k, _ in left] == [k for k, _ in right], entry
-        assert left, entry
-        for (key, x), (_, y) in zip(left, right):
-            same = torch.equal(x, y) if isinstance(x, torch.Tensor) else x == y
-            assert same, f"{key} differs between {whole} and {resumed}"
 
 
 def _same_result(whole: dict, resumed: dict, output: str, logs: Path) -> None:
