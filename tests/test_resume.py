@@ -16,7 +16,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from test_reliability import REPO, STEPS_PER_EPOCH, _assert_bitwise_equal, _metrics, _overrides, _run_until_killed, _train
+from test_reliability import (REPO, STEPS_PER_EPOCH, _assert_bitwise_equal, _metrics, _overrides, _run_until_killed,
+                              _train)
 
 SCORES = [10.0, 30.0, 40.0, 25.0, 15.0, 12.0]
 BEST_EPOCH, LAST_EPOCH = 2, 4
@@ -92,7 +93,8 @@ def _same_result(whole: dict, resumed: dict, output: str, logs: Path) -> None:
     assert "won't be reloaded" not in output and "no longer exists" not in output
     assert _last_epoch(logs / "train/runs/resumed") == LAST_EPOCH  # early stopping state restored
     # the same training, bit for bit: the final weights and optimizer state, and the best checkpoint
-    _assert_bitwise_equal(Path(whole["output_dir"]) / "checkpoints/last.ckpt", logs / "train/runs/resumed/checkpoints/last.ckpt")
+    _assert_bitwise_equal(Path(whole["output_dir"]) / "checkpoints/last.ckpt",
+                          logs / "train/runs/resumed/checkpoints/last.ckpt")
     _assert_bitwise_equal(Path(whole["best_checkpoint"]), best)
     for key in ("train/loss", "val/proj5_best"):
         assert resumed[key] == whole[key], key

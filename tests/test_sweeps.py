@@ -99,7 +99,8 @@ def test_multirun_job_k_runs_the_kth_value_and_gets_its_result(tmp_path):
     assert [float(r["test/n_missing"]) for r in rows] == missing
 
 
-OPTUNA_PARAMS = ["optim.optimizer.lr", "optim.optimizer.weight_decay", "loss.pretrain_epochs", "loss.weights.conf_object"]
+OPTUNA_PARAMS = [
+    "optim.optimizer.lr", "optim.optimizer.weight_decay", "loss.pretrain_epochs", "loss.weights.conf_object"]
 
 
 @pytest.mark.slow

@@ -99,8 +99,8 @@ def test_two_phase_schedule_switches_at_configured_epoch(trained):
     assert used[1] == pytest.approx((5.0, 0.1, 1.0))  # then the paper's 5.0 / 0.1 (logged as float32)
     # what the training steps' loss was made of (epoch means): the confidence term is exactly 0 while
     # it is pretrained without, then part of the total
-    parts = {int(r["epoch"]): {k: float(r[f"train/{k}"]) for k in ("loss_epoch", "loss_x", "loss_y", "loss_conf", "loss_cls")}
-             for r in rows if r.get("train/loss_conf")}
+    keys = ("loss_epoch", "loss_x", "loss_y", "loss_conf", "loss_cls")
+    parts = {int(r["epoch"]): {k: float(r[f"train/{k}"]) for k in keys} for r in rows if r.get("train/loss_conf")}
     assert sorted(parts) == [0, 1]
     assert parts[0]["loss_conf"] == 0.0 and parts[1]["loss_conf"] > 0.0
     for p in parts.values():
