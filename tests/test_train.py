@@ -19,6 +19,7 @@ from hydra.utils import instantiate
 from omegaconf import open_dict
 
 from singleshot6d import budget
+from singleshot6d.bop_csv import read_bop_csv
 from singleshot6d.checkpoint import checkpoint_metadata
 from singleshot6d.loss import RegionLoss
 from singleshot6d.module import PoseModule
@@ -96,6 +97,15 @@ def test_two_phase_schedule_switches_at_configured_epoch(trained):
     assert sorted(used) == [0, 1]
     assert used[0] == (0.0, 0.0, 1.0)  # epoch 0 < loss.pretrain_epochs = 1: no confidence loss
     assert used[1] == pytest.approx((5.0, 0.1, 1.0))  # then the paper's 5.0 / 0.1 (logged as float32)
+    # what the training steps' loss was made of (epoch means): the confidence term is exactly 0 while
+    # it is pretrained without, then part of the total
+    keys = ("loss_epoch", "loss_x", "loss_y", "loss_conf", "loss_cls")
+    parts = {int(r["epoch"]): {k: float(r[f"train/{k}"]) for k in keys} for r in rows if r.get("train/loss_conf")}
+    assert sorted(parts) == [0, 1]
+    assert parts[0]["loss_conf"] == 0.0 and parts[1]["loss_conf"] > 0.0
+    for p in parts.values():
+        assert p["loss_x"] > 0 and p["loss_y"] > 0
+        assert p["loss_epoch"] == pytest.approx(p["loss_x"] + p["loss_y"] + p["loss_conf"] + p["loss_cls"], rel=1e-5)
 
 
 def test_checkpoint_rebuilds_model_without_the_dataset(trained):
@@ -273,6 +283,14 @@ def test_oracle_predictions_score_every_pose_correct(trained, tiny_data, tmp_pat
     result = evaluate(cfg)
     for key in HEADLINE + ("test/add30", "test/add50"):
         assert result[key] == 100.0, key
+    # the BOP CSV: one row per test image, the object's BOP id, the ground-truth pose
+    rows = read_bop_csv(tmp_path / "eval" / "bop_results.csv")
+    truth = {(r.scene_id, r.im_id): r for r in dm.records["test"]}
+    assert sorted((r.scene_id, r.im_id) for r in rows) == sorted(truth) and len(rows) == 4
+    for row in rows:
+        rec = truth[row.scene_id, row.im_id]
+        assert row.obj_id == rec.objects[0].obj_id == dm.objects[0].obj_id != 0
+        np.testing.assert_allclose(row.t, rec.objects[0].t, atol=1e-5)  # written in mm with 6 decimals
 
 
 def test_eval_of_darknet_weights_matches_the_checkpoint(trained, tiny_data, tmp_path):
