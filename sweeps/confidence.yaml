@@ -11,6 +11,6 @@ hydra:
       loss.conf_threshold_px: 30,80
   callbacks:
     gather:
-      _target_: singleshot6d.sweeps.GatherMetrics
+      _target_: singleshot6d.tasks.sweeps.GatherMetrics
       columns: [val/proj5_best, test/proj5, test/add10, test/5cm5deg, test/iou50]
       name: confidence

@@ -24,6 +24,6 @@ hydra:
       loss.weights.conf_object: interval(1.0, 10.0)
   callbacks:
     gather:
-      _target_: singleshot6d.sweeps.GatherMetrics
+      _target_: singleshot6d.tasks.sweeps.GatherMetrics
       columns: [val/proj5_best, test/proj5, test/add10]
       name: optuna

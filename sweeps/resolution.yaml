@@ -17,6 +17,6 @@ hydra:
       data.test_size: 416,480,544,608,672  # the paper lists 688, no multiple of 32; 672 = the released code's size
   callbacks:
     gather:
-      _target_: singleshot6d.sweeps.GatherMetrics
+      _target_: singleshot6d.tasks.sweeps.GatherMetrics
       columns: [test/proj5, test/add10, test/5cm5deg, test/iou50, test/fps]
       name: resolution

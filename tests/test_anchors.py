@@ -2,8 +2,9 @@
 import numpy as np
 import pytest
 
-from singleshot6d.anchors import box_sizes, kmeans_anchors, main, mean_iou
-from singleshot6d.anchors import OCCLUSION_ANCHORS
+from singleshot6d.data.anchors import main
+from singleshot6d.model.anchors import box_sizes, kmeans_anchors, mean_iou
+from singleshot6d.model.anchors import OCCLUSION_ANCHORS
 
 TRUE = np.array([[1.0, 2.0], [3.0, 3.0], [2.0, 5.5]])  # (w, h) grid cells, sorted by area
 

@@ -8,7 +8,7 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 PACKAGE = SRC / "singleshot6d"
-MAX_LINES = 600
+MAX_LINES = 450
 
 
 def _module_name(path: Path) -> str:
@@ -42,7 +42,7 @@ def _imports(path: Path, top_level: bool = False) -> set[str]:
 
 MODULES = {_module_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
 GRAPH = {name: {m for m in _imports(path) if m in MODULES} - {name} for name, path in MODULES.items()}
-#: Module-level imports only (a lazy import inside a function may point back up, as model.yolo's of darknet).
+#: Module-level imports only (what `--help` loads).
 TOP_LEVEL = {name: {m for m in _imports(path, top_level=True) if m in MODULES} - {name} for name, path in MODULES.items()}
 
 
@@ -55,44 +55,77 @@ def _violations(importers: str, forbidden: tuple[str, ...]) -> list[str]:
                   for dep in deps for f in forbidden if _under(dep, f) and not _under(dep, importers))
 
 
-RULES = [
-    # (importers, modules they must not import)
-    ("singleshot6d.predict", ("singleshot6d.module", "singleshot6d.tasks")),
-    ("singleshot6d.data", ("singleshot6d.loss", "singleshot6d.decode", "singleshot6d.module", "singleshot6d.metrics",
-                           "singleshot6d.pipeline", "singleshot6d.checkpoint", "singleshot6d.predict",
-                           "singleshot6d.tasks", "singleshot6d.config", "singleshot6d.anchors")),
-    ("singleshot6d.loss", ("singleshot6d.decode", "singleshot6d.module", "singleshot6d.pipeline", "singleshot6d.metrics")),
-    ("singleshot6d.decode", ("singleshot6d.loss", "singleshot6d.module", "singleshot6d.data", "singleshot6d.metrics")),
-    ("singleshot6d.anchors", ("singleshot6d.loss", "singleshot6d.decode", "singleshot6d.module")),
-    ("singleshot6d.model", ("singleshot6d.data", "singleshot6d.loss", "singleshot6d.decode", "singleshot6d.module",
-                            "singleshot6d.geometry", "singleshot6d.metrics", "singleshot6d.checkpoint")),
-    ("singleshot6d.geometry", ("singleshot6d",)),
-    ("singleshot6d.raster", ("singleshot6d",)),
-    ("singleshot6d.model.head", ("singleshot6d",)),
-    ("singleshot6d.metrics", ("singleshot6d.data", "singleshot6d.loss", "singleshot6d.decode", "singleshot6d.module",
-                              "singleshot6d.model")),
-    ("singleshot6d.checkpoint", ("singleshot6d.module", "singleshot6d.tasks", "singleshot6d.predict",
-                                 "singleshot6d.data", "singleshot6d.loss")),
-    ("singleshot6d.pipeline", ("singleshot6d.module", "singleshot6d.tasks", "singleshot6d.predict", "singleshot6d.loss",
-                               "singleshot6d.data")),
-    ("singleshot6d.module", ("singleshot6d.tasks", "singleshot6d.predict", "singleshot6d.config")),
-    ("singleshot6d.config", ("singleshot6d.module", "singleshot6d.tasks", "singleshot6d.predict")),
-    ("singleshot6d.export", ("singleshot6d.module", "singleshot6d.tasks", "singleshot6d.predict", "singleshot6d.data")),
-    ("singleshot6d.quantize", ("singleshot6d.module", "singleshot6d.tasks", "singleshot6d.predict", "singleshot6d.data")),
-    ("singleshot6d.hardware", ("singleshot6d",)),
-    ("singleshot6d.budget", ("singleshot6d",)),
-    ("singleshot6d.resume", ("singleshot6d",)),
-    ("singleshot6d.resolvers", ("singleshot6d",)),
-    ("singleshot6d.errors", ("singleshot6d",)),
-    ("singleshot6d.trainer", ("singleshot6d.module", "singleshot6d.tasks", "singleshot6d.predict", "singleshot6d.data",
-                              "singleshot6d.config")),
+#: The layers, lowest first (docs/ARCHITECTURE.md): a module imports only its own layer and those below.
+#: geometry and metrics sit at the top of the package (their names are public) but belong to the core.
+LAYERS = [
+    ("core", ("singleshot6d.geometry", "singleshot6d.metrics", "singleshot6d.core")),
+    ("model", ("singleshot6d.model",)),
+    ("pose", ("singleshot6d.pose",)),
+    ("data", ("singleshot6d.data",)),
+    ("evaluation", ("singleshot6d.evaluation",)),
+    ("training", ("singleshot6d.training",)),
+    ("predict", ("singleshot6d.predict",)),
+    ("tasks", ("singleshot6d.tasks",)),
+    ("benchmarks", ("singleshot6d.benchmarks",)),
+    ("entry", ("singleshot6d.cli", "singleshot6d")),
 ]
+#: Layers side by side: neither imports the other.
+SIBLINGS = [("training", "predict")]
+
+
+def _layer(name: str) -> int:
+    """The index in LAYERS of ``name`` (-1: none); the package itself stands for no submodule."""
+    return next((i for i, (_, prefixes) in enumerate(LAYERS)
+                 if any(name == p or (p != "singleshot6d" and name.startswith(p + ".")) for p in prefixes)), -1)
+
+
+RULES = [
+    # (importers, modules they must not import), finer than the layers
+    ("singleshot6d.training.loss", ("singleshot6d.data", "singleshot6d.pose", "singleshot6d.metrics",
+                                    "singleshot6d.training.module")),
+    ("singleshot6d.model.anchors", ("singleshot6d.training", "singleshot6d.pose")),
+    ("singleshot6d.pose.decode", ("singleshot6d.metrics", "singleshot6d.core.detection")),
+    ("singleshot6d.core.lm", ("singleshot6d",)),
+    ("singleshot6d.core.raster", ("singleshot6d",)),
+    ("singleshot6d.model.head", ("singleshot6d",)),
+    ("singleshot6d.core.hardware", ("singleshot6d",)),
+    ("singleshot6d.core.errors", ("singleshot6d",)),
+    ("singleshot6d.core.resolvers", ("singleshot6d",)),
+    ("singleshot6d.training.budget", ("singleshot6d",)),
+    ("singleshot6d.training.resume", ("singleshot6d",)),
+    ("singleshot6d.training.trainer", ("singleshot6d.data", "singleshot6d.model", "singleshot6d.training.module")),
+]
+
+
+def test_every_module_has_a_layer():
+    assert all(_layer(name) >= 0 for name in MODULES)
+    assert _layer("singleshot6d.metrics") == 0 and _layer("singleshot6d.cli") == len(LAYERS) - 1
+
+
+@pytest.mark.parametrize("layer", range(len(LAYERS)), ids=[name for name, _ in LAYERS])
+def test_layers_import_only_downwards(layer):
+    upward = sorted(f"{mod} imports {dep}" for mod, deps in GRAPH.items() if _layer(mod) == layer
+                    for dep in deps if _layer(dep) > layer and not _is_package_of(dep, mod))
+    assert upward == []
+
+
+@pytest.mark.parametrize("first, second", SIBLINGS)
+def test_sibling_layers_do_not_import_each_other(first, second):
+    index = {name: i for i, (name, _) in enumerate(LAYERS)}
+    between = sorted(f"{mod} imports {dep}" for mod, deps in GRAPH.items() for dep in deps
+                     if {_layer(mod), _layer(dep)} == {index[first], index[second]})
+    assert between == []
 
 
 def test_the_graph_is_read():
     assert "singleshot6d.predict.cli" in MODULES and "singleshot6d.tasks.train" in MODULES
-    assert "singleshot6d.checkpoint" in GRAPH["singleshot6d.predict.backends"]
-    assert "singleshot6d.model.head" in GRAPH["singleshot6d.loss"]
+    assert "singleshot6d.model.checkpoint" in GRAPH["singleshot6d.predict.backends"]
+    assert "singleshot6d.model.head" in GRAPH["singleshot6d.training.loss"]
+    assert "singleshot6d.data.records" in GRAPH["singleshot6d.training.module"]  # a lazy import is read too
+
+
+def test_geometry_imports_only_its_pose_refinement():
+    assert GRAPH["singleshot6d.geometry"] <= {"singleshot6d.core", "singleshot6d.core.lm"}
 
 
 @pytest.mark.parametrize("importers, forbidden", RULES, ids=[r[0] for r in RULES])
@@ -112,18 +145,18 @@ def test_only_the_entry_points_import_the_tasks():
     assert not any(_under(d, "singleshot6d.tasks") for d in TOP_LEVEL["singleshot6d.cli"])  # --help stays light
 
 
-@pytest.mark.parametrize("light", ["singleshot6d.cli", "singleshot6d.errors", "singleshot6d.resolvers"])
+@pytest.mark.parametrize("light", ["singleshot6d.cli", "singleshot6d.core.errors", "singleshot6d.core.resolvers"])
 def test_the_entry_modules_import_only_light_project_modules(light):
-    assert TOP_LEVEL[light] <= {"singleshot6d", "singleshot6d.errors", "singleshot6d.resolvers"}
+    assert TOP_LEVEL[light] <= {"singleshot6d", "singleshot6d.core", "singleshot6d.core.errors", "singleshot6d.core.resolvers"}
 
 
-def test_no_import_cycles_at_module_level():
+def test_no_import_cycles_lazy_imports_included():
     state: dict[str, int] = {}
     cycle: list[str] = []
 
     def visit(node: str, path: list[str]) -> bool:
         state[node] = 1
-        for dep in sorted(TOP_LEVEL[node]):
+        for dep in sorted(GRAPH[node]):
             if _is_package_of(dep, node):
                 continue  # a submodule importing its own package's names
             if state.get(dep) == 1:
@@ -134,7 +167,7 @@ def test_no_import_cycles_at_module_level():
         state[node] = 2
         return False
 
-    for name in sorted(TOP_LEVEL):
+    for name in sorted(GRAPH):
         if state.get(name) is None and visit(name, [name]):
             break
     assert cycle == []

@@ -7,7 +7,7 @@ import torch
 
 from singleshot6d.benchmarks import inference
 from singleshot6d.benchmarks.released import released_decode
-from singleshot6d.decode import decode
+from singleshot6d.pose.decode import decode
 
 from conftest import spread_batchnorm_statistics
 
@@ -89,7 +89,7 @@ def _tiny_net():
 
 def test_pytorch_int8_stays_close_to_float32():
     pytest.importorskip("torchao")
-    from singleshot6d.quantize import quantize_pt2e
+    from singleshot6d.predict.quantize import quantize_pt2e
 
     net = _tiny_net()
     images = inference.calibration_images(64)

@@ -158,13 +158,13 @@ def test_default_logger_without_wandb_logs_to_csv_and_says_so(tmp_path, monkeypa
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    from singleshot6d import config
+    from singleshot6d.training import loggers
 
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=[f"paths.output_dir={tmp_path}"])
     GlobalHydra.instance().clear()
-    monkeypatch.setattr(config, "has_module", lambda name: name != "wandb")
-    loggers = config.instantiate_loggers(cfg)
-    assert [type(logger).__name__ for logger in loggers] == ["CSVLogger"]
+    monkeypatch.setattr(loggers, "has_module", lambda name: name != "wandb")
+    made = loggers.instantiate_loggers(cfg)
+    assert [type(logger).__name__ for logger in made] == ["CSVLogger"]
     assert "pip install 'singleshot6d[wandb]'" in caplog.text

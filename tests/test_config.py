@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -11,9 +12,9 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import OmegaConf, open_dict
 
-import singleshot6d.config  # noqa: F401  (registers the config resolvers)
-from singleshot6d.module import PoseModule
-from singleshot6d.trainer import make_trainer
+import singleshot6d.core.resolvers  # noqa: F401  (registers the config resolvers)
+from singleshot6d.training.module import PoseModule
+from singleshot6d.training.trainer import make_trainer
 
 REPO = Path(__file__).resolve().parents[1]
 CONF = REPO / "conf"
@@ -151,10 +152,35 @@ def test_the_demo_caches_its_data_under_a_name_of_its_settings(tmp_path):
     assert data["augment"]["paste_max"] == 2
 
 
+def test_the_input_size_is_the_explicit_one_then_the_test_size_then_the_training_size():
+    from singleshot6d.model.yolo import DEFAULT_INPUT_SIZE, resolve_input_size
+
+    assert resolve_input_size(320, 544, 416) == 320
+    assert resolve_input_size(None, 544, 416) == 544
+    assert resolve_input_size(None, None, 416) == 416
+    assert resolve_input_size() == DEFAULT_INPUT_SIZE == 416
+    with pytest.raises(ValueError, match="multiple of 32"):
+        resolve_input_size(None, 500, 416)
+
+
+def test_a_checkpoints_test_size_is_its_default_input_size(tmp_path):
+    """Checkpoint.spec carries both sizes of the run's data settings; the test size wins."""
+    from singleshot6d.model.checkpoint import Checkpoint
+    from singleshot6d.model.yolo import resolve_input_size
+
+    entry = {"objects": [{"cls": 0, "name": "duck", "control_points": np.zeros((9, 3)).tolist()}],
+             "num_classes": 1, "num_anchors": 1, "width": 0.125}
+    ckpt = tmp_path / "sized.ckpt"
+    torch.save({"singleshot6d": entry, "state_dict": {}, "datamodule_hyper_parameters": {"input_size": 256, "test_size": 320}}, ckpt)
+    spec = Checkpoint(ckpt).spec()
+    assert (spec.input_size, spec.test_size) == (256, 320)
+    assert resolve_input_size(None, spec.test_size, spec.input_size) == 320
+
+
 def test_old_checkpoints_data_settings_are_evaluated_under_the_new_names(tmp_path):
     """A checkpoint written before data.input_size and the synthetic/augment/loader groups: eval.py
     rebuilds its datamodule from the stored flat hyper-parameters, migrated in one place."""
-    from singleshot6d.checkpoint import _stored_input_size, migrate_data_hparams, stored_data_hparams
+    from singleshot6d.model.checkpoint import Checkpoint, migrate_data_hparams
     from singleshot6d.tasks.evaluate import data_config
 
     old = {"root": str(tmp_path / "syn"), "layout": "synthetic", "objects": ["duck"], "class_indices": [0],
@@ -164,7 +190,7 @@ def test_old_checkpoints_data_settings_are_evaluated_under_the_new_names(tmp_pat
            "image_size": 256, "test_size": None, "seed": 5}
     ckpt = tmp_path / "old.ckpt"
     torch.save({"datamodule_hyper_parameters": old}, ckpt)
-    stored = stored_data_hparams(ckpt)
+    stored = Checkpoint(ckpt).data
     assert stored == {"root": old["root"], "layout": "synthetic", "objects": ["duck"], "class_indices": [0],
                       "synthetic": {"num_train": 3, "num_test": 2, "image_size": [160, 120],
                                     "pose": {"span_px": [65, 120], "inplane_deg": 30}},
@@ -173,8 +199,7 @@ def test_old_checkpoints_data_settings_are_evaluated_under_the_new_names(tmp_pat
                       "loader": {"batch_size": 2, "num_workers": 0, "pin_memory": True},
                       "input_size": 256, "test_size": None, "seed": 5}
     assert migrate_data_hparams(stored) == stored  # today's names come back as they are
-    assert _stored_input_size({"datamodule_hyper_parameters": old}) == 256
-    data, origin = data_config(compose_cfg("eval", ["ckpt_path=x"], tmp=tmp_path), str(ckpt))
+    data, origin = data_config(compose_cfg("eval", ["ckpt_path=x"], tmp=tmp_path), stored)
     assert origin == "the checkpoint's training run"
     dm = instantiate(data)
     assert dm.hparams.input_size == 256 and dm.synthetic.num_train == 3 and dm.synthetic.pose["inplane_deg"] == 30

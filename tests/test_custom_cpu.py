@@ -47,7 +47,7 @@ def test_the_recipe_starts_from_the_packaged_trunk():
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    from singleshot6d.checkpoint import build_net
+    from singleshot6d.model.checkpoint import build_net
     from singleshot6d.model.pretrained import TRUNK_PREFIXES, packaged_trunk
 
     GlobalHydra.instance().clear()

@@ -70,11 +70,13 @@ def test_trunk_file_loads_first_layers_and_says_so(tmp_path, caplog):
     assert target.darknet_layers()[DARKNET19_TRUNK_LAYERS - 1] is target.stage2[5]
 
 
-def test_init_weights_argument_loads_a_trunk(tmp_path):
+def test_init_weights_config_loads_a_trunk(tmp_path):
+    from singleshot6d.model.checkpoint import build_net
+
     path = tmp_path / "trunk.weights"
     source = randomised(2)
     save_darknet_weights(source, path, num_layers=DARKNET19_TRUNK_LAYERS)
-    model = YoloPose(width=WIDTH, init_weights=str(path))
+    model = build_net({"width": WIDTH, "init_weights": str(path)}, num_classes=1)
     assert torch.equal(model.stage2[-3].conv.weight, source.stage2[-3].conv.weight)
     assert not torch.equal(model.stage2[-1].conv.weight, source.stage2[-1].conv.weight)
 

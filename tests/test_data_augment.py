@@ -14,7 +14,9 @@ from singleshot6d.data.augment import (
 from singleshot6d.data.linemod import linemod_object, read_linemod
 from singleshot6d.data.meshes import builtin_mesh
 from singleshot6d.data.render import RenderMesh, render
-from singleshot6d.data.synthesize import PoseRanges, scaled_camera, synthesize
+from singleshot6d.data.synthesize import synthesize
+from singleshot6d.data.linemod import scaled_camera
+from singleshot6d.data.poses import PoseRanges
 from singleshot6d.geometry import project
 
 SIZE = (160, 120)

@@ -9,9 +9,10 @@ from singleshot6d.data.bake import (BakeFrame, bake_vertex_colors, fill_unseen, 
                                     record_poses, sample_bilinear, visible_vertices)
 from singleshot6d.data.meshes import builtin_mesh
 from singleshot6d.data.render import RenderMesh, render
-from singleshot6d.data.synthesize import look_at_rotation, scaled_camera
+from singleshot6d.data.linemod import scaled_camera
+from singleshot6d.data.poses import look_at_rotation
 from singleshot6d.geometry import Mesh
-from singleshot6d.raster import render_depth, render_mask
+from singleshot6d.core.raster import render_depth, render_mask
 
 SIZE = (320, 240)
 K = scaled_camera(SIZE)
@@ -56,7 +57,7 @@ def test_render_depth_matches_the_sphere_and_the_silhouette():
 def test_render_depth_keeps_the_nearer_of_two_overlapping_faces():
     pts = np.array([[10, 10], [60, 10], [10, 60], [5, 5], [70, 5], [5, 70]], dtype=float)
     inverse = np.array([1 / 2.0] * 3 + [1 / 1.0] * 3)  # the second triangle at 1 m, in front
-    from singleshot6d.raster import rasterize_depth
+    from singleshot6d.core.raster import rasterize_depth
 
     depth = rasterize_depth(pts, inverse, np.array([[0, 1, 2], [3, 4, 5]]), (80, 80))
     assert depth[20, 20] == pytest.approx(1.0) and depth[66, 6] == pytest.approx(1.0)

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from singleshot6d.data.datamodule import MultiScaleBatchSampler, PoseDataModule, collate
+from singleshot6d.data.batch import MultiScaleBatchSampler, collate
+from singleshot6d.data.datamodule import PoseDataModule
 from singleshot6d.geometry import project
 
 SIZE = (160, 120)

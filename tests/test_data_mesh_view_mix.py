@@ -3,7 +3,7 @@ import pytest
 
 from conftest import small_duck_set
 from singleshot6d.data.datamodule import PoseDataModule
-from singleshot6d.errors import ConfigError
+from singleshot6d.core.errors import ConfigError
 
 
 @pytest.fixture(scope="module")

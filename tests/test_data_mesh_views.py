@@ -13,7 +13,8 @@ from singleshot6d.data.check import check_dataset
 from singleshot6d.data.linemod import read_linemod
 from singleshot6d.data.mesh_views import MANIFEST, ensure_linemod_mesh_views, ensure_mesh_views, views_for_mix
 from singleshot6d.data.pose_prior import estimate_pose_ranges
-from singleshot6d.data.synthesize import PoseRanges, synthesize
+from singleshot6d.data.synthesize import synthesize
+from singleshot6d.data.poses import PoseRanges
 from singleshot6d.geometry import load_mesh
 
 SIZE = (160, 120)

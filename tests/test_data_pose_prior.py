@@ -7,7 +7,8 @@ import pytest
 
 from singleshot6d.data.pose_prior import (azimuth_range, estimate_pose_ranges, inplane_range, pose_angles,
                                           uniform_range)
-from singleshot6d.data.synthesize import PoseRanges, look_at_rotation, pose_ranges, sample_pose, scaled_camera
+from singleshot6d.data.linemod import scaled_camera
+from singleshot6d.data.poses import PoseRanges, look_at_rotation, pose_ranges, sample_pose
 from singleshot6d.geometry import LINEMOD_IMAGE_SIZE, LINEMOD_K, rotation_matrix
 
 

@@ -9,7 +9,8 @@ import pytest
 from singleshot6d.data.bop import bop_object_models, read_bop
 from singleshot6d.data.sample import read_mask
 from singleshot6d.data.linemod import LINEMOD_BOP_IDS, linemod_object, read_label_file, read_linemod, read_occlusion
-from singleshot6d.data.synthesize import scaled_camera, synthesize
+from singleshot6d.data.synthesize import synthesize
+from singleshot6d.data.linemod import scaled_camera
 from singleshot6d.geometry import diameter, load_mesh, project
 
 SIZE = (160, 120)

@@ -7,7 +7,8 @@ import pytest
 
 from singleshot6d.data.meshes import available_objects, builtin_mesh, get_mesh, is_builtin
 from singleshot6d.data.render import RenderMesh, render
-from singleshot6d.data.synthesize import PoseRanges, ensure_synthetic, main, mask_name, pose_ranges, synthesize
+from singleshot6d.data.synthesize import ensure_synthetic, main, mask_name, synthesize
+from singleshot6d.data.poses import PoseRanges, pose_ranges
 from singleshot6d.geometry import diameter, project
 
 SIZE = (160, 120)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from singleshot6d.decode import decode, estimate_poses
+from singleshot6d.pose.decode import decode, estimate_poses
 from singleshot6d.geometry import LINEMOD_K, control_points, project, rotation_matrix
 
 W_IMG, H_IMG = 640, 480
@@ -112,8 +112,8 @@ def test_averaging_across_two_cells_beats_the_best_cell():
     cells = [(0, j, 6, 0, 0.9), (0, j, 7, 0, 0.8)]
     raw = raw_from_points([a_pts, b_pts], cells)
     raw_weak = raw_from_points([a_pts, b_pts], [cells[0], (0, j, 7, 0, 0.4)])
-    best = decode(raw, neighbourhood=False)[0][0]
-    avg = decode(raw)[0][0]
+    best = decode(raw, 1, 1, (W_IMG, H_IMG), neighbourhood=False)[0][0]
+    avg = decode(raw, 1, 1, (W_IMG, H_IMG))[0][0]
     np.testing.assert_allclose(best.points, a_pts, atol=1e-6)
     np.testing.assert_allclose(avg.points, (0.9 * a_pts + 0.8 * b_pts) / 1.7, atol=1e-5)
     assert avg.num_averaged == 2 and avg.cell == (j, 6)
@@ -121,16 +121,16 @@ def test_averaging_across_two_cells_beats_the_best_cell():
     err_avg = np.linalg.norm(avg.points - truth, axis=1).mean()
     assert err_avg < 0.2 * err_best
     # a neighbour below the 0.5 threshold is ignored; the threshold is an argument
-    weak = decode(raw_weak)[0][0]
+    weak = decode(raw_weak, 1, 1, (W_IMG, H_IMG))[0][0]
     np.testing.assert_allclose(weak.points, a_pts, atol=1e-6)
-    assert decode(raw_weak, neighbourhood_threshold=0.3)[0][0].num_averaged == 2
+    assert decode(raw_weak, 1, 1, (W_IMG, H_IMG), neighbourhood_threshold=0.3)[0][0].num_averaged == 2
 
 
 def test_detection_threshold_and_empty_images():
     raw = torch.zeros(2, 20, 13, 13)
     raw[:, 18] = -5.0  # conf 0.0067 everywhere
-    assert decode(raw, detection_threshold=0.01) == [[], []]
-    assert [len(d) for d in decode(raw)] == [1, 1]  # threshold 0: the best cell is always reported
+    assert decode(raw, 1, 1, (W_IMG, H_IMG), detection_threshold=0.01) == [[], []]
+    assert [len(d) for d in decode(raw, 1, 1, (W_IMG, H_IMG))] == [1, 1]  # threshold 0: the best cell is always reported
 
 
 def test_several_instances_per_class_with_nms():
@@ -143,7 +143,7 @@ def test_several_instances_per_class_with_nms():
     # a near-duplicate of instance 1 from the other anchor of its cell must be suppressed
     _, j, i, c, _ = cells[0]
     raw = raw_from_points([p1, p2, p1 + 2.0], cells + [(1, j, i, c, 0.7)], num_anchors=2)
-    kw = dict(num_anchors=2, neighbourhood=False, detection_threshold=0.5)
+    kw = dict(num_classes=1, num_anchors=2, image_size=(W_IMG, H_IMG), neighbourhood=False, detection_threshold=0.5)
     dets = decode(raw, max_per_class=3, **kw)[0]
     assert len(dets) == 2
     np.testing.assert_allclose(dets[0].points, p1, atol=1e-6)
@@ -156,7 +156,7 @@ def test_estimate_poses_recovers_the_pose():
     R, t, pts = _pose_points([0.03, -0.02, 0.75])
     i, j = (pts[0] / [W_IMG, H_IMG] * 13).astype(int)
     raw = raw_from_points([pts], [(0, j, i, 0, 0.9)])
-    dets = decode(raw)
+    dets = decode(raw, 1, 1, (W_IMG, H_IMG))
     for method in ("epnp_lm", "iterative"):
         (det,) = estimate_poses(dets, {0: BOX}, LINEMOD_K, method=method)[0]
         assert det.pnp_ok
@@ -176,7 +176,7 @@ def test_failed_pnp_is_flagged_never_nan():
     nan_raw = raw.clone().view(20, 13, 13)
     nan_raw[4, j, i] = float("nan")
     for bad in (collapsed, nan_raw):
-        (det,) = estimate_poses(decode(bad.view(1, 20, 13, 13), neighbourhood=False), {0: BOX}, LINEMOD_K)[0]
+        (det,) = estimate_poses(decode(bad.view(1, 20, 13, 13), 1, 1, (W_IMG, H_IMG), neighbourhood=False), {0: BOX}, LINEMOD_K)[0]
         assert not det.pnp_ok and det.pnp_reason
         assert np.isfinite(det.R).all() and np.isfinite(det.t).all()
         np.testing.assert_array_equal(det.R, np.eye(3))
@@ -184,10 +184,10 @@ def test_failed_pnp_is_flagged_never_nan():
 
 def test_bad_inputs_raise_clear_errors():
     with pytest.raises(ValueError, match="channels"):
-        decode(torch.zeros(1, 20, 13, 13), num_classes=13, num_anchors=5)
+        decode(torch.zeros(1, 20, 13, 13), num_classes=13, num_anchors=5, image_size=(W_IMG, H_IMG))
     with pytest.raises(ValueError, match="selection"):
-        decode(torch.zeros(1, 20, 13, 13), selection="best")
-    dets = decode(torch.zeros(1, 20, 13, 13))
+        decode(torch.zeros(1, 20, 13, 13), 1, 1, (W_IMG, H_IMG), selection="best")
+    dets = decode(torch.zeros(1, 20, 13, 13), 1, 1, (W_IMG, H_IMG))
     with pytest.raises(ValueError, match="class 0"):
         estimate_poses(dets, {3: BOX}, LINEMOD_K)
     with pytest.raises(ValueError, match="K must be"):

@@ -19,10 +19,11 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.errors import MissingConfigException
 
 from singleshot6d.data.bop import bop_object_models, read_bop
-from singleshot6d.data.datamodule import PoseDataModule, RecordDataset
+from singleshot6d.data.batch import RecordDataset
+from singleshot6d.data.datamodule import PoseDataModule
 from singleshot6d.data.linemod import linemod_object, read_label_file, read_linemod
 from singleshot6d.data.sample import read_mask
-from singleshot6d.errors import RENAMED_KEYS, ConfigError, renamed_key
+from singleshot6d.core.errors import RENAMED_KEYS, ConfigError, renamed_key
 from singleshot6d.geometry import load_mesh
 
 REPO = Path(__file__).resolve().parents[1]
@@ -61,7 +62,7 @@ def _compose(overrides: list[str]):
 
 
 def test_train_config_with_missing_data_root_explains_layout_and_synthetic_fallback(tmp_path):
-    from singleshot6d.config import check_data
+    from singleshot6d.tasks.data_help import check_data
 
     cfg = _compose(["data=linemod", f"data.root={tmp_path / 'nope'}"])
     HydraConfig.instance().set_config(cfg)
@@ -199,7 +200,7 @@ def test_image_listed_but_missing_names_list_file_and_line(duck_dataset_copy):
 
 
 def test_truncated_checkpoint_is_named(tmp_path):
-    from singleshot6d.checkpoint import resolve_checkpoint
+    from singleshot6d.model.checkpoint import resolve_checkpoint
 
     path = tmp_path / "last.ckpt"
     torch.save({"state_dict": {"w": torch.zeros(1000)}}, path)
@@ -211,7 +212,7 @@ def test_truncated_checkpoint_is_named(tmp_path):
 
 @pytest.mark.parametrize("damage", ["truncated", "flipped bytes", "not a zip"])
 def test_damaged_checkpoint_is_named_by_resolve_and_by_ckpt_path_last(tmp_path, damage):
-    from singleshot6d.checkpoint import resolve_checkpoint
+    from singleshot6d.model.checkpoint import resolve_checkpoint
 
     path = tmp_path / "runs" / "a" / "checkpoints" / "last.ckpt"
     path.parent.mkdir(parents=True)

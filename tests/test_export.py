@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 import torch
 
-from singleshot6d.checkpoint import load_checkpoint, model_from_state_dict
-from singleshot6d.export import OnnxPredictor, export_onnx, main
+from singleshot6d.model.checkpoint import Checkpoint, model_from_state_dict
+from singleshot6d.predict.export import OnnxPredictor, export_onnx, main
 from singleshot6d.model import YoloPose, save_darknet_weights
 from singleshot6d.model.fast import FastPredictor
 
@@ -83,7 +83,7 @@ def test_checkpoint_loading_with_net_prefix(tmp_path):
     ckpt = {"state_dict": {f"net.{k}": v for k, v in model.state_dict().items()},
             "hyper_parameters": {"model": {"num_classes": 13, "num_anchors": 5}, "lr": 1e-3}}
     torch.save(ckpt, tmp_path / "m.ckpt")
-    loaded = load_checkpoint(tmp_path / "m.ckpt").eval()
+    loaded = Checkpoint(tmp_path / "m.ckpt").network().eval()
     assert (loaded.num_classes, loaded.num_anchors, loaded.width) == (13, 5, WIDTH)
     x = torch.rand(1, 3, 64, 64)
     with torch.no_grad():
@@ -94,20 +94,20 @@ def test_checkpoint_loading_with_net_prefix(tmp_path):
         model_from_state_dict(model.state_dict())
     ckpt = {"state_dict": ckpt["state_dict"], "singleshot6d": {"num_classes": 13, "num_anchors": 5, "width": WIDTH}}
     torch.save(ckpt, tmp_path / "meta.ckpt")
-    assert load_checkpoint(tmp_path / "meta.ckpt").num_outputs == 160
+    assert Checkpoint(tmp_path / "meta.ckpt").network().num_outputs == 160
     # the architecture the weights do not store comes from the checkpoint's model config
     other = YoloPose(num_classes=13, num_anchors=5, width=WIDTH, leaky_slope=0.3, bn_eps=1e-2).eval()
     other.load_state_dict(model.state_dict())
     net_cfg = {"width": WIDTH, "num_anchors": 5, "leaky_slope": 0.3, "bn_eps": 1e-2}
     torch.save({"state_dict": ckpt["state_dict"], "singleshot6d": {"num_classes": 13, "num_anchors": 5, "net": net_cfg}},
                tmp_path / "arch.ckpt")
-    loaded = load_checkpoint(tmp_path / "arch.ckpt").eval()
+    loaded = Checkpoint(tmp_path / "arch.ckpt").network().eval()
     with torch.no_grad():
         torch.testing.assert_close(loaded(x), other(x), rtol=0, atol=0)
         assert not torch.allclose(loaded(x), model(x))
     torch.save({"state_dict": {"net.foo": torch.zeros(1)}}, tmp_path / "bad.ckpt")
     with pytest.raises(ValueError, match="bad.ckpt.*not a YoloPose"):
-        load_checkpoint(tmp_path / "bad.ckpt")
+        Checkpoint(tmp_path / "bad.ckpt").network()
 
 
 def test_cli_from_weights_and_from_checkpoint(tmp_path, capsys):

@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 import torch
 
-from singleshot6d.decode import decode
+from singleshot6d.pose.decode import decode
 from singleshot6d.model import YoloPose, save_darknet_weights
-from singleshot6d.hardware import FAKE_ENV
+from singleshot6d.core.hardware import FAKE_ENV
 from singleshot6d.model.fast import FastPredictor, fold_batchnorm, resolve_dtype
 
 

@@ -22,12 +22,12 @@ from singleshot6d.geometry import (
     load_mesh,
     project,
     random_rotation,
-    refine_pose_lm,
-    rotation_from_vectors,
     rotation_matrix,
     solve_pnp,
     solve_pnp_batch,
 )
+
+from singleshot6d.core.lm import refine_pose_lm, rotation_from_vectors
 
 
 def brute_diameter(v):

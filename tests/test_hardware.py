@@ -11,9 +11,9 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from singleshot6d import hardware
-from singleshot6d.hardware import FAKE_ENV, choose_precision, cpu_info, peak_gflops
-from singleshot6d.trainer import make_trainer
+from singleshot6d.core import hardware
+from singleshot6d.core.hardware import FAKE_ENV, choose_precision, cpu_info, peak_gflops
+from singleshot6d.training.trainer import make_trainer
 
 
 def test_the_real_probe_describes_this_cpu(monkeypatch):
@@ -37,12 +37,12 @@ def test_auto_precision_follows_the_faked_cpu(monkeypatch, kind, bf16, precision
 
 def test_explicit_precision_wins_and_warns_when_bf16_is_emulated(monkeypatch, caplog):
     monkeypatch.setenv(FAKE_ENV, "avx2")
-    with caplog.at_level(logging.WARNING, logger="singleshot6d.hardware"):
+    with caplog.at_level(logging.WARNING, logger="singleshot6d.core.hardware"):
         assert choose_precision("bf16-mixed", "cpu")[0] == "bf16-mixed"
     assert "emulated" in caplog.text and "10x slower" in caplog.text
     caplog.clear()
     monkeypatch.setenv(FAKE_ENV, "amx")
-    with caplog.at_level(logging.WARNING, logger="singleshot6d.hardware"):
+    with caplog.at_level(logging.WARNING, logger="singleshot6d.core.hardware"):
         assert choose_precision("bf16-mixed", "cpu")[0] == "bf16-mixed"
         assert choose_precision(32, "cpu")[0] == 32
     assert not caplog.text
@@ -79,7 +79,7 @@ def test_make_trainer_resolves_auto_and_logs_why(monkeypatch, caplog, kind, expe
     monkeypatch.setenv(FAKE_ENV, kind)
     cfg = OmegaConf.create({"_target_": "lightning.pytorch.Trainer", "accelerator": "cpu", "precision": "auto",
                             "budget_minutes": None, "budget_calibration_steps": 30, "max_epochs": 1})
-    with caplog.at_level(logging.INFO, logger="singleshot6d.trainer"):
+    with caplog.at_level(logging.INFO, logger="singleshot6d.training.trainer"):
         trainer = make_trainer(cfg, callbacks=[], logger=False)
     assert trainer.precision == expected
     assert "precision" in caplog.text and ("emulated" in caplog.text) == (kind == "avx2")

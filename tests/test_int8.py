@@ -1,4 +1,4 @@
-"""backend=auto and int8 post-training quantization (singleshot6d.quantize, singleshot6d.predict.auto/int8).
+"""backend=auto and int8 post-training quantization (singleshot6d.predict.quantize, singleshot6d.predict.auto/int8).
 
 A tiny width-1/8 network with non-trivial BatchNorm statistics on a few synthetic 160×120 images; nothing
 is trained and nothing is timed. The processor kind is faked with SINGLESHOT6D_CPU.
@@ -15,17 +15,17 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-import singleshot6d.config  # noqa: F401 - registers the config resolvers
-from singleshot6d.checkpoint import object_metadata
+import singleshot6d.core.resolvers  # noqa: F401 - registers the config resolvers
+from singleshot6d.model.checkpoint import ObjectInfo
 from singleshot6d.data.meshes import builtin_mesh
 from singleshot6d.data.sample import read_rgb
-from singleshot6d.decode import decode
-from singleshot6d.export import OnnxPredictor, export_onnx
+from singleshot6d.pose.decode import decode
+from singleshot6d.predict.export import OnnxPredictor, export_onnx
 from singleshot6d.geometry import LINEMOD_K, ObjectModel
-from singleshot6d.hardware import FAKE_ENV
-from singleshot6d.module import PoseModule
+from singleshot6d.core.hardware import FAKE_ENV
+from singleshot6d.training.module import PoseModule
 from singleshot6d.predict import Predictor, backend_name, choose_backend, preprocess, run_predict
-from singleshot6d.quantize import head_nodes, quantize_onnx
+from singleshot6d.predict.quantize import head_nodes, quantize_onnx
 
 from conftest import small_duck_set, spread_batchnorm_statistics
 
@@ -50,7 +50,7 @@ def tiny(tmp_path_factory, data):
     torch.manual_seed(0)
     module = PoseModule(objects=[{"name": "duck"}], net={"width": 0.125}, loss={})
     spread_batchnorm_statistics(module.net)
-    module.metadata = [object_metadata(ObjectModel.from_mesh("duck", 0, builtin_mesh("duck")))]
+    module.metadata = [ObjectInfo.of(ObjectModel.from_mesh("duck", 0, builtin_mesh("duck"))).to_dict()]
     checkpoint = {"state_dict": module.state_dict(),
                   "datamodule_hyper_parameters": {"root": str(data["root"] / "linemod"), "layout": "linemod",
                                                   "objects": ["duck"], "input_size": INPUT,
@@ -133,10 +133,10 @@ def test_int8_stays_close_to_float32_and_is_deterministic(tmp_path, data, tiny):
 def test_calibration_reads_the_checkpoints_training_images_and_names_settings_it_drops(data, tiny, caplog):
     """Evenly spaced training images, preprocessed as the Predictor does; a stored data setting this
     version no longer has is named in a warning, not dropped silently."""
-    from singleshot6d.checkpoint import stored_data_hparams
+    from singleshot6d.model.checkpoint import Checkpoint
     from singleshot6d.predict.int8 import calibration_batches
 
-    stored = stored_data_hparams(tiny["ckpt"])
+    stored = Checkpoint(tiny["ckpt"]).data
     batches = list(calibration_batches(stored, INPUT, 3))
     assert len(batches) == 3 and all(b.shape == (1, 3, INPUT, INPUT) and b.dtype == np.float32 for b in batches)
     assert not np.array_equal(batches[0], batches[-1])  # different images, first and last of the split
@@ -174,7 +174,7 @@ def test_export_torch_int8_then_auto_uses_it_and_it_stays_close_to_float32(tmp_p
     """PyTorch's int8 (PT2E, AOTInductor package): made once by export=torch_int8 (about 20 s for this
     tiny network), preferred by auto over onnxruntime, within the onnxruntime int8 test's bounds."""
     pytest.importorskip("torchao")
-    from singleshot6d.quantize import TorchInt8Predictor
+    from singleshot6d.predict.quantize import TorchInt8Predictor
 
     monkeypatch.setenv(FAKE_ENV, "avx2")
     cache = tmp_path / "cache"
@@ -246,15 +246,15 @@ def test_model_key_hashes_each_file_version_once(tmp_path):
                                         ({"width": 0.125, "num_anchors": 5}, ["duck", "shape_3"])])
 def test_module_spec_is_the_spec_its_checkpoint_reloads_with(tmp_path, net, names):
     """eval.py builds its backend from the loaded module's spec instead of reading the checkpoint again."""
-    from singleshot6d.checkpoint import load_checkpoint_model
+    from singleshot6d.model.checkpoint import Checkpoint
 
     objects = [ObjectModel.from_mesh(n, i, builtin_mesh(n)) for i, n in enumerate(names)]
     module = PoseModule(objects=[{"name": o.name} for o in objects], net=net, loss={})
-    module.metadata = [object_metadata(o) for o in objects]
+    module.metadata = [ObjectInfo.of(o).to_dict() for o in objects]
     checkpoint = {"state_dict": module.state_dict()}
     module.on_save_checkpoint(checkpoint)
     torch.save(checkpoint, tmp_path / "m.ckpt")
-    _, reloaded = load_checkpoint_model(tmp_path / "m.ckpt")
+    reloaded = Checkpoint(tmp_path / "m.ckpt").spec()
     spec = module.model_spec()
     assert spec.input_size is None and (spec.num_classes, spec.num_anchors) == (len(objects), net.get("num_anchors", 1))
     assert spec.to_dict() == reloaded.to_dict()

@@ -7,14 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from singleshot6d.loss import (
-    OCCLUSION_ANCHORS,
-    LossWeights,
-    REDUCTIONS,
-    RegionLoss,
-    centred_iou,
-    confidence_function,
-)
+from singleshot6d.model.anchors import OCCLUSION_ANCHORS, centred_iou
+from singleshot6d.training.loss import REDUCTIONS, RegionLoss
+from singleshot6d.training.targets import LossWeights, confidence_function
 
 CASES = [
     "single_s0_416",
@@ -308,7 +303,7 @@ def test_the_point_loss_key_reaches_the_training_criterion():
     from hydra.core.global_hydra import GlobalHydra
     from omegaconf import OmegaConf
 
-    from singleshot6d.module import PoseModule
+    from singleshot6d.training.module import PoseModule
 
     GlobalHydra.instance().clear()
     conf = Path(__file__).resolve().parents[1] / "conf"

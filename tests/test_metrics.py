@@ -5,29 +5,21 @@ import trimesh
 import cv2
 
 from singleshot6d.geometry import LINEMOD_IMAGE_SIZE as LINEMOD_SIZE, LINEMOD_K, ObjectModel, project, random_rotation, rotation_matrix
+from singleshot6d.core.bop_csv import BopResult, read_bop_csv, write_bop_csv
+from singleshot6d.core.detection import DetectionEvaluator, average_precision, box_iou, detection_box, match_detections
+from singleshot6d.core.raster import is_closed_outward, rasterize_triangles, render_mask
 from singleshot6d.metrics import (
-    BopResult,
-    DetectionEvaluator,
     PoseEvaluator,
     add_error,
     add_errors,
     adds_error,
     adds_errors,
-    average_precision,
-    box_iou,
-    detection_box,
-    is_closed_outward,
     mask_iou,
-    match_detections,
     projection_error,
     projection_errors,
-    rasterize_triangles,
-    read_bop_csv,
-    render_mask,
     rotation_error_deg,
     rotation_errors_deg,
     translation_error,
-    write_bop_csv,
 )
 
 K = LINEMOD_K
@@ -138,7 +130,7 @@ def test_adds_equals_brute_force_on_random_poses_and_a_symmetric_object(duck):
 
 
 def test_cached_model_grid_never_changes_the_result():
-    from singleshot6d.metrics import model_grid
+    from singleshot6d.core.nearest import model_grid
 
     rng = np.random.default_rng(12)
     v = rng.normal(size=(300, 3)) * 0.05
@@ -294,7 +286,7 @@ def test_per_pose_metrics_match_reference(reference):
 
 def _evaluator(reference, symmetric, adds_for_symmetric=True):
     obj = ObjectModel("ref", 0, reference["vertices"], np.zeros((0, 3), int), reference["diameter"], symmetric)
-    ev = PoseEvaluator({0: obj}, adds_for_symmetric=adds_for_symmetric)
+    ev = PoseEvaluator({0: obj}, adds_for_symmetric=adds_for_symmetric, image_size=LINEMOD_SIZE)
     for i, pose in enumerate(zip(*reference["poses"])):
         ev.add(0, reference["K"], *pose, image_key=i)
     return ev
@@ -349,7 +341,7 @@ def test_evaluator_summary_equals_a_per_pose_loop(duck):
         5: ObjectModel("unused", 5, v, f, 0.1),
     }
     data = {0: _perturbed_set(rng, 30), 3: _perturbed_set(rng, 22)}
-    ev = PoseEvaluator(objects)
+    ev = PoseEvaluator(objects, image_size=LINEMOD_SIZE)
     for cls, poses in data.items():
         for i, p in enumerate(poses):
             ev.add(cls, K, *p, image_key=(cls, i))
@@ -399,7 +391,7 @@ def test_evaluator_summary_equals_a_per_pose_loop(duck):
 
 def test_evaluator_identity_poses_give_100_percent(duck):
     v, f = duck
-    ev = PoseEvaluator({0: ObjectModel("duck", 0, v, f, 0.12)})
+    ev = PoseEvaluator({0: ObjectModel("duck", 0, v, f, 0.12)}, image_size=LINEMOD_SIZE)
     rng = np.random.default_rng(11)
     for _ in range(5):
         R = random_rotation(rng)
@@ -414,7 +406,7 @@ def test_evaluator_identity_poses_give_100_percent(duck):
 
 def test_evaluator_rejects_bad_input(duck):
     v, f = duck
-    ev = PoseEvaluator({0: ObjectModel("duck", 0, v, f, 0.12)})
+    ev = PoseEvaluator({0: ObjectModel("duck", 0, v, f, 0.12)}, image_size=LINEMOD_SIZE)
     with pytest.raises(KeyError, match="class 4"):
         ev.add(4, K, np.eye(3), T0)
     with pytest.raises(ValueError, match="both"):
@@ -536,11 +528,12 @@ def test_evaluators_merged_from_shards_equal_one_evaluator(duck):
     v, f = duck
     objects = {0: ObjectModel("duck", 0, v, f, 0.12), 2: ObjectModel("cup", 2, v, f, 0.1, symmetric=True)}
     data = [(cls, p) for cls in objects for p in _perturbed_set(np.random.default_rng(cls), 9)]
-    whole, shards = PoseEvaluator(objects), [PoseEvaluator(objects), PoseEvaluator(objects)]
+    whole, shards = (PoseEvaluator(objects, image_size=LINEMOD_SIZE),
+                     [PoseEvaluator(objects, image_size=LINEMOD_SIZE) for _ in range(2)])
     for i, (cls, p) in enumerate(data):
         whole.add(cls, K, *p, image_key=i)
         shards[i % 2].add(cls, K, *p, image_key=i)
-    merged = PoseEvaluator(objects)
+    merged = PoseEvaluator(objects, image_size=LINEMOD_SIZE)
     merged.merge([s.state() for s in shards])
     assert len(merged) == len(whole) == len(data)
     assert merged.flat_summary() == pytest.approx(whole.flat_summary(), nan_ok=True)

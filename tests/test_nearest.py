@@ -1,13 +1,13 @@
-"""The exact nearest-neighbour search behind ADD-S (singleshot6d.nearest) against brute force."""
+"""The exact nearest-neighbour search behind ADD-S (singleshot6d.core.nearest) against brute force."""
 import dataclasses
 
 import numpy as np
 import pytest
 import trimesh
 
-from singleshot6d import nearest
+from singleshot6d.core import nearest
 from singleshot6d.geometry import random_rotation, rotation_matrix
-from singleshot6d.nearest import nearest_distances, vertex_grid
+from singleshot6d.core.nearest import nearest_distances, vertex_grid
 
 
 def _brute(points, queries):

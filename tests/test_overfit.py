@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 import torch
 
-from singleshot6d.decode import decode, estimate_poses
+from singleshot6d.pose.decode import decode, estimate_poses
 from singleshot6d.geometry import camera_matrix, control_points, project, rotation_matrix
-from singleshot6d.loss import LossWeights, RegionLoss
+from singleshot6d.training.loss import RegionLoss
+from singleshot6d.training.targets import LossWeights
 from singleshot6d.model import YoloPose
 
 SIZE = 128  # image = network input, grid 4
@@ -81,7 +82,7 @@ def test_overfit_two_images(one_thread):
     assert coord < 2e-3
     assert final["tconf_mean"].item() > 0.9
 
-    detections = estimate_poses(decode(out, image_size=(SIZE, SIZE)), {0: POINTS_3D}, K)
+    detections = estimate_poses(decode(out, 1, 1, (SIZE, SIZE)), {0: POINTS_3D}, K)
     for dets, truth, (R, t) in zip(detections, points, POSES):
         (det,) = dets
         assert det.cell == tuple((truth[0] / SIZE * 4).astype(int)[::-1])  # responsible cell (row, col)

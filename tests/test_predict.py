@@ -19,18 +19,17 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-import singleshot6d.config  # noqa: F401 - registers the config resolvers
+import singleshot6d.core.resolvers  # noqa: F401 - registers the config resolvers
 from singleshot6d import predict
 from singleshot6d.predict import cli as predict_cli, sources as predict_sources
 from singleshot6d.data.meshes import builtin_mesh
 from singleshot6d.geometry import LINEMOD_K, ObjectModel, camera_matrix, project
-from singleshot6d.predict import (Camera, CameraFileError, Predictor, TorchBackend, UnreadableImageError,
-                                    camera_from_dict, load_camera, load_checkpoint_model, open_source,
-                                    preprocess, read_image, run_predict)
-from singleshot6d.metrics import read_bop_csv
+from singleshot6d.predict import (Camera, CameraFileError, Checkpoint, Predictor, TorchBackend, UnreadableImageError,
+                                    camera_from_dict, load_camera, open_source, preprocess, read_image, run_predict)
+from singleshot6d.core.bop_csv import read_bop_csv
 from singleshot6d.model import save_darknet_weights
-from singleshot6d.checkpoint import object_metadata
-from singleshot6d.module import PoseModule
+from singleshot6d.model.checkpoint import ObjectInfo
+from singleshot6d.training.module import PoseModule
 
 from conftest import small_duck_set
 
@@ -54,7 +53,7 @@ def tiny(tmp_path_factory):
     folder = tmp_path_factory.mktemp("models")
     torch.manual_seed(0)
     module = PoseModule(objects=[{"name": "duck"}], net={"width": 0.125}, loss={})
-    module.metadata = [object_metadata(ObjectModel.from_mesh("duck", 0, builtin_mesh("duck")))]
+    module.metadata = [ObjectInfo.of(ObjectModel.from_mesh("duck", 0, builtin_mesh("duck"))).to_dict()]
     checkpoint = {"state_dict": module.state_dict()}
     module.on_save_checkpoint(checkpoint)  # the "singleshot6d" metadata entry, as Lightning saves it
     torch.save(checkpoint, folder / "tiny.ckpt")
@@ -62,6 +61,12 @@ def tiny(tmp_path_factory):
     save_darknet_weights(module.net, folder / "trunk.weights", num_layers=18)
     return {"ckpt": folder / "tiny.ckpt", "weights": folder / "tiny.weights",
             "trunk": folder / "trunk.weights", "net": module.net.eval(), "folder": folder}
+
+
+def _network_and_spec(path):
+    checkpoint = Checkpoint(path)
+    spec = checkpoint.spec()
+    return checkpoint.network(), spec
 
 
 def predict_cfg(out_dir: Path, *overrides: str):
@@ -210,7 +215,7 @@ def test_predict_folder_with_checkpoint(tmp_path, data, tiny):
     assert (overlay != read_image(data["files"][0])).any()  # a cuboid was drawn
 
     # the records are the Predictor's output for the same images
-    net, spec = load_checkpoint_model(tiny["ckpt"])
+    net, spec = _network_and_spec(tiny["ckpt"])
     cam = load_camera(data["camera"])
     predictor = Predictor(TorchBackend(net), spec, cam.K, INPUT)
     expected = predictor([read_image(p) for p in data["files"]])
@@ -256,7 +261,7 @@ def test_known_pose_comes_out_in_json_and_csv(tmp_path, data, tiny, monkeypatch)
     from singleshot6d.geometry import rotation_matrix
 
     cam = load_camera(data["camera"])
-    points3d = load_checkpoint_model(tiny["ckpt"])[1].object_points[0]
+    points3d = Checkpoint(tiny["ckpt"]).spec().object_points[0]
     R = rotation_matrix([0.3, -1.0, 0.4], 0.7)
     t = np.array([0.02, -0.015, 0.6])
     points = project(points3d, cam.K, R, t)
@@ -428,7 +433,7 @@ def test_onnx_export_and_backend_match_pytorch(tmp_path, data, tiny):
 
     cam = load_camera(data["camera"])
     images = [read_image(p) for p in data["files"]]
-    net, spec = load_checkpoint_model(tiny["ckpt"])
+    net, spec = _network_and_spec(tiny["ckpt"])
     # a lower neighbourhood threshold makes the 3×3 averaging mix several cells: a stricter comparison
     options = {"detection_threshold": 0.0, "neighbourhood_threshold": 0.05}
     torch_dets = Predictor(TorchBackend(net), spec, cam.K, INPUT, options)(images)
@@ -454,7 +459,7 @@ def test_onnx_export_and_backend_match_pytorch(tmp_path, data, tiny):
 
 def test_fast_backend_matches_eager(tmp_path, data, tiny):
     images = [read_image(p) for p in data["files"]]
-    net, spec = load_checkpoint_model(tiny["ckpt"])
+    net, spec = _network_and_spec(tiny["ckpt"])
     eager = Predictor(TorchBackend(net), spec, LINEMOD_K, INPUT)(images)
     fast_backend = predict.make_backend(net, fast=True, fast_dtype="float32")
     fast = Predictor(fast_backend, spec, LINEMOD_K, INPUT)(images)
@@ -485,7 +490,7 @@ def test_predict_command(tmp_path, data, tiny):
 
 
 def test_benchmark_alias():
-    import singleshot6d.benchmark as alias
+    import singleshot6d.benchmarks.__main__ as alias
     import singleshot6d.benchmarks.inference as bench
 
     assert alias.main is bench.main
@@ -503,7 +508,7 @@ def test_checkpoint_of_a_tiny_training_run(tmp_path, data):
                   tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
     ckpt = tmp_path / "train" / "checkpoints" / "last.ckpt"
-    net, spec = load_checkpoint_model(ckpt)
+    net, spec = _network_and_spec(ckpt)
     assert spec.input_size == 64 and spec.objects[0].name == "duck" and net.width == 0.125
     with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
         cfg = compose("predict", overrides=[f"paths.root_dir={tmp_path}", f"paths.output_dir={tmp_path / 'run'}",

@@ -21,6 +21,13 @@ def randomised(seed: int, **kwargs) -> YoloPose:
     return model
 
 
+def _started(init_weights: str) -> YoloPose:
+    """A network of WIDTH with ``model.init_weights`` loaded."""
+    model = YoloPose(width=WIDTH)
+    load_init_weights(model, init_weights)
+    return model
+
+
 def test_a_lightning_checkpoint_starts_a_model_of_other_classes(tmp_path, caplog):
     source = randomised(0, num_classes=1)
     path = tmp_path / "run.ckpt"
@@ -40,7 +47,7 @@ def test_the_same_classes_copy_everything_and_outputs_match(tmp_path):
     source = randomised(0).eval()
     path = tmp_path / "w.pt"
     torch.save(source.state_dict(), path)
-    target = YoloPose(width=WIDTH, init_weights=str(path)).eval()
+    target = _started(str(path)).eval()
     x = torch.rand(1, 3, 64, 64)
     assert torch.equal(target(x), source(x))
 
@@ -69,7 +76,7 @@ def test_save_trunk_writes_float16_without_the_head_and_loads_back(tmp_path):
     stored = torch.load(tmp_path / "trunk.pt")
     assert not any(k.startswith("head.") for k in stored) and written["tensors"] == len(stored)
     assert stored["fuse.conv.weight"].dtype == torch.float16
-    target = YoloPose(width=WIDTH, init_weights=str(tmp_path / "trunk.pt"))
+    target = _started(str(tmp_path / "trunk.pt"))
     assert torch.allclose(target.fuse.conv.weight, source.fuse.conv.weight.half().float())
 
 
@@ -81,7 +88,7 @@ def test_pretrained_reads_the_packaged_trunk_of_the_width(tmp_path, monkeypatch)
     torch.save(source.state_dict(), tmp_path / "src.pt")
     assert pretrained.main(["--width", str(WIDTH), str(tmp_path / "src.pt")]) == 0
     assert packaged_trunk(WIDTH) == tmp_path / "trunk_w0.125.pt"
-    target = YoloPose(width=WIDTH, init_weights="pretrained")
+    target = _started("pretrained")
     assert torch.allclose(target.stage1[0].conv.weight, source.stage1[0].conv.weight.half().float())
     with pytest.raises(SystemExit):  # nothing is overwritten
         pretrained.main(["--width", str(WIDTH), str(tmp_path / "src.pt")])
@@ -94,5 +101,5 @@ def test_darknet_files_are_read_whatever_their_name_and_torch_files_by_content(t
     save_darknet_weights(source, tmp_path / "darknet19_448.conv.23", num_layers=18)
     torch.save(source.state_dict(), tmp_path / "weights.bin")  # a torch file with no torch suffix
     for name in ("darknet19_448.conv.23", "weights.bin"):
-        target = YoloPose(width=WIDTH, init_weights=str(tmp_path / name))
+        target = _started(str(tmp_path / name))
         assert torch.equal(target.stage1[0].conv.weight, source.stage1[0].conv.weight), name

@@ -211,8 +211,8 @@ class _ConstantMetric(pl.LightningModule):
 def test_last_checkpoint_follows_the_latest_epoch_on_a_plateau(tmp_path):
     from hydra import compose, initialize_config_dir
 
-    from singleshot6d.safety import AtomicCheckpointIO
-    from singleshot6d.config import instantiate_callbacks
+    from singleshot6d.training.safety import AtomicCheckpointIO
+    from singleshot6d.training.loggers import instantiate_callbacks
 
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=[f"paths.output_dir={tmp_path}", f"paths.root_dir={tmp_path}"])
@@ -228,7 +228,7 @@ def test_last_checkpoint_follows_the_latest_epoch_on_a_plateau(tmp_path):
 
 # A RegionLoss whose 3rd call returns a NaN total loss (the guard must skip that step).
 _NAN_ONCE = """
-import singleshot6d.loss as _loss
+import singleshot6d.training.loss as _loss
 _forward, _calls = _loss.RegionLoss.forward, [0]
 def _nan_once(self, *args, **kwargs):
     out = dict(_forward(self, *args, **kwargs))

@@ -22,7 +22,7 @@ SCORES = [10.0, 30.0, 40.0, 25.0, 15.0, 12.0]
 BEST_EPOCH, LAST_EPOCH = 2, 4
 
 _SCORES = f"""
-import singleshot6d.module as _module
+import singleshot6d.training.module as _module
 _log_dict = _module.PoseModule.log_dict
 def _scored(self, metrics, *args, **kwargs):
     if "val/proj5" in metrics:
@@ -36,7 +36,7 @@ _module.PoseModule.log_dict = _scored
 #: the COUNT-th write of checkpoint NAME onto its target: a kill then falls inside that write.
 _STALL_IN_WRITE = """
 import os, time
-import singleshot6d.safety as _safety
+import singleshot6d.training.safety as _safety
 _replace, _writes = os.replace, [0]
 def _stalling(src, dst, *args, **kwargs):
     if os.path.basename(str(dst)) == {name!r}:

@@ -1,4 +1,4 @@
-"""Atomic checkpoint writing and the non-finite loss guard (singleshot6d.safety)."""
+"""Atomic checkpoint writing and the non-finite loss guard (singleshot6d.training.safety)."""
 from __future__ import annotations
 
 import functools
@@ -15,8 +15,8 @@ import lightning as L
 import pytest
 import torch
 
-from singleshot6d.module import PoseModule
-from singleshot6d.safety import AtomicCheckpointIO, NonFiniteLossError, NonFiniteLossGuard, atomic_torch_save
+from singleshot6d.training.module import PoseModule
+from singleshot6d.training.safety import AtomicCheckpointIO, NonFiniteLossError, NonFiniteLossGuard, atomic_torch_save
 
 from test_reliability import _run_until_killed
 
@@ -28,7 +28,7 @@ _CHILD = textwrap.dedent(
     import io, os, sys, time
     from pathlib import Path
     import torch
-    from singleshot6d.safety import AtomicCheckpointIO
+    from singleshot6d.training.safety import AtomicCheckpointIO
 
     path, writer, stall, marker = sys.argv[1:5]
     real_save = torch.save
@@ -119,7 +119,7 @@ def test_checkpoint_io_rejects_remote_paths_and_storage_options(tmp_path):
 
 def test_guard_passes_finite_and_skips_non_finite(caplog):
     guard = NonFiniteLossGuard(max_consecutive=3)
-    with caplog.at_level(logging.WARNING, logger="singleshot6d.safety"):
+    with caplog.at_level(logging.WARNING, logger="singleshot6d.training.safety"):
         assert guard.check(torch.tensor(1.5), step=0) is False
         assert guard.check(torch.tensor(float("nan")), step=1) is True
         assert guard.check(float("inf"), step=2) is True
@@ -223,7 +223,7 @@ def _trainer(tmp_path, **kwargs):
 def test_guard_in_lightning_skips_the_step_and_training_continues(tmp_path, caplog):
     L.seed_everything(0)
     model = _NanOnce(nan_steps=(2,))
-    with caplog.at_level(logging.WARNING, logger="singleshot6d.safety"):
+    with caplog.at_level(logging.WARNING, logger="singleshot6d.training.safety"):
         _trainer(tmp_path, max_epochs=1, callbacks=[_AssertUnchangedAt(2)]).fit(model, _loader())
     assert model.dropped == [2]
     assert model.guard.skipped_total == 1
@@ -367,7 +367,7 @@ def test_non_finite_batch_changes_no_weight_buffer_or_optimizer_state(tmp_path, 
     assert not all(torch.isfinite(b).all() for b in probe.buffers() if b.is_floating_point())
 
     record = _RecordStates()
-    with caplog.at_level(logging.WARNING, logger="singleshot6d.safety"):
+    with caplog.at_level(logging.WARNING, logger="singleshot6d.training.safety"):
         _trainer(tmp_path, max_epochs=1, precision=precision, callbacks=[record]).fit(
             module, torch.utils.data.DataLoader(batches, batch_size=None)
         )
@@ -415,7 +415,7 @@ def test_guard_restores_buffers_when_only_the_statistics_overflow():
 def test_guard_skips_non_finite_outputs_with_a_finite_loss(caplog):
     guard = NonFiniteLossGuard(max_consecutive=3)
     layer = torch.nn.Linear(2, 2)
-    with caplog.at_level(logging.WARNING, logger="singleshot6d.safety"):
+    with caplog.at_level(logging.WARNING, logger="singleshot6d.training.safety"):
         loss = guard.filter(torch.tensor(0.5), layer, outputs={"a": torch.ones(2), "b": [torch.tensor([1.0, float("nan")])]})
     assert float(loss) == 0.0 and guard.consecutive == 1
     assert "loss 0.5 but the network outputs are not finite" in caplog.records[-1].getMessage()
@@ -469,7 +469,7 @@ class _InfGradientAt(_NanOnce):
 def test_guard_drops_an_update_whose_gradients_are_not_finite(tmp_path, caplog):
     L.seed_everything(0)
     model = _InfGradientAt(nan_steps=(2,))
-    with caplog.at_level(logging.WARNING, logger="singleshot6d.safety"):
+    with caplog.at_level(logging.WARNING, logger="singleshot6d.training.safety"):
         _trainer(tmp_path, max_epochs=1, callbacks=[_AssertUnchangedAt(2)]).fit(model, _loader())
     assert model.dropped == [2] and model.guard.skipped_total == 1 and model.guard.consecutive == 0
     assert "finite loss but 1 of 2 gradient tensors are not finite" in caplog.text
@@ -480,7 +480,7 @@ def test_guard_drops_an_update_whose_gradients_are_not_finite(tmp_path, caplog):
 
 
 def test_count_nonfinite_is_exact_for_nan_inf_and_overflowing_sums():
-    from singleshot6d.safety import count_nonfinite
+    from singleshot6d.training.safety import count_nonfinite
 
     big = torch.full((10,), 3e38)  # finite, but its float32 sum overflows: must not be counted
     tensors = [torch.randn(50), big, torch.randn(3, 4), torch.zeros(0)]

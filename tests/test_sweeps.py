@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -119,14 +120,22 @@ def test_eval_last_takes_overrides_over_the_stored_data(confidence_sweep, tmp_pa
     assert "at 96 px" in log and "data.test_size from the command line" in log
 
 
-def test_fps_leaves_out_the_warm_up_images():
-    """test/fps (issue 16, point 2): a slow first batch (warm-up) does not count."""
-    from singleshot6d.module import record_time, stage_fps
+def _evaluation_run():
+    from singleshot6d.evaluation.run import EvaluationRun, EvaluationSettings
+    from singleshot6d.geometry import ObjectModel
 
-    state = {"images": 0, "seconds": 0.0, "timed_images": 0, "timed_seconds": 0.0}
+    cube = np.array([[x, y, z] for x in (-0.05, 0.05) for y in (-0.05, 0.05) for z in (-0.05, 0.05)])
+    objects = {0: ObjectModel("cube", 0, cube, np.zeros((0, 3), dtype=int), 0.17)}
+    return EvaluationRun("test", objects, {0: objects[0].control_points}, "sqpnp_lm",
+                         EvaluationSettings(fps_warmup_images=4), num_overlays=0)
+
+
+def test_fps_leaves_out_the_warm_up_images():
+    """test/fps: a slow first batch (warm-up) does not count."""
+    run = _evaluation_run()
     for seconds in (1.0, 0.5, 0.1, 0.1, 0.1, 0.1):  # batches of 2 images, the first two slow
-        record_time(state, 2, seconds, warmup_images=4)
-    assert state["images"] == 12 and stage_fps(state) == pytest.approx(8 / 0.4)
-    short = {"images": 0, "seconds": 0.0, "timed_images": 0, "timed_seconds": 0.0}
-    record_time(short, 2, 1.0, warmup_images=4)  # too short for a warm-up: every image counts
-    assert stage_fps(short) == pytest.approx(2.0)
+        run.record_time(2, seconds)
+    assert run.images == 12 and run.fps() == pytest.approx(8 / 0.4)
+    short = _evaluation_run()
+    short.record_time(2, 1.0)  # too short for a warm-up: every image counts
+    assert short.fps() == pytest.approx(2.0)

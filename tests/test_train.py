@@ -18,14 +18,14 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import open_dict
 
-from singleshot6d import budget
-from singleshot6d.checkpoint import checkpoint_metadata
-from singleshot6d.loss import RegionLoss
-from singleshot6d.module import PoseModule
-from singleshot6d.safety import NonFiniteLossError
+from singleshot6d.training import budget
+from singleshot6d.model.checkpoint import Checkpoint
+from singleshot6d.training.loss import RegionLoss
+from singleshot6d.training.module import PoseModule
+from singleshot6d.training.safety import NonFiniteLossError
 from singleshot6d.tasks.evaluate import evaluate
 from singleshot6d.tasks.train import train
-from singleshot6d.trainer import make_trainer
+from singleshot6d.training.trainer import make_trainer
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 HEADLINE = ("test/proj5", "test/add10", "test/5cm5deg", "test/iou50")
@@ -100,7 +100,7 @@ def test_two_phase_schedule_switches_at_configured_epoch(trained):
 
 def test_checkpoint_rebuilds_model_without_the_dataset(trained):
     out, _, _ = trained
-    meta = checkpoint_metadata(out / "checkpoints" / "last.ckpt")
+    meta = Checkpoint(out / "checkpoints" / "last.ckpt").entry
     assert meta["num_classes"] == 1 and meta["num_anchors"] == 1 and meta["width"] == 0.125
     obj = meta["objects"][0]
     assert obj["name"] == "duck" and obj["cls"] == 0 and obj["diameter"] > 0
@@ -255,7 +255,7 @@ def test_oracle_predictions_score_every_pose_correct(trained, tiny_data, tmp_pat
     that are the ground-truth points must give 100 % on every metric."""
     from hydra.utils import instantiate
 
-    from singleshot6d.decode import Detection, estimate_poses
+    from singleshot6d.pose.decode import Detection, estimate_poses
 
     _, metrics, logs = trained
     cfg = compose_run("eval", [*tiny_overrides(tiny_data, logs, train=False), f"ckpt_path={metrics['best_checkpoint']}"],

@@ -215,7 +215,7 @@ def test_bop_csv_of_a_linemod_layout_run_of_a_custom_object_is_scoreable(duck_da
 
     A one-epoch network's points are degenerate and PnP refuses them (no CSV row), so its detections
     get a placeholder pose here; the ids under test come from the data and the config."""
-    from singleshot6d.module import PoseModule
+    from singleshot6d.training.module import PoseModule
 
     predict = PoseModule.predict_poses
 

@@ -3,9 +3,10 @@ import cv2
 import numpy as np
 import pytest
 
-from singleshot6d.geometry import LINEMOD_K, ObjectModel, bbox_corners, control_points, project, rotation_matrix
-from singleshot6d.metrics import DetectionEvaluator, PoseEvaluator
-from singleshot6d.viz import (
+from singleshot6d.geometry import LINEMOD_IMAGE_SIZE, LINEMOD_K, ObjectModel, bbox_corners, control_points, project, rotation_matrix
+from singleshot6d.core.detection import DetectionEvaluator
+from singleshot6d.metrics import PoseEvaluator
+from singleshot6d.pose.viz import (
     CUBOID_EDGES,
     GT_COLOR,
     PRED_COLOR,
@@ -97,7 +98,7 @@ def test_curve_plots_write_png(tmp_path):
     rng = np.random.default_rng(1)
     v = rng.normal(size=(200, 3)) * 0.03
     objects = {0: ObjectModel("ape", 0, v, np.zeros((0, 3), int), 0.1), 1: ObjectModel("glue", 1, v, np.zeros((0, 3), int), 0.1, True)}
-    ev = PoseEvaluator(objects)
+    ev = PoseEvaluator(objects, image_size=LINEMOD_IMAGE_SIZE)
     for cls in objects:
         for _ in range(10):
             t = np.array([0, 0, 0.6])
@@ -116,7 +117,7 @@ def test_curve_plots_write_png(tmp_path):
 
 
 def test_cuboids_have_a_dark_outline_and_labels_a_dark_backing():
-    from singleshot6d.viz import OUTLINE_COLOR, draw_label, draw_legend
+    from singleshot6d.pose.viz import OUTLINE_COLOR, draw_label, draw_legend
 
     white = np.full((480, 640, 3), 255, np.uint8)
     pts = _points()
@@ -136,7 +137,7 @@ def test_cuboids_have_a_dark_outline_and_labels_a_dark_backing():
 
 
 def test_pose_axes_point_along_the_rotated_axes():
-    from singleshot6d.viz import AXIS_COLORS, draw_axes
+    from singleshot6d.pose.viz import AXIS_COLORS, draw_axes
 
     image = np.zeros((480, 640, 3), np.uint8)
     out = draw_axes(image, LINEMOD_K, np.eye(3), np.array([0.0, 0.0, 0.6]), length=0.05)
@@ -148,7 +149,7 @@ def test_pose_axes_point_along_the_rotated_axes():
 
 
 def test_curves_mark_the_thresholds(tmp_path, monkeypatch):
-    from singleshot6d import viz
+    from singleshot6d.pose import viz
 
     seen = {}
     original = viz.plot_curves

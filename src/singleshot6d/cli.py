@@ -4,7 +4,7 @@
 The configs ship inside the package (``singleshot6d/conf``), so both run from any folder. Importing
 this module is cheap (Hydra and the config resolvers only): the tasks, Lightning and torch are imported
 when a task runs, so ``--help``, ``--cfg`` and config errors come back quickly. A config error is one
-line on stderr and exit status 1 (:mod:`singleshot6d.errors`); ``HYDRA_FULL_ERROR=1`` shows Hydra's
+line on stderr and exit status 1 (:mod:`singleshot6d.core.errors`); ``HYDRA_FULL_ERROR=1`` shows Hydra's
 full traceback instead.
 """
 from __future__ import annotations
@@ -17,8 +17,8 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import MissingMandatoryValue
 
-import singleshot6d.resolvers  # noqa: F401 - registers the ${s6d.…:} resolvers before Hydra composes
-from singleshot6d.errors import CONF, check_input_paths, check_renamed, config_error_message
+import singleshot6d.core.resolvers  # noqa: F401 - registers the ${s6d.…:} resolvers before Hydra composes
+from singleshot6d.core.errors import CONF, check_input_paths, check_renamed, config_error_message
 
 #: ``config_path`` of the Hydra apps: the packaged ``singleshot6d/conf`` (an absolute folder, so no
 #: ``__init__.py`` is needed there).
@@ -133,7 +133,7 @@ def predict_main() -> Any:
 
 
 def _export_main() -> Any:
-    from singleshot6d.export import main
+    from singleshot6d.predict.export import main
     return main(sys.argv[1:])
 
 
@@ -146,7 +146,7 @@ COMMANDS: dict[str, tuple[Callable[[], Any], str]] = {
     "train": (train_main, "train a model (= python train.py; Hydra overrides, -m for sweeps)"),
     "eval": (eval_main, "evaluate a checkpoint or darknet weights (= python eval.py)"),
     "predict": (predict_main, "poses on images, a video or a webcam (= python predict.py)"),
-    "export": (_export_main, "a checkpoint to ONNX (= python -m singleshot6d.export)"),
+    "export": (_export_main, "a checkpoint to ONNX (= python -m singleshot6d.predict.export)"),
     "check": (_check_main, "check a dataset folder (= python -m singleshot6d.data.check)"),
 }
 

@@ -1,5 +1,5 @@
-"""Pose metrics of the paper (docs/metrics.md) and the evaluator; detection AP (:mod:`singleshot6d.detection`)
-and BOP results CSV I/O (:mod:`singleshot6d.bop_csv`) are re-exported here.
+"""Pose metrics of the paper (docs/metrics.md) and the evaluator. Detection AP is
+:mod:`singleshot6d.core.detection`, the BOP results CSV :mod:`singleshot6d.core.bop_csv`.
 
 Conventions: ``x_cam = R @ x_model + t``; rotations (3,3), translations (3,) in metres, image points
 in pixels, angles in degrees where the name says so. Accuracies are percentages (0–100). Every pose
@@ -14,14 +14,11 @@ from typing import TYPE_CHECKING, Hashable, Mapping, Sequence
 
 import numpy as np
 
-from .geometry import LINEMOD_IMAGE_SIZE, ObjectModel
-from .bop_csv import BOP_HEADER, BopResult, read_bop_csv, write_bop_csv  # noqa: F401 - re-exported
-from .detection import (DetectionEvaluator, average_precision, box_iou, detection_box,  # noqa: F401 - re-exported
-                        match_detections)
+from singleshot6d.geometry import ObjectModel
+from singleshot6d.core.raster import as_vertices, is_closed_outward, render_mask
+
 if TYPE_CHECKING:
-    from .nearest import VertexGrid
-from .raster import (NEAR_PLANE_M, as_vertices, is_closed_outward, rasterize_triangles,  # noqa: F401 - re-exported
-                     render_mask)
+    from singleshot6d.core.nearest import VertexGrid
 
 
 # ----------------------------------------------------------------------------- input checks
@@ -99,45 +96,16 @@ def add_errors(vertices, R_gt, t_gt, R_est, t_est) -> np.ndarray:
     return _norms(_transform(v, R_gt - R_est, t_gt - t_est)).mean(-1)
 
 
-_GRID_CACHE_SIZE = 32
-_grid_cache: dict[tuple, list[VertexGrid]] = {}
-
-
-def model_grid(vertices: np.ndarray) -> VertexGrid:
-    """The nearest-neighbour index (:class:`~singleshot6d.nearest.VertexGrid`) of the model vertices
-    (N,3), built once per distinct vertex array and cached.
-
-    The cache is keyed by the array's shape and three of its vertices and checked against the index's
-    own copy of the points (``np.array_equal``), so an array changed in place, or another mesh that
-    shares those vertices, gets an index of its own points: the cache can make ADD-S faster, never
-    different. At most 32 are kept (least recently used dropped).
-    """
-    from .nearest import vertex_grid  # numba: imported when ADD-S is first needed
-
-    v = as_vertices(vertices)
-    n = len(v)
-    key = (v.shape, v[0].tobytes(), v[n // 2].tobytes(), v[-1].tobytes())
-    bucket = _grid_cache.pop(key, [])
-    grid = next((g for g in bucket if np.array_equal(g.tree.data, v)), None)
-    if grid is None:
-        grid = vertex_grid(v)
-        bucket.append(grid)
-    _grid_cache[key] = bucket  # re-inserted last: dict order is the recency order
-    while len(_grid_cache) > _GRID_CACHE_SIZE:
-        del _grid_cache[next(iter(_grid_cache))]
-    return grid
-
-
 def adds_errors(vertices, R_gt, t_gt, R_est, t_est, grid: VertexGrid | None = None) -> np.ndarray:
     """ADD-S (B,) m: mean over x of min over y ‖(R x + t) − (R̂ y + t̂)‖ (exact nearest neighbour).
 
     The distance is rigid-invariant, so each ground-truth point is mapped into the estimated model
     frame, ``R̂ᵀ (R x + t − t̂)``, and looked up in one index of the model vertices, the same for
-    every pose (:mod:`singleshot6d.nearest`): :func:`model_grid` builds it once per vertex array and
-    caches it. ``grid`` (:func:`~singleshot6d.nearest.vertex_grid` of exactly ``vertices``) overrides
+    every pose (:mod:`singleshot6d.core.nearest`): :func:`~singleshot6d.core.nearest.model_grid` builds it
+    once per vertex array and caches it. ``grid`` (:func:`~singleshot6d.core.nearest.vertex_grid` of exactly ``vertices``) overrides
     the cache.
     """
-    from .nearest import nearest_distances
+    from singleshot6d.core.nearest import model_grid, nearest_distances  # numba: imported when ADD-S is first needed
 
     v = as_vertices(vertices)
     R_gt, t_gt, R_est, t_est = _batch(R_gt, t_gt, R_est, t_est)
@@ -221,7 +189,7 @@ class _Record:
     R_est: np.ndarray | None
     t_est: np.ndarray | None
     image_key: Hashable
-    image_size: tuple[int, int]
+    image_size: tuple[int, int] | None
 
 
 class PoseEvaluator:
@@ -240,7 +208,8 @@ class PoseEvaluator:
             released code, which scored eggbox and glue with plain ADD.
         compute_iou: render silhouettes (the slowest metric, docs/metrics.md); False leaves ``iou50`` None.
             Watertight outward meshes are rendered front faces only (:func:`is_closed_outward`).
-        image_size: default (width, height) px of the silhouettes; ``add`` may override it per pose.
+        image_size: (width, height) px of the silhouettes for the ``add`` calls that give none; the mask
+            IoU (``compute_iou``) needs one of the two.
 
     ``add`` with no estimate (``R_est`` None, or a non-finite one) records a failure: it counts in
     every accuracy (as incorrect) and in ``n_missing``, but not in the mean/median errors, which are
@@ -261,7 +230,7 @@ class PoseEvaluator:
         iou_threshold: float = 0.5,
         adds_for_symmetric: bool = True,
         compute_iou: bool = True,
-        image_size: tuple[int, int] = LINEMOD_IMAGE_SIZE,
+        image_size: tuple[int, int] | None = None,
     ) -> None:
         self.objects = dict(objects)
         self.proj_threshold_px = float(proj_threshold_px)
@@ -273,7 +242,7 @@ class PoseEvaluator:
         self.iou_threshold = float(iou_threshold)
         self.adds_for_symmetric = bool(adds_for_symmetric)
         self.compute_iou = bool(compute_iou)
-        self.image_size = tuple(int(s) for s in image_size)
+        self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         self._records: dict[int, list[_Record]] = {cls: [] for cls in self.objects}
         self._closed: dict[int, bool] = {}
 
@@ -329,6 +298,9 @@ class PoseEvaluator:
             if not (np.isfinite(R_est).all() and np.isfinite(t_est).all()):
                 R_est = t_est = None  # a non-finite estimate is no estimate
         size = self.image_size if image_size is None else (int(image_size[0]), int(image_size[1]))
+        if size is None and self.compute_iou:
+            raise ValueError("PoseEvaluator: the mask IoU needs the image size (width, height) px: give image_size "
+                             "to PoseEvaluator or to add()")
         K = np.asarray(K, dtype=np.float64).reshape(3, 3)
         self._records[cls].append(_Record(K, R_gt, t_gt, R_est, t_est, image_key, size))
 

@@ -212,7 +212,7 @@ def main(argv: list[str] | None = None) -> list[RunResult]:
             print(f"# {name}\n{subprocess.list2cmdline(command)}")
         return []
     from singleshot6d.benchmarks.heldout import ensure_heldout
-    from singleshot6d.hardware import cpu_info
+    from singleshot6d.core.hardware import cpu_info
 
     ensure_heldout(args.root)
     results = []

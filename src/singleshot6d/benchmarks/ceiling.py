@@ -20,7 +20,7 @@ import warnings
 import torch
 
 from singleshot6d.benchmarks.timing import time_ms
-from singleshot6d.hardware import cpu_info, peak_gflops
+from singleshot6d.core.hardware import cpu_info, peak_gflops
 
 
 def measure(size: int = 2048, channels: int = 256, spatial: int = 26, repeats: int = 5) -> list[tuple[str, float]]:

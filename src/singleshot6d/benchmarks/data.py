@@ -24,7 +24,7 @@ import torch
 from singleshot6d.data.augment import Augmentation
 from singleshot6d.data.backgrounds import BackgroundSource, package_photos
 from singleshot6d.data.check.training import SplitRecords, check_records
-from singleshot6d.data.datamodule import RecordDataset
+from singleshot6d.data.batch import RecordDataset
 from singleshot6d.data.linemod import linemod_object, read_linemod
 from singleshot6d.data.synthesize import synthesize
 

@@ -35,10 +35,11 @@ import numpy as np
 from tqdm import tqdm
 
 from singleshot6d.benchmarks.heldout_material import HELDOUT_OBJECT, HeldoutScenery, heldout_mesh
-from singleshot6d.data.linemod import mask_name
+from singleshot6d.data.linemod import label_line, mask_name, scaled_camera
 from singleshot6d.data.render import RenderMesh, render
-from singleshot6d.data.synthesize import (PoseRanges, _write_jpg, _write_png, cached_manifest, label_line,
-                                          sample_pose, scaled_camera)
+from singleshot6d.data.sample import write_jpg, write_mask_png
+from singleshot6d.data.synthesize import cached_manifest
+from singleshot6d.data.poses import PoseRanges, sample_pose
 from singleshot6d.geometry import LINEMOD_IMAGE_SIZE, control_points, diameter, project
 
 MANIFEST = "heldout.json"
@@ -100,8 +101,8 @@ def make_heldout(out: str | Path, settings: HeldoutSettings = HeldoutSettings(),
     for i in tqdm(range(total), desc="held-out set", unit="img", disable=not progress):
         rgb, mask, R, t, quality = scene.frame(np.random.default_rng([settings.seed, 18, i]))
         stem = f"{i:06d}"
-        _write_jpg(folder / "JPEGImages" / f"{stem}.jpg", rgb, quality)
-        _write_png(folder / "mask" / f"{mask_name(stem)}.png", mask)
+        write_jpg(folder / "JPEGImages" / f"{stem}.jpg", rgb, quality)
+        write_mask_png(folder / "mask" / f"{mask_name(stem)}.png", mask)
         (folder / "labels" / f"{stem}.txt").write_text(label_line(0, project(scene.points, K, R, t), size) + "\n")
         lists["train" if i < settings.num_train else "test"].append(f"{out.name}/{HELDOUT_OBJECT}/JPEGImages/{stem}.jpg")
     for split, lines in lists.items():

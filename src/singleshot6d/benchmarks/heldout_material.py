@@ -269,9 +269,10 @@ class HeldoutScenery:
 
 
 def _folder_pictures(folder: Path) -> list[np.ndarray]:
-    from singleshot6d.data.backgrounds import IMAGE_SUFFIXES, _read_rgb
+    from singleshot6d.data.backgrounds import IMAGE_SUFFIXES
+    from singleshot6d.data.sample import read_rgb
 
     files = sorted(p for p in folder.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
     if not files:
         raise ValueError(f"background folder {folder} holds no images ({', '.join(IMAGE_SUFFIXES)})")
-    return [_read_rgb(p, 800) for p in files[:64]]
+    return [read_rgb(p, 800) for p in files[:64]]

@@ -4,9 +4,9 @@
 
 1. single-object model (A = 1, C = 1), batch 1, per input size and backend (the released code's way,
    eager float32 PyTorch, the fast path of :mod:`singleshot6d.model.fast`, onnxruntime float32 and int8;
-   with ``--backends … torch_int8`` PyTorch's int8, :func:`singleshot6d.quantize.package_pt2e`):
+   with ``--backends … torch_int8`` PyTorch's int8, :func:`singleshot6d.predict.quantize.package_pt2e`):
    preprocessing (resize a 640×480 uint8 image, to float), network, decoding
-   (:func:`singleshot6d.decode.decode`, 3×3 averaging on), PnP per object (:func:`singleshot6d.decode.estimate_poses`), end-to-end ms and fps;
+   (:func:`singleshot6d.pose.decode.decode`, 3×3 averaging on), PnP per object (:func:`singleshot6d.pose.decode.estimate_poses`), end-to-end ms and fps;
 2. a 13-class 5-anchor model at one size: end-to-end time against the number of objects 1…13 (PNG
    plot beside the JSON).
 
@@ -26,7 +26,6 @@ import json
 import multiprocessing
 import os
 import platform
-import resource
 import sys
 import tempfile
 from dataclasses import replace
@@ -38,8 +37,8 @@ import torch
 from tqdm import tqdm
 
 from singleshot6d.benchmarks.released import released_decode, released_network, released_poses
-from singleshot6d.benchmarks.timing import time_ms
-from singleshot6d.quantize import TORCHAO_HINT
+from singleshot6d.benchmarks.timing import peak_rss_mib, time_ms
+from singleshot6d.predict.quantize import TORCHAO_HINT
 
 BACKENDS = ("released", "eager", "fast", "onnx", "onnx_int8", "torch_int8")
 #: What runs without ``--backends``: all, less PyTorch's int8 (needs torchao, and compiles for about
@@ -79,22 +78,10 @@ def _posed(detections, object_points, K, rng):
     return out
 
 
-def peak_rss_mib() -> float:
-    """Peak resident memory of this process in MiB (``VmHWM``; ``ru_maxrss`` would include the peak
-    of the parent a spawned child was exec'd from)."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-
-
 def _predictor(backend: str, files: dict, variant: str, width: float, threads: int | None):
     """The raw-head callable of ``backend`` for the ``variant`` ("single"/"multi") model in ``files``."""
     if backend in ("onnx", "onnx_int8"):
-        from singleshot6d.export import OnnxPredictor
+        from singleshot6d.predict.export import OnnxPredictor
 
         return OnnxPredictor(files[f"{variant}_{'int8' if backend == 'onnx_int8' else 'onnx'}"], threads=threads)
     from singleshot6d.model import YoloPose, load_darknet_weights
@@ -117,9 +104,9 @@ def _predictor(backend: str, files: dict, variant: str, width: float, threads: i
 
 
 def _torch_int8(model: torch.nn.Module):
-    """``images → raw head`` through :func:`singleshot6d.quantize.package_pt2e` packages, made on the first
+    """``images → raw head`` through :func:`singleshot6d.predict.quantize.package_pt2e` packages, made on the first
     call at each input size (the benchmark's warm-up calls absorb it) from :func:`calibration_images`."""
-    from singleshot6d.quantize import TorchInt8Predictor, package_pt2e, quantize_pt2e
+    from singleshot6d.predict.quantize import TorchInt8Predictor, package_pt2e, quantize_pt2e
 
     runners: dict[int, TorchInt8Predictor] = {}
     folder = tempfile.TemporaryDirectory(prefix="ss6d-bench-pt2e-")  # removed with the runner
@@ -138,7 +125,7 @@ def bench_backend(backend: str, files: dict, sizes: list[int], object_size: int,
                   width: float, repeats: int, warmup: int, threads: int | None) -> dict:
     """All measurements of one backend (run in a child process): rows per size, rows per object count,
     peak RSS in MiB."""
-    from singleshot6d.decode import decode, estimate_poses
+    from singleshot6d.pose.decode import decode, estimate_poses
     from singleshot6d.geometry import LINEMOD_K
 
     if threads:
@@ -206,11 +193,11 @@ def calibration_images(size: int, seed: int = 0) -> list[np.ndarray]:
 def prepare_models(folder: Path, width: float, weights: str | None, export_size: int, seed: int = 0,
                    int8: bool = True) -> dict:
     """Write the single and multi models as darknet weights and ONNX (and with ``int8`` their int8 QDQ
-    models, :func:`singleshot6d.quantize.quantize_onnx` calibrated on :data:`CALIBRATION_IMAGES` random
+    models, :func:`singleshot6d.predict.quantize.quantize_onnx` calibrated on :data:`CALIBRATION_IMAGES` random
     images) into ``folder``; paths by key."""
-    from singleshot6d.export import export_onnx
+    from singleshot6d.predict.export import export_onnx
     from singleshot6d.model import YoloPose, load_darknet_weights, save_darknet_weights
-    from singleshot6d.quantize import quantize_onnx
+    from singleshot6d.predict.quantize import quantize_onnx
 
     calibration = calibration_images(export_size, seed)
     torch.manual_seed(seed)
@@ -269,7 +256,7 @@ def run(sizes=SIZES, width: float = 1.0, repeats: int = 10, warmup: int = 3, bac
     """Run the benchmark; returns the JSON-able result dict (see the module docstring). ``rounds``:
     the backends run one after the other that many times (interleaved), and each timing is the
     minimum over the rounds (a shared machine's load changes from minute to minute)."""
-    from singleshot6d.hardware import cpu_info, peak_gflops
+    from singleshot6d.core.hardware import cpu_info, peak_gflops
     from singleshot6d.predict.auto import choose_backend
 
     sizes = [int(s) for s in sizes]

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from singleshot6d.quantize import DEFAULT_CALIBRATION
+from singleshot6d.predict.quantize import DEFAULT_CALIBRATION
 
 #: name → (backend, its int8 settings; ``--method`` is added for onnxruntime's)
 VARIANTS = {"head_fp32": ("onnx_int8", {"exclude_head": True}), "all_int8": ("onnx_int8", {"exclude_head": False}),
@@ -56,19 +56,19 @@ def run(ckpt: str, calibration_images: int = 64, variants=None, max_images: int 
         input_size: int | None = None, method: str = DEFAULT_CALIBRATION) -> dict:
     """float32 and int8 ``variants`` of ``ckpt`` on its test split: proj2/5/10/15/20 (%) and the median
     2D projection error (px) of each, and each variant's proj5 drop in points."""
-    from singleshot6d.checkpoint import load_checkpoint_model, stored_data_hparams
+    from singleshot6d.model.checkpoint import Checkpoint
     from singleshot6d.data.datamodule import PoseDataModule
-    from singleshot6d.export import OnnxPredictor
-    from singleshot6d.predict.backends import DEFAULT_INPUT_SIZE
+    from singleshot6d.predict.export import OnnxPredictor
+    from singleshot6d.model.yolo import resolve_input_size
     from singleshot6d.predict.auto import int8_runner
     from singleshot6d.predict.int8 import build_int8, fp32_onnx
     from singleshot6d.predict.predictor import Predictor
 
     variants = default_variants() if variants is None else tuple(variants)
 
-    net, spec = load_checkpoint_model(ckpt)
-    size = int(input_size or spec.input_size or DEFAULT_INPUT_SIZE)
-    hp = stored_data_hparams(ckpt)
+    checkpoint = Checkpoint(ckpt)
+    spec, net, hp = checkpoint.spec(), checkpoint.network(), checkpoint.data
+    size = resolve_input_size(input_size, spec.test_size, spec.input_size)
     data = PoseDataModule(**hp)
     data.setup()
     records = data.records["test"]

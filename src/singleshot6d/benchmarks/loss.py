@@ -22,9 +22,10 @@ import numpy as np
 import torch
 
 from singleshot6d.benchmarks.timing import Timing, time_ms
-from singleshot6d.decode import decode, estimate_poses
+from singleshot6d.pose.decode import decode, estimate_poses
 from singleshot6d.geometry import LINEMOD_IMAGE_SIZE, LINEMOD_K, PNP_METHODS, control_points, project, random_rotation
-from singleshot6d.loss import LossWeights, RegionLoss
+from singleshot6d.training.loss import RegionLoss
+from singleshot6d.training.targets import LossWeights
 
 GRID = 13  # 416 / 32
 BOX = control_points(np.array([[-0.05, -0.04, -0.03], [0.05, 0.04, 0.03]]))

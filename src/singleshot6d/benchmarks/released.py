@@ -5,7 +5,7 @@ head into probabilities with tensor operations, then walked every grid cell and 
 build its box list (its ``get_region_boxes``), and solved PnP one object at a time with OpenCV's
 iterative solver. This module does the same steps with this project's network and head layout
 (docs/method.md, "Head layout"), so the benchmark can report every backend's speed-up against it in
-the same run. It is a timing baseline, not a decoder to use: :mod:`singleshot6d.decode` is the real one.
+the same run. It is a timing baseline, not a decoder to use: :mod:`singleshot6d.pose.decode` is the real one.
 """
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import math
 import numpy as np
 import torch
 
-from singleshot6d.decode import Detection
+from singleshot6d.pose.decode import Detection
 from singleshot6d.geometry import solve_pnp
 from singleshot6d.model.head import BOX_CHANNELS, CONF_CHANNEL, NUM_KEYPOINTS, split_head
 

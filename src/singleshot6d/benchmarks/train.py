@@ -11,7 +11,7 @@ with one object each, per input size and variant:
   unless named with ``--variants`` (emulated bf16 is ~10× slower).
 
 FLOPs are counted once per size with ``torch.utils.flop_counter`` (forward + backward, 2 per
-multiply-add); the peak is :func:`singleshot6d.hardware.peak_gflops`, printed with how it was computed.
+multiply-add); the peak is :func:`singleshot6d.core.hardware.peak_gflops`, printed with how it was computed.
 Variants are timed in interleaved rounds so that a change of the machine's load hits all alike.
 """
 from __future__ import annotations
@@ -27,8 +27,9 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from singleshot6d.benchmarks.loss import _targets
 from singleshot6d.geometry import LINEMOD_IMAGE_SIZE
-from singleshot6d.hardware import cpu_info, peak_gflops
-from singleshot6d.loss import LossWeights, RegionLoss
+from singleshot6d.core.hardware import cpu_info, peak_gflops
+from singleshot6d.training.loss import RegionLoss
+from singleshot6d.training.targets import LossWeights
 from singleshot6d.model import YoloPose
 
 VARIANTS = ("fp32", "fp32_cl", "bf16")

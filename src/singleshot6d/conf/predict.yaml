@@ -17,7 +17,7 @@ defaults:
 task_name: predict
 ckpt_path: null  # a PoseModule .ckpt, or `last` (newest last.ckpt under paths.log_dir/<train_task_name>/)
 weights: null  # a darknet .weights file (full model)
-onnx: null  # an .onnx file written by export=onnx (or python -m singleshot6d.export)
+onnx: null  # an .onnx file written by export=onnx (or python -m singleshot6d.predict.export)
 train_task_name: train
 input: null  # a folder of images (sorted), one image, a video file, or webcam:N
 camera: null  # null: LINEMOD_K (640×480); or a JSON file: {fx, fy, cx, cy} or {K: 3×3} (+ width, height)
@@ -30,7 +30,7 @@ device: cpu  # cpu | cuda (PyTorch backends)
 threads: null  # CPU threads of torch and onnxruntime (null: their defaults; 1 is fastest on a busy machine)
 export: null  # onnx: write <run dir>/model.onnx and model.json; onnx_int8: model_int8.onnx, torch_int8: model_torch_int8.pt2 (+ .json); then exit
 cache_dir: ${paths.log_dir}/cache  # ONNX / int8 models per checkpoint (backend=auto uses a cached int8 model); null: none
-int8:  # export=/backend= onnx_int8 (onnxruntime static QDQ) and torch_int8 (PT2E; the first three keys only) (singleshot6d.quantize)
+int8:  # export=/backend= onnx_int8 (onnxruntime static QDQ) and torch_int8 (PT2E; the first three keys only) (singleshot6d.predict.quantize)
   calibration_images: 64  # training images of the checkpoint's dataset, evenly spaced over the split
   split: null  # null: the checkpoint's training split
   data_root: null  # null: the dataset folder stored in the checkpoint

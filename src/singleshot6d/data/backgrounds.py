@@ -13,13 +13,15 @@ import cv2
 import numpy as np
 from PIL import Image
 
+from singleshot6d.data.sample import read_rgb
+
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
 
 @lru_cache(maxsize=4)
 def _package_photo_arrays(max_side: int) -> tuple[np.ndarray, ...]:
     """The package photos decoded once per process (read-only arrays)."""
-    arrays = tuple(_read_rgb(p, max_side) for p in package_photos())
+    arrays = tuple(read_rgb(p, max_side) for p in package_photos())
     for a in arrays:
         a.setflags(write=False)
     return arrays
@@ -51,27 +53,6 @@ def package_photos(min_side: int = 256) -> list[Path]:
         except OSError:
             continue
     return keep
-
-
-def _read_rgb(path: Path, max_side: int) -> np.ndarray:
-    im = None
-    if path.suffix.lower() == ".png":
-        # 8-bit PNGs through PIL, not libpng through OpenCV: the same pixels (checked on every
-        # scikit-image photo) without libpng's "iCCP: ... invalid rendering intent" warning on stderr
-        try:
-            with Image.open(path) as pil:
-                if pil.mode in ("RGB", "RGBA", "L", "LA", "P"):
-                    im = cv2.cvtColor(np.asarray(pil.convert("RGB")), cv2.COLOR_RGB2BGR)
-        except OSError:
-            pass
-    if im is None:
-        im = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if im is None:
-        raise ValueError(f"cannot decode background image {path}")
-    scale = max_side / max(im.shape[:2])
-    if scale < 1:
-        im = cv2.resize(im, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-    return cv2.cvtColor(im, cv2.COLOR_BGR2RGB)
 
 
 def procedural_texture(rng: np.random.Generator, size: tuple[int, int]) -> np.ndarray:
@@ -142,7 +123,7 @@ class BackgroundSource:
         if rng.random() < self.procedural_fraction:
             source = self.textures[int(rng.integers(len(self.textures)))]
         elif self.files:
-            source = _read_rgb(self.files[int(rng.integers(len(self.files)))], self.max_side)
+            source = read_rgb(self.files[int(rng.integers(len(self.files)))], self.max_side)
         else:
             source = self.photos[int(rng.integers(len(self.photos)))]
         return random_crop(rng, source, size)

@@ -2,7 +2,7 @@
 
 Each training photo with its ground-truth pose (R, t model→camera) and intrinsics K sees part of the
 mesh: the vertices are projected, those in front (their depth within a tolerance of the mesh's own
-z-buffer, :func:`singleshot6d.raster.render_depth`), facing the camera well enough and inside the
+z-buffer, :func:`singleshot6d.core.raster.render_depth`), facing the camera well enough and inside the
 object's mask (when there is one) sample the photo bilinearly, and the colours of the views that saw a
 vertex are combined by their per-channel median (robust to a view whose pose or mask is a little off).
 Vertices that no view saw take the colour of the nearest vertex that was seen.
@@ -19,7 +19,7 @@ import numpy as np
 
 from singleshot6d.data.sample import read_mask, read_rgb
 from singleshot6d.geometry import solve_pnp_batch
-from singleshot6d.raster import render_depth
+from singleshot6d.core.raster import render_depth
 
 #: Default depth tolerance of the visibility test, as a fraction of the object's diameter.
 DEPTH_TOL_FRACTION = 0.015

@@ -1,9 +1,5 @@
-"""``PoseDataModule``: readers → augmentation → multi-scale batches in the layout of docs/ARCHITECTURE.md.
-
-Reproducibility: the batch sampler (main process) draws, from ``seed`` and the epoch number, the
-order, each batch's input size and one seed per item; the item's augmentation uses only that seed.
-So the batches do not depend on the number of workers.
-"""
+"""``PoseDataModule``: readers → augmentation → multi-scale batches (:mod:`singleshot6d.data.batch`) in
+the layout of docs/ARCHITECTURE.md."""
 from __future__ import annotations
 
 import hashlib
@@ -15,200 +11,28 @@ import cv2
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset, Sampler
+from torch.utils.data import DataLoader
 
 from singleshot6d.geometry import ObjectModel, project
-from singleshot6d.data.augment import Augmentation, resize_sample, squash_matrix
-from singleshot6d.camera import Camera, camera_from_config
-from singleshot6d.errors import ConfigError
-from singleshot6d.data.bop import bop_object_models, read_bop, read_models_info
+from singleshot6d.data.augment import Augmentation
+from singleshot6d.data.batch import MultiScaleBatchSampler, RecordDataset, collate, replicas, seed_worker
+from singleshot6d.core.camera import Camera, camera_from_config
+from singleshot6d.core.errors import ConfigError
+from singleshot6d.data.bop import bop_object_models, read_models_info
 from singleshot6d.data.check.training import VALIDATE_MODES, SplitRecords, check_records, enforce
-from singleshot6d.data.linemod import LINEMOD_BOP_IDS, LINEMOD_OBJECTS, linemod_object, read_linemod, read_occlusion
-from singleshot6d.data.records import record_box_sizes
-from singleshot6d.data.sample import FrameRecord, Sample
+from singleshot6d.data.linemod import LINEMOD_BOP_IDS, LINEMOD_OBJECTS, linemod_object, read_occlusion
+from singleshot6d.data.records import open_dataset, record_box_sizes
+from singleshot6d.data.sample import FrameRecord
 from singleshot6d.data.mesh_views import ensure_mesh_views, views_for_mix
+from singleshot6d.model.yolo import resolve_input_size
 from singleshot6d.data.settings import AugmentSettings, LoaderSettings, MeshViewSettings, SyntheticSettings, group
 from singleshot6d.data.synthesize import ensure_synthetic
-from singleshot6d.model.head import LABEL_CLASS, LABEL_COLUMNS, LABEL_POINTS
 
 LAYOUTS = ("synthetic", "linemod", "occlusion", "bop")
 #: Input sizes of multi-scale training (paper): 320, 352, …, 608.
 DEFAULT_TRAIN_SIZES = tuple(range(320, 609, 32))
 
 log = logging.getLogger(__name__)
-
-
-def replicas(num_replicas: int | None = None, rank: int | None = None) -> tuple[int, int]:
-    """(num_replicas, rank): the given values, else ``torch.distributed``'s when it is initialised,
-    else (1, 0); ValueError unless 0 <= rank < num_replicas."""
-    initialised = torch.distributed.is_available() and torch.distributed.is_initialized()
-    if num_replicas is None:
-        num_replicas = torch.distributed.get_world_size() if initialised else 1
-    if rank is None:
-        rank = torch.distributed.get_rank() if initialised else 0
-    if num_replicas < 1 or not 0 <= rank < num_replicas:
-        raise ValueError(f"rank {rank} is not in [0, num_replicas={num_replicas})")
-    return int(num_replicas), int(rank)
-
-
-class MultiScaleBatchSampler(Sampler):
-    """Batches of ``(index, size, item_seed)``: one input ``size`` per batch, drawn from ``sizes`` and
-    kept for ``period`` batches; order (if ``shuffle``), sizes and item seeds come from
-    ``default_rng([seed, epoch])``. The epoch counts calls of ``__iter__`` and is set by
-    :meth:`set_epoch`, which Lightning calls every epoch (through ``.sampler``), so a resumed run
-    sees the same batches as an uninterrupted one.
-
-    Distributed (DDP): every rank draws the same order, sizes and item seeds and takes its share
-    ``order[rank::num_replicas]``, so the ranks' items are disjoint and batch ``b`` has the same size
-    on every rank. ``num_replicas`` / ``rank`` default to ``torch.distributed``'s when it is
-    initialised, else 1 / 0 (then the batches are those of the plain sampler). ``pad`` (training)
-    gives every rank the same number of items, hence of batches, as DDP's gradient all-reduce needs:
-    with ``drop_last`` the last ``num_items % num_replicas`` items of the order are left out, without
-    it the order is wrapped around (a few items seen twice). ``pad=False`` (evaluation) sees every
-    item exactly once over all ranks; the ranks' counts may then differ by one item (and so their
-    batch counts: no collective operation per evaluation step), and every rank needs one item.
-    """
-
-    def __init__(self, num_items: int, batch_size: int, sizes: Sequence[int], period: int = 10,
-                 shuffle: bool = True, drop_last: bool = False, seed: int = 0,
-                 num_replicas: int | None = None, rank: int | None = None, pad: bool = True):
-        if num_items <= 0:
-            raise ValueError("the dataset is empty")
-        if any(int(s) % 32 for s in sizes):
-            raise ValueError(f"input sizes must be multiples of 32, got {list(sizes)}")
-        num_replicas, rank = replicas(num_replicas, rank)
-        if not pad and num_items < num_replicas:
-            raise ValueError(f"{num_items} items for {num_replicas} ranks: every rank needs at least one "
-                             f"(DDP's first evaluation forward syncs buffers on all ranks)")
-        self.num_items, self.batch_size = num_items, batch_size
-        self.sizes, self.period = [int(s) for s in sizes], max(1, int(period))
-        self.shuffle, self.drop_last, self.seed = shuffle, drop_last, seed
-        self.num_replicas, self.rank, self.pad = int(num_replicas), int(rank), pad
-        self.epoch = 0
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = int(epoch)
-
-    @property
-    def sampler(self) -> "MultiScaleBatchSampler":
-        """Itself: Lightning calls ``batch_sampler.sampler.set_epoch(epoch)``."""
-        return self
-
-    @property
-    def num_rank_items(self) -> int:
-        """Items this rank draws per epoch."""
-        if not self.pad:
-            return len(range(self.rank, self.num_items, self.num_replicas))
-        if self.drop_last:
-            return self.num_items // self.num_replicas
-        return -(-self.num_items // self.num_replicas)
-
-    def __len__(self) -> int:
-        full, rest = divmod(self.num_rank_items, self.batch_size)
-        return full + (0 if self.drop_last or rest == 0 else 1)
-
-    def __iter__(self):
-        rng = np.random.default_rng([self.seed, self.epoch])
-        self.epoch += 1
-        order = rng.permutation(self.num_items) if self.shuffle else np.arange(self.num_items)
-        item_seeds = rng.integers(0, 2**63 - 1, size=self.num_items)
-        wrapped = np.resize(order, max(self.num_items, self.num_rank_items * self.num_replicas))
-        mine = wrapped[self.rank :: self.num_replicas][: self.num_rank_items]
-        size = self.sizes[0]
-        for b in range(len(self)):
-            if b % self.period == 0:
-                size = self.sizes[int(rng.integers(len(self.sizes)))]
-            idx = mine[b * self.batch_size : (b + 1) * self.batch_size]
-            yield [(int(i), size, int(item_seeds[i])) for i in idx]
-
-
-class RecordDataset(Dataset):
-    """Items (dicts, see :func:`collate`) of a list of :class:`FrameRecord`.
-
-    Indexed by ``(index, size, item_seed)`` (from :class:`MultiScaleBatchSampler`) or by an int
-    (size ``default_size``, seed = index). ``augmentation`` None gives the plain resize.
-    """
-
-    def __init__(self, records: list[FrameRecord], default_size: int = 416, max_objects: int = 50,
-                 augmentation: Augmentation | None = None, donors: list[FrameRecord] | None = None):
-        self.records = records
-        self.default_size = default_size
-        self.max_objects = max_objects
-        self.augmentation = augmentation
-        self.donors = donors or []
-        self.load_masks = augmentation is not None and (
-            augmentation.backgrounds is not None or augmentation.paste_max > 0
-        )
-
-    def __len__(self) -> int:
-        return len(self.records)
-
-    def _donor(self, rng: np.random.Generator) -> Sample:
-        return self.donors[int(rng.integers(len(self.donors)))].load(masks=True)
-
-    def __getitem__(self, key) -> dict:
-        index, size, item_seed = key if isinstance(key, tuple) else (key, self.default_size, key)
-        record = self.records[index]
-        sample = record.load(masks=self.load_masks)
-        if len(sample.objects) > self.max_objects:
-            raise ValueError(f"{record.image_path}: {len(sample.objects)} objects, more than max_objects={self.max_objects}")
-        original = sample.size
-        if self.augmentation is None:
-            out = resize_sample(sample, size)
-        else:
-            rng = np.random.default_rng(item_seed)
-            out = self.augmentation(sample, rng, size, self._donor if self.donors else None)
-        return to_item(out, original, self.max_objects)
-
-
-def to_item(sample: Sample, original_size: tuple[int, int], max_objects: int) -> dict:
-    """Batch entry of a sample squashed to (S,S): points normalised in the (virtual) original frame.
-
-    The squashed sample's points p_s relate to that frame by the inverse squash; K is brought back too.
-    """
-    S = sample.image.shape[0]
-    unsquash = np.linalg.inv(squash_matrix(original_size, (S, S)))
-    width, height = original_size
-    targets = np.zeros((max_objects, LABEL_COLUMNS), dtype=np.float32)
-    targets[:, LABEL_CLASS] = -1
-    R = np.full((max_objects, 3, 3), np.nan)
-    t = np.full((max_objects, 3), np.nan)
-    for k, o in enumerate(sample.objects):
-        frame = o.points @ unsquash[:2, :2].T + unsquash[:2, 2]
-        targets[k, LABEL_CLASS] = o.cls
-        targets[k, LABEL_POINTS] = (frame / np.array([width, height])).reshape(-1)
-        if o.R is not None and o.t is not None:
-            R[k], t[k] = o.R, o.t
-    image = torch.from_numpy(np.multiply(sample.image, np.float32(1 / 255), dtype=np.float32)).permute(2, 0, 1)
-    return {
-        "image": image,
-        "targets": torch.from_numpy(targets),
-        "K": torch.from_numpy(unsquash @ sample.K),
-        "image_size": torch.tensor([width, height]),
-        "R": torch.from_numpy(R),
-        "t": torch.from_numpy(t),
-        "meta": {"path": sample.path, "scene_id": sample.scene_id, "im_id": sample.im_id},
-    }
-
-
-def collate(items: list[dict]) -> dict:
-    """Stack items into the batch of docs/ARCHITECTURE.md (``meta`` stays a list of dicts)."""
-    sizes = {tuple(i["image"].shape) for i in items}
-    if len(sizes) != 1:
-        raise ValueError(f"a batch mixes image sizes {sorted(sizes)}")
-    batch = {k: torch.stack([i[k] for i in items]) for k in ("image", "targets", "K", "image_size", "R", "t")}
-    batch["meta"] = [i["meta"] for i in items]
-    return batch
-
-
-def seed_worker(worker_id: int) -> None:
-    """DataLoader ``worker_init_fn``: numpy's global RNG from torch's per-worker seed (the pipeline
-    itself uses only the per-item seeds; torch already runs one thread per worker).
-
-    OpenCV's thread pool must not be touched in a forked worker (``cv2.setNumThreads`` there can
-    deadlock); :meth:`PoseDataModule._loader` sets one OpenCV thread in the parent before forking.
-    """
-    np.random.seed(torch.initial_seed() % 2**32)
 
 
 class PoseDataModule(L.LightningDataModule):
@@ -236,8 +60,8 @@ class PoseDataModule(L.LightningDataModule):
         val_max_images: validate on this many images, evenly spaced over the split (None: all);
             the number kept and left out is logged.
         allow_missing_masks: linemod and BOP layouts: objects without a mask file are an error
-            (False) or used without mask, their number logged (True); see :func:`read_linemod`,
-            :func:`read_bop`.
+            (False) or used without mask, their number logged (True); see
+            :func:`~singleshot6d.data.linemod.read_linemod`, :func:`~singleshot6d.data.bop.read_bop`.
         bop_targets: BOP targets file under ``root`` (e.g. ``test_targets_bop19.json``) selecting
             the val/test images (None: every image of the split).
         occlusion_folder: the LINEMOD object folder holding the Occlusion split.
@@ -258,7 +82,7 @@ class PoseDataModule(L.LightningDataModule):
         camera: the intrinsics of every image: ``"fx,fy,cx,cy"``, a list of those 4 numbers, or a
             camera JSON file (``{fx, fy, cx, cy}``, ``{K}`` or BOP ``{cam_K}``, optionally ``width`` and
             ``height``), as ``predict.py camera=`` and the checker's ``--camera`` take
-            (:func:`singleshot6d.camera.camera_from_config`). None: a synthetic dataset's manifest
+            (:func:`singleshot6d.core.camera.camera_from_config`). None: a synthetic dataset's manifest
             camera, LINEMOD's camera for the LINEMOD layouts, each image's ``cam_K`` for BOP.
         validate: ``strict`` (default): check the records of every split with the data checker's
             rules at setup (:mod:`singleshot6d.data.check.training`) and raise
@@ -471,11 +295,11 @@ class PoseDataModule(L.LightningDataModule):
 
     def _read_split(self, which: str) -> list[FrameRecord]:
         split = self._split_name(which)
+        allow = self.hp.allow_missing_masks
         if self.layout == "bop":
-            targets = self.hp.bop_targets if which != "train" else None
-            records = read_bop(self.root, split, self._objects, self.hp[f"{which}_scenes"], targets=targets,
-                               allow_missing_masks=self.hp.allow_missing_masks)
-            self._sources[which] = [(str(self.root / split), len(records))]
+            records, self._sources[which] = open_dataset(
+                self.root, "bop", split, models=self._objects, scenes=self.hp[f"{which}_scenes"],
+                targets=self.hp.bop_targets if which != "train" else None, allow_missing_masks=allow)
             if self.camera is not None:  # data.camera replaces every image's cam_K; the points follow the poses
                 for r in records:
                     r.K = self.camera.K.copy()
@@ -484,20 +308,17 @@ class PoseDataModule(L.LightningDataModule):
             return records
         root = self._linemod_root()
         K = self.camera.K if self.camera is not None else np.array(self._manifest["K"]) if self._manifest else None
-        kwargs = {"K": K} if K is not None else {}
         if split.endswith("occlusion"):
             folder = (self._manifest or {}).get("occlusion_folder") or self.hp.occlusion_folder
             models = {s: self._objects[c] for s, c in self._stored_cls.items()}
             # a synthetic set's multi-object frames are BOP scene 0 of its BOP copy; real ones lmo's (2)
             scene = 0 if self._manifest else None
-            records = read_occlusion(root, models, folder=folder, split=split, scene_id=scene, **kwargs)
+            records = read_occlusion(root, models, folder=folder, split=split, scene_id=scene,
+                                     **({} if K is None else {"K": K}))
             self._sources[which] = [(str(root / folder / f"{split}.txt"), len(records))]
             return records
-        records, self._sources[which] = [], []
-        for m in self._objects.values():
-            read = read_linemod(root, m.name, split, m, allow_missing_masks=self.hp.allow_missing_masks, **kwargs)
-            self._sources[which].append((str(root / m.name / f"{split}.txt"), len(read)))
-            records += read
+        records, self._sources[which] = open_dataset(root, "linemod", split, models=self._objects, K=K,
+                                                     allow_missing_masks=allow)
         return records
 
     # ------------------------------------------------------------------ public properties
@@ -534,7 +355,7 @@ class PoseDataModule(L.LightningDataModule):
         hp = self.hp
         records = self.records[which]
         train = which == "train"
-        size = hp.input_size if train or not hp.test_size else hp.test_size
+        size = hp.input_size if train else resolve_input_size(None, hp.test_size, hp.input_size)
         sizes = list(hp.train_sizes) if train and hp.multiscale else [size]
         dataset = RecordDataset(records, size, hp.max_objects,
                                 self.augmentation() if train else None,

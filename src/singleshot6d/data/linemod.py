@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from singleshot6d.geometry import LINEMOD_K, ObjectModel, load_mesh
+from singleshot6d.geometry import LINEMOD_IMAGE_SIZE, LINEMOD_K, ObjectModel, load_mesh
 from singleshot6d.data.sample import FrameRecord, ObjectRecord, image_size as read_image_size
 from singleshot6d.model.head import LABEL_COLUMNS, label_points
 
@@ -243,3 +243,26 @@ def _pixels(row: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 def _frame_id(path: Path) -> int:
     digits = "".join(ch for ch in path.stem if ch.isdigit())
     return int(digits) if digits else 0
+
+
+def scaled_camera(image_size: tuple[int, int]) -> np.ndarray:
+    """LINEMOD_K scaled from 640×480 to ``image_size`` (width, height)."""
+    sx = image_size[0] / LINEMOD_IMAGE_SIZE[0]
+    sy = image_size[1] / LINEMOD_IMAGE_SIZE[1]
+    return np.diag([sx, sy, 1.0]) @ LINEMOD_K
+
+
+def label_line(cls: int, points: np.ndarray, image_size: tuple[int, int], order=None) -> str:
+    """A singleshotpose label line: class, 9 points and the corner box ranges, normalised by the image size."""
+    width, height = image_size
+    norm = points / np.array([width, height])
+    lo, hi = norm[1:].min(axis=0), norm[1:].max(axis=0)
+    stored = norm if order is None else _to_stored_order(norm, order)
+    values = list(stored.reshape(-1)) + [hi[0] - lo[0], hi[1] - lo[1]]
+    return f"{cls} " + " ".join(f"{v:.6f}" for v in values)
+
+
+def _to_stored_order(fixed: np.ndarray, order) -> np.ndarray:
+    stored = np.empty_like(fixed)
+    stored[list(order)] = fixed
+    return stored

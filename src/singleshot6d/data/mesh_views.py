@@ -32,7 +32,8 @@ from singleshot6d.data.bake import bake_vertex_colors, frames_from_records, has_
 from singleshot6d.data.linemod import linemod_object, read_linemod
 from singleshot6d.data.pose_prior import estimate_pose_ranges
 from singleshot6d.data.sample import FrameRecord
-from singleshot6d.data.synthesize import PoseRanges, cached_manifest, pose_ranges, synthesize
+from singleshot6d.data.synthesize import cached_manifest, synthesize
+from singleshot6d.data.poses import PoseRanges, pose_ranges
 from singleshot6d.geometry import LINEMOD_K, Mesh, ObjectModel, diameter, load_mesh
 
 log = logging.getLogger(__name__)

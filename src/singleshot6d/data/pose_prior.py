@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from singleshot6d.data.synthesize import PoseRanges, look_at_rotation
+from singleshot6d.data.poses import PoseRanges, look_at_rotation
 from singleshot6d.geometry import LINEMOD_IMAGE_SIZE
 
 #: Largest gap (degrees) between the azimuths of the labels below which they count as the full circle.

@@ -1,41 +1,17 @@
-"""Facts about reader records that need no config: reading a dataset folder by layout, and the 2D box
-sizes of its objects (for k-means anchors and the datamodule).
-"""
+"""Reading a dataset folder by layout (:func:`open_dataset`) and the 2D box sizes of its objects (for
+k-means anchors and the datamodule)."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
 from singleshot6d.data.bop import read_bop
 from singleshot6d.data.linemod import read_linemod
 from singleshot6d.data.sample import FrameRecord
-from singleshot6d.model.head import NUM_KEYPOINTS
-
-#: Which control points span an object's 2D box: the 8 corners (label files) or all 9.
-BOX_POINTS = ("corners", "all")
-
-
-def box_sizes(
-    points_px: np.ndarray, image_sizes: np.ndarray, grid: int = 13, points: str = "corners"
-) -> np.ndarray:
-    """(w, h) in grid cells (N,2) of the tight boxes of control points (N,9,2) px.
-
-    ``image_sizes`` (N,2) or (2,) original (width, height); ``points``: ``"corners"`` (the 8 projected
-    corners, as in the label files) or ``"all"`` (all 9 points, as the released multi-object code).
-    Use the same choice as :class:`singleshot6d.loss.RegionLoss` ``anchor_box_points``.
-    """
-    if points not in BOX_POINTS:
-        raise ValueError(f"points must be one of {BOX_POINTS}, got {points!r}")
-    p = np.asarray(points_px, dtype=np.float64)
-    if p.ndim != 3 or p.shape[1:] != (NUM_KEYPOINTS, 2):
-        raise ValueError(f"control points must be (N,9,2) px, got shape {p.shape}")
-    p = p[:, 1:] if points == "corners" else p
-    size = np.broadcast_to(np.asarray(image_sizes, dtype=np.float64), (len(p), 2))
-    extent = p.max(1) - p.min(1)
-    return extent / size * grid
-
+from singleshot6d.geometry import ObjectModel
+from singleshot6d.model.anchors import box_sizes
 
 def record_box_sizes(records: Iterable, grid: int = 13, points: str = "corners") -> np.ndarray:
     """Box sizes (N,2) in grid cells of every object of reader records (``FrameRecord`` or ``Sample``)."""
@@ -50,25 +26,38 @@ def record_box_sizes(records: Iterable, grid: int = 13, points: str = "corners")
     return box_sizes(np.stack(pts), np.array(sizes), grid, points)
 
 
-def read_records(root: str | Path, layout: str, split: str | None = None, objects: Sequence[str] | None = None,
-                 allow_missing_masks: bool = False) -> list[FrameRecord]:
-    """The frame records of a dataset folder without a config: ``layout`` ``"linemod"`` (the object
-    folders ``objects``, default every folder with a ``<split>.txt``) or ``"bop"``; ``split`` default
-    ``train``. ``allow_missing_masks``: as :func:`~singleshot6d.data.linemod.read_linemod`."""
+def open_dataset(root: str | Path, layout: str, split: str | None = None, objects: Sequence[str] | None = None, *,
+                 models: Mapping[int, ObjectModel] | None = None, K: np.ndarray | None = None,
+                 scenes: list[int] | None = None, targets: str | None = None,
+                 allow_missing_masks: bool = False) -> tuple[list[FrameRecord], list[tuple[str, int]]]:
+    """The frame records of one split of a dataset folder, and where they came from (file or folder,
+    number of records): the one way both the datamodule and the anchors read a dataset.
+
+    ``layout`` ``"linemod"``: the object folders ``models`` (class → model: records carry its class),
+    else the folders named ``objects``, else every folder with a ``<split>.txt``; ``K`` (3,3) the
+    camera of every image (default the LINEMOD camera). ``"bop"``: ``root/split`` (``scenes``, the
+    ``targets`` file; ``models`` for the classes). ``split`` default ``train``; ``allow_missing_masks``:
+    as :func:`~singleshot6d.data.linemod.read_linemod`.
+    """
     split = split or "train"
-    if layout == "linemod":
-        folder = Path(root)
-        if not folder.is_dir():
-            raise FileNotFoundError(f"LINEMOD root not found: {root}")
-        names = list(objects) if objects else sorted(p.name for p in folder.iterdir() if (p / f"{split}.txt").is_file())
-        if not names:
-            raise FileNotFoundError(
-                f"{root}: no object folder holds a {split}.txt (LINEMOD layout <root>/<obj>/{split}.txt)"
-            )
-        records = []
-        for name in names:
-            records += read_linemod(root, name, split, allow_missing_masks=allow_missing_masks)
-        return records
+    root = Path(root)
     if layout == "bop":
-        return read_bop(root, split, allow_missing_masks=allow_missing_masks)
-    raise ValueError(f"layout must be 'linemod' or 'bop', got {layout!r}")
+        records = read_bop(root, split, dict(models) if models else None, scenes, targets=targets,
+                           allow_missing_masks=allow_missing_masks)
+        return records, [(str(root / split), len(records))]
+    if layout != "linemod":
+        raise ValueError(f"layout must be 'linemod' or 'bop', got {layout!r}")
+    if not root.is_dir():
+        raise FileNotFoundError(f"LINEMOD root not found: {root}")
+    folders = ([(m.name, m) for m in models.values()] if models else
+               [(name, None) for name in (objects or sorted(p.name for p in root.iterdir()
+                                                             if (p / f"{split}.txt").is_file()))])
+    if not folders:
+        raise FileNotFoundError(f"{root}: no object folder holds a {split}.txt (LINEMOD layout <root>/<obj>/{split}.txt)")
+    records, sources = [], []
+    camera = {} if K is None else {"K": K}
+    for name, model in folders:
+        read = read_linemod(root, name, split, model, allow_missing_masks=allow_missing_masks, **camera)
+        sources.append((str(root / name / f"{split}.txt"), len(read)))
+        records += read
+    return records, sources

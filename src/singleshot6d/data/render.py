@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from singleshot6d.geometry import Mesh
-from singleshot6d.raster import is_closed
+from singleshot6d.core.raster import is_closed
 
 _SHIFT = 4  # fillPoly fractional bits: coordinates in 1/16 px
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from PIL import Image
 
 from singleshot6d.geometry import solve_pnp
 
@@ -109,9 +110,41 @@ def _imread(path: str | Path, flags: int, what: str) -> np.ndarray:
     return image
 
 
-def read_rgb(path: str | Path) -> np.ndarray:
-    """uint8 (H,W,3) RGB image; FileNotFoundError / ValueError naming the file."""
-    return cv2.cvtColor(_imread(path, cv2.IMREAD_COLOR, "image"), cv2.COLOR_BGR2RGB)
+def read_rgb(path: str | Path, max_side: int | None = None) -> np.ndarray:
+    """uint8 (H,W,3) RGB image, the one image reader; FileNotFoundError / ValueError naming the file.
+
+    ``max_side``: shrink (area interpolation) so that the longer side is at most this many px. 8-bit
+    PNGs are read through PIL, not libpng through OpenCV: the same pixels (checked on every
+    scikit-image photo) without libpng's "iCCP: ... invalid rendering intent" warning on stderr.
+    """
+    rgb = _read_png_with_pil(Path(path)) if Path(path).suffix.lower() == ".png" else None
+    if rgb is None:
+        rgb = cv2.cvtColor(_imread(path, cv2.IMREAD_COLOR, "image"), cv2.COLOR_BGR2RGB)
+    scale = 1.0 if max_side is None else max_side / max(rgb.shape[:2])
+    if scale < 1:
+        rgb = cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    return rgb
+
+
+def _read_png_with_pil(path: Path) -> np.ndarray | None:
+    try:
+        with Image.open(path) as pil:
+            if pil.mode in ("RGB", "RGBA", "L", "LA", "P"):
+                return np.asarray(pil.convert("RGB"))
+    except OSError:
+        pass
+    return None
+
+
+def read_rgb_of_size(path: str | Path | None, size: tuple[int, int]) -> np.ndarray | None:
+    """:func:`read_rgb` of ``path`` if it names a readable image of ``size`` (width, height), else None."""
+    if not path or not Path(str(path)).is_file():
+        return None
+    try:
+        rgb = read_rgb(path)
+    except ValueError:
+        return None
+    return rgb if (rgb.shape[1], rgb.shape[0]) == tuple(size) else None
 
 
 def read_mask(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
@@ -120,6 +153,18 @@ def read_mask(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndar
     if shape is not None and mask.shape != tuple(shape):
         raise ValueError(f"mask {path} is {mask.shape[1]}x{mask.shape[0]}, image is {shape[1]}x{shape[0]}")
     return mask > 127
+
+
+def write_mask_png(path: Path, mask: np.ndarray) -> None:
+    """A 0/255 mask as a 1-bit PNG (reads back as 0/255 grey; written faster than 8-bit, docs/data.md)."""
+    if not cv2.imwrite(str(path), mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_BILEVEL, 1, cv2.IMWRITE_PNG_COMPRESSION, 1]):
+        raise OSError(f"cannot write {path}")
+
+
+def write_jpg(path: Path, rgb: np.ndarray, quality: int) -> None:
+    """An RGB uint8 (H,W,3) image as a JPEG of ``quality`` (0–100)."""
+    if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality]):
+        raise OSError(f"cannot write {path}")
 
 
 def image_size(path: str | Path) -> tuple[int, int]:

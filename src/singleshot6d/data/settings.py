@@ -10,8 +10,8 @@ from typing import Any, TypeVar
 
 from singleshot6d.data.augment import Augmentation
 from singleshot6d.data.backgrounds import BackgroundSource
-from singleshot6d.data.synthesize import pose_ranges
-from singleshot6d.errors import ConfigError, check_keys
+from singleshot6d.data.poses import pose_ranges
+from singleshot6d.core.errors import ConfigError, check_keys
 
 T = TypeVar("T")
 
@@ -36,7 +36,7 @@ class SyntheticSettings(_Group):
     ``meshes``: {name: mesh file} for objects that are not built in, ``mesh_scale`` its unit → metres;
     ``image_size``: (width, height) px of the rendered images; ``backgrounds``: a folder of background
     photos (None: package photos + procedural textures); ``pose``: the
-    :class:`~singleshot6d.data.synthesize.PoseRanges` fields (None: their defaults)."""
+    :class:`~singleshot6d.data.poses.PoseRanges` fields (None: their defaults)."""
 
     num_train: int = 1500
     num_test: int = 200
@@ -116,7 +116,7 @@ class MeshViewSettings(_Group):
 
 def group(cls: type[T], values: Mapping[str, Any] | T | None, what: str) -> T:
     """``cls`` from the mapping ``values`` (None: the defaults; an instance is returned as is);
-    :class:`~singleshot6d.errors.ConfigError` for a value that is no mapping or a key ``cls`` lacks,
+    :class:`~singleshot6d.core.errors.ConfigError` for a value that is no mapping or a key ``cls`` lacks,
     named as ``what``.KEY."""
     if values is None:
         return cls()

@@ -28,25 +28,24 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
 from singleshot6d.geometry import (
     LINEMOD_IMAGE_SIZE,
-    LINEMOD_K,
     Mesh,
     bbox_2d,
     control_points,
     diameter,
     project,
-    rotation_matrix,
 )
-from singleshot6d.camera import camera_from_config
+from singleshot6d.core.camera import camera_from_config
 from singleshot6d.data.backgrounds import BackgroundSource
-from singleshot6d.data.linemod import OCCLUSION_ORDER, mask_name
+from singleshot6d.data.linemod import OCCLUSION_ORDER, label_line, mask_name, scaled_camera
 from singleshot6d.data.meshes import available_objects, get_mesh
+from singleshot6d.data.poses import PoseRanges, sample_pose
 from singleshot6d.data.render import RenderMesh, render
+from singleshot6d.data.sample import write_jpg, write_mask_png
 
 log = logging.getLogger(__name__)
 
@@ -54,107 +53,6 @@ MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "singleshot6d-synthetic/1"
 #: BOP scene id of the multi-object (Occlusion-style) frames.
 MULTI_OBJECT_SCENE = 0
-
-
-def scaled_camera(image_size: tuple[int, int]) -> np.ndarray:
-    """LINEMOD_K scaled from 640×480 to ``image_size`` (width, height)."""
-    sx = image_size[0] / LINEMOD_IMAGE_SIZE[0]
-    sy = image_size[1] / LINEMOD_IMAGE_SIZE[1]
-    return np.diag([sx, sy, 1.0]) @ LINEMOD_K
-
-
-@dataclass(frozen=True)
-class PoseRanges:
-    """Ranges of the random poses: ``span_px`` projected diameter in px of a 640-wide image,
-    ``elevation_deg`` of the viewpoint above the object's xy plane, ``inplane_deg`` ± in-plane
-    rotation, ``margin`` fraction of the span kept between the centroid and the image border.
-
-    The default span is what a 13 cm object spans at LINEMOD's distances (0.65–1.15 m) with its
-    camera; a wider range (e.g. 60–200 px) makes a harder dataset that needs longer training.
-
-    Fields for a real dataset's distribution (:mod:`singleshot6d.data.pose_prior`); their defaults
-    draw exactly the poses drawn before they existed: ``azimuth_deg`` (lo, hi) range of the viewpoint's
-    azimuth (None: the full circle), ``inplane_centre_deg`` the centre of the in-plane range,
-    ``centre_box`` (x0, y0, x1, y1) fractions of the image width/height within which the projected
-    origin is drawn uniformly (None: the whole image minus the margin)."""
-
-    span_px: tuple[float, float] = (65.0, 120.0)
-    elevation_deg: tuple[float, float] = (5.0, 85.0)
-    inplane_deg: float = 45.0
-    margin: float = 0.3
-    azimuth_deg: tuple[float, float] | None = None
-    inplane_centre_deg: float = 0.0
-    centre_box: tuple[float, float, float, float] | None = None
-
-    def settings(self) -> dict:
-        """JSON-able fields; the distribution fields only where they differ from their defaults, so the
-        settings of the datasets cached before those fields existed still match."""
-        out = {}
-        for name, field_ in self.__dataclass_fields__.items():
-            value = getattr(self, name)
-            if name in _DISTRIBUTION_FIELDS and value == field_.default:
-                continue
-            out[name] = list(value) if isinstance(value, tuple) else value
-        return out
-
-
-_DISTRIBUTION_FIELDS = ("azimuth_deg", "inplane_centre_deg", "centre_box")
-
-
-def pose_ranges(values: dict | None) -> PoseRanges:
-    """:class:`PoseRanges` from a mapping of its fields (lists for the ranges; None: the defaults); an
-    unknown key is an error that lists the known ones."""
-    values = dict(values or {})
-    known = PoseRanges.__dataclass_fields__
-    unknown = sorted(set(values) - set(known))
-    if unknown:
-        raise ValueError(f"unknown synthetic pose setting(s) {unknown}; known: {sorted(known)}")
-    return PoseRanges(**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in values.items()})
-
-
-def look_at_rotation(azimuth: float, elevation: float, inplane: float) -> np.ndarray:
-    """(3,3) model→camera rotation of a camera on the viewing sphere at ``azimuth``/``elevation``
-    (radians) looking at the origin, object +z up in the image, then rotated ``inplane`` about the
-    optical axis."""
-    view = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
-    z_c = -view
-    down = np.array([0.0, 0.0, -1.0])
-    y_c = down - (down @ z_c) * z_c
-    y_c /= np.linalg.norm(y_c)
-    x_c = np.cross(y_c, z_c)
-    R = np.stack([x_c, y_c, z_c])
-    return rotation_matrix(np.array([0.0, 0.0, 1.0]), inplane) @ R
-
-
-def sample_pose(
-    rng: np.random.Generator,
-    object_diameter: float,
-    K: np.ndarray,
-    image_size: tuple[int, int],
-    ranges: PoseRanges,
-    centre_px: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """A random LINEMOD-like pose (R (3,3), t (3,) m). ``centre_px`` (2,) fixes where the origin
-    projects; else it is uniform over the image minus a margin."""
-    width, height = image_size
-    scale = width / LINEMOD_IMAGE_SIZE[0]
-    span = rng.uniform(*ranges.span_px) * scale
-    depth = K[0, 0] * object_diameter / span
-    if centre_px is None and ranges.centre_box is not None:
-        x0, y0, x1, y1 = ranges.centre_box
-        centre_px = np.array([rng.uniform(x0 * width, x1 * width), rng.uniform(y0 * height, y1 * height)])
-    elif centre_px is None:
-        m = min(ranges.margin * span + 2, 0.45 * min(width, height))
-        centre_px = np.array([rng.uniform(m, width - m), rng.uniform(m, height - m)])
-    elevation = np.deg2rad(rng.uniform(*ranges.elevation_deg))
-    # the same draws in the same order for the default ranges (cached datasets are keyed on them)
-    azimuth = rng.uniform(0, 2 * np.pi) if ranges.azimuth_deg is None else np.deg2rad(rng.uniform(*ranges.azimuth_deg))
-    inplane = rng.uniform(-1, 1) * ranges.inplane_deg
-    if ranges.inplane_centre_deg:
-        inplane += ranges.inplane_centre_deg
-    R = look_at_rotation(azimuth, elevation, np.deg2rad(inplane))
-    t = depth * (np.linalg.inv(K) @ np.array([centre_px[0], centre_px[1], 1.0]))
-    return R, t
 
 
 def random_light(rng: np.random.Generator) -> dict:
@@ -167,38 +65,11 @@ def random_light(rng: np.random.Generator) -> dict:
     }
 
 
-def label_line(cls: int, points: np.ndarray, image_size: tuple[int, int], order=None) -> str:
-    """A singleshotpose label line: class, 9 points and the corner box ranges, normalised by the image size."""
-    width, height = image_size
-    norm = points / np.array([width, height])
-    lo, hi = norm[1:].min(axis=0), norm[1:].max(axis=0)
-    stored = norm if order is None else _to_stored_order(norm, order)
-    values = list(stored.reshape(-1)) + [hi[0] - lo[0], hi[1] - lo[1]]
-    return f"{cls} " + " ".join(f"{v:.6f}" for v in values)
-
-
-def _to_stored_order(fixed: np.ndarray, order) -> np.ndarray:
-    stored = np.empty_like(fixed)
-    stored[list(order)] = fixed
-    return stored
-
-
 def _link(src: Path, dst: Path) -> None:
     try:
         os.link(src, dst)
     except OSError:
         shutil.copyfile(src, dst)
-
-
-def _write_png(path: Path, mask: np.ndarray) -> None:
-    """A 0/255 mask as a 1-bit PNG (reads back as 0/255 grey; written faster than 8-bit, docs/data.md)."""
-    if not cv2.imwrite(str(path), mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_BILEVEL, 1, cv2.IMWRITE_PNG_COMPRESSION, 1]):
-        raise OSError(f"cannot write {path}")
-
-
-def _write_jpg(path: Path, rgb: np.ndarray, quality: int) -> None:
-    if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality]):
-        raise OSError(f"cannot write {path}")
 
 
 def _box_xywh(mask: np.ndarray) -> list[int]:
@@ -346,11 +217,11 @@ def synthesize(
                 rgb, rendering = _compose(rng, [o], [(R, t)], K, image_size, backgrounds_src)
                 stem = f"{i:06d}"
                 jpg = folder / "JPEGImages" / f"{stem}.jpg"
-                _write_jpg(jpg, rgb, jpeg_quality)
+                write_jpg(jpg, rgb, jpeg_quality)
                 pts = project(o.control_points, K, R, t)
                 (folder / "labels" / f"{stem}.txt").write_text(label_line(o.cls, pts, image_size) + "\n")
                 mask_path = folder / "mask" / f"{mask_name(stem)}.png"
-                _write_png(mask_path, rendering.visible_mask(0))
+                write_mask_png(mask_path, rendering.visible_mask(0))
                 _link(jpg, scene.folder / "rgb" / f"{stem}.jpg")
                 _link(mask_path, scene.folder / "mask" / f"{stem}_000000.png")
                 _link(mask_path, scene.folder / "mask_visib" / f"{stem}_000000.png")
@@ -454,14 +325,14 @@ def _write_occlusion(objs, linemod, bop, K, image_size, first_frame, count, per_
         _, poses, rgb, rendering = best
         stem = f"{i:06d}"
         jpg = host / "JPEGImages" / f"{stem}.jpg"
-        _write_jpg(jpg, rgb, jpeg_quality)
+        write_jpg(jpg, rgb, jpeg_quality)
         _link(jpg, scene.folder / "rgb" / f"{stem}.jpg")
         label_lines, entries, infos = [], [], []
         for k, (o, (R, t)) in enumerate(zip(chosen, poses)):
             pts = project(o.control_points, K, R, t)
             label_lines.append(label_line(o.cls, pts, image_size, order=OCCLUSION_ORDER))
-            _write_png(scene.folder / "mask" / f"{stem}_{k:06d}.png", rendering.full_masks[k])
-            _write_png(scene.folder / "mask_visib" / f"{stem}_{k:06d}.png", rendering.visible_mask(k))
+            write_mask_png(scene.folder / "mask" / f"{stem}_{k:06d}.png", rendering.full_masks[k])
+            write_mask_png(scene.folder / "mask_visib" / f"{stem}_{k:06d}.png", rendering.visible_mask(k))
             entries.append(_gt_entry(o, R, t))
             infos.append(_gt_info(rendering, k, o, K, R, t))
         (host / "labels_occlusion" / f"{stem}.txt").write_text("".join(line + "\n" for line in label_lines))

@@ -14,7 +14,7 @@ import logging
 import torch
 from torch import nn
 
-from ..hardware import cpu_native_bf16
+from singleshot6d.core.hardware import cpu_native_bf16
 from .yolo import ConvBNLeaky, YoloPose
 
 log = logging.getLogger(__name__)

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import torch
 
+from .files import read_torch_file
 from .yolo import YoloPose
 
 log = logging.getLogger(__name__)
@@ -65,8 +66,8 @@ def _state_dict(path: Path) -> Mapping[str, torch.Tensor]:
     """The network tensors of a PyTorch file (Lightning checkpoint, ``{"state_dict": …}`` or a plain
     state dict), names without the LightningModule's ``net.`` prefix."""
     try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # noqa: BLE001 - any unreadable file gets the same message
+        blob = read_torch_file(path)
+    except ValueError as error:
         raise ValueError(f"{path}: not a PyTorch checkpoint or state dict ({error})") from error
     if isinstance(blob, Mapping) and isinstance(blob.get("state_dict"), Mapping):
         blob = blob["state_dict"]
@@ -144,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     width = args.width
     if args.out is None and width is None:
-        blob = torch.load(args.ckpt, map_location="cpu", weights_only=False)
+        blob = read_torch_file(args.ckpt)
         width = ((blob.get("hyper_parameters") or {}).get("net") or {}).get("width")
         if width is None:
             parser.error(f"{args.ckpt} does not say its width; give --width or --out")

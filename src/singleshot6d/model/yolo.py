@@ -111,11 +111,9 @@ class YoloPose(nn.Module):
         bn_momentum: PyTorch BatchNorm momentum (the released code used the default 0.1).
         bn_eps: BatchNorm epsilon (1e-4 as in darknet / the released code).
         leaky_slope: negative slope of the leaky ReLUs (0.1).
-        init_weights: optional starting weights loaded after construction
-            (:func:`singleshot6d.model.pretrained.load_init_weights`): a darknet ``.weights`` file (a
-            full model or a trunk such as ``darknet19_448.conv.23``), a checkpoint or state dict of
-            this network (tensors of matching name and shape), or ``pretrained`` (the packaged
-            pose-pretrained trunk of this width).
+
+    Starting weights (``model.init_weights``) are loaded after construction by
+    :func:`singleshot6d.model.pretrained.load_init_weights`.
 
     ``forward(x)`` takes RGB images ``(B, 3, H, W)`` in [0, 1] with H, W multiples of 32 and returns the
     raw head ``(B, A·(19+C), H/32, W/32)`` (no activation), per anchor (anchor-major) the channels
@@ -125,8 +123,7 @@ class YoloPose(nn.Module):
     stride = 32
 
     def __init__(self, num_classes: int = 1, num_anchors: int = 1, width: float = 1.0,
-                 bn_momentum: float = 0.1, bn_eps: float = 1e-4, leaky_slope: float = 0.1,
-                 init_weights: str | None = None):
+                 bn_momentum: float = 0.1, bn_eps: float = 1e-4, leaky_slope: float = 0.1):
         super().__init__()
         if num_classes < 1 or num_anchors < 1:
             raise ValueError(f"num_classes and num_anchors must be >= 1, got {num_classes}, {num_anchors}")
@@ -143,10 +140,6 @@ class YoloPose(nn.Module):
         self.reorg = Reorg(2)
         self.fuse = ConvBNLeaky(4 * cpass + c32, scale_channels(_FUSE, width), 3, **block)
         self.head = nn.Conv2d(scale_channels(_FUSE, width), self.num_outputs, 1, bias=True)
-        if init_weights:
-            from .pretrained import load_init_weights
-
-            load_init_weights(self, init_weights)
 
     @property
     def num_outputs(self) -> int:
@@ -174,3 +167,29 @@ class YoloPose(nn.Module):
         x32 = self.stage2(x16)
         passthrough = self.reorg(self.passthrough(x16))
         return self.head(self.fuse(torch.cat([passthrough, x32], dim=1)))
+
+
+def check_input_size(input_size: int, stride: int = YoloPose.stride) -> None:
+    """Raise ValueError unless ``input_size`` is a positive multiple of the network stride (32)."""
+    if int(input_size) != input_size or input_size <= 0 or input_size % stride:
+        raise ValueError(f"input_size must be a positive multiple of {stride} (e.g. 416), got {input_size}")
+
+
+#: The network input side when neither the caller nor the checkpoint gives one (the paper's test size).
+DEFAULT_INPUT_SIZE = 416
+
+
+def resolve_input_size(explicit: int | None = None, test_size: int | None = None,
+                       train_size: int | None = None) -> int:
+    """The square network input side (px) that a test or a prediction runs at: the first given of
+
+    1. ``explicit``: what the caller asks for (``predict.py input_size=…``, ``eval.py data.test_size=…``);
+    2. ``test_size``: the side the checkpoint's run tested at (its ``data.test_size``);
+    3. ``train_size``: the side it trained and validated at (its ``data.input_size``);
+    4. :data:`DEFAULT_INPUT_SIZE`.
+
+    ValueError unless the result is a positive multiple of the stride (32).
+    """
+    size = next((int(v) for v in (explicit, test_size, train_size) if v), DEFAULT_INPUT_SIZE)
+    check_input_size(size)
+    return size

@@ -20,12 +20,12 @@ from pathlib import Path
 
 import torch
 
-from singleshot6d.checkpoint import ModelSpec
-from singleshot6d.export import OnnxPredictor
-from singleshot6d.hardware import cpu_info
+from singleshot6d.model.checkpoint import ModelSpec
+from singleshot6d.predict.export import OnnxPredictor
+from singleshot6d.core.hardware import cpu_info
 from singleshot6d.predict.backends import export_model, make_backend
 from singleshot6d.predict.int8 import INT8_FORMATS, build_int8, cached_int8, fp32_onnx
-from singleshot6d.quantize import TorchInt8Predictor
+from singleshot6d.predict.quantize import TorchInt8Predictor
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +34,7 @@ BACKENDS = ("auto", "eager", "fast", "onnx", "onnx_int8", "torch_int8")
 
 
 def choose_backend(device: str = "cpu", int8: tuple[str, ...] = ()) -> tuple[str, str]:
-    """``(backend name, why)`` for ``backend=auto`` on this machine (:func:`singleshot6d.hardware.cpu_info`,
+    """``(backend name, why)`` for ``backend=auto`` on this machine (:func:`singleshot6d.core.hardware.cpu_info`,
     which ``SINGLESHOT6D_CPU=amx|avx512|avx2`` fakes); ``int8``: the int8 backends (``torch_int8``,
     ``onnx_int8``) with a model of this checkpoint at hand."""
     if torch.device(device).type == "cuda":

@@ -10,13 +10,12 @@ from typing import Sequence
 
 import numpy as np
 import torch
-from omegaconf import OmegaConf
 
-from singleshot6d.checkpoint import ModelSpec, ObjectInfo, build_net, load_checkpoint_model, resolve_checkpoint
+from singleshot6d.model.checkpoint import ModelSpec, ObjectInfo, Checkpoint, build_net, resolve_checkpoint
 from singleshot6d.data.bop import bop_object_models
 from singleshot6d.data.linemod import LINEMOD_BOP_IDS, linemod_object
 from singleshot6d.data.meshes import get_mesh, is_builtin
-from singleshot6d.export import OnnxPredictor, export_onnx
+from singleshot6d.predict.export import OnnxPredictor, export_onnx
 from singleshot6d.geometry import control_points
 from singleshot6d.model import load_darknet_weights
 from singleshot6d.model.fast import FastPredictor
@@ -123,7 +122,7 @@ def make_backend(net: torch.nn.Module | None = None, onnx: str | Path | None = N
                  device: str = "cpu", fast_dtype: str = "auto", threads: int | None = None):
     """The callable ``images (B,3,S,S) → raw head`` for a torch ``net`` (eager, or
     :class:`singleshot6d.model.fast.FastPredictor` with ``fast``) or an ONNX file
-    (:class:`singleshot6d.export.OnnxPredictor`)."""
+    (:class:`singleshot6d.predict.export.OnnxPredictor`)."""
     if onnx is not None:
         if fast:
             log.info("the fast path has no effect with an ONNX model (onnxruntime optimises the graph itself)")
@@ -135,42 +134,31 @@ def make_backend(net: torch.nn.Module | None = None, onnx: str | Path | None = N
     return TorchBackend(net, device)
 
 
-#: ``input_size`` when neither the config nor the checkpoint gives one (the paper's test size).
-DEFAULT_INPUT_SIZE = 416
-
-
-def model_source(cfg) -> str | None:
-    """The model file of a predict config: the checkpoint (``last`` resolved), the weights file, or None
-    for ``onnx=``."""
-    if cfg.get("ckpt_path"):
-        return resolve_checkpoint(str(cfg.ckpt_path), Path(cfg.paths.log_dir) / cfg.get("train_task_name", "train"))
-    return str(cfg.weights) if cfg.get("weights") else None
-
-
-def load_model(cfg) -> tuple[torch.nn.Module | None, ModelSpec, object | None]:
-    """``(net, spec, onnx_runner)`` from exactly one of ``ckpt_path``, ``weights`` (+ ``model``,
-    ``objects`` configs) or ``onnx`` in the predict config; ``net`` is None for ONNX."""
-    given = [k for k in ("ckpt_path", "weights", "onnx") if cfg.get(k)]
+def load_model(source, threads: int | None = None) -> tuple[torch.nn.Module | None, ModelSpec, object | None, str | None]:
+    """``(net, spec, onnx_runner, model_file)`` of a :class:`~singleshot6d.predict.settings.ModelSource`:
+    exactly one of its checkpoint (``last`` / ``best`` resolved), darknet weights or ONNX file. ``net``
+    is None for ONNX; ``model_file`` (what the int8 and ONNX caches are keyed by) is the checkpoint or
+    weights file, None for ONNX."""
+    given = [k for k in ("ckpt_path", "weights", "onnx") if getattr(source, k)]
     if len(given) != 1:
         raise ValueError("predict.py needs exactly one of ckpt_path=<file.ckpt>, weights=<file.weights> "
                          f"(with object=/model=) or onnx=<file.onnx>; got {given or 'none'}")
-    config_objects = lambda: objects_from_config(  # noqa: E731 - only built when needed
-        OmegaConf.to_container(cfg.objects, resolve=True), float(cfg.get("mesh_scale", 1.0)),
-        cfg.get("meshes_from"))
-    if cfg.get("ckpt_path"):
-        net, spec = load_checkpoint_model(model_source(cfg))
-        return net, spec, None
-    if cfg.get("weights"):
-        net_cfg = OmegaConf.to_container(cfg.model, resolve=True)
-        net, spec = load_darknet_model(cfg.weights, net_cfg, config_objects())
-        return net, spec, None
-    runner = make_backend(onnx=cfg.onnx, threads=cfg.get("threads"))
-    sidecar = spec_sidecar(cfg.onnx).is_file()
-    return None, onnx_spec(cfg.onnx, runner, None if sidecar else config_objects()), runner
+    if source.ckpt_path:
+        path = resolve_checkpoint(source.ckpt_path, source.search_dir)
+        checkpoint = Checkpoint(path)
+        spec = checkpoint.spec()  # first: names a file that is no PoseModule checkpoint
+        return checkpoint.network(), spec, None, path
+    objects = lambda: objects_from_config(source.objects, source.mesh_scale, source.meshes_from)  # noqa: E731
+    if source.weights:
+        net, spec = load_darknet_model(source.weights, source.net, objects())
+        return net, spec, None, source.weights
+    runner = make_backend(onnx=source.onnx, threads=threads)
+    sidecar = spec_sidecar(source.onnx).is_file()
+    return None, onnx_spec(source.onnx, runner, None if sidecar else objects()), runner, None
 
 
 def export_model(net: torch.nn.Module, spec: ModelSpec, out_dir: str | Path, input_size: int) -> Path:
-    """Write ``model.onnx`` (checked against PyTorch by :func:`singleshot6d.export.export_onnx`) and its
+    """Write ``model.onnx`` (checked against PyTorch by :func:`singleshot6d.predict.export.export_onnx`) and its
     metadata ``model.json`` (classes, names, control points) into ``out_dir``; returns the ONNX path."""
     path = Path(out_dir) / "model.onnx"
     for p in (path, spec_sidecar(path)):

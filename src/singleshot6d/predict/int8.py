@@ -1,6 +1,6 @@
 """Exported models of a checkpoint for predict.py and eval.py: the float32 ONNX export and the int8
 models calibrated on the checkpoint's own training images — onnxruntime's (``onnx_int8``) and
-PyTorch's (``torch_int8``, :func:`singleshot6d.quantize.quantize_pt2e`) — kept in a cache (``cache_dir``,
+PyTorch's (``torch_int8``, :func:`singleshot6d.predict.quantize.quantize_pt2e`) — kept in a cache (``cache_dir``,
 one folder per model file) that ``backend=auto`` reuses.
 
 Cache layout: ``<cache_dir>/<first 16 hex of the model file's SHA-256>/model.onnx`` (+ ``model.json``),
@@ -22,11 +22,11 @@ from typing import Iterator
 import numpy as np
 import torch
 
-from singleshot6d.checkpoint import ModelSpec, stored_data_hparams
+from singleshot6d.model.checkpoint import Checkpoint, ModelSpec
 from singleshot6d.data.sample import read_rgb
 from singleshot6d.predict.backends import export_model, spec_sidecar
-from singleshot6d.predict.predictor import preprocess
-from singleshot6d.quantize import DEFAULT_CALIBRATION, package_pt2e, quantize_onnx, quantize_pt2e
+from singleshot6d.data.batch import preprocess
+from singleshot6d.predict.quantize import DEFAULT_CALIBRATION, package_pt2e, quantize_onnx, quantize_pt2e
 
 log = logging.getLogger(__name__)
 
@@ -154,13 +154,13 @@ def build_int8(net: torch.nn.Module, spec: ModelSpec, ckpt_path: str | Path, cac
     """``backend``'s int8 model of a checkpoint at ``input_size`` from the cache, made first if absent,
     calibrated on :func:`calibration_batches` (``settings``: the ``int8`` config, see
     :data:`INT8_DEFAULTS`): ``onnx_int8`` = float32 export, then
-    :func:`singleshot6d.quantize.quantize_onnx`; ``torch_int8`` = :func:`singleshot6d.quantize.quantize_pt2e`
-    and :func:`singleshot6d.quantize.package_pt2e`."""
+    :func:`singleshot6d.predict.quantize.quantize_onnx`; ``torch_int8`` = :func:`singleshot6d.predict.quantize.quantize_pt2e`
+    and :func:`singleshot6d.predict.quantize.package_pt2e`."""
     options = int8_settings(settings, backend)
     cached = cached_int8(cache_dir, ckpt_path, input_size, options, backend)
     if cached is not None:
         return cached
-    data_config = stored_data_hparams(ckpt_path)
+    data_config = Checkpoint(ckpt_path).data
     if data_config is None:
         raise ValueError(f"{ckpt_path} stores no datamodule settings, so its training images are unknown; "
                          f"int8 needs a checkpoint written by train.py")

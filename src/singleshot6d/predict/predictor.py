@@ -1,4 +1,4 @@
-"""Images in, detections with poses out: preprocessing and the :class:`Predictor`."""
+"""Images in, detections with poses out: the :class:`Predictor`."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,36 +7,12 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from singleshot6d.checkpoint import ModelSpec
-from singleshot6d.data.augment import resize_sample
-from singleshot6d.data.datamodule import to_item
-from singleshot6d.data.sample import Sample
-from singleshot6d.decode import Detection
+from singleshot6d.model.checkpoint import Checkpoint, ModelSpec
+from singleshot6d.data.batch import preprocess
+from singleshot6d.pose.decode import Detection
 from singleshot6d.geometry import DEFAULT_PNP_METHOD
-from singleshot6d.model import YoloPose
-from singleshot6d.pipeline import PosePipeline
-
-
-def preprocess(images: Sequence[np.ndarray], input_size: int) -> torch.Tensor:
-    """uint8 (H,W,3) RGB images (any sizes) → float32 tensor (B,3,S,S) in [0,1], each squashed (not
-    letterboxed) to ``S = input_size``.
-
-    This is the training pipeline's evaluation transform itself
-    (:func:`singleshot6d.data.augment.resize_sample` then :func:`singleshot6d.data.datamodule.to_item`),
-    so the network sees exactly what validation showed it.
-    """
-    check_input_size(input_size)
-    tensors = []
-    for image in images:
-        sample = Sample(image=np.ascontiguousarray(image), K=np.eye(3), objects=[])
-        tensors.append(to_item(resize_sample(sample, int(input_size)), sample.size, 1)["image"])
-    return torch.stack(tensors)
-
-
-def check_input_size(input_size: int, stride: int = YoloPose.stride) -> None:
-    """Raise ValueError unless ``input_size`` is a positive multiple of the network stride (32)."""
-    if int(input_size) != input_size or input_size <= 0 or input_size % stride:
-        raise ValueError(f"input_size must be a positive multiple of {stride} (e.g. 416), got {input_size}")
+from singleshot6d.model.yolo import check_input_size, resolve_input_size
+from singleshot6d.pose.pipeline import PosePipeline
 
 
 class Predictor:
@@ -47,7 +23,7 @@ class Predictor:
         spec: classes and control points (:class:`ModelSpec`).
         K: (3,3) intrinsics of the input images (pixels of the original image).
         input_size: S, the square network input side (multiple of 32).
-        decode_options: :func:`singleshot6d.decode.decode` keyword arguments (the ``decode/`` config;
+        decode_options: :func:`singleshot6d.pose.decode.decode` keyword arguments (the ``decode/`` config;
             a ``pnp_method`` key there is used for PnP).
         pnp_method: :func:`singleshot6d.geometry.solve_pnp` method unless the options name one.
     """
@@ -81,17 +57,17 @@ class Predictor:
         """A predictor for a PoseModule checkpoint with backend ``backend`` (``auto`` by default: the
         fastest for this machine, see :func:`singleshot6d.predict.auto.choose_backend`; or ``eager``,
         ``fast``, ``onnx``, ``onnx_int8``, ``torch_int8``). ``K`` default: :data:`singleshot6d.geometry.LINEMOD_K`;
-        ``input_size`` default: the checkpoint's test size, else 416; ``cache_dir``: where ONNX / int8
+        ``input_size`` default: :func:`~singleshot6d.model.yolo.resolve_input_size` (the checkpoint's test
+        size, else its training size, else 416); ``cache_dir``: where ONNX / int8
         models of the checkpoint are kept (``auto`` uses a cached int8 model)."""
-        from singleshot6d.checkpoint import load_checkpoint_model
         from singleshot6d.geometry import LINEMOD_K
         from singleshot6d.predict.auto import build_backend
-        from singleshot6d.predict.backends import DEFAULT_INPUT_SIZE
 
-        net, spec = load_checkpoint_model(ckpt_path)
-        size = int(input_size or spec.input_size or DEFAULT_INPUT_SIZE)
-        runner = build_backend(backend, net, spec, size, ckpt_path, cache_dir, device=device, threads=threads,
-                               int8=int8)
+        checkpoint = Checkpoint(ckpt_path)
+        spec = checkpoint.spec()
+        size = resolve_input_size(input_size, spec.test_size, spec.input_size)
+        runner = build_backend(backend, checkpoint.network(), spec, size, ckpt_path, cache_dir, device=device,
+                               threads=threads, int8=int8)
         return cls(runner, spec, LINEMOD_K if K is None else K, size, decode_options)
 
     @property

@@ -15,11 +15,11 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from singleshot6d import viz
-from singleshot6d.camera import Camera
-from singleshot6d.checkpoint import ModelSpec
-from singleshot6d.decode import Detection
-from singleshot6d.bop_csv import BopResult, write_bop_csv
+from singleshot6d.pose import viz
+from singleshot6d.core.camera import Camera
+from singleshot6d.model.checkpoint import ModelSpec
+from singleshot6d.pose.decode import Detection
+from singleshot6d.core.bop_csv import BopResult, write_bop_csv
 from singleshot6d.predict.sources import Frame
 
 
@@ -59,7 +59,7 @@ class ResultWriter:
 
     * ``overlays/<name>.png`` per image, or ``<video>_overlay.mp4`` (mp4v) for a video/webcam source;
     * ``predictions/<name>.json`` per image/frame (image path, size, K, timing, detections);
-    * at :meth:`close`: ``results.csv`` (BOP format, :func:`singleshot6d.metrics.write_bop_csv`;
+    * at :meth:`close`: ``results.csv`` (BOP format, :func:`singleshot6d.core.bop_csv.write_bop_csv`;
       ``scene_id`` 0, ``im_id`` = the frame index, PnP failures left out) and ``summary.json``.
 
     Raises FileExistsError if any of these already exists in ``out_dir``.

@@ -22,12 +22,15 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 import lightning.pytorch as pl
 
 from singleshot6d.model import load_darknet_weights
-from singleshot6d.module import HEADLINE_METRICS, PoseModule
-from singleshot6d.checkpoint import resolve_checkpoint, stored_data_hparams
+from singleshot6d.evaluation.run import HEADLINE_METRICS
+from singleshot6d.training.module import PoseModule
+from singleshot6d.model.checkpoint import Checkpoint, resolve_checkpoint
+from singleshot6d.model.yolo import resolve_input_size
 from singleshot6d.predict.auto import backend_name, build_backend
-from singleshot6d.config import check_data, close_loggers, instantiate_loggers, log_config
+from singleshot6d.tasks.data_help import check_data
+from singleshot6d.training.loggers import close_loggers, instantiate_loggers, log_config
 from singleshot6d.tasks.common import scalar_metrics, write_json
-from singleshot6d.trainer import make_trainer, quiet_third_party
+from singleshot6d.training.trainer import make_trainer, quiet_third_party
 
 log = logging.getLogger(__name__)
 
@@ -36,21 +39,27 @@ TABLE_COLUMNS = ("n", *HEADLINE_METRICS, "add30", "add50", "proj_err_median_px")
 LOADER_KEYS = ("loader", "seed")
 
 
-def load_module(cfg: DictConfig) -> tuple[PoseModule, str | None]:
-    """The module to test: from ``ckpt_path`` (decode/evaluation/visualization from this config) or
-    built from the config and loaded with the darknet ``weights``."""
+def checkpoint_path(cfg: DictConfig) -> str | None:
+    """The checkpoint to test (``ckpt_path``, resolved), None for darknet ``weights``."""
     if bool(cfg.get("ckpt_path")) == bool(cfg.get("weights")):
         raise ValueError("eval.py needs exactly one of ckpt_path=<file.ckpt> or weights=<file.weights>")
     if cfg.get("weights"):
+        return None
+    return resolve_checkpoint(cfg.ckpt_path, Path(cfg.paths.log_dir) / cfg.get("train_task_name", "train"))
+
+
+def load_module(cfg: DictConfig, ckpt: str | None, backend=None) -> PoseModule:
+    """The module to test: from ``ckpt`` (decode/evaluation/visualization from this config) or built
+    from the config and loaded with the darknet ``weights``; ``backend``: :func:`backend_factory`."""
+    if ckpt is None:
         module = instantiate(cfg.module)
         load_darknet_weights(module.net, cfg.weights)
-        return module, None
-    path = resolve_checkpoint(cfg.ckpt_path, Path(cfg.paths.log_dir) / cfg.get("train_task_name", "train"))
+        return module
     m = OmegaConf.to_container(cfg.module, resolve=True)
-    module = PoseModule.load_from_checkpoint(
-        path, map_location="cpu", decode=m["decode"], evaluation=m["evaluation"], visualization=m["visualization"]
+    return PoseModule.load_from_checkpoint(
+        ckpt, map_location="cpu", decode=m["decode"], evaluation=m["evaluation"], visualization=m["visualization"],
+        backend=backend,
     )
-    return module, path
 
 
 def results_table(summary: dict) -> str:
@@ -76,22 +85,23 @@ def _task_overrides() -> list[str]:
     return list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
 
 
-def data_config(cfg: DictConfig, ckpt: str | None) -> tuple[DictConfig, str]:
+def data_config(cfg: DictConfig, stored: dict | None) -> tuple[DictConfig, str]:
     """The data to test on and where it came from.
 
     A checkpoint of a training run stores its datamodule arguments (Lightning's
     ``datamodule_hyper_parameters``): they are the default, so ``eval.py ckpt_path=…`` tests the data the
     run trained and tested on. Every ``data.*`` override on the command line still wins, ``data=…`` (or
     ``experiment=…``, or ``data_from_checkpoint=false``) takes this config's data instead, and
-    :data:`LOADER_KEYS` always come from this config.
+    :data:`LOADER_KEYS` always come from this config. ``stored``: the checkpoint's data settings
+    (:attr:`~singleshot6d.model.checkpoint.Checkpoint.data`), None for darknet weights (``{}`` when
+    the checkpoint stores none).
     """
     overrides = _task_overrides()
     keys = [o.partition("=")[0] for o in overrides]
-    if ckpt is None or not cfg.get("data_from_checkpoint", True):
+    if stored is None or not cfg.get("data_from_checkpoint", True):
         return cfg.data, "this config"
     if any(k.lstrip("+~") in ("data", "experiment") for k in keys):
         return cfg.data, "this config (data= given)"
-    stored = stored_data_hparams(ckpt)
     if not stored:
         return cfg.data, "this config (the checkpoint stores no data settings)"
     data = OmegaConf.create({k: v for k, v in stored.items() if k not in LOADER_KEYS})
@@ -114,35 +124,39 @@ def data_config(cfg: DictConfig, ckpt: str | None) -> tuple[DictConfig, str]:
     return data, "the checkpoint's training run" + (f", with {', '.join(given)} from the command line" if given else "")
 
 
-def attach_backend(module: PoseModule, cfg: DictConfig, ckpt: str | None, input_size: int, device: str) -> str:
-    """Run the module's network with ``cfg.backend`` (one of
-    :data:`singleshot6d.predict.auto.BACKENDS`); returns the backend's name as logged. darknet
-    ``weights=`` run eager (the other backends key their models by checkpoint)."""
+def backend_factory(cfg: DictConfig, ckpt: str | None, input_size: int, device: str):
+    """What the test runs the network with (``cfg.backend``, one of
+    :data:`singleshot6d.predict.auto.BACKENDS`): a factory ``(network, spec) → backend`` for
+    :class:`PoseModule`, None for the network itself. darknet ``weights=`` run eager (the other
+    backends key their models by checkpoint)."""
     name = backend_name(cfg)
     if ckpt is None:
         if name not in ("auto", "eager"):
             raise ValueError(f"backend={name} needs ckpt_path= (weights= runs eager PyTorch)")
-        return "eager"
-    if name != "eager":
-        runner = build_backend(name, module.net, module.model_spec(), input_size, ckpt, cfg.get("cache_dir"), device=device,
-                               fast_dtype=str(cfg.get("fast_dtype", "auto")), threads=cfg.get("threads"))
-        name = runner.name
-        module.runner = None if name == "eager" else runner  # eager: the module's own network
-    log.info("network: backend %s", name)
-    return name
+        return None
+    if name == "eager":
+        return None
+
+    def build(net, spec):
+        backend = build_backend(name, net, spec, input_size, ckpt, cfg.get("cache_dir"), device=device,
+                                fast_dtype=str(cfg.get("fast_dtype", "auto")), threads=cfg.get("threads"))
+        return None if backend.name == "eager" else backend  # eager: the module's own network
+
+    return build
 
 
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
     """Test a model; returns the scalar metrics (also in ``<run dir>/metrics.json``)."""
     out = Path(cfg.paths.output_dir)
     quiet_third_party()
-    module, ckpt = load_module(cfg)
-    data, origin = data_config(cfg, ckpt)
+    ckpt = checkpoint_path(cfg)
+    data, origin = data_config(cfg, None if ckpt is None else Checkpoint(ckpt).data or {})
     with open_dict(cfg):
         cfg.data = data
+    input_size = resolve_input_size(None, data.get("test_size"), data.get("input_size"))
     log.info("checkpoint: %s", ckpt or f"darknet weights {cfg.weights}")
     log.info("data: %s layout, root %s, %s split at %s px (from %s)", data.layout, data.root,
-             data.get("test_split") or "test", data.get("test_size") or data.input_size, origin)
+             data.get("test_split") or "test", input_size, origin)
     pl.seed_everything(cfg.seed, workers=True)
     check_data(cfg)
     datamodule = instantiate(cfg.data)
@@ -150,8 +164,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     log.info("images: %d", len(datamodule.records["test"]))
     loggers = instantiate_loggers(cfg)
     trainer = make_trainer(cfg.trainer, callbacks=[], logger=loggers or False, budget=False)
-    backend = attach_backend(module, cfg, ckpt, int(data.get("test_size") or data.input_size),
-                             trainer.strategy.root_device.type)
+    module = load_module(cfg, ckpt, backend_factory(cfg, ckpt, input_size, trainer.strategy.root_device.type))
     try:
         log_config(loggers, cfg, module)
         trainer.test(module, datamodule=datamodule)
@@ -161,6 +174,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     table = results_table(module.test_summary["poses"])
     (out / "results.md").write_text(table + "\n")
     print(table)
+    backend = "eager" if module.runner is None else module.runner.name
+    log.info("network: backend %s", backend)
     metrics.update(checkpoint=ckpt, weights=cfg.get("weights"), backend=backend, output_dir=str(out))
     write_json(out / "metrics.json", metrics)
     return metrics

@@ -2,7 +2,7 @@
 # epoch (after that epoch's validation, so it holds its results), whatever val/proj5 did.
 # every_n_train_steps=N also rewrites it every N optimizer steps.
 last_checkpoint:
-  _target_: singleshot6d.resume.ResumableModelCheckpoint  # ModelCheckpoint that keeps the best record on resume
+  _target_: singleshot6d.training.resume.ResumableModelCheckpoint  # ModelCheckpoint that keeps the best record on resume
   dirpath: ${paths.output_dir}/checkpoints
   filename: last
   monitor: null

@@ -4,7 +4,7 @@
 # monitored value improves, so on a plateau it would stay at the best epoch and ckpt_path=last would
 # resume from there.
 model_checkpoint:
-  _target_: singleshot6d.resume.ResumableModelCheckpoint  # ModelCheckpoint that keeps the best record on resume
+  _target_: singleshot6d.training.resume.ResumableModelCheckpoint  # ModelCheckpoint that keeps the best record on resume
   dirpath: ${paths.output_dir}/checkpoints
   filename: "best_epoch{epoch:03d}"
   monitor: val/proj5_rank

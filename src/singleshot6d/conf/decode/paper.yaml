@@ -1,4 +1,4 @@
-# Decoding (docs/method.md, singleshot6d.decode.decode arguments) and PnP.
+# Decoding (docs/method.md, singleshot6d.pose.decode.decode arguments) and PnP.
 detection_threshold: 0.0  # keep the best cell per class whatever its score (a missing estimate is a failure)
 neighbourhood: true  # the supplement's 3×3 score-weighted averaging (released code: off)
 neighbourhood_threshold: 0.5  # cells below this score are left out of the average

@@ -1,5 +1,5 @@
 # The paper's loss (docs/method.md). All keys but `weights` and `pretrain_epochs` are
-# singleshot6d.loss.RegionLoss arguments.
+# singleshot6d.training.loss.RegionLoss arguments.
 conf_threshold_px: 30.0  # d_th of the confidence function, px of the original image (released code: 80)
 conf_sharpness: 2.0  # α
 sil_thresh: 0.6  # cells already scoring above this get no no-object penalty

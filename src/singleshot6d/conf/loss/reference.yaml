@@ -1,4 +1,4 @@
-# The released singleshotpose code's loss (singleshot6d.loss.RegionLoss.reference): d_th 80 px, no-object
+# The released singleshotpose code's loss (singleshot6d.training.loss.RegionLoss.reference): d_th 80 px, no-object
 # weight 1, plain sums, anchor box from all 9 points, confidence off while epoch <= 15.
 defaults:
   - paper

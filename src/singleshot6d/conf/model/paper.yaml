@@ -3,7 +3,7 @@
 width: 1.0  # channel multiplier (1 = the paper; 0.25 CPU demo; 0.125 tests)
 num_anchors: 1
 # (w, h) in grid cells per anchor: null = none for 1 anchor / the released Occlusion anchors for 5;
-# `auto` = k-means (singleshot6d.anchors) over the training set's 2D boxes, computed once at fit start.
+# `auto` = k-means (singleshot6d.model.anchors) over the training set's 2D boxes, computed once at fit start.
 anchors: null
 bn_momentum: 0.1  # PyTorch convention (the released code's default)
 bn_eps: 1.0e-4

@@ -1,5 +1,5 @@
-# singleshot6d.module.PoseModule, assembled from the other groups (train.yaml, eval.yaml).
-_target_: singleshot6d.module.PoseModule
+# singleshot6d.training.module.PoseModule, assembled from the other groups (train.yaml, eval.yaml).
+_target_: singleshot6d.training.module.PoseModule
 _convert_: all
 objects: ${objects}
 net: ${model}

@@ -12,7 +12,7 @@ defaults:
   - /data/augment@data.augment: none
 
 trainer:
-  # the run plans its epochs to fit the budget on this machine (singleshot6d.budget); max_epochs and
+  # the run plans its epochs to fit the budget on this machine (singleshot6d.training.budget); max_epochs and
   # loss.pretrain_epochs give the proportions (pretraining = 1/6 of the run). budget_minutes=null: 30 epochs.
   budget_minutes: 12
   max_epochs: 30

@@ -32,7 +32,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from singleshot6d.camera import camera_from_config
+from singleshot6d.core.camera import camera_from_config
 from singleshot6d.data import bop as bop_reader
 from singleshot6d.data import linemod as linemod_reader
 from singleshot6d.data.sample import read_mask, read_rgb
@@ -58,7 +58,7 @@ def write_overlays(frames: list[_Overlay], out: Path, samples: int, min_width: i
     """Draw ``samples`` frames (frames with problems first, then evenly spaced ones) into ``out``:
     label cuboid green, mesh control points reprojected with the pose blue, mask outline white.
     Images narrower than ``min_width`` px are enlarged by an integer factor so the lines are visible."""
-    from singleshot6d.viz import GT_COLOR, PRED_COLOR, draw_cuboid, save_png
+    from singleshot6d.pose.viz import GT_COLOR, PRED_COLOR, draw_cuboid, save_png
 
     if samples <= 0 or not frames:
         return []
@@ -109,7 +109,7 @@ def detect_layout(root: Path) -> str:
 
 
 def parse_camera(value: str) -> np.ndarray:
-    """(3,3) K from ``"fx,fy,cx,cy"`` or a camera JSON file (:func:`singleshot6d.camera.camera_from_config`)."""
+    """(3,3) K from ``"fx,fy,cx,cy"`` or a camera JSON file (:func:`singleshot6d.core.camera.camera_from_config`)."""
     return camera_from_config(value, what="--camera").K
 
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from singleshot6d.data.sample import read_mask, read_rgb
 from singleshot6d.geometry import Mesh, diameter, load_mesh, project, solve_pnp, solve_pnp_batch
-from singleshot6d.raster import render_mask
+from singleshot6d.core.raster import render_mask
 
 from singleshot6d.data.check.report import CheckLimits, CheckReport, ERROR, WARNING
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from singleshot6d.camera import Camera
+from singleshot6d.core.camera import Camera
 from singleshot6d.data.sample import FrameRecord
 from singleshot6d.geometry import ObjectModel, diameter
 

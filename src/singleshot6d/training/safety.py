@@ -5,7 +5,7 @@
   :func:`os.replace`, which is atomic on POSIX and Windows. A process killed at any moment (SIGKILL,
   power loss after the fsync) leaves either the previous complete file or the new complete file,
   never a truncated ``last.ckpt`` that would make ``ckpt_path=last`` fail.
-  Hydra: ``trainer.plugins: [{_target_: singleshot6d.safety.AtomicCheckpointIO}]``.
+  Hydra: ``trainer.plugins: [{_target_: singleshot6d.training.safety.AtomicCheckpointIO}]``.
 * :class:`NonFiniteLossGuard` — decides per training step whether the loss, the outputs, the
   BatchNorm statistics and the gradients are finite, and makes a step where one is not (on any
   process) leave no trace: no parameter update, no optimizer-state change, the BatchNorm buffers put

@@ -24,6 +24,8 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
+from singleshot6d.core.raster import as_vertices
+
 #: Grid cell side in median nearest-vertex spacings: 12 mm on the 4,802-vertex benchmark mesh (vertices
 #: ≈ 2.4 mm apart), where 3, 4 and 6 were slower on near and on wrong poses (docs/metrics.md, "Speed").
 GRID_CELL_SPACINGS = 5.0
@@ -78,6 +80,33 @@ def vertex_grid(points: np.ndarray) -> VertexGrid:
     rank[order] = np.arange(len(p))
     seed = rank[tree.query(centres, k=1)[1]]
     return VertexGrid(sorted_points, origin, float(cell), dims, start, seed, tree)
+
+
+_GRID_CACHE_SIZE = 32
+_grid_cache: dict[tuple, list[VertexGrid]] = {}
+
+
+def model_grid(vertices: np.ndarray) -> VertexGrid:
+    """The nearest-neighbour index (:class:`VertexGrid`) of the model vertices
+    (N,3), built once per distinct vertex array and cached.
+
+    The cache is keyed by the array's shape and three of its vertices and checked against the index's
+    own copy of the points (``np.array_equal``), so an array changed in place, or another mesh that
+    shares those vertices, gets an index of its own points: the cache can make ADD-S faster, never
+    different. At most 32 are kept (least recently used dropped).
+    """
+    v = as_vertices(vertices)
+    n = len(v)
+    key = (v.shape, v[0].tobytes(), v[n // 2].tobytes(), v[-1].tobytes())
+    bucket = _grid_cache.pop(key, [])
+    grid = next((g for g in bucket if np.array_equal(g.tree.data, v)), None)
+    if grid is None:
+        grid = vertex_grid(v)
+        bucket.append(grid)
+    _grid_cache[key] = bucket  # re-inserted last: dict order is the recency order
+    while len(_grid_cache) > _GRID_CACHE_SIZE:
+        del _grid_cache[next(iter(_grid_cache))]
+    return grid
 
 
 def _median_spacing(p: np.ndarray) -> float:

@@ -17,7 +17,7 @@ import torch
 
 from singleshot6d.geometry import DEFAULT_PNP_METHOD, solve_pnp_batch
 from singleshot6d.model.head import NUM_KEYPOINTS, grid_points, split_head
-from singleshot6d.threads import one_thread
+from singleshot6d.core.threads import one_thread
 
 SELECTIONS = ("score", "released")
 
@@ -51,9 +51,9 @@ class Detection:
 @torch.no_grad()
 def decode(
     output: torch.Tensor,
-    num_classes: int = 1,
-    num_anchors: int = 1,
-    image_size=(640, 480),
+    num_classes: int,
+    num_anchors: int,
+    image_size,
     *,
     detection_threshold: float = 0.0,
     neighbourhood: bool = True,

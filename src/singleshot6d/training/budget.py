@@ -1,6 +1,6 @@
 """Training within a wall-clock budget: the run measures its own speed and sizes its schedule to fit.
 
-``trainer.budget_minutes=M`` (:func:`singleshot6d.trainer.make_trainer`) adds :class:`TimeBudget`. After
+``trainer.budget_minutes=M`` (:func:`singleshot6d.training.trainer.make_trainer`) adds :class:`TimeBudget`. After
 ``calibration_steps`` training steps (the first ``warmup_steps`` untimed) it knows the step rate of this
 machine at this precision, and plans the number of epochs so that the remaining training steps and
 validations end within M minutes of the start of training (data rendering and the final test are not

@@ -1,22 +1,19 @@
 """Checkpoints: the one place that writes and reads them.
 
-A :class:`~singleshot6d.module.PoseModule` checkpoint is a Lightning ``torch.save`` zip archive whose
+A :class:`~singleshot6d.training.module.PoseModule` checkpoint is a Lightning ``torch.save`` zip archive whose
 ``state_dict`` holds the network under ``net.*`` and whose entry ``"singleshot6d"`` (:data:`CHECKPOINT_KEY`)
 holds what inference needs without the dataset (:func:`metadata_entry`): the objects (name, class, BOP
 id, control points in metres, diameter, symmetry), the class and anchor counts, the anchors (grid
 cells), the width, the ``model/`` config and the ``decode/`` config it was validated with.
 
-Readers: :func:`checkpoint_metadata` (the entry only), :func:`load_checkpoint` (the network of any
-PoseModule checkpoint or plain YoloPose state dict), :func:`load_checkpoint_model` (network and
-:class:`ModelSpec` of a PoseModule checkpoint). :func:`resolve_checkpoint` turns ``ckpt_path=`` (a file,
-``best`` or ``last``) into a verified file (:func:`check_checkpoint_file`); :func:`stored_data_hparams`
-reads the data arguments of the run that wrote it.
+The one reader is :class:`Checkpoint` (the file read once: its network, its :class:`ModelSpec`, the
+data settings of the run that wrote it). :func:`resolve_checkpoint` turns ``ckpt_path=`` (a file,
+``best`` or ``last``) into a verified file (:func:`check_checkpoint_file`).
 """
 from __future__ import annotations
 
 import copy
 import logging
-import pickle
 import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -26,9 +23,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from singleshot6d.errors import renamed_key
+from singleshot6d.core.errors import renamed_key
 from singleshot6d.geometry import ObjectModel
 from singleshot6d.model import YoloPose
+from singleshot6d.model.files import read_torch_file
+from singleshot6d.model.pretrained import load_init_weights
 from singleshot6d.model.head import BOX_CHANNELS, NUM_KEYPOINTS, channels_per_anchor
 
 log = logging.getLogger(__name__)
@@ -45,33 +44,37 @@ NET_PREFIX = "net."
 # ---------------------------------------------------------------------- object metadata
 @dataclass
 class ObjectInfo:
-    """One class of a model: index ``cls``, ``name``, BOP ``obj_id`` (0 if none) and its 9 control
-    points (9,3) in metres (the PnP object points)."""
+    """What inference knows of one class without its mesh, and its one stored form (:meth:`to_dict`, in
+    checkpoints and beside exported models): index ``cls``, ``name``, BOP ``obj_id`` (0 if none), its 9
+    control points (9,3) in metres (the PnP object points), ``diameter`` (m) and ``symmetric``."""
 
     cls: int
     name: str
     control_points: np.ndarray
     obj_id: int = 0
+    diameter: float | None = None
+    symmetric: bool = False
 
     def __post_init__(self) -> None:
         self.control_points = np.asarray(self.control_points, dtype=np.float64).reshape(NUM_KEYPOINTS, 3)
 
     @classmethod
+    def of(cls, obj: ObjectModel, index: int | None = None) -> "ObjectInfo":
+        """The info of a full object model (class ``index``, default its own)."""
+        return cls(int(obj.cls if index is None else index), obj.name, obj.control_points, int(obj.obj_id),
+                   float(obj.diameter), bool(obj.symmetric))
+
+    @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "ObjectInfo":
-        """From an :func:`object_metadata` dict (``cls``, ``name``, ``control_points``, ``obj_id``)."""
-        return cls(int(data["cls"]), str(data["name"]), data["control_points"], int(data.get("obj_id") or 0))
+        """From :meth:`to_dict` (older files lack ``diameter`` and ``symmetric``)."""
+        diameter = data.get("diameter")
+        return cls(int(data["cls"]), str(data["name"]), data["control_points"], int(data.get("obj_id") or 0),
+                   None if diameter is None else float(diameter), bool(data.get("symmetric", False)))
 
-
-def object_metadata(obj: ObjectModel) -> dict:
-    """What inference needs of an object without its mesh: plain, JSON-able values (metres)."""
-    return {
-        "name": obj.name,
-        "cls": int(obj.cls),
-        "obj_id": int(obj.obj_id),
-        "diameter": float(obj.diameter),
-        "symmetric": bool(obj.symmetric),
-        "control_points": np.asarray(obj.control_points, dtype=np.float64).tolist(),
-    }
+    def to_dict(self) -> dict:
+        """Plain, JSON-able values (metres)."""
+        return {"name": self.name, "cls": self.cls, "obj_id": self.obj_id, "diameter": self.diameter,
+                "symmetric": self.symmetric, "control_points": self.control_points.tolist()}
 
 
 @dataclass
@@ -80,7 +83,8 @@ class ModelSpec:
 
     ``num_classes`` C, ``num_anchors`` A, ``width`` channel multiplier, ``anchors`` A (w, h) pairs in
     grid cells (empty for A = 1), ``objects`` one :class:`ObjectInfo` per class index 0..C-1,
-    ``input_size`` the square network input side the model was trained at (a default for ``input_size=``).
+    ``input_size`` and ``test_size`` the square network input sides the model was trained (and
+    validated) and tested at, when known: the defaults of :func:`~singleshot6d.model.yolo.resolve_input_size`.
     """
 
     num_classes: int
@@ -89,6 +93,7 @@ class ModelSpec:
     objects: list[ObjectInfo]
     anchors: list[tuple[float, float]] = field(default_factory=list)
     input_size: int | None = None
+    test_size: int | None = None
 
     def __post_init__(self) -> None:
         classes = sorted(o.cls for o in self.objects)
@@ -98,7 +103,7 @@ class ModelSpec:
 
     @property
     def object_points(self) -> dict[int, np.ndarray]:
-        """class → control points (9,3) metres, for :func:`singleshot6d.decode.estimate_poses`."""
+        """class → control points (9,3) metres, for :func:`singleshot6d.pose.decode.estimate_poses`."""
         return {o.cls: o.control_points for o in self.objects}
 
     def object(self, cls: int) -> ObjectInfo:
@@ -109,8 +114,8 @@ class ModelSpec:
         return {
             "num_classes": self.num_classes, "num_anchors": self.num_anchors, "width": self.width,
             "anchors": [list(map(float, a)) for a in self.anchors], "input_size": self.input_size,
-            "objects": [{"cls": o.cls, "name": o.name, "obj_id": o.obj_id,
-                         "control_points": o.control_points.tolist()} for o in self.objects],
+            "test_size": self.test_size,
+            "objects": [o.to_dict() for o in self.objects],
         }
 
     @classmethod
@@ -119,16 +124,20 @@ class ModelSpec:
             objects = [ObjectInfo.from_dict(o) for o in data["objects"]]
             return cls(int(data["num_classes"]), int(data["num_anchors"]), float(data.get("width", 1.0)),
                        objects, [tuple(map(float, a)) for a in data.get("anchors") or []],
-                       int(data["input_size"]) if data.get("input_size") else None)
+                       _size(data.get("input_size")), _size(data.get("test_size")))
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"{source}: malformed model metadata ({type(err).__name__}: {err})") from err
 
 
 # ---------------------------------------------------------------------- the network
 def build_net(net: Mapping[str, Any], num_classes: int) -> YoloPose:
-    """A :class:`YoloPose` from a ``model/`` config (``width``, ``num_anchors``, ``init_weights`` …)."""
-    kwargs = {k: v for k, v in net.items() if k not in _NET_EXTRA_KEYS}
-    return YoloPose(num_classes=num_classes, **kwargs)
+    """A :class:`YoloPose` from a ``model/`` config (``width``, ``num_anchors`` …), with its
+    ``init_weights`` loaded (:func:`~singleshot6d.model.pretrained.load_init_weights`) when given."""
+    kwargs = {k: v for k, v in net.items() if k not in _NET_EXTRA_KEYS and k != "init_weights"}
+    model = YoloPose(num_classes=num_classes, **kwargs)
+    if net.get("init_weights"):
+        load_init_weights(model, net["init_weights"])
+    return model
 
 
 def model_from_state_dict(state_dict: Mapping[str, torch.Tensor], num_classes: int | None = None,
@@ -184,7 +193,7 @@ def metadata_entry(objects: list[dict] | None, num_classes: int, num_anchors: in
                    best: Mapping[str, float], nonfinite: Mapping[str, Any]) -> dict:
     """The ``"singleshot6d"`` entry :class:`PoseModule` writes into every checkpoint.
 
-    ``objects``: :func:`object_metadata` dicts in class order; ``anchors``: (A,2) grid cells; ``net``:
+    ``objects``: :meth:`ObjectInfo.to_dict` dicts in class order; ``anchors``: (A,2) grid cells; ``net``:
     the ``model/`` config (``init_weights`` is dropped: the weights are in the state dict); ``best``
     and ``nonfinite``: the module's running state, restored on resume.
     """
@@ -210,110 +219,94 @@ def read_entry(checkpoint: Mapping[str, Any]) -> dict:
 
 
 # ---------------------------------------------------------------------- reading
-def _require_file(path: str | Path) -> Path:
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    return path
+class Checkpoint:
+    """A checkpoint file, read once (:func:`~singleshot6d.model.files.read_torch_file`): the network,
+    the object spec and the data settings of the run that wrote it.
 
-
-def checkpoint_metadata(path: str | Path) -> dict:
-    """The ``"singleshot6d"`` entry of a checkpoint written by :class:`PoseModule`.
-
-    Keys: ``objects`` (list of :func:`object_metadata` dicts, in class order), ``num_classes``,
-    ``num_anchors``, ``anchors`` ((A,2) list of grid-cell sizes, or None), ``width``, ``net`` (the
-    ``model/`` config), ``decode`` (the decoding config it was validated with).
+    A :class:`~singleshot6d.training.module.PoseModule` checkpoint has all three; a plain YoloPose state
+    dict (or another Lightning checkpoint) has the network only (:meth:`network` with A, C, width).
     """
-    path = _require_file(path)
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    if CHECKPOINT_KEY not in ckpt:
-        raise ValueError(f"{path} was not written by singleshot6d's PoseModule (no {CHECKPOINT_KEY!r} entry)")
-    return ckpt[CHECKPOINT_KEY]
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.contents = read_torch_file(self.path)
+        if not isinstance(self.contents, Mapping):
+            raise ValueError(f"{self.path}: not a checkpoint or state dict")
+
+    @property
+    def entry(self) -> dict:
+        """The ``"singleshot6d"`` entry (:func:`metadata_entry`): ``objects`` (:meth:`ObjectInfo.to_dict`
+        dicts in class order), ``num_classes``, ``num_anchors``, ``anchors`` ((A,2) grid cells or None),
+        ``width``, ``net`` (the ``model/`` config), ``decode``, ``best``, ``nonfinite``. ValueError
+        naming the file when it has none."""
+        meta = self.contents.get(CHECKPOINT_KEY)
+        if meta is None or not meta.get("objects"):
+            raise ValueError(f"{self.path} is not a singleshot6d PoseModule checkpoint with object metadata "
+                             f"(no {CHECKPOINT_KEY!r} entry with objects); for darknet files use weights=")
+        return meta
+
+    @property
+    def data(self) -> dict | None:
+        """The PoseDataModule arguments Lightning stored (resolved values, under today's names:
+        :func:`migrate_data_hparams`), or None. What ``eval.py`` tests on and int8 calibration reads
+        the training images with."""
+        hparams = self.contents.get("datamodule_hyper_parameters")
+        return migrate_data_hparams(hparams) if hparams else None
+
+    def network(self, num_classes: int | None = None, num_anchors: int | None = None,
+                width: float | None = None) -> YoloPose:
+        """The network in eval mode. From a PoseModule checkpoint: rebuilt from its ``model/`` config
+        (every :class:`YoloPose` argument, e.g. ``leaky_slope``) and its ``net.*`` weights. From any
+        other state dict: A, C and width from the arguments, else its hyper-parameters, else what the
+        weights imply (:func:`model_from_state_dict`)."""
+        state = self.contents.get("state_dict", self.contents)
+        if not isinstance(state, Mapping):
+            raise ValueError(f"{self.path}: no state_dict in the checkpoint")
+        meta = self.contents.get(CHECKPOINT_KEY)
+        try:
+            if meta and meta.get("objects") and all(v is None for v in (num_classes, num_anchors, width)):
+                net_cfg = {k: v for k, v in dict(meta.get("net") or {}).items() if k != "init_weights"}
+                net_cfg.setdefault("width", meta.get("width", 1.0))
+                net_cfg.setdefault("num_anchors", meta.get("num_anchors", 1))
+                net = build_net(net_cfg, int(meta["num_classes"]))
+                net.load_state_dict(_strip_prefix(state, NET_PREFIX), strict=True)
+                return net.eval()
+            stored = [meta or {}, self.contents.get("hyper_parameters", {})]
+            num_classes = num_classes if num_classes is not None else _find_key(stored, "num_classes")
+            num_anchors = num_anchors if num_anchors is not None else _find_key(stored, "num_anchors")
+            width = width if width is not None else _find_key(stored, "width")
+            architecture = {k: v for k in ARCHITECTURE_KEYS if (v := _find_key(stored, k)) is not None}
+            return model_from_state_dict(state, num_classes, num_anchors, width, **architecture).eval()
+        except (ValueError, RuntimeError) as err:
+            raise ValueError(f"{self.path}: network weights do not fit the stored architecture: {err}") from err
+
+    def spec(self) -> ModelSpec:
+        """The :class:`ModelSpec` of a PoseModule checkpoint: classes, names, BOP ids, control points
+        and anchors from its entry; ``input_size`` / ``test_size`` from its data settings."""
+        meta = self.entry
+        data = self.data or {}
+        return ModelSpec(int(meta["num_classes"]), int(meta.get("num_anchors", 1)), float(meta.get("width", 1.0)),
+                         [ObjectInfo.from_dict(o) for o in meta["objects"]],
+                         [tuple(a) for a in meta.get("anchors") or []],
+                         _size(data.get("input_size")), _size(data.get("test_size")))
 
 
-def load_checkpoint(path: str | Path, num_classes: int | None = None, num_anchors: int | None = None,
-                    width: float | None = None) -> YoloPose:
-    """The YoloPose of a Lightning checkpoint (``state_dict`` keys ``net.*``) or of a plain state_dict
-    file; A, C and width are taken from the checkpoint (its ``singleshot6d`` metadata, else its
-    hyper-parameters) when not given, and so are :data:`ARCHITECTURE_KEYS` (the leaky slope, the
-    BatchNorm epsilon …: not stored in the weights, they change the outputs)."""
-    path = _require_file(path)
-    ckpt = _load_any(path)
-    state = ckpt.get("state_dict", ckpt) if isinstance(ckpt, Mapping) else None
-    if not isinstance(state, Mapping):
-        raise ValueError(f"{path}: no state_dict in the checkpoint")
-    # PoseModule writes its architecture under "singleshot6d"; Lightning keeps "hyper_parameters"
-    meta = [ckpt.get(CHECKPOINT_KEY, {}), ckpt.get("hyper_parameters", {})]
-    num_classes = num_classes if num_classes is not None else _find_key(meta, "num_classes")
-    num_anchors = num_anchors if num_anchors is not None else _find_key(meta, "num_anchors")
-    width = width if width is not None else _find_key(meta, "width")
-    architecture = {k: v for k in ARCHITECTURE_KEYS if (v := _find_key(meta, k)) is not None}
-    try:
-        return model_from_state_dict(state, num_classes, num_anchors, width, **architecture)
-    except (ValueError, RuntimeError) as err:
-        raise ValueError(f"{path}: {err}") from err
+def _size(value) -> int | None:
+    return int(value) if value else None
 
 
-def load_checkpoint_model(path: str | Path) -> tuple[torch.nn.Module, ModelSpec]:
-    """The network (eval mode) and metadata of a :class:`singleshot6d.module.PoseModule` checkpoint.
-
-    The network is rebuilt from the checkpoint's ``model/`` config (every :class:`YoloPose` argument,
-    e.g. ``leaky_slope``) and its ``net.*`` weights; classes, names, BOP ids and control points come
-    from the checkpoint's ``"singleshot6d"`` entry, the default input size from the datamodule's
-    ``input_size`` when stored. Raises ValueError naming the file when it is not such a checkpoint.
-    """
-    path = _require_file(path)
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises several types for a non-checkpoint file
-        raise ValueError(f"cannot read checkpoint {path}: {type(err).__name__}: {err}") from err
-    meta = ckpt.get(CHECKPOINT_KEY) if isinstance(ckpt, dict) else None
-    if meta is None or not meta.get("objects"):
-        raise ValueError(f"{path} is not a singleshot6d PoseModule checkpoint with object metadata "
-                         f"(no {CHECKPOINT_KEY!r} entry with objects); for darknet files use weights=")
-    net_cfg = {k: v for k, v in dict(meta.get("net") or {}).items() if k != "init_weights"}
-    net_cfg.setdefault("width", meta.get("width", 1.0))
-    net_cfg.setdefault("num_anchors", meta.get("num_anchors", 1))
-    net = build_net(net_cfg, int(meta["num_classes"]))
-    state = {k[len(NET_PREFIX):]: v for k, v in ckpt["state_dict"].items() if k.startswith(NET_PREFIX)}
-    try:
-        net.load_state_dict(state, strict=True)
-    except RuntimeError as err:
-        raise ValueError(f"{path}: network weights do not fit the stored architecture: {err}") from err
-    return net.eval(), entry_spec(meta, net, _stored_input_size(ckpt))
-
-
-def entry_spec(meta: Mapping[str, Any], net: torch.nn.Module, input_size: int | None = None) -> ModelSpec:
-    """The :class:`ModelSpec` of ``net`` and its ``"singleshot6d"`` entry (:func:`metadata_entry`);
-    ``input_size``: the side the model was trained at, when known."""
+def entry_spec(meta: Mapping[str, Any], net: torch.nn.Module) -> ModelSpec:
+    """The :class:`ModelSpec` of ``net`` and its ``"singleshot6d"`` entry (:func:`metadata_entry`),
+    without sizes (no data settings)."""
     objects = [ObjectInfo.from_dict(o) for o in meta["objects"]]
     return ModelSpec(int(meta["num_classes"]), net.num_anchors, net.width, objects,
-                     [tuple(a) for a in meta.get("anchors") or []], input_size)
-
-
-def _stored_input_size(ckpt: Mapping[str, Any]) -> int | None:
-    """The datamodule's network input side, if the checkpoint stored its hyper-parameters."""
-    size = migrate_data_hparams(ckpt.get("datamodule_hyper_parameters") or {}).get("input_size")
-    return int(size) if size else None
-
-
-def stored_data_hparams(path: str | Path) -> dict | None:
-    """The PoseDataModule arguments Lightning stored in a training checkpoint (resolved values, under
-    today's names: :func:`migrate_data_hparams`), or None when it has none. What ``eval.py`` tests on
-    and int8 calibration reads the training images with."""
-    path = _require_file(path)
-    try:
-        ckpt = _load_any(path)
-    except Exception as err:  # torch raises several types for a non-checkpoint file
-        raise ValueError(f"cannot read checkpoint {path}: {type(err).__name__}: {err}") from err
-    hparams = ckpt.get("datamodule_hyper_parameters") if isinstance(ckpt, dict) else None
-    return migrate_data_hparams(hparams) if hparams else None
+                     [tuple(a) for a in meta.get("anchors") or []])
 
 
 def migrate_data_hparams(hparams: Mapping[str, Any]) -> dict:
     """Datamodule hyper-parameters of a checkpoint written before keys were renamed or grouped (flat
     ``image_size``, ``synthetic_*``, ``hue`` …, ``batch_size`` …) under today's names
-    (:data:`singleshot6d.errors.RENAMED_KEYS`: ``input_size``, ``synthetic.*``, ``augment.*``,
+    (:data:`singleshot6d.core.errors.RENAMED_KEYS`: ``input_size``, ``synthetic.*``, ``augment.*``,
     ``loader.*``); today's hyper-parameters come back as they are (a copy)."""
     out = copy.deepcopy(dict(hparams))
     renamed = {key: renamed_key(f"data.{key}", value) for key, value in out.items()}
@@ -356,13 +349,6 @@ def resolve_checkpoint(ckpt_path: str | None, search_dir: Path, exclude: Path | 
             raise FileNotFoundError(f"checkpoint not found: {name} (ckpt_path= takes best, last or a .ckpt file)")
     check_checkpoint_file(path)
     return str(path)
-
-
-def _load_any(path: str | Path) -> Any:
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError:  # Lightning checkpoints may pickle config objects in hyper-parameters
-        return torch.load(path, map_location="cpu", weights_only=False)
 
 
 def check_checkpoint_file(path: str | Path) -> None:

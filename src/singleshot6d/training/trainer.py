@@ -3,8 +3,8 @@
 Two keys of that group are not ``Trainer`` arguments and are resolved here, in one place:
 
 * ``precision: auto`` becomes bf16-mixed or 32 by the hardware probe
-  (:func:`singleshot6d.hardware.choose_precision`); the choice and its reason are logged once.
-* ``budget_minutes`` (null = train for ``max_epochs``) adds a :class:`singleshot6d.budget.TimeBudget`
+  (:func:`singleshot6d.core.hardware.choose_precision`); the choice and its reason are logged once.
+* ``budget_minutes`` (null = train for ``max_epochs``) adds a :class:`singleshot6d.training.budget.TimeBudget`
   callback that fits the schedule into that many minutes of training.
 
 Both tasks get one progress-bar style (tqdm; Lightning would pick Rich where it is installed and no
@@ -23,8 +23,8 @@ from lightning.pytorch.callbacks import ModelSummary, ProgressBar, TQDMProgressB
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from singleshot6d.budget import TimeBudget
-from singleshot6d.hardware import choose_precision
+from singleshot6d.training.budget import TimeBudget
+from singleshot6d.core.hardware import choose_precision
 
 log = logging.getLogger(__name__)
 

@@ -5,7 +5,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from .geometry import bbox_2d
+from singleshot6d.geometry import bbox_2d
 
 
 # ----------------------------------------------------------------------------- detection AP

@@ -1,6 +1,6 @@
 """ONNX export of YoloPose (dynamic batch and input size) and an onnxruntime runner.
 
-``python -m singleshot6d.export --weights F.weights --out model.onnx`` (darknet weights) or
+``python -m singleshot6d.predict.export --weights F.weights --out model.onnx`` (darknet weights) or
 ``--ckpt F.ckpt`` (a Lightning checkpoint of ``PoseModule``, whose network is its attribute ``net``).
 The exported graph takes ``images`` float32 ``(B, 3, H, W)`` RGB in [0, 1] (H, W multiples of 32) and
 returns ``raw`` float32 ``(B, A·(19+C), H/32, W/32)``, the same raw head as ``YoloPose.forward``; the
@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .checkpoint import load_checkpoint
-from .errors import import_extra
-from .model import YoloPose, load_darknet_weights
-from .model.fast import fold_batchnorm
+from singleshot6d.model.checkpoint import Checkpoint
+from singleshot6d.core.errors import import_extra
+from singleshot6d.model import YoloPose, load_darknet_weights
+from singleshot6d.model.fast import fold_batchnorm
 
 log = logging.getLogger(__name__)
 
@@ -151,7 +151,7 @@ class OnnxPredictor:
 
 
 def main(argv: list[str] | None = None) -> float:
-    parser = argparse.ArgumentParser(prog="python -m singleshot6d.export", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m singleshot6d.predict.export", description=__doc__.split("\n\n")[0])
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--weights", help="darknet .weights file (full model)")
     source.add_argument("--ckpt", help="Lightning checkpoint of PoseModule (or a YoloPose state_dict)")
@@ -173,7 +173,7 @@ def main(argv: list[str] | None = None) -> float:
             parser.error(f"{args.weights} holds only {report.layers_loaded} of {report.layers_total} layers "
                          f"(a trunk?); export needs a full model")
     else:
-        model = load_checkpoint(args.ckpt, args.num_classes, args.num_anchors, args.width)
+        model = Checkpoint(args.ckpt).network(args.num_classes, args.num_anchors, args.width)
     size = args.size
     diff = export_onnx(model.eval(), args.out, opset=args.opset, sample_size=size,
                        check_sizes=((1, size, size), (2, size - 32 * (size > 32), size)), dynamo=args.dynamo,

@@ -5,7 +5,7 @@ As a Hydra callback (the sweep configs in the repository's ``sweeps/`` folder ad
     hydra:
       callbacks:
         gather:
-          _target_: singleshot6d.sweeps.GatherMetrics
+          _target_: singleshot6d.tasks.sweeps.GatherMetrics
           columns: [test/proj5, test/add10, test/fps]
           name: resolution
 
@@ -132,7 +132,7 @@ class GatherMetrics(Callback):
 
 
 def main(argv: list[str]) -> int:
-    """``python sweeps/gather.py MULTIRUN_DIR [column …]`` (or ``python -m singleshot6d.sweeps …``)."""
+    """``python sweeps/gather.py MULTIRUN_DIR [column …]`` (or ``python -m singleshot6d.tasks.sweeps …``)."""
     if not argv:
         print("usage: python sweeps/gather.py MULTIRUN_DIR [column ...]", file=sys.stderr)
         return 2

@@ -24,133 +24,22 @@ function of the current (detached) prediction at responsible cells and 0 elsewhe
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
 from typing import Sequence
 
 import torch
 from torch import nn
-from torch.autograd.function import once_differentiable
 
-from singleshot6d.anchors import BOX_POINTS, OCCLUSION_ANCHORS, centred_iou, parse_anchors  # noqa: F401 - OCCLUSION_ANCHORS re-exported
+from singleshot6d.model.anchors import BOX_POINTS, centred_iou, parse_anchors
 from singleshot6d.model.head import NUM_KEYPOINTS, cell_offsets, split_head
-from singleshot6d.threads import one_thread
+from singleshot6d.core.threads import one_thread
+from singleshot6d.training.targets import (AnalyticGradient, HeadGradient, LossWeights, RegionTargets,
+                                           confidence_function, flat_cell_index)
 
 
-ANCHOR_BOX_POINTS = BOX_POINTS
 REDUCTIONS = ("image_mean", "sum")
 #: Per-coordinate point losses: ``mse`` (the paper's ½ e²) or ``smooth_l1`` (½ e²/β for |e| < β, else
 #: |e| − ½β; β = 0 is L1), e in grid cells.
 POINT_LOSSES = ("mse", "smooth_l1")
-
-
-@dataclass(frozen=True)
-class LossWeights:
-    """Weights of the loss terms (paper values by default).
-
-    ``point`` = λ_pt, ``conf_object`` / ``conf_noobject`` = λ_conf in cells with / without an object,
-    ``cls`` = λ_id. The two-phase schedule pretrains with :meth:`without_confidence`.
-    """
-
-    point: float = 1.0
-    conf_object: float = 5.0
-    conf_noobject: float = 0.1
-    cls: float = 1.0
-
-    @classmethod
-    def reference(cls) -> "LossWeights":
-        """The released code's weights: the no-object weight is 1 (its cfg's 0.1 is never used)."""
-        return cls(point=1.0, conf_object=5.0, conf_noobject=1.0, cls=1.0)
-
-    def without_confidence(self) -> "LossWeights":
-        """The pretraining phase: λ_conf = 0 everywhere, other weights unchanged."""
-        return replace(self, conf_object=0.0, conf_noobject=0.0)
-
-
-def confidence_function(distance_px: torch.Tensor, threshold_px: float, sharpness: float) -> torch.Tensor:
-    """The paper's confidence of a point at ``distance_px`` from its target, elementwise.
-
-    ``c(d) = (exp(α(1 − d/d_th)) − 1) / (exp(α) − 1)`` for ``d < d_th``, else 0; α = ``sharpness``.
-    Returns a tensor of the input's shape in [0, 1].
-    """
-    c = torch.expm1(sharpness * (1.0 - distance_px / threshold_px)) / math.expm1(sharpness)
-    return torch.where(distance_px < threshold_px, c, torch.zeros_like(c))
-
-
-@dataclass
-class RegionTargets:
-    """Targets built from one batch of ground truth against the current prediction (no gradient).
-
-    Per object slot (B, N): ``keep`` (the object owns its cell and anchor: valid, and no later object
-    of the same image takes the same cell and anchor — the later one wins, as in the released code),
-    ``valid`` (a real object, not padding), ``anchor``, ``row``, ``col`` (long), ``tx``, ``ty`` (B,N,K)
-    grid-cell offsets from the responsible cell, ``tconf`` (B,N) the confidence function of the
-    assigned anchor's own prediction, ``cls`` (B,N) long (0 for padding).
-    Per cell (B,A,H,W): ``responsible`` and ``silenced`` (bool), ``conf`` (the current σ(conf)).
-    """
-
-    valid: torch.Tensor
-    keep: torch.Tensor
-    anchor: torch.Tensor
-    row: torch.Tensor
-    col: torch.Tensor
-    tx: torch.Tensor
-    ty: torch.Tensor
-    tconf: torch.Tensor
-    cls: torch.Tensor
-    responsible: torch.Tensor
-    silenced: torch.Tensor
-    conf: torch.Tensor
-
-    def conf_weight(self, weights: LossWeights) -> torch.Tensor:
-        """(B,A,H,W) weight of each cell's confidence error (the released code's ``conf_mask``)."""
-        responsible = self.responsible.to(self.conf.dtype)
-        noobject = (~(self.responsible | self.silenced)).to(self.conf.dtype)
-        return responsible * float(weights.conf_object) + noobject * float(weights.conf_noobject)
-
-    def conf_target(self) -> torch.Tensor:
-        """(B,A,H,W) target confidence: ``tconf`` at responsible cells, 0 elsewhere."""
-        n_cells = self.conf.numel()
-        out = torch.zeros(n_cells + 1, dtype=self.conf.dtype, device=self.conf.device)
-        out.scatter_(0, self._flat_index(), self.tconf.flatten())
-        return out[:n_cells].view_as(self.conf)
-
-    def dense(self) -> dict[str, torch.Tensor]:
-        """Dense per-cell maps in the released code's layout (for tests and inspection).
-
-        ``coord_mask``, ``cls_mask`` (B,A,H,W) float 0/1; ``tx``, ``ty`` (K,B,A,H,W); ``tconf``;
-        ``tcls`` (B,A,H,W) float.
-        """
-        shape = self.conf.shape
-        n_cells = self.conf.numel()
-        idx = self._flat_index()
-
-        def scatter(values: torch.Tensor) -> torch.Tensor:
-            buf = torch.zeros(n_cells + 1, dtype=values.dtype, device=values.device)
-            buf.scatter_(0, idx, values.flatten())
-            return buf[:n_cells].view(shape)
-
-        k = self.tx.shape[-1]
-        mask = self.keep.to(self.conf.dtype)
-        return {
-            "coord_mask": scatter(mask),
-            "cls_mask": scatter(mask),
-            "tx": torch.stack([scatter(self.tx[..., i] * mask) for i in range(k)]),
-            "ty": torch.stack([scatter(self.ty[..., i] * mask) for i in range(k)]),
-            "tconf": scatter(self.tconf * mask),
-            "tcls": scatter(self.cls.to(self.conf.dtype) * mask),
-        }
-
-    def _flat_index(self) -> torch.Tensor:
-        return _flat_cell_index(self.keep, self.anchor, self.row, self.col, self.conf.shape)
-
-
-def _flat_cell_index(keep, anchor, row, col, shape) -> torch.Tensor:
-    """Flat (B·A·H·W) cell index of every kept object slot (B,N) → (B·N,); dropped slots point one
-    past the end, so scatters into a buffer of B·A·H·W + 1 entries stay deterministic."""
-    B, A, H, W = shape
-    b = torch.arange(B, device=anchor.device).view(B, 1).expand_as(anchor)
-    flat = ((b * A + anchor) * H + row) * W + col
-    return torch.where(keep, flat, B * A * H * W).flatten()
 
 
 class RegionLoss(nn.Module):
@@ -158,7 +47,7 @@ class RegionLoss(nn.Module):
 
     Args:
         num_classes: C.
-        num_anchors: A. With ``anchors=None`` a 5-anchor model gets :data:`OCCLUSION_ANCHORS` and a
+        num_anchors: A. With ``anchors=None`` a 5-anchor model gets :data:`~singleshot6d.model.anchors.OCCLUSION_ANCHORS` and a
             1-anchor model needs none.
         anchors: A (w, h) pairs in grid cells (or a flat list of 2A numbers).
         conf_threshold_px: d_th of the confidence function, pixels of the original image (paper 30;
@@ -198,8 +87,8 @@ class RegionLoss(nn.Module):
         super().__init__()
         if num_classes < 1 or num_anchors < 1:
             raise ValueError(f"num_classes and num_anchors must be >= 1, got {num_classes}, {num_anchors}")
-        if anchor_box_points not in ANCHOR_BOX_POINTS:
-            raise ValueError(f"anchor_box_points must be one of {ANCHOR_BOX_POINTS}, got {anchor_box_points!r}")
+        if anchor_box_points not in BOX_POINTS:
+            raise ValueError(f"anchor_box_points must be one of {BOX_POINTS}, got {anchor_box_points!r}")
         if reduction not in REDUCTIONS:
             raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}")
         if point_loss not in POINT_LOSSES:
@@ -323,7 +212,7 @@ class RegionLoss(nn.Module):
         tx = gx * W - col.unsqueeze(-1).to(dtype)
         ty = gy * H - row.unsqueeze(-1).to(dtype)
         responsible = torch.zeros(B * L + 1, dtype=torch.bool, device=device)
-        responsible[_flat_cell_index(keep, anchor, row, col, conf.shape)] = True
+        responsible[flat_cell_index(keep, anchor, row, col, conf.shape)] = True
         responsible = responsible[:-1].view(B, A, H, W)
         return RegionTargets(
             valid=valid, keep=keep, anchor=anchor, row=row, col=col, tx=tx, ty=ty, tconf=tconf,
@@ -356,13 +245,13 @@ class RegionLoss(nn.Module):
         """The loss terms for prebuilt targets ``t`` (see :meth:`forward`).
 
         The gradient is analytic: the terms are computed once, without an autograd graph, together with
-        their derivatives in the head's channels, and :class:`_AnalyticGradient` writes those into the
+        their derivatives in the head's channels, and :class:`AnalyticGradient` writes those into the
         output's gradient in backward.
         """
         w = weights if weights is not None else self.weights
         with one_thread(output.device):
             if output.requires_grad and torch.is_grad_enabled():
-                values = _AnalyticGradient.apply(output, lambda out: self._terms(out, t, w))
+                values = AnalyticGradient.apply(output, lambda out: self._terms(out, t, w))
             else:
                 values = self._terms(output.detach(), t, w)[0]
         out = dict(zip(("loss", "loss_x", "loss_y", "loss_conf", "loss_cls"), values))
@@ -378,7 +267,7 @@ class RegionLoss(nn.Module):
     @torch.no_grad()
     def _terms(self, output: torch.Tensor, t: RegionTargets, w: LossWeights):
         """The loss terms (total, loss_x, loss_y, loss_conf, loss_cls) of raw ``output`` and their
-        :class:`_HeadGradient`.
+        :class:`HeadGradient`.
 
         Derivatives with respect to the raw channels (s = 1/B for ``image_mean``, else 1; σ' = σ(1 − σ)):
         a confidence logit  s·w_conf·(σ(c) − tconf)·σ'(c); a centroid coordinate at a kept object's cell
@@ -419,7 +308,7 @@ class RegionLoss(nn.Module):
         cls_grad.mul_(keep * (w.cls * scale))
 
         total = loss_x + loss_y + loss_conf + loss_cls
-        gradient = _HeadGradient(
+        gradient = HeadGradient(
             shape=output.shape, conf_channel=2 * K, conf=conf_grad, index=index,
             picked=torch.cat([diff, cls_grad], -1), term=self._channel_term,
         )
@@ -534,49 +423,6 @@ class RegionLoss(nn.Module):
         bh = (gy[..., first:].amax(-1) - gy[..., first:].amin(-1)) * H
         anchors = self.anchors.to(gx)
         return centred_iou(torch.stack([bw, bh], -1), anchors).argmax(-1)
-
-
-@dataclass
-class _HeadGradient:
-    """The derivatives of the loss terms in the raw head (B, A·D, H, W): ``conf`` (B,A,H,W) of loss_conf
-    in channel ``conf_channel`` of every anchor, and ``picked`` (B,N,2K+C) at the flat indices
-    ``index`` (B·N·(2K+C),) of the objects' cells, column c the derivative of term ``term[c]``
-    (0 loss_x, 1 loss_y, 2 loss_cls). The terms touch disjoint channels."""
-
-    shape: torch.Size
-    conf_channel: int
-    conf: torch.Tensor
-    index: torch.Tensor
-    picked: torch.Tensor
-    term: torch.Tensor
-
-    def dense(self, g_total, g_x, g_y, g_conf, g_cls) -> torch.Tensor:
-        """d(Σ g_i · term_i)/d(head) for the upstream gradients of (total, x, y, conf, cls)."""
-        B, _, H, W = self.shape
-        A = self.conf.shape[1]
-        grad = self.conf.new_zeros(self.shape)
-        grad.view(B, A, -1, H, W)[:, :, self.conf_channel] = self.conf * (g_total + g_conf)
-        upstream = torch.stack([g_total + g_x, g_total + g_y, g_total + g_cls])[self.term]  # (2K+C,)
-        # dropped object slots (zero gradient) may share a kept slot's cell: accumulate
-        grad.view(-1).index_add_(0, self.index, (self.picked * upstream).flatten())
-        return grad
-
-
-class _AnalyticGradient(torch.autograd.Function):
-    """The loss terms of ``terms(output)`` → ((total, x, y, conf, cls), :class:`_HeadGradient`), whose
-    backward writes the precomputed derivatives (no autograd graph: a few ops on one thread instead of
-    the graph's many small ones)."""
-
-    @staticmethod
-    def forward(ctx, output: torch.Tensor, terms) -> tuple[torch.Tensor, ...]:
-        values, ctx.gradient = terms(output.detach())
-        return values
-
-    @staticmethod
-    @once_differentiable
-    def backward(ctx, *grads: torch.Tensor):
-        with one_thread(grads[0].device):
-            return ctx.gradient.dense(*grads), None
 
 
 def _image_size(image_size, batch: int, dtype, device) -> torch.Tensor:

@@ -1,24 +1,13 @@
-"""Configuration support shared by the tasks and ``predict.py``: the config resolvers (registered on
-import), the missing-data messages, and the logger and callback set-up.
-"""
+"""What a task says when its data is missing: the expected layout of each real-data config and the
+synthetic alternative, raised before anything is built."""
 from __future__ import annotations
 
-import logging
 from pathlib import Path
-from typing import Any
 
-import lightning.pytorch as pl
 from hydra.core.hydra_config import HydraConfig
-from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from singleshot6d.data.meshes import available_objects, is_builtin
-
-log = logging.getLogger(__name__)
-
-
-from singleshot6d.errors import MissingExtraError, has_module
-from singleshot6d.resolvers import RESOLVERS  # noqa: F401 - registers the config resolvers
 
 #: Shown when a real-data config finds no data (keyed by the `data=` choice).
 DATA_HELP = {
@@ -80,57 +69,3 @@ def _choice(group: str) -> str | None:
     if not HydraConfig.initialized():
         return None
     return HydraConfig.get().runtime.choices.get(group)
-
-
-def instantiate_callbacks(cfg: DictConfig | None) -> list[pl.Callback]:
-    """The ``callbacks`` group: a dict of named callback configs (None entries are skipped)."""
-    return [instantiate(c) for c in (cfg or {}).values() if c is not None and "_target_" in c]
-
-
-def instantiate_loggers(cfg: DictConfig) -> list:
-    """The ``logger`` group. wandb: named after the run directory; in a multirun its jobs share the
-    sweep directory's name as ``group`` unless ``logger.wandb.group`` is set."""
-    loggers = []
-    out = Path(cfg.paths.output_dir)
-    for name, lcfg in (cfg.get("logger") or {}).items():
-        if lcfg is None or "_target_" not in lcfg:
-            continue
-        extra: dict[str, Any] = {}
-        if name == "wandb" and not has_module("wandb"):
-            log.warning("logger=wandb: wandb is not installed, so this run logs to csv only "
-                        "(pip install 'singleshot6d[wandb]' for the offline W&B run)")
-            continue
-        if name == "tensorboard" and not (has_module("tensorboard") or has_module("tensorboardX")):
-            raise MissingExtraError("logger=tensorboard needs tensorboard: pip install 'singleshot6d[tensorboard]'")
-        if name == "wandb":
-            if lcfg.get("name") is None:
-                extra["name"] = f"{out.parent.name}_{out.name}" if _is_multirun() else out.name
-            if lcfg.get("group") is None and _is_multirun():
-                extra["group"] = Path(HydraConfig.get().sweep.dir).name
-            out.mkdir(parents=True, exist_ok=True)
-        logger = instantiate(lcfg, **extra)
-        if name == "wandb" and getattr(logger, "_wandb_init", {}).get("anonymous", "") is None:
-            # Lightning passes anonymous=None, which wandb (≥0.19) warns about as a removed setting
-            del logger._wandb_init["anonymous"]
-        loggers.append(logger)
-    return loggers
-
-
-def close_loggers(loggers: list) -> None:
-    """End the W&B runs of ``loggers``: Lightning leaves them open, and the next job of a multirun (same
-    process) would otherwise write into this job's run."""
-    for logger in loggers:
-        if type(logger).__name__ == "WandbLogger" and getattr(logger, "_experiment", None) is not None:
-            logger.experiment.finish()
-
-
-def _is_multirun() -> bool:
-    return HydraConfig.initialized() and str(HydraConfig.get().mode) == "RunMode.MULTIRUN"
-
-
-def log_config(loggers: list, cfg: DictConfig, module: pl.LightningModule) -> None:
-    """Send the resolved config and the parameter count to every logger."""
-    params = OmegaConf.to_container(cfg, resolve=True)
-    params["num_parameters"] = sum(p.numel() for p in module.parameters())
-    for logger in loggers:
-        logger.log_hyperparams(params)

@@ -31,7 +31,7 @@ from typing import Iterable, Iterator
 import numpy as np
 import torch
 
-from .export import INPUT_NAME, OUTPUT_NAME
+from singleshot6d.predict.export import INPUT_NAME, OUTPUT_NAME
 
 log = logging.getLogger(__name__)
 
@@ -80,7 +80,7 @@ class _Reader:
 def quantize_onnx(fp32_path: str | Path, out_path: str | Path, calibration: Iterable[np.ndarray],
                   per_channel: bool = True, exclude_head: bool = False, method: str = DEFAULT_CALIBRATION,
                   overwrite: bool = False) -> Path:
-    """Write the int8 QDQ model of ``fp32_path`` (an :func:`singleshot6d.export.export_onnx` file) to
+    """Write the int8 QDQ model of ``fp32_path`` (an :func:`singleshot6d.predict.export.export_onnx` file) to
     ``out_path``, with activation ranges calibrated on ``calibration``.
 
     Args:
@@ -199,7 +199,7 @@ def package_pt2e(quantized: torch.nn.Module, input_size: int, out_path: str | Pa
 
 class TorchInt8Predictor:
     """Raw-head inference of a :func:`package_pt2e` package: ``predictor(images)`` → float32 tensor,
-    like :class:`singleshot6d.export.OnnxPredictor`.
+    like :class:`singleshot6d.predict.export.OnnxPredictor`.
 
     ``images``: float32 ``(B, 3, S, S)`` in [0, 1], S the package's input size, 1 ≤ B ≤ :data:`MAX_BATCH`.
     Runs on torch's intra-op threads (``torch.set_num_threads``). ``num_classes``, ``num_anchors``,

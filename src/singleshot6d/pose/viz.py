@@ -124,6 +124,31 @@ def draw_poses(
     return out.copy() if out is image else out
 
 
+def overlay_tile(original: np.ndarray, K: np.ndarray, gt_points: Sequence[np.ndarray], detections: Sequence,
+                 labels: Sequence[str] = (), tile_size: int = 320,
+                 diameters: Mapping[int, float] | None = None) -> np.ndarray:
+    """One evaluation tile in the image's own aspect ratio: ``original`` (H,W,3) RGB uint8 shrunk to at
+    most ``tile_size`` px wide or high, the GT cuboids ``gt_points`` ((9,2) px each) green, the
+    detections' cuboids blue (each over a dark outline), a legend, and ``labels`` (one line each, from
+    the bottom). ``diameters``: per class the object's diameter (m) → pose axes half as long on the
+    detections with a pose (K (3,3) of ``original``)."""
+    H, W = original.shape[:2]
+    s = min(1.0, float(tile_size) / max(W, H))
+    out = cv2.resize(original, (max(round(W * s), 1), max(round(H * s), 1)), interpolation=cv2.INTER_AREA)
+    scale = np.array([out.shape[1] / W, out.shape[0] / H])
+    K_tile = np.diag([scale[0], scale[1], 1.0]) @ np.asarray(K, np.float64)
+    for p in gt_points:
+        out = draw_cuboid(out, p * scale, GT_COLOR)
+    for d in detections:
+        out = draw_cuboid(out, d.points * scale, PRED_COLOR)
+        if diameters is not None and d.pnp_ok and d.cls in diameters:
+            out = draw_axes(out, K_tile, d.R, d.t, 0.5 * diameters[d.cls])
+    draw_legend(out)
+    for k, text in enumerate(labels):
+        draw_label(out, text, (2, out.shape[0] - 16 * (k + 1)))
+    return out
+
+
 def overlay_grid(images: Sequence[np.ndarray], ncols: int = 4, pad: int = 2) -> np.ndarray:
     """Tile RGB uint8 images into one (rows × ``ncols``) image, ``pad`` px of white between them.
 

@@ -1,8 +1,8 @@
 """Raw network head → detections → poses: the one pipeline behind training, evaluation and predict.
 
-:class:`PosePipeline` holds the ``decode/`` config (:func:`singleshot6d.decode.decode` keyword
+:class:`PosePipeline` holds the ``decode/`` config (:func:`singleshot6d.pose.decode.decode` keyword
 arguments) and the PnP method (its key ``pnp_method``); both :meth:`PoseModule.predict_poses
-<singleshot6d.module.PoseModule.predict_poses>` and :class:`singleshot6d.predict.predictor.Predictor`
+<singleshot6d.training.module.PoseModule.predict_poses>` and :class:`singleshot6d.predict.predictor.Predictor`
 run it.
 """
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from singleshot6d.decode import Detection, decode, estimate_poses
+from singleshot6d.pose.decode import Detection, decode, estimate_poses
 from singleshot6d.geometry import DEFAULT_PNP_METHOD
 
 
@@ -23,7 +23,7 @@ class PosePipeline:
     Args:
         num_classes: C of the network.
         num_anchors: A of the network.
-        decode_options: the ``decode/`` config: :func:`~singleshot6d.decode.decode` keyword arguments
+        decode_options: the ``decode/`` config: :func:`~singleshot6d.pose.decode.decode` keyword arguments
             and optionally ``pnp_method``.
         pnp_method: :func:`singleshot6d.geometry.solve_pnp` method unless ``decode_options`` names one.
     """

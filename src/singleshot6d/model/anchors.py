@@ -4,19 +4,15 @@ Distance between a box and a cluster centre is ``1 − IoU`` of the two shapes a
 centres (YOLOv2), so clusters do not favour large boxes. Sizes are (w, h) in grid cells of an S×S
 grid over the squashed image: ``w = box_width_px / image_width · S``.
 
-Command: ``python -m singleshot6d.anchors ROOT [--layout linemod|bop] [--num 5] [--grid 13]``
+Command: ``python -m singleshot6d.model.anchors ROOT [--layout linemod|bop] [--num 5] [--grid 13]``
 prints the anchors of a dataset, ready to paste into the loss/model config.
 """
 from __future__ import annotations
 
-import argparse
-import sys
-from typing import Sequence
-
 import numpy as np
 import torch
 
-from singleshot6d.data.records import BOX_POINTS, box_sizes, read_records, record_box_sizes  # noqa: F401 - re-exported
+from singleshot6d.model.head import NUM_KEYPOINTS
 
 #: Anchor shapes (w, h) in grid cells of the released Occlusion model (docs/method.md).
 OCCLUSION_ANCHORS: tuple[tuple[float, float], ...] = (
@@ -26,6 +22,31 @@ OCCLUSION_ANCHORS: tuple[tuple[float, float], ...] = (
     (3.1018, 3.9910),
     (3.4879, 5.8851),
 )
+
+
+#: Which control points span an object's 2D box: the 8 corners (label files) or all 9.
+BOX_POINTS = ("corners", "all")
+
+
+def box_sizes(
+    points_px: np.ndarray, image_sizes: np.ndarray, grid: int = 13, points: str = "corners"
+) -> np.ndarray:
+    """(w, h) in grid cells (N,2) of the tight boxes of control points (N,9,2) px.
+
+    ``image_sizes`` (N,2) or (2,) original (width, height); ``points``: ``"corners"`` (the 8 projected
+    corners, as in the label files) or ``"all"`` (all 9 points, as the released multi-object code).
+    Use the same choice as :class:`singleshot6d.training.loss.RegionLoss` ``anchor_box_points``.
+    """
+    if points not in BOX_POINTS:
+        raise ValueError(f"points must be one of {BOX_POINTS}, got {points!r}")
+    p = np.asarray(points_px, dtype=np.float64)
+    if p.ndim != 3 or p.shape[1:] != (NUM_KEYPOINTS, 2):
+        raise ValueError(f"control points must be (N,9,2) px, got shape {p.shape}")
+    p = p[:, 1:] if points == "corners" else p
+    size = np.broadcast_to(np.asarray(image_sizes, dtype=np.float64), (len(p), 2))
+    extent = p.max(1) - p.min(1)
+    return extent / size * grid
+
 
 
 def centred_iou(boxes: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
@@ -48,7 +69,7 @@ def parse_anchors(anchors, num_anchors: int) -> torch.Tensor:
             return torch.ones(1, 2)
         if num_anchors == len(OCCLUSION_ANCHORS):
             return torch.tensor(OCCLUSION_ANCHORS, dtype=torch.float32)
-        raise ValueError(f"{num_anchors} anchors need explicit (w, h) anchors (e.g. from singleshot6d.anchors)")
+        raise ValueError(f"{num_anchors} anchors need explicit (w, h) anchors (e.g. from singleshot6d.model.anchors)")
     a = torch.as_tensor([list(p) for p in anchors] if _is_nested(anchors) else list(anchors), dtype=torch.float32)
     a = a.reshape(-1, 2)
     if len(a) != num_anchors:
@@ -123,33 +144,3 @@ def _kmeans_once(boxes: np.ndarray, k: int, rng: np.random.Generator, max_iter: 
 def mean_iou(sizes: np.ndarray, anchors: np.ndarray) -> float:
     """Mean over boxes (N,2) of the best centre-aligned IoU with any anchor (A,2)."""
     return float(_iou(np.asarray(sizes, np.float64), np.asarray(anchors, np.float64)).max(1).mean())
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m singleshot6d.anchors",
-        description="k-means (1 - IoU) anchors in grid cells from a dataset's 2D boxes",
-    )
-    parser.add_argument("root", help="dataset root (LINEMOD folder or BOP dataset folder)")
-    parser.add_argument("--layout", choices=("linemod", "bop"), default="linemod")
-    parser.add_argument("--split", default=None, help="split to read (default: train)")
-    parser.add_argument("--objects", nargs="*", default=None,
-                        help="LINEMOD object folders (default: every folder with a <split>.txt)")
-    parser.add_argument("--num", type=int, default=5, help="number of anchors")
-    parser.add_argument("--grid", type=int, default=13, help="grid size S (input size / 32)")
-    parser.add_argument("--points", choices=BOX_POINTS, default="corners", help="points spanning each box")
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
-    records = read_records(args.root, args.layout, args.split, args.objects, allow_missing_masks=True)  # boxes need no masks
-    sizes = record_box_sizes(records, args.grid, args.points)
-    if len(sizes) == 0:
-        print(f"error: no objects found in {args.root} ({args.layout}, split {args.split or 'train'})", file=sys.stderr)
-        return 1
-    anchors = kmeans_anchors(sizes, args.num, seed=args.seed)
-    print(f"# {len(sizes)} boxes from {len(records)} images, grid {args.grid}, mean IoU {mean_iou(sizes, anchors):.4f}")
-    print("anchors: [" + ", ".join(f"[{w:.4f}, {h:.4f}]" for w, h in anchors) + "]")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -15,7 +15,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 #: The packaged configs (singleshot6d/conf).
-CONF = Path(__file__).resolve().parent / "conf"
+CONF = Path(__file__).resolve().parents[1] / "conf"
 
 _AUGMENT_KEYS = ("background_dir", "background_prob", "hue", "saturation", "exposure", "scale_jitter",
                  "translate_jitter", "paste_max", "max_overlap")
@@ -25,7 +25,7 @@ _SYNTHETIC_KEYS = ("num_train", "num_test", "seed", "multi_object", "meshes", "m
 
 #: Renamed config keys, old dotted key → new. The one table behind the command-line overrides
 #: (:func:`config_error_message`), the keys of a composed config (:func:`check_renamed`) and the
-#: hyper-parameters of older checkpoints (:func:`singleshot6d.checkpoint.migrate_data_hparams`).
+#: hyper-parameters of older checkpoints (:func:`singleshot6d.model.checkpoint.migrate_data_hparams`).
 RENAMED_KEYS: dict[str, str] = {
     "data.image_size": "data.input_size",
     "data.augment": "data.augment.enabled",  # the on/off flag; data.augment is its group now

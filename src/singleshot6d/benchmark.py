@@ -1,5 +1,0 @@
-"""``python -m singleshot6d.benchmark``: the inference benchmark (:mod:`singleshot6d.benchmarks.inference`)."""
-from singleshot6d.benchmarks.inference import main
-
-if __name__ == "__main__":
-    main()

@@ -1,0 +1,2 @@
+"""Evaluation: one validation or test pass over a split (collect, gather across DDP ranks, summarise,
+write the files)."""

@@ -1,0 +1,1 @@
+"""Network output to poses and pictures: decoding, the PnP pipeline, overlays."""

@@ -1,0 +1,1 @@
+"""Training: the region loss, the LightningModule, the Trainer and its callbacks, logger set-up."""
