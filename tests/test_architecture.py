@@ -119,7 +119,7 @@ def test_sibling_layers_do_not_import_each_other(first, second):
 
 def test_the_graph_is_read():
     assert "singleshot6d.predict.cli" in MODULES and "singleshot6d.tasks.train" in MODULES
-    assert "singleshot6d.model.checkpoint" in GRAPH["singleshot6d.predict.backends"]
+    assert "singleshot6d.model.checkpoint" in GRAPH["singleshot6d.predict.models"]
     assert "singleshot6d.model.head" in GRAPH["singleshot6d.training.loss"]
     assert "singleshot6d.data.records" in GRAPH["singleshot6d.training.module"]  # a lazy import is read too
 

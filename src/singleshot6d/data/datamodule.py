@@ -24,9 +24,9 @@ from singleshot6d.data.linemod import LINEMOD_BOP_IDS, LINEMOD_OBJECTS, linemod_
 from singleshot6d.data.records import open_dataset, record_box_sizes
 from singleshot6d.data.sample import FrameRecord
 from singleshot6d.data.mesh_views import ensure_mesh_views, views_for_mix
-from singleshot6d.model.yolo import resolve_input_size
 from singleshot6d.data.settings import AugmentSettings, LoaderSettings, MeshViewSettings, SyntheticSettings, group
 from singleshot6d.data.synthesize import ensure_synthetic
+from singleshot6d.model.yolo import resolve_input_size
 
 LAYOUTS = ("synthetic", "linemod", "occlusion", "bop")
 #: Input sizes of multi-scale training (paper): 320, 352, …, 608.

@@ -23,7 +23,8 @@ import torch
 from singleshot6d.model.checkpoint import ModelSpec
 from singleshot6d.predict.export import OnnxPredictor
 from singleshot6d.core.hardware import cpu_info
-from singleshot6d.predict.backends import export_model, make_backend
+from singleshot6d.predict.backends import make_backend
+from singleshot6d.predict.models import export_model
 from singleshot6d.predict.int8 import INT8_FORMATS, build_int8, cached_int8, fp32_onnx
 from singleshot6d.predict.quantize import TorchInt8Predictor
 

@@ -12,7 +12,7 @@ import singleshot6d.core.resolvers  # noqa: F401 - registers the config resolver
 from singleshot6d.core.camera import camera_from_config, camera_size_warning
 from singleshot6d.core.errors import as_input_error
 from singleshot6d.predict.auto import build_backend
-from singleshot6d.predict.backends import export_model, load_model
+from singleshot6d.predict.models import export_model, load_model
 from singleshot6d.predict.int8 import export_int8
 from singleshot6d.model.yolo import resolve_input_size
 from singleshot6d.predict.predictor import Predictor

@@ -24,7 +24,7 @@ import torch
 
 from singleshot6d.model.checkpoint import Checkpoint, ModelSpec
 from singleshot6d.data.sample import read_rgb
-from singleshot6d.predict.backends import export_model, spec_sidecar
+from singleshot6d.predict.models import export_model, spec_sidecar
 from singleshot6d.data.batch import preprocess
 from singleshot6d.predict.quantize import DEFAULT_CALIBRATION, package_pt2e, quantize_onnx, quantize_pt2e
 

@@ -12,7 +12,7 @@ from omegaconf import DictConfig
 from singleshot6d.model.checkpoint import resolve_checkpoint
 from singleshot6d.tasks.data_help import check_data
 from singleshot6d.training.loggers import close_loggers, instantiate_callbacks, instantiate_loggers, log_config
-from singleshot6d.tasks.common import optimized_value, scalar_metrics, write_json  # noqa: F401 - optimized_value for train.py
+from singleshot6d.tasks.common import scalar_metrics, write_json
 from singleshot6d.training.trainer import make_trainer, quiet_third_party
 
 log = logging.getLogger(__name__)
