@@ -1,7 +1,6 @@
 """The entry points as users type them: config errors as one line with the nearest key or option
 (exit status 1, no traceback unless HYDRA_FULL_ERROR=1), input paths checked before anything loads,
-a quick ``--help``, and the ``singleshot6d`` console script from any folder (issue 16 points 4 and 7,
-issue 17 item 6)."""
+a quick ``--help``, and the ``singleshot6d`` console script from any folder."""
 from __future__ import annotations
 
 import os
@@ -118,7 +117,7 @@ NOISE = ("libpng", "💡", "litlogger", "litmodels", "anonymous setting", "LeafS
 
 @pytest.mark.slow
 def test_train_and_eval_logs_are_quiet(tmp_path):
-    """Issue 16 point 5, through the scripts with the default logger (wandb offline + csv): none of the
+    """Through the scripts with the default logger (wandb offline + csv): none of the
     noise lines, a short synthesize label, tqdm bars in both tasks, each Lightning line once."""
     tiny = ["model=tiny", "data.synthetic.num_train=8", "data.synthetic.num_test=4", "data.input_size=64",
             "data.train_sizes=[64]", "data.loader.batch_size=4", "data.loader.num_workers=0", "data.val_max_images=4",

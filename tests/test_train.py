@@ -430,7 +430,7 @@ def test_time_budget_never_trains_longer_than_max_epochs(tiny_data, tmp_path, mo
 
 
 def test_pictures_keep_the_aspect_ratio_and_wandb_gets_curves_and_table(tiny_data, tmp_path, monkeypatch):
-    """Issue 16 point 6: overlay tiles are the 160×120 frames in their own aspect ratio (not the 64-px
+    """Overlay tiles are the 160×120 frames in their own aspect ratio (not the 64-px
     square network input), and the offline W&B run holds the curves and the per-image table."""
     import cv2
 
