@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -175,6 +176,14 @@ def test_no_import_cycles_lazy_imports_included():
 
 def _is_package_of(package: str, module: str) -> bool:
     return MODULES[package].name == "__init__.py" and module.startswith(package + ".")
+
+
+def test_the_input_size_is_resolved_in_one_place():
+    """Fallbacks such as ``test_size or input_size`` live in model.yolo.resolve_input_size alone."""
+    fallback = re.compile(r"(test_size|input_size)\W*\s+or\b")
+    found = sorted(f"{name}:{number}" for name, path in MODULES.items() if name != "singleshot6d.model.yolo"
+                   for number, line in enumerate(path.read_text().splitlines(), 1) if fallback.search(line))
+    assert found == []
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))
