@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from singleshot6d.data.augment import resize_sample
-from singleshot6d.data.datamodule import MultiScaleBatchSampler, PoseDataModule, collate
+from singleshot6d.data.batch import MultiScaleBatchSampler, collate
+from singleshot6d.data.datamodule import PoseDataModule
 from singleshot6d.geometry import project
 
 SIZE = (160, 120)

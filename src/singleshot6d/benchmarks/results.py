@@ -2,7 +2,7 @@
 
 Every benchmark takes ``--results DIR`` (in the repository: ``--results docs/results``). It then also
 writes ``DIR/<benchmark>-<kind>.json`` (``kind``: ``amx``, ``avx-512``, ``avx2`` or ``sse``, from
-:func:`singleshot6d.hardware.cpu_info`), which replaces that benchmark's earlier result on that processor
+:func:`singleshot6d.core.hardware.cpu_info`), which replaces that benchmark's earlier result on that processor
 kind; the benchmark prints which file it replaced and that file's date. A result file holds
 
 * ``what``: one line, what was measured;
@@ -85,7 +85,7 @@ def write(directory: Path | str | None, benchmark: str, what: str, lines: list[s
     ``benchmark``: one file per benchmark and processor kind). Returns the file written."""
     if directory is None:
         return None
-    from singleshot6d.hardware import cpu_info
+    from singleshot6d.core.hardware import cpu_info
 
     info = cpu_info()
     args = [a for a in (sys.argv[1:] if argv is None else argv)]
