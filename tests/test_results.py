@@ -94,7 +94,9 @@ def test_the_readme_quotes_command_1_as_its_result_file_records_it():
 
     readme = (ROOT / "README.md").read_text()
     table = readme[readme.index("| command 1 from a fresh clone"):].split("\n\n")[0]
-    record = (RESULTS / "demo-avx2.json").read_text()
-    figures = re.findall(r"\d+(?:[.,]\d+)*(?: min \d+ s| %)?", table.split("\n", 2)[2])
-    assert len(figures) >= 6
-    assert [f for f in figures if f not in record] == []
+    rows = [line.strip("|").split("|") for line in table.splitlines()[2:]]
+    for column, kind in ((1, "avx-512"), (2, "avx2")):  # each processor's column, from its own result file
+        record = (RESULTS / f"demo-{kind}.json").read_text()
+        figures = re.findall(r"\d+(?:[.,]\d+)*(?: min \d+ s| %)?", " ".join(row[column] for row in rows))
+        assert len(figures) >= 7, kind
+        assert [f for f in figures if f not in record] == [], kind
