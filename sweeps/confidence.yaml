@@ -12,5 +12,6 @@ hydra:
   callbacks:
     gather:
       _target_: singleshot6d.tasks.sweeps.GatherMetrics
-      columns: [val/proj5_best, test/proj5, test/add10, test/5cm5deg, test/iou50]
+      columns: [val/proj5_best, test/proj5, test/add10, test/5cm5deg, test/iou50, test/proj_auc,
+                test/proj_err_median_px, test/add_err_median_mm]
       name: confidence

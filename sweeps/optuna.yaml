@@ -25,5 +25,5 @@ hydra:
   callbacks:
     gather:
       _target_: singleshot6d.tasks.sweeps.GatherMetrics
-      columns: [val/proj5_best, test/proj5, test/add10]
+      columns: [val/proj5_best, test/proj5, test/add10, test/proj_auc, test/proj_err_median_px]
       name: optuna

@@ -18,5 +18,6 @@ hydra:
   callbacks:
     gather:
       _target_: singleshot6d.tasks.sweeps.GatherMetrics
-      columns: [test/proj5, test/add10, test/5cm5deg, test/iou50, test/fps]
+      columns: [test/proj5, test/add10, test/5cm5deg, test/iou50, test/proj_auc, test/proj_err_median_px,
+                test/add_err_median_mm, test/fps]
       name: resolution

@@ -59,9 +59,12 @@ def test_confidence_multirun_runs_two_jobs_and_gathers_them(confidence_sweep):
     assert [r["loss.conf_threshold_px"] for r in rows] == ["30", "80"]
     # the swept key and the metrics, not every shared override (model=tiny, data.*, trainer.* …)
     assert list(rows[0]) == ["job", "job_dir", "loss.conf_threshold_px", "val/proj5_best", "test/proj5",
-                             "test/add10", "test/5cm5deg", "test/iou50"]
+                             "test/add10", "test/5cm5deg", "test/iou50", "test/proj_auc",
+                             "test/proj_err_median_px", "test/add_err_median_mm"]
     assert [Path(r["job_dir"]) for r in rows] == [sweep_dir / "0", sweep_dir / "1"]
     assert all(0 <= float(r["test/proj5"]) <= 100 for r in rows)
+    # short runs: the continuous metrics are there (and differ between the two jobs' losses)
+    assert all(float(r["test/proj_err_median_px"]) > 0 for r in rows)
     md = (sweep_dir / "confidence.md").read_text()
     assert md.startswith("| job | loss.conf_threshold_px |") and "| [0](0/) | 30 |" in md
 
@@ -163,7 +166,8 @@ def test_resolution_sweep_evaluates_one_checkpoint_at_each_size(confidence_sweep
     rows = list(csv.DictReader((out / "resolution.csv").open()))
     assert [r["data.test_size"] for r in rows] == ["64", "96"]
     assert list(rows[0]) == ["job", "job_dir", "data.test_size", "test/proj5", "test/add10", "test/5cm5deg",
-                             "test/iou50", "test/fps"]  # not ckpt_path: every job shares it
+                             "test/iou50", "test/proj_auc", "test/proj_err_median_px", "test/add_err_median_mm",
+                             "test/fps"]  # not ckpt_path: every job shares it
     assert all(float(r["test/fps"]) > 0 and 0 <= float(r["test/proj5"]) <= 100 for r in rows)
     assert "test/fps" in (out / "resolution.md").read_text()
 
@@ -185,6 +189,8 @@ def test_eval_best_reproduces_the_runs_test_on_its_own_data(confidence_sweep):
     evaluated = json.loads(only("logs/eval/runs/*/metrics.json", tmp).read_text())
     for key in ("test/proj5", "test/add10", "test/n_missing"):
         assert evaluated[key] == trained[key], key
+    # the errors agree to float rounding (docs/training.md says so, not "exactly")
+    assert evaluated["test/proj_err_median_px"] == pytest.approx(trained["test/proj_err_median_px"], abs=1e-3)
     assert sorted(p.name.split("_")[2] for p in (tmp / "data" / "synthetic").iterdir()) == ["train8"]
 
 
@@ -216,3 +222,30 @@ def test_fps_leaves_out_the_warm_up_images():
     short = _evaluation_run()
     short.record_time(2, 1.0)  # too short for a warm-up: every image counts
     assert short.fps() == pytest.approx(2.0)
+
+
+def test_gathered_table_tells_jobs_with_different_results_apart(tmp_path):
+    """Two jobs of a short run: every thresholded accuracy 0, the continuous metrics differ (the AUC
+    3.88 against 11.85 %, the median 2D error 150 against 115 px, the fps by 0.001). `python
+    sweeps/gather.py` shows those columns by default, with the decimals that tell the values apart and
+    the better job's value in bold (higher AUC and fps, lower error)."""
+    results = [{"test/proj_auc": 3.88, "test/proj_err_median_px": 150.2, "test/add_err_median_mm": 412.0,
+                "test/fps": 20.001},
+               {"test/proj_auc": 11.85, "test/proj_err_median_px": 115.3, "test/add_err_median_mm": 388.5,
+                "test/fps": 20.002}]
+    for k, result in enumerate(results):
+        job = tmp_path / str(k)
+        (job / ".hydra").mkdir(parents=True)
+        (job / ".hydra" / "overrides.yaml").write_text(f"- data.test_size={416 + 64 * k}\n")
+        (job / "metrics.json").write_text(json.dumps(
+            {"test/proj5": 0.0, "test/add10": 0.0, "test/5cm5deg": 0.0, "test/iou50": 0.0, **result}))
+    proc = run("sweeps/gather.py", [str(tmp_path)], cwd=tmp_path)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("| [")]
+    assert len(lines) == 2
+    header = proc.stdout.splitlines()[0].strip("| ").split(" | ")
+    cells = [dict(zip(header, line.strip("| ").split(" | "))) for line in lines]
+    assert [c["test/proj5"] for c in cells] == ["0.00", "0.00"]
+    assert [c["test/proj_auc"] for c in cells] == ["3.88", "**11.85**"]
+    assert [c["test/proj_err_median_px"] for c in cells] == ["150.20", "**115.30**"]
+    assert [c["test/add_err_median_mm"] for c in cells] == ["412.00", "**388.50**"]
+    assert [c["test/fps"] for c in cells] == ["20.001", "**20.002**"]

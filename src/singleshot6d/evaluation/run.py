@@ -4,7 +4,9 @@ each batch, gathers them across DDP ranks, gives the logged metrics and writes t
 Logged metric names (stable): ``val/proj5`` ``val/add10`` ``val/add30`` ``val/add50`` ``val/5cm5deg``
 ``val/iou50`` (percent of correct poses, mean over objects), ``val/proj_auc`` (mean of the 2D accuracy
 curve over 0…50 px), ``val/proj5_rank`` (``proj5 + proj_auc/10⁴``: the best checkpoint's criterion,
-proj5 with a tie-break), per object ``val/<name>/<metric>``; the same under ``test/``, plus ``test/fps``
+proj5 with a tie-break), ``val/proj_err_median_px`` and ``val/add_err_median_mm`` (the median 2D
+projection error in pixels and the median ADD(-S) error in millimetres of the estimated poses, mean
+over objects: they move while every thresholded accuracy is still 0), per object ``val/<name>/<metric>``; the same under ``test/``, plus ``test/fps``
 (network + decoding + PnP, images per second after the first ``evaluation.fps_warmup_images``) and,
 for several classes, ``val/map50`` / ``test/map50`` (detection AP at 2D-box IoU 0.5).
 """
@@ -225,6 +227,11 @@ class EvaluationRun:
         # what the best checkpoint is chosen by: proj5, its ties broken by the whole 2D accuracy curve
         # (proj_auc ≤ 100 %, so it adds < 0.01 point: less than one image changes proj5 by)
         metrics[f"{stage}/proj5_rank"] = metrics[f"{stage}/proj5"] + metrics.get(f"{stage}/proj_auc", 0.0) / 1e4
+        for name, key, scale in (("proj_err_median_px", "proj_err_median_px", 1.0),
+                                 ("add_err_median_mm", "add_err_median_m", 1000.0)):
+            medians = [o[key] for o in poses["objects"].values() if o.get(key) is not None]
+            if medians:
+                metrics[f"{stage}/{name}"] = float(np.mean(medians)) * scale
         detections = self.detections.summary() if num_classes > 1 else None
         if detections is not None:
             metrics.update({f"{stage}/{k}": float(v) for k, v in detections.items()

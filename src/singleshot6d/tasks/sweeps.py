@@ -15,7 +15,12 @@ directory when the multirun ends. By hand, for any multirun directory:
 
 One row per job: a link to the job's folder, the swept keys (those the sweep varies: the sweeper's
 ``params``, comma lists and ranges on the command line, any key whose value differs between jobs; not
-the overrides every job shares) and the chosen metric columns.
+the overrides every job shares) and the chosen metric columns. The thresholded accuracies (``proj5``,
+``add10`` …) sit at 0 in short runs, so the defaults also show continuous ones: ``proj_auc`` (%), the
+median 2D error (px) and the median ADD(-S) error (mm). In the Markdown table each metric column
+shows as many decimals as it takes to tell different values apart (2 to 6), and the best value of a
+column whose values differ is in bold (the lowest for errors, counts missing and losses, else the
+highest).
 """
 from __future__ import annotations
 
@@ -29,7 +34,10 @@ import yaml
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.experimental.callback import Callback
 
-DEFAULT_COLUMNS = ("test/proj5", "test/add10", "test/5cm5deg", "test/iou50", "test/fps")
+DEFAULT_COLUMNS = ("test/proj5", "test/add10", "test/5cm5deg", "test/iou50", "test/proj_auc",
+                   "test/proj_err_median_px", "test/add_err_median_mm", "test/fps")
+#: Metric names with any of these parts are better when lower.
+LOWER_IS_BETTER = ("err", "n_missing", "loss")
 
 
 def _split(item: str) -> tuple[str, str]:
@@ -86,18 +94,43 @@ def _job_number(job: Path) -> tuple[int, str]:
     return (int(job.name), "") if job.name.isdigit() else (1 << 30, job.name)
 
 
-def _fmt(value: Any) -> str:
-    if isinstance(value, float):
-        return f"{value:.2f}"
-    return "–" if value is None else str(value)
+def _decimals(values: list[float]) -> int:
+    """The fewest decimals (2 to 6) at which the distinct ``values`` print distinct."""
+    distinct = {round(v, 6) for v in values}
+    return next((d for d in range(2, 7) if len({f"{v:.{d}f}" for v in distinct}) == len(distinct)), 6)
 
 
-def _cell(row: dict[str, Any], key: str, out_dir: Path) -> str:
-    if key == "job" and row.get("job_dir"):
-        job_dir = Path(row["job_dir"])
-        link = job_dir.relative_to(out_dir.resolve()) if job_dir.is_relative_to(out_dir.resolve()) else job_dir
-        return f"[{row['job']}]({link}/)"
-    return _fmt(row.get(key))
+def _best(key: str, values: list[float]) -> float | None:
+    """The best of a metric column's ``values`` (None when they are all equal or fewer than two)."""
+    if len({round(v, 6) for v in values}) < 2:
+        return None
+    return min(values) if any(part in key for part in LOWER_IS_BETTER) else max(values)
+
+
+def _markdown_column(rows: list[dict[str, Any]], key: str, out_dir: Path) -> list[str]:
+    """The cells of column ``key``: the job links to its folder, floats with :func:`_decimals` and the
+    best in bold (:func:`_best`), a missing value as "–"."""
+    if key == "job":
+        return [_job_link(row, out_dir) for row in rows]
+    numbers = [v for row in rows if isinstance(v := row.get(key), float) and v == v]
+    decimals, best = _decimals(numbers), _best(key, numbers) if "/" in key else None
+    cells = []
+    for row in rows:
+        value = row.get(key)
+        if isinstance(value, float):
+            text = f"{value:.{decimals}f}"
+            cells.append(f"**{text}**" if value == best else text)
+        else:
+            cells.append("–" if value is None else str(value))
+    return cells
+
+
+def _job_link(row: dict[str, Any], out_dir: Path) -> str:
+    if not row.get("job_dir"):
+        return str(row["job"])
+    job_dir = Path(row["job_dir"])
+    link = job_dir.relative_to(out_dir.resolve()) if job_dir.is_relative_to(out_dir.resolve()) else job_dir
+    return f"[{row['job']}]({link}/)"
 
 
 def write_tables(rows: list[dict[str, Any]], out_dir: str | Path, name: str = "summary") -> tuple[Path, Path]:
@@ -109,7 +142,8 @@ def write_tables(rows: list[dict[str, Any]], out_dir: str | Path, name: str = "s
     md = out_dir / f"{name}.md"
     shown = [k for k in keys if k != "job_dir"]  # the job column links to the folder instead
     lines = ["| " + " | ".join(shown) + " |", "|" + "---|" * len(shown)]
-    lines += ["| " + " | ".join(_cell(row, k, out_dir) for k in shown) + " |" for row in rows]
+    columns = [_markdown_column(rows, k, out_dir) for k in shown]
+    lines += ["| " + " | ".join(cells) + " |" for cells in zip(*columns)]
     md.write_text("\n".join(lines) + "\n")
     path_csv = out_dir / f"{name}.csv"
     with path_csv.open("w", newline="") as f:
