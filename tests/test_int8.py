@@ -169,6 +169,85 @@ def test_export_onnx_int8_then_auto_uses_it(tmp_path, data, tiny, monkeypatch, c
     assert "backend=auto chose fast:" in caplog.text
 
 
+class _FakeInt8:
+    """An int8 runner stand-in: the tiny float32 network under a backend's name."""
+
+    def __init__(self, name: str, net: torch.nn.Module):
+        self.name, self.net = name, net
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return self.net(x)
+
+
+def test_auto_times_both_int8_models_picks_the_faster_and_caches_the_choice(tmp_path, data, tiny, monkeypatch,
+                                                                              caplog):
+    """`predict.py ckpt_path=… cache_dir=…` with both int8 models of the checkpoint made, on an AVX2 CPU:
+    auto times each (faked here: onnxruntime's 138.6 ms against PyTorch's 200.0 ms, the EPYC's second
+    afternoon run), takes onnx_int8, which the fixed rule never would, says the timings and how to force
+    one, and keeps the choice for this machine and size; the next run takes it without timing. With
+    other timings it picks the other; with one int8 model it does not time at all."""
+    import json
+
+    from singleshot6d.predict import auto
+    from singleshot6d.predict.int8 import cache_folder, int8_name
+
+    monkeypatch.setenv(FAKE_ENV, "avx2")
+    cache = tmp_path / "cache"
+    folder = cache_folder(cache, tiny["ckpt"])
+    folder.mkdir(parents=True)
+    for backend in ("onnx_int8", "torch_int8"):
+        (folder / int8_name(INPUT, backend=backend)).write_bytes(b"int8")
+    monkeypatch.setattr(auto, "int8_runner", lambda name, path, threads=None: _FakeInt8(name, tiny["net"]))
+    timed: list[str] = []
+
+    def fake_timings(ms):
+        def time_runner(runner, input_size):
+            assert input_size == INPUT
+            timed.append(runner.name)
+            return ms[runner.name]
+        return time_runner
+
+    monkeypatch.setattr(auto, "time_runner", fake_timings({"onnx_int8": 138.6, "torch_int8": 200.0}))
+    args = [f"ckpt_path={tiny['ckpt']}", f"input={data['images']}", f"cache_dir={cache}"]
+    with caplog.at_level(logging.INFO):
+        summary = run_predict(predict_cfg(tmp_path / "first", *args))
+    assert summary["frames"] == len(data["files"])
+    assert sorted(timed) == ["onnx_int8", "torch_int8"]
+    assert "backend=auto chose onnx_int8: the fastest measured on this machine" in caplog.text
+    assert "onnx_int8 138.6 ms, torch_int8 200.0 ms" in caplog.text and "backend=onnx_int8|torch_int8" in caplog.text
+    (key, choice), = json.loads((folder / auto.CHOICES_FILE).read_text()).items()
+    assert "AVX2" in key and key.endswith(f"{INPUT} px") and choice["backend"] == "onnx_int8"
+
+    timed.clear()
+    caplog.clear()
+    with caplog.at_level(logging.INFO):
+        run_predict(predict_cfg(tmp_path / "again", *args))
+    assert timed == [] and "backend=auto chose onnx_int8: the fastest when measured" in caplog.text
+
+    (folder / auto.CHOICES_FILE).unlink()
+    monkeypatch.setattr(auto, "time_runner", fake_timings({"onnx_int8": 115.7, "torch_int8": 91.2}))
+    caplog.clear()
+    with caplog.at_level(logging.INFO):
+        run_predict(predict_cfg(tmp_path / "other", *args))
+    assert "backend=auto chose torch_int8: the fastest measured" in caplog.text
+
+    timed.clear()
+    (folder / int8_name(INPUT, backend="torch_int8")).unlink()
+    caplog.clear()
+    with caplog.at_level(logging.INFO):
+        run_predict(predict_cfg(tmp_path / "one", *args))
+    assert timed == [] and "backend=auto chose onnx_int8: " in caplog.text and "measured" not in caplog.text
+
+
+def test_time_runner_warms_up_once_then_times_the_calls():
+    from singleshot6d.predict.auto import time_runner
+
+    shapes = []
+    ms = time_runner(lambda x: shapes.append(tuple(x.shape)), INPUT, calls=3)
+    assert shapes == [(1, 3, INPUT, INPUT)] * 4 and ms >= 0.0
+
+
 @pytest.mark.slow
 def test_export_torch_int8_then_auto_uses_it_and_it_stays_close_to_float32(tmp_path, data, tiny, monkeypatch, caplog):
     """PyTorch's int8 (PT2E, AOTInductor package): made once by export=torch_int8 (about 20 s for this

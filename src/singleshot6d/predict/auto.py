@@ -5,17 +5,28 @@ The rule, from the benchmark on both processor kinds seen (the timings: docs/res
 * CUDA → the fast path (float16).
 * a CPU with native bf16 (AMX / AVX512-BF16) → the fast path in bfloat16;
 * any other CPU (AVX2, AVX-512 without bf16) → an int8 model of this checkpoint where one exists
-  (``export=torch_int8`` or ``export=onnx_int8`` made it): PyTorch's (0.97–1.28× onnxruntime int8 on
-  the AVX2 EPYC, and steadier) before onnxruntime's; else onnxruntime float32. The fast path there
+  (``export=torch_int8`` or ``export=onnx_int8`` made it; with both, the faster by measurement, below,
+  and where nothing is measurable PyTorch's before onnxruntime's); else onnxruntime float32. The fast path there
   falls back to float32 PyTorch, slower than onnxruntime float32, so ``auto`` never picks it without
   native bf16.
+
+The rule's preference between the two int8 backends is a measurement of one afternoon on one machine
+(they swap places from hour to hour), so where both int8 models of the checkpoint exist, ``auto``
+measures instead (:func:`measure_backends`): it times each for a few calls on this machine, takes the
+fastest and caches the choice in ``<cache folder of the model>/auto_backend.json``, keyed by the
+machine (:meth:`CpuInfo.describe`) and the input size. Everywhere else (one candidate, no cache
+folder, a candidate that fails to load) the rule decides without timing.
 """
 from __future__ import annotations
 
 import importlib.util
+import json
 import logging
+import statistics
 import tempfile
+import time
 from pathlib import Path
+from typing import Callable
 
 import torch
 
@@ -24,13 +35,18 @@ from singleshot6d.predict.export import OnnxPredictor
 from singleshot6d.core.hardware import cpu_info
 from singleshot6d.predict.backends import make_backend
 from singleshot6d.predict.models import export_model
-from singleshot6d.predict.int8 import INT8_FORMATS, build_int8, cached_int8, fp32_onnx
+from singleshot6d.predict.int8 import INT8_FORMATS, build_int8, cache_folder, cached_int8, fp32_onnx
 from singleshot6d.predict.quantize import TorchInt8Predictor
 
 log = logging.getLogger(__name__)
 
 #: Every backend ``predict.py backend=…`` and :meth:`Predictor.from_checkpoint` accept.
 BACKENDS = ("auto", "eager", "fast", "onnx", "onnx_int8", "torch_int8")
+#: Timed calls per candidate (after one untimed warm-up call) and the seconds one candidate may take.
+TIMED_CALLS = 5
+TIME_BUDGET_S = 2.0
+#: The file in a model's cache folder that keeps auto's measured choices.
+CHOICES_FILE = "auto_backend.json"
 
 
 def choose_backend(device: str = "cpu", int8: tuple[str, ...] = ()) -> tuple[str, str]:
@@ -81,8 +97,58 @@ def resolve_backend(name: str, device: str = "cpu", int8: tuple[str, ...] = ()) 
     if name != "auto":
         return name
     name, why = choose_backend(device, int8)
-    log.info("backend=auto chose %s: %s", name, why)
+    log.info("backend=auto chose %s: %s (force one with backend=…: %s)", name, why, ", ".join(BACKENDS[1:]))
     return name
+
+
+def time_runner(runner: Callable[[torch.Tensor], torch.Tensor], input_size: int, calls: int = TIMED_CALLS,
+                budget_s: float = TIME_BUDGET_S) -> float:
+    """Median milliseconds of one call of ``runner`` on a zero batch ``(1, 3, input_size, input_size)``
+    after a warm-up call: ``calls`` calls, fewer once ``budget_s`` seconds have passed (at least one)."""
+    x = torch.zeros(1, 3, input_size, input_size)
+    with torch.no_grad():
+        runner(x)
+        times: list[float] = []
+        deadline = time.perf_counter() + budget_s
+        while len(times) < calls and (not times or time.perf_counter() < deadline):
+            start = time.perf_counter()
+            runner(x)
+            times.append((time.perf_counter() - start) * 1e3)
+    return statistics.median(times)
+
+
+def measure_backends(made: dict[str, Path], input_size: int, cache_dir: str | Path, model_file: str | Path,
+                     threads: int | None = None) -> tuple[str, object] | None:
+    """``(backend name, its raw-head callable)`` of the fastest of the int8 models ``made`` (backend →
+    file) by :func:`time_runner` on this machine, the choice cached in :data:`CHOICES_FILE` of the model's
+    cache folder per machine and input size (a cached choice is taken without timing); logged with the
+    timings and how to force a backend. None when fewer than two of them load and run."""
+    path = cache_folder(cache_dir, model_file) / CHOICES_FILE
+    choices = json.loads(path.read_text()) if path.is_file() else {}
+    key = f"{cpu_info().describe()} | {int(input_size)} px"
+    force = f"force one with backend={'|'.join(made)}"
+    cached = choices.get(key)
+    if cached and cached.get("backend") in made:
+        timings = ", ".join(f"{b} {ms:.1f} ms" for b, ms in cached["timings_ms"].items())
+        log.info("backend=auto chose %s: the fastest when measured on this machine (%s per image at %d px; "
+                 "cached in %s, delete it to measure again; %s)", cached["backend"], timings, input_size, path, force)
+        return cached["backend"], int8_runner(cached["backend"], made[cached["backend"]], threads)
+    runners, timings_ms = {}, {}
+    for name, file in made.items():
+        try:
+            runners[name] = int8_runner(name, file, threads)
+            timings_ms[name] = round(time_runner(runners[name], input_size), 3)
+        except Exception as error:  # noqa: BLE001 - a model that cannot run here is no candidate
+            log.warning("backend=auto: %s (%s) does not run here (%s); not a candidate", name, file, error)
+    if len(timings_ms) < 2:
+        return None
+    best = min(timings_ms, key=timings_ms.get)
+    choices[key] = {"backend": best, "timings_ms": timings_ms, "calls": TIMED_CALLS}
+    path.write_text(json.dumps(choices, indent=1))
+    log.info("backend=auto chose %s: the fastest measured on this machine (%s per image at %d px, median of "
+             "%d calls; cached in %s; %s)", best, ", ".join(f"{b} {ms:.1f} ms" for b, ms in timings_ms.items()),
+             input_size, TIMED_CALLS, path, force)
+    return best, runners[best]
 
 
 def int8_runner(backend: str, path: Path, threads: int | None = None):
@@ -106,6 +172,10 @@ def build_backend(name: str, net: torch.nn.Module, spec: ModelSpec, input_size: 
                          "backend=fast (float16) or auto")
     made = {} if name != "auto" else {
         b: path for b in INT8_FORMATS if (path := cached_int8(cache_dir, model_file, input_size, backend=b))}
+    if len(made) > 1 and torch.device(device).type == "cpu" and not cpu_info().native_bf16:
+        measured = measure_backends(made, input_size, cache_dir, model_file, threads)
+        if measured is not None:
+            return measured[1]
     name = resolve_backend(name, device, tuple(made))
     if name in made:  # auto: the int8 model the user made, as it is
         return int8_runner(name, made[name], threads)
