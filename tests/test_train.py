@@ -12,6 +12,7 @@ import lightning.pytorch as pl
 import numpy as np
 import pytest
 import torch
+import yaml
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
@@ -464,3 +465,11 @@ def test_pictures_keep_the_aspect_ratio_and_wandb_gets_curves_and_table(tiny_dat
     assert any("projection_accuracy" in m and m.endswith(".png") for m in media), media
     assert any("add_accuracy" in m for m in media)
     assert any("per_image" in m and m.endswith(".table.json") for m in media), media
+    # the accuracy curves of each validation as well, as files and in W&B
+    assert (out / "plots" / "val_epoch000_projection_accuracy.png").is_file()
+    assert any(m.startswith("files/media/images/val/projection_accuracy") for m in media), media
+    # the config and the summary readable beside the offline run, before any sync
+    config = yaml.safe_load((run / "files" / "config.yaml").read_text())
+    assert config["trainer"]["value"]["max_epochs"] == 1
+    summary = json.loads((run / "files" / "wandb-summary.json").read_text())
+    assert "test/proj5" in summary and "val/proj_err_median_px" in summary

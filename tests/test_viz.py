@@ -167,3 +167,50 @@ def test_curves_mark_the_thresholds(tmp_path, monkeypatch):
     assert seen["threshold"] == 5.0 and seen["threshold_label"] == "5 px"
     viz.plot_add_curves(tmp_path / "a.png", summary)
     assert seen["threshold"] == 0.1 and seen["threshold_label"] == "10% d"
+
+
+def _pr_figure(tmp_path, monkeypatch, classes: dict):
+    """The matplotlib figure :func:`plot_pr_curves` saves for ``classes``."""
+    from singleshot6d.pose import viz
+
+    saved = {}
+    original = viz._save
+
+    def keep(fig, path):
+        saved["fig"] = fig
+        return original(fig, path)
+
+    monkeypatch.setattr(viz, "_save", keep)
+    assert plot_pr_curves(tmp_path / "pr.png", {"classes": classes, "map50": 0.0}).stat().st_size > 1000
+    ax = saved["fig"].axes[0]
+    return [t.get_text() for t in ax.texts], ax.get_legend(), len(ax.lines)
+
+
+def test_precision_recall_plot_says_when_nothing_was_detected(tmp_path, monkeypatch):
+    """An untrained model: no empty plot reading "AP 0.0", but what happened, in words."""
+    none = {"ape": {"cls": 0, "ap50": 0.0, "precision": [], "recall": [], "n_gt": 4, "n_det": 0},
+            "cat": {"cls": 1, "ap50": 0.0, "precision": [], "recall": [], "n_gt": 4, "n_det": 0}}
+    texts, legend, lines = _pr_figure(tmp_path, monkeypatch, none)
+    assert texts == ["no detections yet"] and legend is None and lines == 0
+    wrong = {**none, "cat": {"cls": 1, "ap50": 0.0, "precision": [0.0, 0.0], "recall": [0.0, 0.0], "n_gt": 4,
+                             "n_det": 2}}
+    texts, legend, lines = _pr_figure(tmp_path, monkeypatch, wrong)
+    assert texts == ["no correct detection yet\n(2 match no ground truth)"] and legend is None
+    found = {**none, "cat": {"cls": 1, "ap50": 25.0, "precision": [1.0, 0.5], "recall": [0.25, 0.25], "n_gt": 4,
+                             "n_det": 2}}
+    texts, legend, lines = _pr_figure(tmp_path, monkeypatch, found)
+    assert texts == [] and lines == 1 and [t.get_text() for t in legend.get_texts()] == ["cat (AP 25.0)"]
+
+
+def test_multi_object_tiles_name_the_object_of_each_label():
+    from singleshot6d.evaluation.run import EvaluationRun, EvaluationSettings
+
+    cube = np.array([[x, y, z] for x in (-0.05, 0.05) for y in (-0.05, 0.05) for z in (-0.05, 0.05)])
+    objects = {c: ObjectModel(name, c, cube, np.zeros((0, 3), dtype=int), 0.17) for c, name in enumerate(["ape", "cat"])}
+    errors = [(0.91, 3.14, 12.0), (None, None, None)]
+    run = EvaluationRun("val", objects, {c: o.control_points for c, o in objects.items()}, "sqpnp_lm",
+                        EvaluationSettings(), num_overlays=1)
+    assert run.tile_labels([1, 0], errors) == ["cat: score 0.91  2D err 3.1 px", "ape: no estimate"]
+    one = EvaluationRun("val", {0: objects[0]}, {0: objects[0].control_points}, "sqpnp_lm", EvaluationSettings(),
+                        num_overlays=1)
+    assert one.tile_labels([0], errors[:1]) == ["score 0.91  2D err 3.1 px"]

@@ -156,8 +156,8 @@ class EvaluationRun:
                 # predictions of the classes in the image, and confident ones of other classes
                 min_score = float(self.settings.visualization["min_score"])
                 shown = [d for d in dets if d.cls in gt_cls or d.score >= min_score]
-                self.overlays.append(self._overlay(batch["image"][b], (W, H), meta, Ks[b], gt_points, gt_errors,
-                                                   shown))
+                self.overlays.append(self._overlay(batch["image"][b], (W, H), meta, Ks[b], gt_points,
+                                                   self.tile_labels(gt_cls, gt_errors), shown))
 
     def _gt_pose(self, cls, points, K, R_all, t_all, b, n) -> tuple[np.ndarray, np.ndarray]:
         if self.settings.gt_pose == "dataset" and R_all is not None and t_all is not None:
@@ -179,8 +179,16 @@ class EvaluationRun:
         add = (adds_error if symmetric else add_error)(obj.vertices, R_gt, t_gt, det.R, det.t)
         return (round(float(det.score), 3), round(proj, 2), round(1000 * add, 1))
 
+    def tile_labels(self, gt_cls: list[int], gt_errors: list[tuple]) -> list[str]:
+        """The label lines of a tile, one per ground-truth pose (at most 3): score and 2D error of its
+        estimate or "no estimate", after the object's name when the model has several objects."""
+        named = len(self.objects) > 1
+        return [(f"{self.objects[cls].name}: " if named else "")
+                + ("no estimate" if score is None else f"score {score:.2f}  2D err {proj:.1f} px")
+                for cls, (score, proj, _) in zip(gt_cls, gt_errors[:3])]
+
     def _overlay(self, image: torch.Tensor, size: tuple[int, int], meta: dict, K, gt_points: list,
-                 gt_errors: list, dets: list) -> np.ndarray:
+                 labels: list[str], dets: list) -> np.ndarray:
         """The tile of one image (:func:`singleshot6d.pose.viz.overlay_tile`): its file when readable
         at W×H, else the network input stretched back to W×H."""
         W, H = size
@@ -190,8 +198,6 @@ class EvaluationRun:
             original = cv2.resize(rgb, (W, H), interpolation=cv2.INTER_LINEAR)
         vis = self.settings.visualization
         diameters = {c: float(o.diameter) for c, o in self.objects.items()}
-        labels = ["no estimate" if score is None else f"score {score:.2f}  2D err {proj:.1f} px"
-                  for score, proj, _ in gt_errors[:3]]
         return viz.overlay_tile(original, K, gt_points, dets, labels, int(vis.get("tile_size", 320)),
                                 diameters if vis.get("axes") else None)
 
@@ -248,24 +254,31 @@ class EvaluationRun:
         viz.save_png(out / "images" / f"{name}.png", grid)
         return grid
 
-    def write_test_files(self, out: Path, summary: dict) -> dict[str, np.ndarray]:
-        """``plots/`` (accuracy curves; precision-recall for several classes), ``bop_results.csv`` and
-        ``test_summary.json``; returns the curve pictures (RGB) by logger key."""
+    def write_curves(self, out: Path, summary: dict, name: str) -> dict[str, np.ndarray]:
+        """``plots/<name>_projection_accuracy.png`` and ``<name>_add_accuracy.png`` (the accuracy curves
+        of :meth:`summary`), ``<name>_precision_recall.png`` for several classes; returns the pictures
+        (RGB) by logger key (``<stage>/projection_accuracy`` …)."""
         plots = out / "plots"
         evaluator = self.settings.evaluator
         fractions = list(evaluator.get("add_fractions") or [0.1])
-        curves = [viz.plot_projection_curves(plots / "test_projection_accuracy.png", summary["poses"],
+        curves = [viz.plot_projection_curves(plots / f"{name}_projection_accuracy.png", summary["poses"],
                                              float(evaluator.get("proj_threshold_px", 5.0))),
-                  viz.plot_add_curves(plots / "test_add_accuracy.png", summary["poses"], float(fractions[0]))]
+                  viz.plot_add_curves(plots / f"{name}_add_accuracy.png", summary["poses"], float(fractions[0]))]
         if summary["detections"] is not None and summary["detections"]["classes"]:
-            viz.plot_pr_curves(plots / "test_precision_recall.png", summary["detections"])
+            curves.append(viz.plot_pr_curves(plots / f"{name}_precision_recall.png", summary["detections"]))
+        return {f"{self.stage}/{png.stem.removeprefix(name + '_')}": read_rgb(png) for png in curves}
+
+    def write_test_files(self, out: Path, summary: dict) -> dict[str, np.ndarray]:
+        """:meth:`write_curves` (``test_…``), ``bop_results.csv`` and ``test_summary.json``; returns the
+        curve pictures (RGB) by logger key."""
+        curves = self.write_curves(out, summary, "test")
         # an empty result is a valid result: the CSV is always written (header only without detections)
         write_bop_csv(out / "bop_results.csv", self.bop, overwrite=True)
         if not self.bop:
             log.warning("test: no pose estimated on %d images; bop_results.csv holds only its header "
                         "and every accuracy is 0 %%", self.images)
         (out / "test_summary.json").write_text(json.dumps(summary, indent=1, default=_jsonable))
-        return {f"test/{png.stem.removeprefix('test_')}": read_rgb(png) for png in curves}
+        return curves
 
     def table_rows(self) -> tuple[list[str], list[list]]:
         """The per-image table of a test pass: (columns, rows)."""

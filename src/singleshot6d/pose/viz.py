@@ -262,18 +262,26 @@ def plot_add_curves(path: str | Path, summary: Mapping, threshold: float | None 
 
 
 def plot_pr_curves(path: str | Path, detection_summary: Mapping) -> Path:
-    """Precision-recall curve per class from ``DetectionEvaluator.summary()`` (AP in the legend)."""
+    """Precision-recall curve per class from ``DetectionEvaluator.summary()`` (AP in the legend); a
+    class without a correct detection has no curve (it would lie on recall 0), and with none at all the
+    plot says so ("no detections yet", or how many detections matched no ground-truth box)."""
     fig, ax = _figure()
-    for name, c in detection_summary["classes"].items():
+    classes = detection_summary["classes"]
+    drawn = {name: c for name, c in classes.items() if max(c["recall"], default=0.0) > 0}
+    for name, c in drawn.items():
         ap = next((v for k, v in c.items() if k.startswith("ap")), None)
         label = name if ap is None else f"{name} (AP {ap:.1f})"
         ax.plot(c["recall"], c["precision"], label=label, linewidth=1.2)
+    if not drawn:
+        n_det = sum(int(c["n_det"]) for c in classes.values())
+        text = "no detections yet" if n_det == 0 else f"no correct detection yet\n({n_det} match no ground truth)"
+        ax.text(0.5, 0.5, text, ha="center", va="center", fontsize=14, color="grey", transform=ax.transAxes)
     ax.set_xlabel("recall")
     ax.set_ylabel("precision")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1.02)
     ax.grid(True, alpha=0.3)
     ax.set_title("detection precision-recall")
-    if detection_summary["classes"]:
+    if drawn:
         ax.legend(fontsize=7, ncol=2, loc="lower left")
     return _save(fig, path)

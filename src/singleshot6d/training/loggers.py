@@ -2,12 +2,14 @@
 resolved config) and what the module sends them besides scalars: images and tables, per logger type."""
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
 from typing import Any
 
 import lightning.pytorch as pl
 import numpy as np
+import yaml
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
@@ -52,10 +54,25 @@ def instantiate_loggers(cfg: DictConfig) -> list:
 
 def close_loggers(loggers: list) -> None:
     """End the W&B runs of ``loggers``: Lightning leaves them open, and the next job of a multirun (same
-    process) would otherwise write into this job's run."""
+    process) would otherwise write into this job's run. Each run's ``files/`` folder gets its
+    ``config.yaml`` and ``wandb-summary.json`` first (:func:`write_wandb_files`)."""
     for logger in loggers:
         if type(logger).__name__ == "WandbLogger" and getattr(logger, "_experiment", None) is not None:
+            write_wandb_files(logger.experiment)
             logger.experiment.finish()
+
+
+def write_wandb_files(run) -> tuple[Path, Path]:
+    """``config.yaml`` (W&B's layout: ``key: {value: …}``) and ``wandb-summary.json`` (the last value of
+    every logged key) of a W&B ``run`` in its ``files/`` folder, readable before an offline run is
+    synced (offline, wandb keeps both only inside its ``.wandb`` file)."""
+    files = Path(run.dir)
+    config = files / "config.yaml"
+    values = json.loads(json.dumps(dict(run.config), default=str))  # plain YAML types only
+    config.write_text(yaml.safe_dump({k: {"value": v} for k, v in values.items()}, sort_keys=False))
+    summary = files / "wandb-summary.json"
+    summary.write_text(json.dumps(dict(run.summary.items()), default=str, indent=1))
+    return config, summary
 
 
 def _is_multirun() -> bool:

@@ -317,6 +317,9 @@ class PoseModule(pl.LightningModule):
             grid = run.write_overlays(out, f"{stage}_epoch{self.current_epoch:03d}" if stage == "val" else stage)
             if grid is not None:
                 log_image(self.loggers, f"{stage}/overlays", grid, self.global_step)
+        if stage == "val" and not self.trainer.sanity_checking:  # the curves of every validation
+            for key, picture in run.write_curves(out, summary, f"val_epoch{self.current_epoch:03d}").items():
+                log_image(self.loggers, key, picture, self.global_step)
         if stage == "test":
             for key, picture in run.write_test_files(out, summary).items():  # to W&B / TensorBoard as well
                 log_image(self.loggers, key, picture, self.global_step)
