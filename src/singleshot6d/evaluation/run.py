@@ -4,7 +4,9 @@ each batch, gathers them across DDP ranks, gives the logged metrics and writes t
 Logged metric names (stable): ``val/proj5`` ``val/add10`` ``val/add30`` ``val/add50`` ``val/5cm5deg``
 ``val/iou50`` (percent of correct poses, mean over objects), ``val/proj_auc`` (mean of the 2D accuracy
 curve over 0…50 px), ``val/proj5_rank`` (``proj5 + proj_auc/10⁴``: the best checkpoint's criterion,
-proj5 with a tie-break), per object ``val/<name>/<metric>``; the same under ``test/``, plus ``test/fps``
+proj5 with a tie-break), ``val/proj_err_median_px`` and ``val/add_err_median_mm`` (the median 2D
+projection error in pixels and the median ADD(-S) error in millimetres of the estimated poses, mean
+over objects: they move while every thresholded accuracy is still 0), per object ``val/<name>/<metric>``; the same under ``test/``, plus ``test/fps``
 (network + decoding + PnP, images per second after the first ``evaluation.fps_warmup_images``) and,
 for several classes, ``val/map50`` / ``test/map50`` (detection AP at 2D-box IoU 0.5).
 """
@@ -154,8 +156,8 @@ class EvaluationRun:
                 # predictions of the classes in the image, and confident ones of other classes
                 min_score = float(self.settings.visualization["min_score"])
                 shown = [d for d in dets if d.cls in gt_cls or d.score >= min_score]
-                self.overlays.append(self._overlay(batch["image"][b], (W, H), meta, Ks[b], gt_points, gt_errors,
-                                                   shown))
+                self.overlays.append(self._overlay(batch["image"][b], (W, H), meta, Ks[b], gt_points,
+                                                   self.tile_labels(gt_cls, gt_errors), shown))
 
     def _gt_pose(self, cls, points, K, R_all, t_all, b, n) -> tuple[np.ndarray, np.ndarray]:
         if self.settings.gt_pose == "dataset" and R_all is not None and t_all is not None:
@@ -177,8 +179,16 @@ class EvaluationRun:
         add = (adds_error if symmetric else add_error)(obj.vertices, R_gt, t_gt, det.R, det.t)
         return (round(float(det.score), 3), round(proj, 2), round(1000 * add, 1))
 
+    def tile_labels(self, gt_cls: list[int], gt_errors: list[tuple]) -> list[str]:
+        """The label lines of a tile, one per ground-truth pose (at most 3): score and 2D error of its
+        estimate or "no estimate", after the object's name when the model has several objects."""
+        named = len(self.objects) > 1
+        return [(f"{self.objects[cls].name}: " if named else "")
+                + ("no estimate" if score is None else f"score {score:.2f}  2D err {proj:.1f} px")
+                for cls, (score, proj, _) in zip(gt_cls, gt_errors[:3])]
+
     def _overlay(self, image: torch.Tensor, size: tuple[int, int], meta: dict, K, gt_points: list,
-                 gt_errors: list, dets: list) -> np.ndarray:
+                 labels: list[str], dets: list) -> np.ndarray:
         """The tile of one image (:func:`singleshot6d.pose.viz.overlay_tile`): its file when readable
         at W×H, else the network input stretched back to W×H."""
         W, H = size
@@ -188,8 +198,6 @@ class EvaluationRun:
             original = cv2.resize(rgb, (W, H), interpolation=cv2.INTER_LINEAR)
         vis = self.settings.visualization
         diameters = {c: float(o.diameter) for c, o in self.objects.items()}
-        labels = ["no estimate" if score is None else f"score {score:.2f}  2D err {proj:.1f} px"
-                  for score, proj, _ in gt_errors[:3]]
         return viz.overlay_tile(original, K, gt_points, dets, labels, int(vis.get("tile_size", 320)),
                                 diameters if vis.get("axes") else None)
 
@@ -225,6 +233,11 @@ class EvaluationRun:
         # what the best checkpoint is chosen by: proj5, its ties broken by the whole 2D accuracy curve
         # (proj_auc ≤ 100 %, so it adds < 0.01 point: less than one image changes proj5 by)
         metrics[f"{stage}/proj5_rank"] = metrics[f"{stage}/proj5"] + metrics.get(f"{stage}/proj_auc", 0.0) / 1e4
+        for name, key, scale in (("proj_err_median_px", "proj_err_median_px", 1.0),
+                                 ("add_err_median_mm", "add_err_median_m", 1000.0)):
+            medians = [o[key] for o in poses["objects"].values() if o.get(key) is not None]
+            if medians:
+                metrics[f"{stage}/{name}"] = float(np.mean(medians)) * scale
         detections = self.detections.summary() if num_classes > 1 else None
         if detections is not None:
             metrics.update({f"{stage}/{k}": float(v) for k, v in detections.items()
@@ -241,24 +254,31 @@ class EvaluationRun:
         viz.save_png(out / "images" / f"{name}.png", grid)
         return grid
 
-    def write_test_files(self, out: Path, summary: dict) -> dict[str, np.ndarray]:
-        """``plots/`` (accuracy curves; precision-recall for several classes), ``bop_results.csv`` and
-        ``test_summary.json``; returns the curve pictures (RGB) by logger key."""
+    def write_curves(self, out: Path, summary: dict, name: str) -> dict[str, np.ndarray]:
+        """``plots/<name>_projection_accuracy.png`` and ``<name>_add_accuracy.png`` (the accuracy curves
+        of :meth:`summary`), ``<name>_precision_recall.png`` for several classes; returns the pictures
+        (RGB) by logger key (``<stage>/projection_accuracy`` …)."""
         plots = out / "plots"
         evaluator = self.settings.evaluator
         fractions = list(evaluator.get("add_fractions") or [0.1])
-        curves = [viz.plot_projection_curves(plots / "test_projection_accuracy.png", summary["poses"],
+        curves = [viz.plot_projection_curves(plots / f"{name}_projection_accuracy.png", summary["poses"],
                                              float(evaluator.get("proj_threshold_px", 5.0))),
-                  viz.plot_add_curves(plots / "test_add_accuracy.png", summary["poses"], float(fractions[0]))]
+                  viz.plot_add_curves(plots / f"{name}_add_accuracy.png", summary["poses"], float(fractions[0]))]
         if summary["detections"] is not None and summary["detections"]["classes"]:
-            viz.plot_pr_curves(plots / "test_precision_recall.png", summary["detections"])
+            curves.append(viz.plot_pr_curves(plots / f"{name}_precision_recall.png", summary["detections"]))
+        return {f"{self.stage}/{png.stem.removeprefix(name + '_')}": read_rgb(png) for png in curves}
+
+    def write_test_files(self, out: Path, summary: dict) -> dict[str, np.ndarray]:
+        """:meth:`write_curves` (``test_…``), ``bop_results.csv`` and ``test_summary.json``; returns the
+        curve pictures (RGB) by logger key."""
+        curves = self.write_curves(out, summary, "test")
         # an empty result is a valid result: the CSV is always written (header only without detections)
         write_bop_csv(out / "bop_results.csv", self.bop, overwrite=True)
         if not self.bop:
             log.warning("test: no pose estimated on %d images; bop_results.csv holds only its header "
                         "and every accuracy is 0 %%", self.images)
         (out / "test_summary.json").write_text(json.dumps(summary, indent=1, default=_jsonable))
-        return {f"test/{png.stem.removeprefix('test_')}": read_rgb(png) for png in curves}
+        return curves
 
     def table_rows(self) -> tuple[list[str], list[list]]:
         """The per-image table of a test pass: (columns, rows)."""
