@@ -200,7 +200,7 @@ def test_image_listed_but_missing_names_list_file_and_line(duck_dataset_copy):
 
 
 def test_truncated_checkpoint_is_named(tmp_path):
-    from singleshot6d.model.checkpoint import resolve_checkpoint
+    from singleshot6d.model.runs import resolve_checkpoint
 
     path = tmp_path / "last.ckpt"
     torch.save({"state_dict": {"w": torch.zeros(1000)}}, path)
@@ -212,7 +212,7 @@ def test_truncated_checkpoint_is_named(tmp_path):
 
 @pytest.mark.parametrize("damage", ["truncated", "flipped bytes", "not a zip"])
 def test_damaged_checkpoint_is_named_by_resolve_and_by_ckpt_path_last(tmp_path, damage):
-    from singleshot6d.model.checkpoint import resolve_checkpoint
+    from singleshot6d.model.runs import resolve_checkpoint
 
     path = tmp_path / "runs" / "a" / "checkpoints" / "last.ckpt"
     path.parent.mkdir(parents=True)

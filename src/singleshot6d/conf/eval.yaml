@@ -21,12 +21,12 @@ defaults:
 task_name: eval
 tags: [dev]
 seed: 12345
-# a .ckpt of PoseModule, `best` (the newest best_epoch*.ckpt of a training run: the one its test used)
-# or `last` (the newest last.ckpt of a training run)
+# a .ckpt of PoseModule, a run folder (its best checkpoint), `best` (the newest best_epoch*.ckpt of a
+# run: the one its test used) or `last` (the newest last.ckpt); the log names the run picked
 ckpt_path: null
 data_from_checkpoint: true  # the data of the checkpoint's run (see above); false: the data of this config
 weights: null  # a darknet .weights file (with object=/objects= and model= for the architecture)
-train_task_name: train  # where ckpt_path=best|last look: paths.log_dir/<train_task_name>/
+train_task_name: null  # ckpt_path=best|last: the newest run under paths.log_dir (train, debug, multirun jobs); a name: under paths.log_dir/<name>/ only
 backend: auto  # auto | eager | fast | onnx | onnx_int8: what runs the network (docs/model.md, "Backends"); eager: the training run's float32 test
 fast_dtype: auto  # backend=fast: auto | float32 | bfloat16 | float16
 threads: null  # CPU threads of onnxruntime (null: its default)

@@ -15,10 +15,10 @@ defaults:
   - hydra: default
 
 task_name: predict
-ckpt_path: null  # a PoseModule .ckpt, or `last` (newest last.ckpt under paths.log_dir/<train_task_name>/)
+ckpt_path: null  # a PoseModule .ckpt, or a run folder, `best` or `last` (the newest run's, see train_task_name)
 weights: null  # a darknet .weights file (full model)
 onnx: null  # an .onnx file written by export=onnx (or python -m singleshot6d.predict.export)
-train_task_name: train
+train_task_name: null  # ckpt_path=best|last: the newest run under paths.log_dir (train, debug, multirun jobs); a name: under paths.log_dir/<name>/ only
 input: null  # a folder of images (sorted), one image, a video file, or webcam:N
 camera: null  # null: LINEMOD_K (640×480); or a JSON file: {fx, fy, cx, cy} or {K: 3×3} (+ width, height)
 # null: the checkpoint's data.input_size (its training run's input side; data.test_size is not read), else 416

@@ -25,8 +25,9 @@ tags: [dev]
 seed: 12345
 train: true
 test: true  # test the best checkpoint after training
-# resume: a .ckpt file, or `last` = the newest last.ckpt of an earlier training run (under
-# paths.log_dir/<task_name>/); the resumed run writes into its own new run directory
+# resume: a .ckpt file, a run folder (its last.ckpt), or `last` = the newest last.ckpt of an earlier
+# run with this object, model and data under paths.log_dir (train or debug; multirun jobs only by
+# folder); the resumed run writes into its own new run directory
 ckpt_path: null
 # the value main() returns (for hparams sweeps): a key of metrics.json
 optimized_metric: val/proj5_best

@@ -7,8 +7,8 @@ id, control points in metres, diameter, symmetry), the class and anchor counts, 
 cells), the width, the ``model/`` config and the ``decode/`` config it was validated with.
 
 The one reader is :class:`Checkpoint` (the file read once: its network, its :class:`ModelSpec`, the
-data settings of the run that wrote it). :func:`resolve_checkpoint` turns ``ckpt_path=`` (a file,
-``best`` or ``last``) into a verified file (:func:`check_checkpoint_file`).
+data settings of the run that wrote it). :func:`singleshot6d.model.runs.resolve_checkpoint` turns
+``ckpt_path=`` into a verified file (:func:`check_checkpoint_file`).
 """
 from __future__ import annotations
 
@@ -319,38 +319,7 @@ def migrate_data_hparams(hparams: Mapping[str, Any]) -> dict:
     return out
 
 
-# ---------------------------------------------------------------------- finding and verifying
-#: The names ``ckpt_path=`` takes besides a file.
-CHECKPOINT_NAMES = ("best", "last")
-
-
-def resolve_checkpoint(ckpt_path: str | None, search_dir: Path, exclude: Path | None = None) -> str | None:
-    """``ckpt_path=`` → a verified checkpoint file (:func:`check_checkpoint_file`).
-
-    ``"last"``: the newest ``checkpoints/last.ckpt`` under ``search_dir`` (outside ``exclude``);
-    ``"best"``: the newest ``checkpoints/best_epoch*.ckpt`` there (the checkpoint a run's test used,
-    model_checkpoint keeps one a run); anything else must be a file.
-    """
-    if not ckpt_path:
-        return None
-    name = str(ckpt_path)
-    if name in CHECKPOINT_NAMES:
-        pattern = "last.ckpt" if name == "last" else "best_epoch*.ckpt"
-        found = [p for p in Path(search_dir).glob(f"**/checkpoints/{pattern}")
-                 if exclude is None or Path(exclude).resolve() not in p.resolve().parents]
-        if not found:
-            raise FileNotFoundError(f"ckpt_path={name}: no checkpoints/{pattern} under {search_dir} "
-                                    "(train first, or give a file: ckpt_path=<file.ckpt>)")
-        path = max(found, key=lambda p: p.stat().st_mtime)
-        log.info("ckpt_path=%s → %s", name, path)
-    else:
-        path = Path(name)
-        if not path.is_file():
-            raise FileNotFoundError(f"checkpoint not found: {name} (ckpt_path= takes best, last or a .ckpt file)")
-    check_checkpoint_file(path)
-    return str(path)
-
-
+# ---------------------------------------------------------------------- verifying
 def check_checkpoint_file(path: str | Path) -> None:
     """Raise ValueError naming ``path`` unless it is a complete ``torch.save`` zip archive.
 

@@ -10,7 +10,8 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from singleshot6d.model.checkpoint import ModelSpec, ObjectInfo, Checkpoint, build_net, resolve_checkpoint
+from singleshot6d.model.checkpoint import ModelSpec, ObjectInfo, Checkpoint, build_net
+from singleshot6d.model.runs import resolve_checkpoint
 from singleshot6d.data.bop import bop_object_models
 from singleshot6d.data.linemod import LINEMOD_BOP_IDS, linemod_object
 from singleshot6d.data.meshes import get_mesh, is_builtin

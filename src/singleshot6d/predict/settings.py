@@ -63,7 +63,7 @@ def from_config(cfg) -> PredictSettings:
     weights, onnx = cfg.get("weights"), cfg.get("onnx")
     model = ModelSource(
         ckpt_path=None if cfg.get("ckpt_path") is None else str(cfg.ckpt_path),
-        search_dir=Path(cfg.paths.log_dir) / cfg.get("train_task_name", "train"),
+        search_dir=Path(cfg.paths.log_dir) / (cfg.get("train_task_name") or ""),
         weights=None if weights is None else str(weights), onnx=None if onnx is None else str(onnx),
         net=_plain(cfg.get("model")) if weights else {},
         objects=_plain(cfg.get("objects")) if weights or onnx else [],

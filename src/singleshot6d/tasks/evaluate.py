@@ -24,7 +24,8 @@ import lightning.pytorch as pl
 from singleshot6d.model import load_darknet_weights
 from singleshot6d.evaluation.run import HEADLINE_METRICS
 from singleshot6d.training.module import PoseModule
-from singleshot6d.model.checkpoint import Checkpoint, resolve_checkpoint
+from singleshot6d.model.checkpoint import Checkpoint
+from singleshot6d.model.runs import resolve_checkpoint
 from singleshot6d.model.yolo import resolve_input_size
 from singleshot6d.predict.auto import backend_name, build_backend
 from singleshot6d.tasks.data_help import check_data
@@ -45,7 +46,13 @@ def checkpoint_path(cfg: DictConfig) -> str | None:
         raise ValueError("eval.py needs exactly one of ckpt_path=<file.ckpt> or weights=<file.weights>")
     if cfg.get("weights"):
         return None
-    return resolve_checkpoint(cfg.ckpt_path, Path(cfg.paths.log_dir) / cfg.get("train_task_name", "train"))
+    return resolve_checkpoint(cfg.ckpt_path, search_dir(cfg))
+
+
+def search_dir(cfg: DictConfig) -> Path:
+    """Where ``ckpt_path=best|last`` look: ``paths.log_dir``, or its ``<train_task_name>/`` when given."""
+    task = cfg.get("train_task_name")
+    return Path(cfg.paths.log_dir) / task if task else Path(cfg.paths.log_dir)
 
 
 def load_module(cfg: DictConfig, ckpt: str | None, backend=None) -> PoseModule:

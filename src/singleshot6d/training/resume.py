@@ -10,18 +10,25 @@ run's checkpoint folder (atomically) and restores the record with the copies' pa
 It also keeps a superseded best checkpoint on disk until the next training epoch starts, i.e. until
 the ``last.ckpt`` written after the new best no longer refers to it: a run killed between saving a
 new best and writing ``last.ckpt`` (Lightning deletes the old best right after saving the new one)
-would otherwise resume with a record whose best file is gone.
+would otherwise resume with a record whose best file is gone. ``every_n_train_steps=N`` rewrites
+``last.ckpt`` every N optimizer steps as well as at every epoch's end.
+
+:class:`InterruptCheckpoint` makes Ctrl-C and SIGTERM stop the run after the current batch, write
+``last.ckpt`` of that point and print the command that resumes it.
 """
 from __future__ import annotations
 
 import logging
 import os
 import shutil
+import signal
 import tempfile
 from pathlib import Path
 from typing import Any
 
+import lightning.pytorch as pl
 from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.utilities.exceptions import SIGTERMException
 
 log = logging.getLogger(__name__)
 
@@ -29,9 +36,14 @@ log = logging.getLogger(__name__)
 class ResumableModelCheckpoint(ModelCheckpoint):
     """``ModelCheckpoint`` (same arguments) with the resume and deletion behaviour of the module doc."""
 
-    def __init__(self, *args: Any, **kwargs: Any):
+    def __init__(self, *args: Any, every_n_train_steps: int | None = None, **kwargs: Any):
         super().__init__(*args, **kwargs)
+        self._every_n_train_steps = int(every_n_train_steps or 0)  # beside the per-epoch save
         self._superseded: list[str] = []
+
+    def on_train_batch_end(self, trainer: Any, pl_module: Any, *args: Any, **kwargs: Any) -> None:
+        if not trainer.is_last_batch:  # the epoch's end writes that one, after its validation
+            super().on_train_batch_end(trainer, pl_module, *args, **kwargs)
 
     # ------------------------------------------------------------------ resume
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
@@ -101,6 +113,40 @@ class ResumableModelCheckpoint(ModelCheckpoint):
     def on_train_end(self, trainer: Any, pl_module: Any) -> None:
         super().on_train_end(trainer, pl_module)
         self._remove_superseded(trainer)
+
+
+class InterruptCheckpoint(pl.Callback):
+    """Ctrl-C (SIGINT) or SIGTERM during ``fit``: the run stops after the current training batch (a
+    second Ctrl-C stops at once), writes ``path`` (atomically, through the trainer's checkpoint IO)
+    and prints ``resume`` followed by ``ckpt_path=<path>``."""
+
+    def __init__(self, path: str | Path, resume: str):
+        self.path, self.resume = Path(path), resume
+        self._handler: Any = None
+
+    def on_fit_start(self, trainer: Any, pl_module: Any) -> None:
+        def stop(signum, frame):  # as Lightning's SIGTERM handler: stop at the next batch boundary
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            log.warning("Ctrl-C: stopping after this batch (press again to stop at once)")
+            trainer._signal_connector.received_sigterm = True
+        self._handler = signal.signal(signal.SIGINT, stop)
+
+    def on_fit_end(self, trainer: Any, pl_module: Any) -> None:
+        self._restore()
+
+    def on_exception(self, trainer: Any, pl_module: Any, exception: BaseException) -> None:
+        self._restore()
+        if not isinstance(exception, SIGTERMException) or trainer.state.fn != "fit":
+            return
+        trainer.save_checkpoint(self.path)
+        if trainer.is_global_zero:
+            print(f"\ninterrupted at epoch {trainer.current_epoch}, step {trainer.global_step}; checkpoint "
+                  f"{self.path}\nresume with: {self.resume} ckpt_path={self.path}", flush=True)
+
+    def _restore(self) -> None:
+        if self._handler is not None:
+            signal.signal(signal.SIGINT, self._handler)
+            self._handler = None
 
 
 def _value(score: Any) -> str:
