@@ -2,9 +2,11 @@
 write ``last.ckpt`` where the run stopped and print the command that resumes it; ``ckpt_path=last``
 resumes the newest run of the same config (not a newer multirun job or a run of another model);
 a checkpoint of another model is one line naming both shapes; ``eval.py ckpt_path=last`` finds debug
-runs and says which run it picked; ``ckpt_path=<run folder>`` works."""
+runs and says which run it picked; ``ckpt_path=<run folder>`` works; the checkpoint carries the run's
+camera (``data.camera``), which ``predict.py`` and ``eval.py`` use by default."""
 from __future__ import annotations
 
+import json
 import shlex
 import shutil
 import subprocess
@@ -14,7 +16,18 @@ from pathlib import Path
 import pytest
 import torch
 
-from test_reliability import REPO, _env, _metrics, _overrides, _train
+from test_reliability import REPO, _env, _metrics
+from test_reliability import _overrides as _tiny_overrides
+from test_reliability import _train
+
+#: The intrinsics of the tiny runs' 160×120 synthetic images (LINEMOD's camera scaled), given as data.camera.
+CAMERA = {"fx": 143.10285, "fy": 143.3926, "cx": 81.315275, "cy": 60.512225, "width": 160, "height": 120}
+
+
+def _overrides(data_dir: Path, logs: Path, run: str, **extra) -> list[str]:
+    """The tiny training run of test_reliability, with ``data.camera`` = logs/../camera.json."""
+    return _tiny_overrides(data_dir, logs, run, **{"data.camera": str(logs.parent / f"{logs.name}.camera.json"),
+                                                   **extra})
 
 #: Sends ``{signal}`` to the run itself once training reaches step 3 (of 5 in epoch 0).
 _SIGNAL_AT_STEP_3 = """
@@ -46,6 +59,7 @@ def interrupted(tmp_path_factory):
     """A run stopped by Ctrl-C (SIGINT; SIGTERM takes the same path) at step 3 of its first epoch:
     (data_dir, logs, its process)."""
     data_dir, logs = tmp_path_factory.mktemp("index_data"), tmp_path_factory.mktemp("index_logs")
+    (logs.parent / f"{logs.name}.camera.json").write_text(json.dumps(CAMERA))
     proc = _script("train.py", _overrides(data_dir, logs, "stopped"), _SIGNAL_AT_STEP_3.format(signal="SIGINT"))
     return data_dir, logs, proc
 
@@ -105,3 +119,27 @@ def test_eval_ckpt_path_last_finds_a_debug_run_and_a_run_folder_works(interrupte
                                f"hydra.run.dir={logs / 'eval/runs/b'}"])
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert str(logs / "train/runs/stopped/checkpoints/last.ckpt") in proc.stdout + proc.stderr
+
+
+@pytest.mark.slow
+def test_predict_and_eval_use_the_camera_the_checkpoint_carries(interrupted):
+    data_dir, logs, _ = interrupted
+    camera_file = logs.parent / f"{logs.name}.camera.json"
+    moved = camera_file.rename(logs.parent / "moved.json")  # the run's camera file is gone: the checkpoint has it
+    try:
+        images = next(data_dir.glob("**/JPEGImages"))
+        run = logs / "train/runs/stopped"
+        proc = _script("predict.py", [f"ckpt_path={run}", f"input={images}", "max_frames=1", "backend=eager",
+                                      f"paths.log_dir={logs}", f"hydra.run.dir={logs / 'predict/runs/a'}"])
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert "camera: " in proc.stdout + proc.stderr and "training camera" in proc.stdout + proc.stderr
+        record = json.loads(next((logs / "predict/runs/a/predictions").glob("*.json")).read_text())
+        K = [[CAMERA["fx"], 0, CAMERA["cx"]], [0, CAMERA["fy"], CAMERA["cy"]], [0, 0, 1]]
+        assert sum(record["K"], []) == pytest.approx(sum(K, []))
+        proc = _script("eval.py", [f"ckpt_path={run}", "data.loader.num_workers=0", "logger=csv",
+                                   f"paths.log_dir={logs}", f"paths.data_dir={data_dir}", "backend=eager",
+                                   "module.visualization.num_images=0", f"hydra.run.dir={logs / 'eval/runs/c'}"])
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert f"camera: [{CAMERA['fx']}, {CAMERA['fy']}, {CAMERA['cx']}, {CAMERA['cy']}]" in proc.stdout + proc.stderr
+    finally:
+        moved.rename(camera_file)

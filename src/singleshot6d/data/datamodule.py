@@ -6,6 +6,7 @@ import hashlib
 import logging
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import cv2
 import lightning as L
@@ -13,7 +14,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from singleshot6d.geometry import ObjectModel, project
+from singleshot6d.geometry import LINEMOD_K, ObjectModel, project
 from singleshot6d.data.augment import Augmentation
 from singleshot6d.data.batch import MultiScaleBatchSampler, RecordDataset, collate, replicas, seed_worker
 from singleshot6d.core.camera import Camera, camera_from_config
@@ -185,12 +186,37 @@ class PoseDataModule(L.LightningDataModule):
                      "%d left out; the test split is used whole", self._split_name("val"), len(keep), total,
                      int(limit), total - len(keep))
 
+    def _mesh_files(self) -> dict[int, str]:
+        """class → the mesh file of that object in the dataset (.ply; BOP: millimetres)."""
+        bop = self.layout == "bop"
+        root = self.root if bop else self._linemod_root()
+        return {c: str(root / "models" / f"obj_{m.obj_id:06d}.ply") if bop else str(root / m.name / f"{m.name}.ply")
+                for c, m in self._objects.items()}
+
+    def state_dict(self) -> dict[str, Any]:
+        """What the run knew of its data, stored by Lightning in every checkpoint (read by
+        :attr:`singleshot6d.model.checkpoint.Checkpoint.run`): ``camera`` (``K`` (3,3) px, ``width``,
+        ``height``, ``source``; None for BOP's per-image cameras), ``input_size`` and ``test_size``
+        (px), ``meshes`` (class → mesh file)."""
+        K = self.camera.K if self.camera is not None else np.array(self._manifest["K"]) if self._manifest else None
+        size = self.camera.image_size if self.camera is not None else None
+        source = (self.camera.source if self.camera is not None else "the synthetic dataset's manifest.json"
+                  if self._manifest else "LINEMOD's camera")
+        if K is None and self.layout != "bop":
+            K, source = LINEMOD_K, "LINEMOD's camera"
+        camera = None if K is None else {"K": np.asarray(K, dtype=float).tolist(), "source": source,
+                                         **({} if size is None else {"width": int(size[0]), "height": int(size[1])})}
+        return {"camera": camera, "input_size": self.hp.input_size, "test_size": self.hp.test_size,
+                "meshes": self._mesh_files() if self._objects else {}}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Nothing to restore: the data settings come from the config."""
+
     def _check(self) -> None:
         """The data checker's rules on the records (``validate``); logs the summary."""
         bop = self.layout == "bop"
         root = self.root if bop else self._linemod_root()
-        meshes = {c: str(root / "models" / f"obj_{m.obj_id:06d}.ply") if bop else str(root / m.name / f"{m.name}.ply")
-                  for c, m in self._objects.items()}
+        meshes = self._mesh_files()
         splits = [SplitRecords(w, self._split_name(w), self.records[w], self._sources[w]) for w in ("train", "val", "test")]
         note = (self.camera.source if self.camera is not None else "each image's cam_K" if bop
                 else "the synthetic dataset's manifest.json" if self._manifest

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from singleshot6d.core.camera import Camera, camera_from_dict
 from singleshot6d.core.errors import renamed_key
 from singleshot6d.geometry import ObjectModel
 from singleshot6d.model import YoloPose
@@ -33,6 +34,9 @@ from singleshot6d.model.head import BOX_CHANNELS, NUM_KEYPOINTS, channels_per_an
 log = logging.getLogger(__name__)
 
 CHECKPOINT_KEY = "singleshot6d"
+#: Where Lightning stores the datamodule's ``state_dict()`` (under its class name): what the run knew of
+#: its data (:attr:`Checkpoint.run`).
+DATA_STATE_KEY = "PoseDataModule"
 #: Keys of the ``model`` config that are not :class:`YoloPose` arguments.
 _NET_EXTRA_KEYS = ("anchors",)
 #: YoloPose arguments beyond A, C and width that a checkpoint's model config may set (not in the weights)
@@ -84,7 +88,8 @@ class ModelSpec:
     ``num_classes`` C, ``num_anchors`` A, ``width`` channel multiplier, ``anchors`` A (w, h) pairs in
     grid cells (empty for A = 1), ``objects`` one :class:`ObjectInfo` per class index 0..C-1,
     ``input_size`` and ``test_size`` the square network input sides the model was trained (and
-    validated) and tested at, when known: the defaults of :func:`~singleshot6d.model.yolo.resolve_input_size`.
+    validated) and tested at, when known: the defaults of :func:`~singleshot6d.model.yolo.resolve_input_size`;
+    ``camera`` the camera of the training run's images, when known (predict.py's default).
     """
 
     num_classes: int
@@ -94,6 +99,7 @@ class ModelSpec:
     anchors: list[tuple[float, float]] = field(default_factory=list)
     input_size: int | None = None
     test_size: int | None = None
+    camera: Camera | None = None
 
     def __post_init__(self) -> None:
         classes = sorted(o.cls for o in self.objects)
@@ -116,6 +122,7 @@ class ModelSpec:
             "anchors": [list(map(float, a)) for a in self.anchors], "input_size": self.input_size,
             "test_size": self.test_size,
             "objects": [o.to_dict() for o in self.objects],
+            "camera": camera_entry(self.camera),
         }
 
     @classmethod
@@ -124,7 +131,8 @@ class ModelSpec:
             objects = [ObjectInfo.from_dict(o) for o in data["objects"]]
             return cls(int(data["num_classes"]), int(data["num_anchors"]), float(data.get("width", 1.0)),
                        objects, [tuple(map(float, a)) for a in data.get("anchors") or []],
-                       _size(data.get("input_size")), _size(data.get("test_size")))
+                       _size(data.get("input_size")), _size(data.get("test_size")),
+                       stored_camera(data.get("camera"), source))
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"{source}: malformed model metadata ({type(err).__name__}: {err})") from err
 
@@ -251,7 +259,25 @@ class Checkpoint:
         :func:`migrate_data_hparams`), or None. What ``eval.py`` tests on and int8 calibration reads
         the training images with."""
         hparams = self.contents.get("datamodule_hyper_parameters")
-        return migrate_data_hparams(hparams) if hparams else None
+        if not hparams:
+            return None
+        data = migrate_data_hparams(hparams)
+        camera = self.run.get("camera")
+        if data.get("camera") is not None and camera:  # the intrinsics themselves: the file may be gone
+            K = camera["K"]
+            data["camera"] = [K[0][0], K[1][1], K[0][2], K[1][2]]
+        return data
+
+    @property
+    def run(self) -> dict:
+        """What the training run knew of its data (the datamodule's ``state_dict()``): ``camera``
+        (:func:`camera_entry` form), ``input_size``, ``test_size`` (px) and ``meshes`` (class → mesh
+        file); ``{}`` for checkpoints written before it was stored."""
+        return dict(self.contents.get(DATA_STATE_KEY) or {})
+
+    def camera(self) -> Camera | None:
+        """The camera of the training run's images (:attr:`run`), or None when not stored."""
+        return stored_camera(self.run.get("camera"), str(self.path))
 
     def network(self, num_classes: int | None = None, num_anchors: int | None = None,
                 width: float | None = None) -> YoloPose:
@@ -282,13 +308,30 @@ class Checkpoint:
 
     def spec(self) -> ModelSpec:
         """The :class:`ModelSpec` of a PoseModule checkpoint: classes, names, BOP ids, control points
-        and anchors from its entry; ``input_size`` / ``test_size`` from its data settings."""
+        and anchors from its entry; ``input_size`` / ``test_size`` from its data settings; the camera
+        of its run (:meth:`camera`)."""
         meta = self.entry
         data = self.data or {}
         return ModelSpec(int(meta["num_classes"]), int(meta.get("num_anchors", 1)), float(meta.get("width", 1.0)),
                          [ObjectInfo.from_dict(o) for o in meta["objects"]],
                          [tuple(a) for a in meta.get("anchors") or []],
-                         _size(data.get("input_size")), _size(data.get("test_size")))
+                         _size(data.get("input_size")), _size(data.get("test_size")), self.camera())
+
+
+def camera_entry(camera: Camera | None) -> dict | None:
+    """The stored form of a camera: ``K`` (3,3) px, ``source``, ``width``/``height`` when declared."""
+    if camera is None:
+        return None
+    size = {} if camera.image_size is None else {"width": int(camera.image_size[0]), "height": int(camera.image_size[1])}
+    return {"K": np.asarray(camera.K, dtype=float).tolist(), "source": camera.source, **size}
+
+
+def stored_camera(entry: Mapping[str, Any] | None, where: str) -> Camera | None:
+    """The :class:`Camera` of :func:`camera_entry` (None for None), its source naming ``where``."""
+    if not entry:
+        return None
+    return camera_from_dict({k: v for k, v in entry.items() if k != "source"},
+                            source=f"{where}'s training camera ({entry.get('source', 'stored')})")
 
 
 def _size(value) -> int | None:

@@ -55,7 +55,7 @@ def run_prediction(settings: PredictSettings) -> dict:
         try:
             if s.input is None:
                 raise ValueError("predict.py needs input=<directory | image | video | webcam:N>")
-            camera = camera_from_config(s.camera)
+            camera = None if s.camera is None else camera_from_config(s.camera)
             source = open_source(s.input, skip_unreadable=s.skip_unreadable, max_frames=s.max_frames)
         except (ValueError, FileNotFoundError) as error:
             raise as_input_error(error)
@@ -66,6 +66,9 @@ def run_prediction(settings: PredictSettings) -> dict:
             source.close()
         raise
     input_size = resolve_input_size(s.input_size, spec.test_size, spec.input_size)
+    if not s.export and camera is None:  # the training run's camera, else LINEMOD's
+        camera = spec.camera or camera_from_config(None)
+        log.info("camera: %s (camera= gives another)", camera.source)
     if s.export:
         return _export(s, net, spec, model_file, input_size)
     if runner is not None:

@@ -164,6 +164,9 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     log.info("checkpoint: %s", ckpt or f"darknet weights {cfg.weights}")
     log.info("data: %s layout, root %s, %s split at %s px (from %s)", data.layout, data.root,
              data.get("test_split") or "test", input_size, origin)
+    if data.get("camera") is not None:
+        log.info("camera: %s (from %s)", OmegaConf.to_container(data.camera) if OmegaConf.is_config(data.camera)
+                 else data.camera, origin)
     pl.seed_everything(cfg.seed, workers=True)
     check_data(cfg)
     datamodule = instantiate(cfg.data)
