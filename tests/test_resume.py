@@ -114,6 +114,25 @@ def test_resume_after_sigkill_mid_epoch_keeps_the_best_checkpoint(uninterrupted,
 
 
 @pytest.mark.slow
+def test_resume_from_a_checkpoint_inside_an_epoch_is_the_uninterrupted_run(uninterrupted, tmp_path):
+    """last.ckpt written every step, SIGKILL in the middle of epoch 3: the resumed run trains on the
+    rest of that epoch's batches (not the epoch's first ones again) and ends bit for bit as the whole run."""
+    data_dir, whole = uninterrupted
+    logs = tmp_path / "logs"
+    marker = tmp_path / "stalled"
+    step = 3 * STEPS_PER_EPOCH + 2
+    killed = _killed_run(data_dir, logs, {"++callbacks.last_checkpoint.every_n_train_steps": 1,
+                                          "+callbacks.stall._target_": "test_reliability.StallAtStep",
+                                          "+callbacks.stall.step": step, "+callbacks.stall.marker": str(marker)},
+                         "", marker)
+    last = torch.load(killed / "checkpoints/last.ckpt", map_location="cpu", weights_only=True)
+    assert (last["epoch"], last["global_step"]) == (3, step - 1)  # inside epoch 3
+    resumed, output = _resume(data_dir, logs)
+    assert "resume inside epoch 3: its first 1 batches done" in output
+    _same_result(whole, resumed, output, logs)
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("name, count", [(f"best_epoch{BEST_EPOCH:03d}.ckpt", 1), ("last.ckpt", BEST_EPOCH + 1)])
 def test_resume_after_sigkill_during_a_checkpoint_write(uninterrupted, tmp_path, name, count):
     """Killed while epoch 2's best checkpoint, or the last.ckpt after it, is written: the resumed run

@@ -90,10 +90,12 @@ def _copy_run(source: Path, target: Path, replace: tuple[str, str] | None = None
 def test_ckpt_path_last_resumes_the_run_of_this_config_not_a_newer_multirun_job(interrupted):
     data_dir, logs, _ = interrupted
     run = logs / "train/runs/stopped"
+    newest = max(logs.glob("train/runs/*/checkpoints/last.ckpt"), key=lambda p: p.stat().st_mtime)  # of this config
     _copy_run(run, logs / "train/runs/wider", ("width: 0.125", "width: 0.25"))
     _copy_run(run, logs / "train/multiruns/sweep/0")
-    _train(_overrides(data_dir, logs, "again", ckpt_path="last"))
-    assert _metrics(logs / "train/runs/again")["resumed_from"] == str(run / "checkpoints/last.ckpt")
+    result = _train(_overrides(data_dir, logs, "again", ckpt_path="last"))
+    assert _metrics(logs / "train/runs/again")["resumed_from"] == str(newest)
+    assert f"ckpt_path=last → {newest}" in result.stdout + result.stderr
 
 
 def test_a_checkpoint_of_another_model_is_one_line_naming_both_shapes(interrupted):

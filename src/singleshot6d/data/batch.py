@@ -38,7 +38,8 @@ class MultiScaleBatchSampler(Sampler):
     kept for ``period`` batches; order (if ``shuffle``), sizes and item seeds come from
     ``default_rng([seed, epoch])``. The epoch counts calls of ``__iter__`` and is set by
     :meth:`set_epoch`, which Lightning calls every epoch (through ``.sampler``), so a resumed run
-    sees the same batches as an uninterrupted one.
+    sees the same batches as an uninterrupted one; :meth:`resume_at` makes a run resumed inside an
+    epoch continue that epoch's batches where it stopped.
 
     Distributed (DDP): every rank draws the same order, sizes and item seeds and takes its share
     ``order[rank::num_replicas]``, so the ranks' items are disjoint and batch ``b`` has the same size
@@ -67,9 +68,15 @@ class MultiScaleBatchSampler(Sampler):
         self.shuffle, self.drop_last, self.seed = shuffle, drop_last, seed
         self.num_replicas, self.rank, self.pad = int(num_replicas), int(rank), pad
         self.epoch = 0
+        self._skip = 0
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
+
+    def resume_at(self, batches: int) -> None:
+        """The next iteration leaves out its first ``batches`` batches (those a resumed run already
+        trained on); order, sizes and item seeds of the rest are those of the whole epoch."""
+        self._skip = int(batches)
 
     @property
     def sampler(self) -> "MultiScaleBatchSampler":
@@ -96,10 +103,12 @@ class MultiScaleBatchSampler(Sampler):
         item_seeds = rng.integers(0, 2**63 - 1, size=self.num_items)
         wrapped = np.resize(order, max(self.num_items, self.num_rank_items * self.num_replicas))
         mine = wrapped[self.rank :: self.num_replicas][: self.num_rank_items]
-        size = self.sizes[0]
+        size, skip, self._skip = self.sizes[0], self._skip, 0
         for b in range(len(self)):
             if b % self.period == 0:
                 size = self.sizes[int(rng.integers(len(self.sizes)))]
+            if b < skip:
+                continue
             idx = mine[b * self.batch_size : (b + 1) * self.batch_size]
             yield [(int(i), size, int(item_seeds[i])) for i in idx]
 

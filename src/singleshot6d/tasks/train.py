@@ -15,7 +15,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from singleshot6d.model.runs import check_fits, config_identity, resolve_checkpoint
 from singleshot6d.tasks.data_help import check_data
-from singleshot6d.training.resume import InterruptCheckpoint
+from singleshot6d.training.resume import InterruptCheckpoint, ResumeInsideEpoch
 from singleshot6d.training.loggers import close_loggers, instantiate_callbacks, instantiate_loggers, log_config
 from singleshot6d.tasks.common import scalar_metrics, write_json
 from singleshot6d.training.trainer import make_trainer, quiet_third_party
@@ -40,8 +40,8 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     if resume:
         check_fits(resume, module.state_dict())
     loggers = instantiate_loggers(cfg)
-    callbacks = [*instantiate_callbacks(cfg.get("callbacks")), InterruptCheckpoint(out / "checkpoints/last.ckpt",
-                                                                                  resume_command())]
+    callbacks = [*instantiate_callbacks(cfg.get("callbacks")), ResumeInsideEpoch(),
+                 InterruptCheckpoint(out / "checkpoints/last.ckpt", resume_command())]
     trainer = make_trainer(cfg.trainer, callbacks=callbacks, logger=loggers or False)
     try:
         log_config(loggers, cfg, module)

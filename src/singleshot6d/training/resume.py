@@ -13,6 +13,8 @@ new best and writing ``last.ckpt`` (Lightning deletes the old best right after s
 would otherwise resume with a record whose best file is gone. ``every_n_train_steps=N`` rewrites
 ``last.ckpt`` every N optimizer steps as well as at every epoch's end.
 
+:class:`ResumeInsideEpoch` makes a run resumed from a checkpoint written inside an epoch train on
+the rest of that epoch's batches (Lightning restarts a loader that keeps no state at its first batch).
 :class:`InterruptCheckpoint` makes Ctrl-C and SIGTERM stop the run after the current batch, write
 ``last.ckpt`` of that point and print the command that resumes it.
 """
@@ -113,6 +115,19 @@ class ResumableModelCheckpoint(ModelCheckpoint):
     def on_train_end(self, trainer: Any, pl_module: Any) -> None:
         super().on_train_end(trainer, pl_module)
         self._remove_superseded(trainer)
+
+
+class ResumeInsideEpoch(pl.Callback):
+    """On a resume inside an epoch, tells the training loader's batch sampler (``resume_at``, as
+    :class:`~singleshot6d.data.batch.MultiScaleBatchSampler` has) how many of the epoch's batches
+    the checkpoint had trained on."""
+
+    def on_train_start(self, trainer: Any, pl_module: Any) -> None:
+        done = trainer.fit_loop.epoch_loop.batch_progress.current.processed  # the steps in the weights
+        sampler = getattr(trainer.train_dataloader, "batch_sampler", None)
+        if trainer.fit_loop.restarted_mid_epoch and done and hasattr(sampler, "resume_at"):
+            sampler.resume_at(done)
+            log.info("resume inside epoch %d: its first %d batches done, the rest follow", trainer.current_epoch, done)
 
 
 class InterruptCheckpoint(pl.Callback):
