@@ -98,6 +98,7 @@ def test_ckpt_path_last_resumes_the_run_of_this_config_not_a_newer_multirun_job(
     assert f"ckpt_path=last → {newest}" in result.stdout + result.stderr
 
 
+@pytest.mark.slow
 def test_a_checkpoint_of_another_model_is_one_line_naming_both_shapes(interrupted):
     data_dir, logs, _ = interrupted
     last = logs / "train/runs/stopped/checkpoints/last.ckpt"
