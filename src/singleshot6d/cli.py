@@ -18,7 +18,8 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import MissingMandatoryValue
 
 import singleshot6d.core.resolvers  # noqa: F401 - registers the ${s6d.…:} resolvers before Hydra composes
-from singleshot6d.core.errors import CONF, check_input_paths, check_renamed, config_error_message
+from singleshot6d.core.errors import (CONF, check_input_paths, check_override_types, check_renamed,
+                                      config_error_message, run_tool)
 
 #: ``config_path`` of the Hydra apps: the packaged ``singleshot6d/conf`` (an absolute folder, so no
 #: ``__init__.py`` is needed there).
@@ -35,7 +36,7 @@ def _full_error() -> bool:
 
 def _checked(config_name: str, task: Callable[[DictConfig], Any]) -> Callable[[DictConfig], Any]:
     """The task, after a cheap check of the composed config (a ``???`` value not given, a renamed key,
-    an interpolation that cannot resolve) and with its config errors reported as one line and exit
+    an interpolation that cannot resolve, a command-line value of the wrong type) and with its config errors reported as one line and exit
     status 1 from inside the job (before Hydra's "Error executing job" banner)."""
     def run(cfg: DictConfig) -> Any:
         try:
@@ -43,6 +44,7 @@ def _checked(config_name: str, task: Callable[[DictConfig], Any]) -> Callable[[D
             if missing:
                 raise MissingMandatoryValue(f"Missing mandatory value: {missing[0]}")
             check_renamed(cfg, sys.argv[1:])
+            check_override_types(cfg, sys.argv[1:], config_name)
             return task(cfg)
         except Exception as error:  # noqa: BLE001 - re-raised unless it is a config error
             message = None if _full_error() else config_error_message(error, sys.argv[1:], config_name)
@@ -134,12 +136,12 @@ def predict_main() -> Any:
 
 def _export_main() -> Any:
     from singleshot6d.predict.export import main
-    return main(sys.argv[1:])
+    return run_tool(lambda: main(sys.argv[1:]))
 
 
 def _check_main() -> Any:
     from singleshot6d.data.check import main
-    return main(sys.argv[1:])
+    return run_tool(lambda: main(sys.argv[1:]))
 
 
 COMMANDS: dict[str, tuple[Callable[[], Any], str]] = {

@@ -11,10 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
+from singleshot6d.core.errors import InputError
 from singleshot6d.geometry import LINEMOD_IMAGE_SIZE, LINEMOD_K, camera_matrix
 
 
-class CameraFileError(ValueError):
+class CameraFileError(InputError):
     """A camera intrinsics file that is missing, malformed or physically impossible."""
 
 

@@ -9,7 +9,7 @@ import difflib
 import re
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Collection, Iterator
 
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
@@ -73,6 +73,43 @@ def check_renamed(cfg: DictConfig, argv: list[str] = ()) -> None:
         raise ConfigError(f"{renamed_message(old, renamed_key(old, value))} (a key of the config file)")
 
 
+def _wrong_type(default: Any, value: Any) -> str | None:
+    """What a key whose config file value is ``default`` takes, when ``value`` does not fit it; else None."""
+    if isinstance(default, bool):
+        return None if isinstance(value, bool) else "true or false"
+    if isinstance(default, int):
+        fits = isinstance(value, int) and not isinstance(value, bool) or isinstance(value, float) and value.is_integer()
+        return None if fits else "an integer"
+    if isinstance(default, float):
+        return None if isinstance(value, (int, float)) and not isinstance(value, bool) else "a number"
+    return None
+
+
+def check_override_types(cfg: DictConfig, argv: list[str], config_name: str) -> None:
+    """Raise :class:`ConfigError` for a command-line ``key=value`` whose value has another type than the
+    key's value in the config files (``trainer.max_epochs=abc`` where the config has 300), naming the
+    key, the type it takes and its config value. Composes the config once more (without those
+    overrides) only when some override gives a scalar."""
+    missing = object()
+    given = {}
+    for key, item in _override_keys(argv):
+        if item.startswith(("+", "~")) or key.startswith("hydra."):
+            continue
+        value = OmegaConf.select(cfg, key, default=missing, throw_on_resolution_failure=False)
+        if value is not missing and value is not None and isinstance(value, (bool, int, float, str)):
+            given[key] = (item, value)
+    if not given:
+        return
+    defaults = _compose(argv, config_name, given)
+    if defaults is None:
+        return
+    for key, (item, value) in given.items():
+        default = OmegaConf.select(defaults, key, default=None, throw_on_resolution_failure=False)
+        takes = _wrong_type(default, value)
+        if takes:
+            raise ConfigError(f"{item}: {key} takes {takes} (its config value: {default}), not {value!r}")
+
+
 def check_keys(given: Iterable[str], known: Iterable[str], what: str) -> None:
     """Raise :class:`ConfigError` for the first of ``given`` that is not in ``known``, naming the nearest
     known key (``data.augment.hu is not a key of data.augment: did you mean data.augment.hue?``)."""
@@ -87,6 +124,37 @@ def check_keys(given: Iterable[str], known: Iterable[str], what: str) -> None:
 class InputError(ValueError):
     """A command-line input that cannot be used (a path that does not exist, a folder without images,
     a camera file that does not parse): reported as one line, without a traceback."""
+
+
+def input_error_message(error: BaseException) -> str | None:
+    """The message of the first of ``error``'s chain that is the user's input or config error
+    (:class:`InputError`, :class:`ConfigError`, :class:`MissingExtraError`, one marked by
+    :func:`as_input_error`, a file that is missing or already there), or None."""
+    errors = list(_chain(error))
+    return _ours(errors) or next((str(e) for e in errors if isinstance(e, (FileNotFoundError, FileExistsError))),
+                                 None)
+
+
+def _ours(errors: list[BaseException]) -> str | None:
+    return next((str(e) for e in errors if isinstance(e, (InputError, ConfigError, MissingExtraError))
+                 or getattr(e, "singleshot6d_input_error", False)), None)
+
+
+def run_tool(main: Callable[[], Any]) -> Any:
+    """``main()`` of a ``python -m singleshot6d.…`` tool; an input or config error
+    (:func:`input_error_message`) becomes one line ``error: …`` on stderr and exit status 1
+    (``HYDRA_FULL_ERROR=1``: the traceback)."""
+    import os
+    import sys
+
+    try:
+        return main()
+    except Exception as error:  # noqa: BLE001 - only the user's errors are reported, the rest re-raised
+        message = None if os.environ.get("HYDRA_FULL_ERROR") == "1" else input_error_message(error)
+        if message is None:
+            raise
+        print(f"error: {message}", file=sys.stderr)
+        raise SystemExit(1) from None
 
 
 def as_input_error(error: Exception) -> Exception:
@@ -167,15 +235,16 @@ def _parse_args(argv: list[str]):
         return None
 
 
-def _compose(argv: list[str], config_name: str, leave_out: str) -> DictConfig | None:
-    """The config without the offending override (and without sweep lists), or None if that fails too."""
+def _compose(argv: list[str], config_name: str, leave_out: Collection[str]) -> DictConfig | None:
+    """The config without the overrides of the keys ``leave_out`` (and without sweep lists), or None if
+    that fails too."""
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
     args = _parse_args(argv)
     if args is None:
         return None
-    overrides = [o for o in args.overrides if o.partition("=")[0].lstrip("+~") != leave_out
+    overrides = [o for o in args.overrides if o.partition("=")[0].lstrip("+~") not in leave_out
                  and "," not in o.partition("=")[2] and "(" not in o.partition("=")[2]]
     config_dir = Path(args.config_dir).resolve() if args.config_dir else CONF
     if args.config_dir:
@@ -217,7 +286,7 @@ def _unknown_key_message(key: str, argv: list[str], config_name: str) -> str:
     new = renamed_key(key)
     if new:
         return renamed_message(key, new, next((item for k, item in _override_keys(argv) if k == key), None))
-    near = suggest_key(_compose(argv, config_name, key), key)
+    near = suggest_key(_compose(argv, config_name, (key,)), key)
     hint = f"did you mean {near}?" if near else "`--cfg job` lists the keys"
     return f"{key} is not a config key: {hint}"
 
@@ -233,13 +302,23 @@ def _missing_option_message(text: str, argv: list[str]) -> str:
     return f"{what}: config group {group} has no option {option!r}; {hint}options: {', '.join(options) or 'none'}"
 
 
+def _group_value_message(argv: list[str]) -> str | None:
+    """For ``group=[{…}]`` (values given to a config group, which takes option names): what to write."""
+    for key, item in _override_keys(argv):
+        if (CONF / key).is_dir() and "{" in item.partition("=")[2]:
+            options = sorted(f.stem for f in (CONF / key).glob("*.yaml"))
+            return (f"{item}: {key} is a config group, so it takes an option name ({', '.join(options)}), "
+                    f"not values; write the values into a config file of {key}/ (--config-dir adds a folder)")
+    return None
+
+
 def config_error_message(error: BaseException, argv: list[str], config_name: str = "train") -> str | None:
     """One line for a config error (or a missing input file), or None for anything else (a bug: the
     caller re-raises it with its traceback)."""
     errors = list(_chain(error))
-    for e in errors:  # ours first: Hydra wraps an error of a config's target in its own
-        if isinstance(e, (InputError, ConfigError, MissingExtraError)) or getattr(e, "singleshot6d_input_error", False):
-            return str(e)
+    ours = _ours(errors)
+    if ours is not None:  # ours first: Hydra wraps an error of a config's target in its own
+        return ours
     text = "\n".join(str(e) for e in errors)
     match = _UNKNOWN_KEY.search(text)
     if match:
@@ -260,6 +339,10 @@ def config_error_message(error: BaseException, argv: list[str], config_name: str
         group = typed[0].partition("=")[0] if typed else "GROUP"
         return (f"{typed[0] if typed else 'GROUP=null'}: a config group takes an option name; "
                 f"to leave the group out write ~{group}")
+    if any(isinstance(e, TypeError) for e in errors):
+        message = _group_value_message(argv)
+        if message:
+            return message
     for e in errors:
         if isinstance(e, FileNotFoundError):  # a data folder, checkpoint or input the command names
             return str(e)

@@ -40,6 +40,7 @@ from singleshot6d.geometry import (
     project,
 )
 from singleshot6d.core.camera import camera_from_config
+from singleshot6d.core.errors import ConfigError, run_tool
 from singleshot6d.data.backgrounds import BackgroundSource
 from singleshot6d.data.linemod import OCCLUSION_ORDER, label_line, mask_name, scaled_camera
 from singleshot6d.data.meshes import available_objects, get_mesh
@@ -178,6 +179,9 @@ def synthesize(
         overwrite: replace an earlier run's ``linemod/``, ``bop/`` and manifest in ``out``; without it
             a non-empty ``out`` is refused.
     """
+    if min(num_train, num_test, multi_object, num_occlusion or 0) < 0:
+        raise ConfigError(f"the frame and object counts must be >= 0, got num_train={num_train}, "
+                          f"num_test={num_test}, multi_object={multi_object}, num_occlusion={num_occlusion}")
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         if not overwrite:
@@ -441,4 +445,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_tool(main)

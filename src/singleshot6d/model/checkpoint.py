@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from singleshot6d.core.errors import renamed_key
+from singleshot6d.core.errors import InputError, renamed_key
 from singleshot6d.geometry import ObjectModel
 from singleshot6d.model import YoloPose
 from singleshot6d.model.files import read_torch_file
@@ -352,7 +352,8 @@ def resolve_checkpoint(ckpt_path: str | None, search_dir: Path, exclude: Path | 
 
 
 def check_checkpoint_file(path: str | Path) -> None:
-    """Raise ValueError naming ``path`` unless it is a complete ``torch.save`` zip archive.
+    """Raise :class:`~singleshot6d.core.errors.InputError` naming ``path`` unless it is a complete
+    ``torch.save`` zip archive.
 
     Reads the archive's directory and the CRC of every entry (no unpickling), so a truncated or
     corrupted file (a copy cut short, a disk full while writing) is named here instead of failing
@@ -362,9 +363,9 @@ def check_checkpoint_file(path: str | Path) -> None:
         with zipfile.ZipFile(path) as archive:
             bad = archive.testzip()
     except (zipfile.BadZipFile, OSError, EOFError) as error:  # EOFError: cut inside an entry header
-        raise ValueError(f"checkpoint {path} is truncated or corrupt (not a complete torch.save zip "
+        raise InputError(f"checkpoint {path} is truncated or corrupt (not a complete torch.save zip "
                          f"archive: {error}); use another checkpoint, e.g. best_epochNNN.ckpt of the "
                          "same run") from error
     if bad is not None:
-        raise ValueError(f"checkpoint {path} is corrupt: its entry {bad!r} fails the CRC check; "
+        raise InputError(f"checkpoint {path} is corrupt: its entry {bad!r} fails the CRC check; "
                          "use another checkpoint, e.g. best_epochNNN.ckpt of the same run")

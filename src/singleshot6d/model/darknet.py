@@ -24,6 +24,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from singleshot6d.core.errors import InputError
+
 from .yolo import ConvBNLeaky, YoloPose
 
 log = logging.getLogger(__name__)
@@ -86,12 +88,12 @@ def read_header(path: str | Path) -> DarknetHeader:
     with open(path, "rb") as fh:
         raw = fh.read(20)
     if len(raw) < 16:
-        raise ValueError(f"{path}: {len(raw)} bytes is too short for a darknet header (16 or 20 bytes)")
+        raise InputError(f"{path}: {len(raw)} bytes is too short for a darknet header (16 or 20 bytes)")
     major, minor, revision = (int(v) for v in np.frombuffer(raw[:12], dtype="<i4"))
     probe = DarknetHeader(major, minor, revision)
     if probe.seen_is_int64:
         if len(raw) < 20:
-            raise ValueError(f"{path}: version {major}.{minor} needs a 20-byte header, file has {len(raw)} bytes")
+            raise InputError(f"{path}: version {major}.{minor} needs a 20-byte header, file has {len(raw)} bytes")
         seen = int(np.frombuffer(raw[12:20], dtype="<i8")[0])
     else:
         seen = int(np.frombuffer(raw[12:16], dtype="<i4")[0])
@@ -103,14 +105,14 @@ def load_darknet_weights(model: YoloPose, path: str | Path) -> LoadReport:
 
     The file may hold all 23 conv layers or only the first k (a trunk); it must end exactly at a layer
     boundary. Layers not in the file keep their current values, and a warning names how many were
-    loaded. Raises ValueError (naming the file, the expected and the actual number of floats) when the
-    size does not fit the model.
+    loaded. Raises :class:`~singleshot6d.core.errors.InputError` (naming the file, the expected and the
+    actual number of floats) when the size does not fit the model.
     """
     path = Path(path)
     header = read_header(path)
     nbytes = path.stat().st_size - header.nbytes
     if nbytes % 4:
-        raise ValueError(f"{path}: {nbytes} bytes after the {header.nbytes}-byte header are not a whole "
+        raise InputError(f"{path}: {nbytes} bytes after the {header.nbytes}-byte header are not a whole "
                          f"number of float32 values")
     body = (np.memmap(path, dtype="<f4", mode="r", offset=header.nbytes) if nbytes
             else np.empty(0, dtype="<f4"))
@@ -127,7 +129,7 @@ def load_darknet_weights(model: YoloPose, path: str | Path) -> LoadReport:
 def load_darknet_floats(model: YoloPose, floats: np.ndarray, source: str = "weights") -> int:
     """Copy the float32 body of a darknet file (everything after the header) into ``model``.
 
-    ``floats`` is 1-D, the arrays of the first k conv layers in file order. Returns k. Raises ValueError
+    ``floats`` is 1-D, the arrays of the first k conv layers in file order. Returns k. Raises InputError
     naming ``source``, the expected and the actual number of floats unless ``floats`` ends at a layer
     boundary.
     """
@@ -139,7 +141,7 @@ def load_darknet_floats(model: YoloPose, floats: np.ndarray, source: str = "weig
         k = int(np.searchsorted(bounds, nfloats, side="right")) - 1
         near = f"{k} layers = {bounds[k]:,} floats" + (
             f" or {k + 1} layers = {bounds[k + 1]:,} floats" if k + 1 < len(bounds) else "")
-        raise ValueError(
+        raise InputError(
             f"{source}: holds {nfloats:,} floats after its header, which is not a layer boundary of "
             f"{_describe(model)}: the full model needs {bounds[-1]:,} floats ({len(sizes)} layers); "
             f"nearest boundaries: {near}")

@@ -8,11 +8,14 @@ from typing import Any
 
 import torch
 
+from singleshot6d.core.errors import InputError
+
 
 def read_torch_file(path: str | Path, what: str = "checkpoint") -> Any:
     """The contents of a ``torch.save`` file on the CPU: tensors and plain data (``weights_only``), or,
     for a Lightning checkpoint that pickles config objects in its hyper-parameters, everything.
-    FileNotFoundError / ValueError name the file and ``what`` it should have been."""
+    FileNotFoundError / :class:`~singleshot6d.core.errors.InputError` name the file and ``what`` it
+    should have been."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{what} not found: {path}")
@@ -22,4 +25,4 @@ def read_torch_file(path: str | Path, what: str = "checkpoint") -> Any:
         except pickle.UnpicklingError:
             return torch.load(path, map_location="cpu", weights_only=False)
     except Exception as err:  # noqa: BLE001 - torch raises several types for a file that is not its own
-        raise ValueError(f"cannot read {what} {path}: {type(err).__name__}: {err}") from err
+        raise InputError(f"cannot read {what} {path}: {type(err).__name__}: {err}") from err

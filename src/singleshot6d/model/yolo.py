@@ -9,6 +9,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from singleshot6d.core.errors import ConfigError
+
 from .head import channels_per_anchor
 
 
@@ -170,9 +172,9 @@ class YoloPose(nn.Module):
 
 
 def check_input_size(input_size: int, stride: int = YoloPose.stride) -> None:
-    """Raise ValueError unless ``input_size`` is a positive multiple of the network stride (32)."""
+    """Raise :class:`~singleshot6d.core.errors.ConfigError` unless ``input_size`` is a positive multiple of the network stride (32)."""
     if int(input_size) != input_size or input_size <= 0 or input_size % stride:
-        raise ValueError(f"input_size must be a positive multiple of {stride} (e.g. 416), got {input_size}")
+        raise ConfigError(f"input_size must be a positive multiple of {stride} (e.g. 416), got {input_size}")
 
 
 #: The network input side when neither the caller nor the checkpoint gives one (the paper's test size).
@@ -188,7 +190,7 @@ def resolve_input_size(explicit: int | None = None, test_size: int | None = None
     3. ``train_size``: the side it trained and validated at (its ``data.input_size``);
     4. :data:`DEFAULT_INPUT_SIZE`.
 
-    ValueError unless the result is a positive multiple of the stride (32).
+    ConfigError unless the result is a positive multiple of the stride (32).
     """
     size = next((int(v) for v in (explicit, test_size, train_size) if v), DEFAULT_INPUT_SIZE)
     check_input_size(size)

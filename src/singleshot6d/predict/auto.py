@@ -19,6 +19,7 @@ from pathlib import Path
 
 import torch
 
+from singleshot6d.core.errors import ConfigError
 from singleshot6d.model.checkpoint import ModelSpec
 from singleshot6d.predict.export import OnnxPredictor
 from singleshot6d.core.hardware import cpu_info
@@ -61,12 +62,12 @@ def backend_name(cfg) -> str:
     ``backend=``) when ``backend`` is left at auto."""
     name = str(cfg.get("backend") or "auto")
     if name not in BACKENDS:
-        raise ValueError(f"backend={name!r}: choose one of {', '.join(BACKENDS)}")
+        raise ConfigError(f"backend={name!r}: choose one of {', '.join(BACKENDS)}")
     fast = cfg.get("fast")
     if fast is not None:
         old = "fast" if bool(fast) else "eager"
         if name != "auto" and name != old:
-            raise ValueError(f"fast={fast} contradicts backend={name}; fast= is replaced by backend=, drop it")
+            raise ConfigError(f"fast={fast} contradicts backend={name}; fast= is replaced by backend=, drop it")
         log.warning("fast=%s is deprecated: use backend=%s (or leave backend=auto)", fast, old)
         name = old
     return name
@@ -77,7 +78,7 @@ def resolve_backend(name: str, device: str = "cpu", int8: tuple[str, ...] = ()) 
     (``int8``: the int8 backends with a cached model of the checkpoint at the input size), logged
     with why."""
     if name not in BACKENDS:
-        raise ValueError(f"backend={name!r}: choose one of {', '.join(BACKENDS)}")
+        raise ConfigError(f"backend={name!r}: choose one of {', '.join(BACKENDS)}")
     if name != "auto":
         return name
     name, why = choose_backend(device, int8)

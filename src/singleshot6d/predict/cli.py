@@ -10,7 +10,7 @@ from tqdm import tqdm
 
 import singleshot6d.core.resolvers  # noqa: F401 - registers the config resolvers the object configs use
 from singleshot6d.core.camera import camera_from_config, camera_size_warning
-from singleshot6d.core.errors import as_input_error
+from singleshot6d.core.errors import ConfigError, as_input_error
 from singleshot6d.predict.auto import build_backend
 from singleshot6d.predict.models import export_model, load_model
 from singleshot6d.predict.int8 import export_int8
@@ -136,13 +136,13 @@ def run_prediction(settings: PredictSettings) -> dict:
 def _export(s: PredictSettings, net, spec, model_file: str | None, input_size: int) -> dict:
     """``export=onnx | onnx_int8 | torch_int8``: the model file written into the run directory."""
     if s.export not in ("onnx", "onnx_int8", "torch_int8"):
-        raise ValueError(f"export={s.export!r}: the export formats are onnx, onnx_int8 and torch_int8")
+        raise ConfigError(f"export={s.export!r}: the export formats are onnx, onnx_int8 and torch_int8")
     if net is None:
-        raise ValueError(f"export={s.export} needs a PyTorch model (ckpt_path= or weights=), not onnx=")
+        raise ConfigError(f"export={s.export} needs a PyTorch model (ckpt_path= or weights=), not onnx=")
     if s.export == "onnx":
         return {"onnx": str(export_model(net, spec, s.output_dir, input_size))}
     if not s.model.ckpt_path:
-        raise ValueError(f"export={s.export} needs ckpt_path= (int8 is calibrated on the checkpoint's "
+        raise ConfigError(f"export={s.export} needs ckpt_path= (int8 is calibrated on the checkpoint's "
                          "training images)")
     made = export_int8(net, spec, model_file, s.cache_dir, s.output_dir, input_size, s.int8, s.export)
     return {"onnx" if s.export == "onnx_int8" else "torch_int8": str(made)}

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from singleshot6d.model.checkpoint import Checkpoint
-from singleshot6d.core.errors import import_extra
+from singleshot6d.core.errors import InputError, import_extra, run_tool
 from singleshot6d.model import YoloPose, load_darknet_weights
 from singleshot6d.model.fast import fold_batchnorm
 
@@ -131,7 +131,11 @@ class OnnxPredictor:
         if providers is None:
             available = ort.get_available_providers()
             providers = [p for p in ("CUDAExecutionProvider", "CPUExecutionProvider") if p in available]
-        self.session = ort.InferenceSession(str(path), options, providers=providers)
+        try:
+            self.session = ort.InferenceSession(str(path), options, providers=providers)
+        except Exception as error:  # noqa: BLE001 - onnxruntime's own error types, one per failure
+            reason = str(error).splitlines()[0]
+            raise InputError(f"{path}: not an ONNX model that onnxruntime can load ({reason})") from error
         meta = self.session.get_modelmeta().custom_metadata_map
         #: the backend name (singleshot6d.predict.auto.BACKENDS): int8 models carry ``quantization`` metadata
         self.name = "onnx_int8" if "quantization" in meta else "onnx"
@@ -183,4 +187,4 @@ def main(argv: list[str] | None = None) -> float:
 
 
 if __name__ == "__main__":
-    main()
+    run_tool(main)

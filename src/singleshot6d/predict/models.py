@@ -10,6 +10,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from singleshot6d.core.errors import ConfigError
 from singleshot6d.model.checkpoint import ModelSpec, ObjectInfo, Checkpoint, build_net, resolve_checkpoint
 from singleshot6d.data.bop import bop_object_models
 from singleshot6d.data.linemod import LINEMOD_BOP_IDS, linemod_object
@@ -110,7 +111,7 @@ def load_model(source, threads: int | None = None) -> tuple[torch.nn.Module | No
     weights file, None for ONNX."""
     given = [k for k in ("ckpt_path", "weights", "onnx") if getattr(source, k)]
     if len(given) != 1:
-        raise ValueError("predict.py needs exactly one of ckpt_path=<file.ckpt>, weights=<file.weights> "
+        raise ConfigError("predict.py needs exactly one of ckpt_path=<file.ckpt>, weights=<file.weights> "
                          f"(with object=/model=) or onnx=<file.onnx>; got {given or 'none'}")
     if source.ckpt_path:
         path = resolve_checkpoint(source.ckpt_path, source.search_dir)

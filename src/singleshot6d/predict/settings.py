@@ -8,6 +8,8 @@ from typing import Any
 
 from omegaconf import OmegaConf
 
+from singleshot6d.core.errors import ConfigError
+from singleshot6d.model.fast import DTYPES
 from singleshot6d.predict.auto import backend_name
 
 
@@ -58,8 +60,28 @@ def _plain(node) -> Any:
     return OmegaConf.to_container(node, resolve=True) if node is not None else None
 
 
+def _count(cfg, key: str, default: int | None) -> int | None:
+    """``cfg[key]`` as an integer >= 1 (null: ``default``), else :class:`ConfigError` naming the key."""
+    value = cfg.get(key)
+    if value is None:
+        return default
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfigError(f"{key}={value!r}: expected an integer >= 1 (or null)")
+    return value
+
+
+def _check_choices(cfg) -> None:
+    device, dtype = str(cfg.get("device", "cpu")), str(cfg.get("fast_dtype", "auto"))
+    if device.partition(":")[0] not in ("cpu", "cuda"):
+        raise ConfigError(f"device={device!r}: expected cpu, cuda or cuda:N")
+    if dtype != "auto" and dtype not in DTYPES:
+        raise ConfigError(f"fast_dtype={dtype!r}: choose auto or one of {', '.join(DTYPES)}")
+
+
 def from_config(cfg) -> PredictSettings:
-    """The settings of a composed predict config (``backend`` checked, the old ``fast=`` mapped)."""
+    """The settings of a composed predict config (``backend``, ``device``, ``fast_dtype`` and the counts
+    checked, the old ``fast=`` mapped)."""
+    _check_choices(cfg)
     weights, onnx = cfg.get("weights"), cfg.get("onnx")
     model = ModelSource(
         ckpt_path=None if cfg.get("ckpt_path") is None else str(cfg.ckpt_path),
@@ -72,9 +94,9 @@ def from_config(cfg) -> PredictSettings:
         model=model, output_dir=Path(cfg.paths.output_dir), input=cfg.get("input"),
         camera=_plain(cfg.get("camera")) if OmegaConf.is_config(cfg.get("camera")) else cfg.get("camera"),
         backend=backend_name(cfg), input_size=cfg.get("input_size"),
-        batch_size=max(int(cfg.get("batch_size") or 1), 1), decode=_plain(cfg.get("decode")) or {},
+        batch_size=_count(cfg, "batch_size", 1), decode=_plain(cfg.get("decode")) or {},
         int8=_plain(cfg.get("int8")) if cfg.get("int8") else None, export=cfg.get("export"),
         cache_dir=cfg.get("cache_dir"), device=str(cfg.get("device", "cpu")),
-        fast_dtype=str(cfg.get("fast_dtype", "auto")), threads=cfg.get("threads"),
+        fast_dtype=str(cfg.get("fast_dtype", "auto")), threads=_count(cfg, "threads", None),
         skip_unreadable=bool(cfg.get("skip_unreadable")), max_frames=cfg.get("max_frames"),
         overlays=bool(cfg.get("overlays", True)), show=bool(cfg.get("show")))

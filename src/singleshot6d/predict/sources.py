@@ -14,6 +14,7 @@ from typing import Iterator, Sequence
 import cv2
 import numpy as np
 
+from singleshot6d.core.errors import InputError
 from singleshot6d.data.sample import read_rgb
 
 log = logging.getLogger(__name__)
@@ -25,7 +26,7 @@ VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".m
 WEBCAM_PREFIX = "webcam:"
 
 
-class UnreadableImageError(ValueError):
+class UnreadableImageError(InputError):
     """An input image that OpenCV cannot decode; the message names the file."""
 
 

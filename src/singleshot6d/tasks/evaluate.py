@@ -21,6 +21,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 import lightning.pytorch as pl
 
+from singleshot6d.core.errors import ConfigError
 from singleshot6d.model import load_darknet_weights
 from singleshot6d.evaluation.run import HEADLINE_METRICS
 from singleshot6d.training.module import PoseModule
@@ -42,7 +43,7 @@ LOADER_KEYS = ("loader", "seed")
 def checkpoint_path(cfg: DictConfig) -> str | None:
     """The checkpoint to test (``ckpt_path``, resolved), None for darknet ``weights``."""
     if bool(cfg.get("ckpt_path")) == bool(cfg.get("weights")):
-        raise ValueError("eval.py needs exactly one of ckpt_path=<file.ckpt> or weights=<file.weights>")
+        raise ConfigError("eval.py needs exactly one of ckpt_path=<file.ckpt> or weights=<file.weights>")
     if cfg.get("weights"):
         return None
     return resolve_checkpoint(cfg.ckpt_path, Path(cfg.paths.log_dir) / cfg.get("train_task_name", "train"))

@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from singleshot6d.core.camera import camera_from_config
+from singleshot6d.core.errors import run_tool
 from singleshot6d.data import bop as bop_reader
 from singleshot6d.data import linemod as linemod_reader
 from singleshot6d.data.sample import read_mask, read_rgb
@@ -162,10 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--camera", default=None, help="LINEMOD layout intrinsics: 'fx,fy,cx,cy' or a camera.json "
                         "with fx, fy, cx, cy (default: a synthetic dataset's manifest.json, else the LINEMOD camera)")
     args = parser.parse_args(argv)
-    try:
-        K = parse_camera(args.camera) if args.camera else None
-    except (OSError, ValueError) as err:
-        parser.error(str(err))
+    K = parse_camera(args.camera) if args.camera else None  # a bad camera: run_tool's one line
     out = Path(args.out) if args.out else Path.cwd() / f"check_{Path(args.root).resolve().name}"
     report = check_dataset(args.root, args.layout, out, args.samples, K)
     print(report.format())
@@ -174,4 +172,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_tool(main))
