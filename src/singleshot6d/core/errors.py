@@ -249,6 +249,7 @@ def _compose(argv: list[str], config_name: str, leave_out: Collection[str]) -> D
     config_dir = Path(args.config_dir).resolve() if args.config_dir else CONF
     if args.config_dir:
         overrides.append(f"hydra.searchpath=[file://{CONF}]")
+    running = GlobalHydra.instance().hydra  # the Hydra of a running job: restored afterwards
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
@@ -257,6 +258,8 @@ def _compose(argv: list[str], config_name: str, leave_out: Collection[str]) -> D
         return None
     finally:
         GlobalHydra.instance().clear()
+        if running is not None:
+            GlobalHydra.instance().initialize(running)
 
 
 def _nearest(word: str, choices) -> str | None:
@@ -343,9 +346,10 @@ def config_error_message(error: BaseException, argv: list[str], config_name: str
         message = _group_value_message(argv)
         if message:
             return message
+    missing = next((e for e in errors if isinstance(e, FileNotFoundError)), None)
+    if missing is not None:  # a data folder, checkpoint or input the command names
+        return str(missing)
     for e in errors:
-        if isinstance(e, FileNotFoundError):  # a data folder, checkpoint or input the command names
-            return str(e)
         if type(e).__name__ in ("ConfigCompositionException", "OverrideParseException", "MissingConfigException",
                                 "InstantiationException") or isinstance(e, OmegaConfBaseException):
             return _one_line(e)

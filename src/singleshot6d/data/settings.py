@@ -94,6 +94,11 @@ class LoaderSettings(_Group):
     num_workers: int = 0
     pin_memory: bool = False
 
+    def __post_init__(self):
+        if self.batch_size < 1 or self.num_workers < 0:
+            raise ConfigError(f"data.loader needs batch_size >= 1 and num_workers >= 0; got batch_size="
+                              f"{self.batch_size}, num_workers={self.num_workers}")
+
 
 @dataclass(frozen=True)
 class MeshViewSettings(_Group):

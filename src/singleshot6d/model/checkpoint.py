@@ -231,7 +231,7 @@ class Checkpoint:
         self.path = Path(path)
         self.contents = read_torch_file(self.path)
         if not isinstance(self.contents, Mapping):
-            raise ValueError(f"{self.path}: not a checkpoint or state dict")
+            raise InputError(f"{self.path}: not a checkpoint or state dict")
 
     @property
     def entry(self) -> dict:
@@ -241,7 +241,7 @@ class Checkpoint:
         naming the file when it has none."""
         meta = self.contents.get(CHECKPOINT_KEY)
         if meta is None or not meta.get("objects"):
-            raise ValueError(f"{self.path} is not a singleshot6d PoseModule checkpoint with object metadata "
+            raise InputError(f"{self.path} is not a singleshot6d PoseModule checkpoint with object metadata "
                              f"(no {CHECKPOINT_KEY!r} entry with objects); for darknet files use weights=")
         return meta
 
@@ -261,7 +261,7 @@ class Checkpoint:
         weights imply (:func:`model_from_state_dict`)."""
         state = self.contents.get("state_dict", self.contents)
         if not isinstance(state, Mapping):
-            raise ValueError(f"{self.path}: no state_dict in the checkpoint")
+            raise InputError(f"{self.path}: no state_dict in the checkpoint")
         meta = self.contents.get(CHECKPOINT_KEY)
         try:
             if meta and meta.get("objects") and all(v is None for v in (num_classes, num_anchors, width)):
