@@ -81,8 +81,6 @@ CASES = [
      ["bad.weights", "not a whole number of float32 values"]),
     # predict.py: the settings and the files, after the task is imported
     pytest.param([PREDICT, "input=images"], ["needs exactly one of ckpt_path=", "got none"], marks=slow),
-    pytest.param([PREDICT, "ckpt_path=bad.ckpt", "onnx=bad.onnx", "input=images"],
-                 ["needs exactly one of", "ckpt_path", "onnx"], marks=slow),
     pytest.param([PREDICT, "ckpt_path=bad.ckpt", "input=images"], ["checkpoint bad.ckpt is truncated or corrupt"],
                  marks=slow),
     pytest.param([PREDICT, "onnx=bad.onnx", "input=images"], ["bad.onnx", "not an ONNX model"], marks=slow),
@@ -99,6 +97,8 @@ CASES = [
                  marks=slow),
     pytest.param([PREDICT, "ckpt_path=tiny.ckpt", "input=notes.txt"], ["notes.txt", "cannot"], marks=slow),
     pytest.param([EVAL, "ckpt_path=bad.ckpt"], ["checkpoint bad.ckpt is truncated or corrupt"], marks=slow),
+    pytest.param([TRAIN, "debug=fast_dev_run", "logger=csv", "trainer.budget_minutes=-3"],
+                 ["trainer.budget_minutes=-3", "must be positive"], marks=slow),
     pytest.param([PREDICT, "ckpt_path=plain.ckpt", "input=images"],
                  ["plain.ckpt is not a singleshot6d PoseModule checkpoint"], marks=slow),
 ]

@@ -31,8 +31,6 @@ from typing import Any
 import lightning.pytorch as pl
 from torch.optim.lr_scheduler import CosineAnnealingLR
 
-from singleshot6d.core.errors import ConfigError
-
 log = logging.getLogger(__name__)
 
 #: The clock of the budget (seconds, monotonic); tests replace it with a fake one.
@@ -94,7 +92,7 @@ class TimeBudget(pl.Callback):
 
     def __init__(self, minutes: float, calibration_steps: int = 30, warmup_steps: int = 5) -> None:
         if minutes <= 0:
-            raise ConfigError(f"trainer.budget_minutes must be positive, got {minutes}")
+            raise ValueError(f"trainer.budget_minutes must be positive, got {minutes}")
         self.budget_s = 60.0 * float(minutes)
         self.calibration_steps, self.warmup_steps = int(calibration_steps), int(warmup_steps)
         self.plan: Plan | None = None

@@ -24,6 +24,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from singleshot6d.training.budget import TimeBudget
+from singleshot6d.core.errors import ConfigError
 from singleshot6d.core.hardware import choose_precision
 
 log = logging.getLogger(__name__)
@@ -48,6 +49,9 @@ def make_trainer(cfg: DictConfig, callbacks: list[pl.Callback], logger: Any, bud
         callbacks.append(SummaryWithoutFlops())
         kwargs["enable_model_summary"] = False  # no default summary (and no "already configured" notice)
     if budget and extra["budget_minutes"] is not None:
+        if float(extra["budget_minutes"]) <= 0:
+            raise ConfigError(f"trainer.budget_minutes={extra['budget_minutes']}: minutes of training, must be "
+                              "positive (null: train for trainer.max_epochs)")
         steps = extra["budget_calibration_steps"]  # None: TimeBudget's own default
         callbacks.append(TimeBudget(float(extra["budget_minutes"]), **({} if steps is None else
                                                                         {"calibration_steps": int(steps)})))
