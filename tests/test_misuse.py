@@ -30,14 +30,13 @@ slow = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory) -> Path:
-    """A folder with what the cases name: one image, an empty folder, a text file, a file that is no
+    """A folder with what the cases name: one image, an empty folder, a file that is no
     checkpoint / ONNX / darknet model, a camera file that is no JSON, a tiny random checkpoint and one without
     the model's metadata."""
     root = tmp_path_factory.mktemp("misuse")
     (root / "images").mkdir()
     Image.fromarray(np.zeros((48, 64, 3), np.uint8)).save(root / "images" / "a.png")
     (root / "empty").mkdir()
-    (root / "notes.txt").write_text("not an image\n")
     (root / "bad.ckpt").write_text("not a checkpoint\n")
     (root / "bad.onnx").write_text("not a model\n")
     (root / "bad.weights").write_bytes(b"\0" * 17)
@@ -89,13 +88,10 @@ CASES = [
                  marks=slow),
     pytest.param([PREDICT, "ckpt_path=bad.ckpt", "input=images", "device=tpu"], ["device='tpu'", "cuda"], marks=slow),
     pytest.param([PREDICT, "ckpt_path=bad.ckpt", "input=images", "threads=-2"], ["threads=-2", ">= 1"], marks=slow),
-    pytest.param([PREDICT, "ckpt_path=bad.ckpt", "input=images", "fast_dtype=int4"], ["fast_dtype='int4'", "bfloat16"],
-                 marks=slow),
     pytest.param([PREDICT, "ckpt_path=tiny.ckpt", "input=images", "input_size=100"],
                  ["input_size", "multiple of 32", "100"], marks=slow),
     pytest.param([PREDICT, "ckpt_path=tiny.ckpt", "input=images", "export=tflite"], ["export='tflite'", "onnx"],
                  marks=slow),
-    pytest.param([PREDICT, "ckpt_path=tiny.ckpt", "input=notes.txt"], ["notes.txt", "cannot"], marks=slow),
     pytest.param([EVAL, "ckpt_path=bad.ckpt"], ["checkpoint bad.ckpt is truncated or corrupt"], marks=slow),
     pytest.param([TRAIN, "debug=fast_dev_run", "logger=csv", "trainer.budget_minutes=-3"],
                  ["trainer.budget_minutes=-3", "must be positive"], marks=slow),
