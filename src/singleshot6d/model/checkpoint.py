@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from singleshot6d.core.camera import Camera, camera_from_dict
-from singleshot6d.core.errors import renamed_key
+from singleshot6d.core.errors import InputError, renamed_key
 from singleshot6d.geometry import ObjectModel
 from singleshot6d.model import YoloPose
 from singleshot6d.model.files import read_torch_file
@@ -239,7 +239,7 @@ class Checkpoint:
         self.path = Path(path)
         self.contents = read_torch_file(self.path)
         if not isinstance(self.contents, Mapping):
-            raise ValueError(f"{self.path}: not a checkpoint or state dict")
+            raise InputError(f"{self.path}: not a checkpoint or state dict")
 
     @property
     def entry(self) -> dict:
@@ -249,7 +249,7 @@ class Checkpoint:
         naming the file when it has none."""
         meta = self.contents.get(CHECKPOINT_KEY)
         if meta is None or not meta.get("objects"):
-            raise ValueError(f"{self.path} is not a singleshot6d PoseModule checkpoint with object metadata "
+            raise InputError(f"{self.path} is not a singleshot6d PoseModule checkpoint with object metadata "
                              f"(no {CHECKPOINT_KEY!r} entry with objects); for darknet files use weights=")
         return meta
 
@@ -287,7 +287,7 @@ class Checkpoint:
         weights imply (:func:`model_from_state_dict`)."""
         state = self.contents.get("state_dict", self.contents)
         if not isinstance(state, Mapping):
-            raise ValueError(f"{self.path}: no state_dict in the checkpoint")
+            raise InputError(f"{self.path}: no state_dict in the checkpoint")
         meta = self.contents.get(CHECKPOINT_KEY)
         try:
             if meta and meta.get("objects") and all(v is None for v in (num_classes, num_anchors, width)):
@@ -364,7 +364,8 @@ def migrate_data_hparams(hparams: Mapping[str, Any]) -> dict:
 
 # ---------------------------------------------------------------------- verifying
 def check_checkpoint_file(path: str | Path) -> None:
-    """Raise ValueError naming ``path`` unless it is a complete ``torch.save`` zip archive.
+    """Raise :class:`~singleshot6d.core.errors.InputError` naming ``path`` unless it is a complete
+    ``torch.save`` zip archive.
 
     Reads the archive's directory and the CRC of every entry (no unpickling), so a truncated or
     corrupted file (a copy cut short, a disk full while writing) is named here instead of failing
@@ -374,9 +375,9 @@ def check_checkpoint_file(path: str | Path) -> None:
         with zipfile.ZipFile(path) as archive:
             bad = archive.testzip()
     except (zipfile.BadZipFile, OSError, EOFError) as error:  # EOFError: cut inside an entry header
-        raise ValueError(f"checkpoint {path} is truncated or corrupt (not a complete torch.save zip "
+        raise InputError(f"checkpoint {path} is truncated or corrupt (not a complete torch.save zip "
                          f"archive: {error}); use another checkpoint, e.g. best_epochNNN.ckpt of the "
                          "same run") from error
     if bad is not None:
-        raise ValueError(f"checkpoint {path} is corrupt: its entry {bad!r} fails the CRC check; "
+        raise InputError(f"checkpoint {path} is corrupt: its entry {bad!r} fails the CRC check; "
                          "use another checkpoint, e.g. best_epochNNN.ckpt of the same run")
