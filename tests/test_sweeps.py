@@ -63,8 +63,11 @@ def test_confidence_multirun_runs_two_jobs_and_gathers_them(confidence_sweep):
                              "test/proj_err_median_px", "test/add_err_median_mm"]
     assert [Path(r["job_dir"]) for r in rows] == [sweep_dir / "0", sweep_dir / "1"]
     assert all(0 <= float(r["test/proj5"]) <= 100 for r in rows)
-    # short runs: the continuous metrics are there (and differ between the two jobs' losses)
-    assert all(float(r["test/proj_err_median_px"]) > 0 for r in rows)
+    # short runs: the continuous metrics are there for every job with a pose estimate, and left empty
+    # (not 0) for a job that estimated none of its test images (the bf16 tiny runs of an AMX CPU can)
+    for r in rows:
+        missing = json.loads((Path(r["job_dir"]) / "metrics.json").read_text())["test/n_missing"]
+        assert (float(r["test/proj_err_median_px"]) > 0) if missing < 4 else r["test/proj_err_median_px"] == ""
     md = (sweep_dir / "confidence.md").read_text()
     assert md.startswith("| job | loss.conf_threshold_px |") and "| [0](0/) | 30 |" in md
 
@@ -189,8 +192,12 @@ def test_eval_best_reproduces_the_runs_test_on_its_own_data(confidence_sweep):
     evaluated = json.loads(only("logs/eval/runs/*/metrics.json", tmp).read_text())
     for key in ("test/proj5", "test/add10", "test/n_missing"):
         assert evaluated[key] == trained[key], key
-    # the errors agree to float rounding (docs/training.md says so, not "exactly")
-    assert evaluated["test/proj_err_median_px"] == pytest.approx(trained["test/proj_err_median_px"], abs=1e-3)
+    # the errors agree to float rounding (docs/training.md says so, not "exactly"); a run without any pose
+    # estimate has no median error, in both
+    key = "test/proj_err_median_px"
+    assert (key in evaluated) == (key in trained) == (trained["test/n_missing"] < 4)
+    if key in trained:
+        assert evaluated[key] == pytest.approx(trained[key], abs=1e-3)
     assert sorted(p.name.split("_")[2] for p in (tmp / "data" / "synthetic").iterdir()) == ["train8"]
 
 
