@@ -63,6 +63,7 @@ LAYERS = [
     ("model", ("singleshot6d.model",)),
     ("pose", ("singleshot6d.pose",)),
     ("data", ("singleshot6d.data",)),
+    ("capture", ("singleshot6d.capture",)),
     ("evaluation", ("singleshot6d.evaluation",)),
     ("training", ("singleshot6d.training",)),
     ("predict", ("singleshot6d.predict",)),

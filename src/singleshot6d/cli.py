@@ -144,12 +144,24 @@ def _check_main() -> Any:
     return run_tool(lambda: main(sys.argv[1:]))
 
 
+def _board_main() -> Any:
+    from singleshot6d.capture.board import main
+    return run_tool(lambda: main(sys.argv[1:]))
+
+
+def _label_main() -> Any:
+    from singleshot6d.capture.label import main
+    return run_tool(lambda: main(sys.argv[1:]))
+
+
 COMMANDS: dict[str, tuple[Callable[[], Any], str]] = {
     "train": (train_main, "train a model (= python train.py; Hydra overrides, -m for sweeps)"),
     "eval": (eval_main, "evaluate a checkpoint or darknet weights (= python eval.py)"),
     "predict": (predict_main, "poses on images, a video or a webcam (= python predict.py)"),
     "export": (_export_main, "a checkpoint to ONNX (= python -m singleshot6d.predict.export)"),
     "check": (_check_main, "check a dataset folder (= python -m singleshot6d.data.check)"),
+    "board": (_board_main, "a ChArUco board to print, the object's footprint on it (= python -m singleshot6d.capture.board)"),
+    "label": (_label_main, "6D labels from photos of the object on the board (= python -m singleshot6d.capture.label)"),
 }
 
 
