@@ -132,6 +132,23 @@ def test_empty_train_list(duck_dataset_copy, tmp_path, capsys):
     assert f"{root / DUCK / 'train.txt'}: [empty-split]" in out and "result: FAILED" in out
 
 
+def test_a_folder_to_test_on_only_needs_no_training_split(duck_dataset_copy, tmp_path):
+    """eval.py's data (setup("test")) may have an empty train.txt, photos kept for testing; training
+    (setup("fit")) still refuses it, naming the file."""
+    from hydra.utils import instantiate
+
+    root, K = duck_dataset_copy
+    (root / DUCK / "train.txt").write_text("")
+    cfg = compose_run("train", _overrides(root, K, tmp_path / "logs", "data.mesh_views.mix=0.5",
+                                          f"data.mesh_views.cache_dir={tmp_path / 'views'}"), tmp_path / "run")
+    tested = instantiate(cfg.data)
+    tested.setup("test")
+    assert tested.records["test"] and not tested.records["train"]
+    assert not (tmp_path / "views").exists()  # no training views rendered for a test
+    with pytest.raises(DataCheckError, match=r"train\.txt: \[empty-split\]"):
+        instantiate(cfg.data).setup("fit")
+
+
 def test_plausible_but_wrong_camera_shows_in_the_residual(duck_dataset_copy, tmp_path, caplog):
     root, K = duck_dataset_copy
     wrong = K.copy()

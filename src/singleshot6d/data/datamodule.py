@@ -36,6 +36,10 @@ DEFAULT_TRAIN_SIZES = tuple(range(320, 609, 32))
 log = logging.getLogger(__name__)
 
 
+#: The splits each Lightning stage uses; ``fit`` (train.py tests after training) and None: all three.
+STAGE_SPLITS = {"fit": ("train", "val", "test"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
+
+
 class PoseDataModule(L.LightningDataModule):
     """Data of one run: a dataset in one of :data:`LAYOUTS`, its objects, augmentation and loaders.
 
@@ -161,7 +165,9 @@ class PoseDataModule(L.LightningDataModule):
             self._ensure_synthetic()
 
     def setup(self, stage: str | None = None) -> None:
-        """Read the records of every split (cheap: labels only) and build the object models."""
+        """Read the records of every split (cheap: labels only) and build the object models. The
+        splits ``stage`` does not use (:data:`STAGE_SPLITS`) may be empty, and the training views
+        rendered from the meshes (``mesh_views``) are made for training (``fit``, None) only."""
         if self._objects is not None:
             return
         if self.layout == "synthetic" and self._manifest is None:
@@ -173,9 +179,10 @@ class PoseDataModule(L.LightningDataModule):
                 self.records[name], self._sources[name] = self.records["val"], self._sources["val"]
                 continue  # the same records: read, checked and solved once
             self.records[name] = self._read_split(name)
+        used = STAGE_SPLITS.get(stage, ("train", "val", "test"))
         if self.hp.validate != "off":
-            self._check()
-        if self.mesh_views.mix > 0:  # after the check: the views' labels are exact by construction
+            self._check(used)
+        if self.mesh_views.mix > 0 and "train" in used:  # after the check: the views' labels are exact by construction
             self._add_mesh_views()
         limit = self.hp.val_max_images
         total = len(self.records["val"])
@@ -212,12 +219,14 @@ class PoseDataModule(L.LightningDataModule):
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         """Nothing to restore: the data settings come from the config."""
 
-    def _check(self) -> None:
-        """The data checker's rules on the records (``validate``); logs the summary."""
+    def _check(self, used: tuple[str, ...]) -> None:
+        """The data checker's rules on the records (``validate``); logs the summary. ``used``: the
+        splits that must not be empty."""
         bop = self.layout == "bop"
         root = self.root if bop else self._linemod_root()
         meshes = self._mesh_files()
-        splits = [SplitRecords(w, self._split_name(w), self.records[w], self._sources[w]) for w in ("train", "val", "test")]
+        splits = [SplitRecords(w, self._split_name(w), self.records[w], self._sources[w], required=w in used)
+                  for w in ("train", "val", "test")]
         note = (self.camera.source if self.camera is not None else "each image's cam_K" if bop
                 else "the synthetic dataset's manifest.json" if self._manifest
                 else "LINEMOD's camera, the default (give the camera of these images with data.camera=…)")

@@ -41,12 +41,14 @@ class DataCheckError(ValueError):
 @dataclass
 class SplitRecords:
     """The records of one split and where they were listed: ``sources`` (list file or split folder,
-    number of images it gave)."""
+    number of images it gave); ``required``: an empty split is an error (false for a split the task
+    does not use, e.g. the training split of a folder that is only tested on)."""
 
     which: str  # train | val | test
     split: str  # the list-file stem or BOP split folder
     records: list[FrameRecord]
     sources: list[tuple[str, int]]
+    required: bool = True
 
 
 def check_records(splits: list[SplitRecords], objects: dict[int, ObjectModel], mesh_paths: dict[int, str],
@@ -69,7 +71,7 @@ def check_records(splits: list[SplitRecords], objects: dict[int, ObjectModel], m
     seen: set[int] = set()
     for s in splits:
         for source, count in s.sources:
-            if count == 0:
+            if count == 0 and s.required:
                 report.add(ERROR, "empty-split", f"the {s.which} split ({s.split}) is empty: no image listed",
                            source)
         fresh = [r for r in s.records if id(r) not in seen]
