@@ -1,6 +1,13 @@
 """The printed board: a ChArUco board (``cv2.aruco``) on a page, a free area in its middle where the
 object stands on its drawn footprint, and ``board.json``, everything the labeller needs.
 
+``singleshot6d board --mesh widget.ply [--mesh-scale 0.001] [--paper a4|a3|letter] --out board/``
+(= ``python -m singleshot6d.capture.board``, :func:`main`) writes ``board.pdf`` (the page at its exact
+paper size), ``board.png`` (the same page image, :func:`singleshot6d.capture.page.page_image`) and
+``board.json`` (:meth:`BoardSpec.save`). :func:`page_image` is the page both the PDF and the
+rendered captures hold. The layout is :mod:`singleshot6d.capture.page`'s, the footprint
+:mod:`singleshot6d.capture.footprint`'s.
+
 Frames and units. The *board frame* is OpenCV's ChArUco frame: origin at the outer top-left corner of
 the square grid, x along the columns (to the right on the page), y along the rows (down the page),
 z = x × y into the paper; metres. The page is addressed in millimetres from its top-left corner;
@@ -9,16 +16,27 @@ z = x × y into the paper; metres. The page is addressed in millimetres from its
 """
 from __future__ import annotations
 
+import argparse
 import json
+import os
+import shutil
+import tempfile
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from singleshot6d.core.errors import InputError
+from singleshot6d.capture import page as layout_page
+from singleshot6d.capture.footprint import footprint
+from singleshot6d.core.errors import InputError, run_tool
 
 BOARD_FORMAT = "singleshot6d-board/1"
+#: Marker side / square side when no marker size is given.
+MARKER_RATIO = 0.75
+#: The files ``board`` writes into its output folder.
+BOARD_FILES = ("board.pdf", "board.png", "board.json")
 
 #: Paper sizes (width, height) in mm, portrait.
 PAPER_MM = {"a4": (210.0, 297.0), "a3": (297.0, 420.0), "letter": (215.9, 279.4)}
@@ -118,14 +136,17 @@ class BoardSpec:
         return int(round(w / 25.4 * dpi)), int(round(h / 25.4 * dpi))
 
     def board_to_page(self, dpi: float) -> np.ndarray:
-        """(3,3) affine map of board points (x, y, 1) in metres to page pixels at ``dpi``."""
+        """(3,3) affine map of board points (x, y, 1) in metres to page pixels at ``dpi``, measured from
+        the page's top-left corner (pixel (i, j) spans [i, i+1) x [j, j+1); OpenCV's drawing and warping
+        put pixel centres at integers: subtract 0.5 for those). The same for every ``dpi``: a page
+        halved by 2x2 pixel averaging is the page at ``dpi / 2``."""
         px_per_m = dpi / 0.0254
         ox, oy = (np.asarray(self.origin_mm) / 25.4 * dpi)
         return np.array([[px_per_m, 0, ox], [0, px_per_m, oy], [0, 0, 1]])
 
     def pattern_image(self, dpi: float) -> np.ndarray:
         """uint8 (H,W) page at ``dpi``: white, the ChArUco grid at its place, the free area blank, the
-        footprint and front mark drawn (no ruler or text: ``board.page_image`` adds those)."""
+        footprint and front mark drawn (no ruler or text: :func:`page_image` adds those)."""
         width, height = self.page_size_px(dpi)
         page = np.full((height, width), 255, dtype=np.uint8)
         A = self.board_to_page(dpi)
@@ -151,9 +172,9 @@ class BoardSpec:
 
     @staticmethod
     def _page_points(points_mm: np.ndarray, A: np.ndarray) -> np.ndarray:
-        """(N,2) board mm → (N,2) int32 page pixels at 1/16 px (for cv2's ``shift=4``)."""
+        """(N,2) board mm → (N,2) int32 page pixel centres at 1/16 px (for cv2's ``shift=4``)."""
         p = np.asarray(points_mm, dtype=np.float64) / 1000.0
-        uv = p @ A[:2, :2].T + A[:2, 2]
+        uv = p @ A[:2, :2].T + A[:2, 2] - 0.5
         return np.round(uv * 16).astype(np.int32)
 
     # -- board.json ---------------------------------------------------------------------------
@@ -211,3 +232,157 @@ class BoardSpec:
         placement = None if self.placement is None else Placement(self.placement.R, self.placement.t * factor)
         return replace(self, square_mm=self.square_mm * factor, marker_mm=self.marker_mm * factor,
                        placement=placement)
+
+
+# -- singleshot6d board ------------------------------------------------------------------------------
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="singleshot6d board",
+        description="Write a ChArUco board to print (board.pdf at exact scale, board.png) with the object's "
+                    "footprint drawn to scale in its middle, and board.json (the board and the object's pose "
+                    "on it) for `singleshot6d label`. Print board.pdf at 100 %% and stand the object on its "
+                    "outline, its front along the arrow.")
+    parser.add_argument("--mesh", required=True,
+                        help="the object's mesh (PLY, OBJ or STL; or a built-in object name such as duck)")
+    parser.add_argument("--mesh-scale", type=float, default=1.0,
+                        help="multiplies the mesh coordinates to metres (0.001 for a mesh in millimetres; default 1)")
+    parser.add_argument("--paper", choices=sorted(PAPER_MM), default="a4", help="paper size, portrait (default a4)")
+    parser.add_argument("--dictionary", default="DICT_5X5_250",
+                        help="cv2.aruco dictionary of the markers (default DICT_5X5_250)")
+    parser.add_argument("--square-mm", type=float, default=20.0, help="side of a chessboard square, mm (default 20)")
+    parser.add_argument("--marker-mm", type=float, default=None,
+                        help="side of a marker, mm (default 0.75 x the square)")
+    parser.add_argument("--dpi", type=float, default=300.0, help="resolution of the page image, dots per inch (default 300)")
+    parser.add_argument("--out", required=True, help="output folder for board.pdf, board.png and board.json")
+    parser.add_argument("--overwrite", action="store_true", help="replace a board already in --out")
+    return parser
+
+
+def _read_mesh(name: str, scale: float):
+    """The mesh in metres, or :class:`InputError` naming the file (unreadable, or in another unit)."""
+    from singleshot6d.data.check.checks import diameter_problem
+    from singleshot6d.data.check.report import CheckLimits
+    from singleshot6d.data.meshes import available_objects, get_mesh
+    from singleshot6d.geometry import diameter
+
+    if not (np.isfinite(scale) and scale > 0):
+        raise InputError(f"--mesh-scale {scale}: give a positive number (0.001 for a mesh in millimetres)")
+    try:
+        with warnings.catch_warnings():  # an implausible size is reported below, as an error
+            warnings.simplefilter("ignore")
+            mesh = get_mesh(name, scale)
+    except FileNotFoundError:
+        raise InputError(f"{name}: no such mesh file (give a PLY, OBJ or STL file, or a built-in object: "
+                         f"{', '.join(available_objects())})") from None
+    except (OSError, ValueError) as error:
+        raise InputError(f"{name}: cannot read the mesh ({error}); give a PLY, OBJ or STL file") from None
+    if len(mesh.faces) == 0:
+        raise InputError(f"{name}: the mesh has no faces (a point cloud); give a surface mesh")
+    problem = diameter_problem(diameter(mesh.vertices), CheckLimits(), "metres")
+    if problem:
+        raise InputError(f"{name}: {problem}; give --mesh-scale (0.001 for millimetres) so that it is in metres")
+    return mesh
+
+
+def _check_dictionary(name: str, squares: tuple[int, int]) -> None:
+    """:class:`InputError` for a name that is not a cv2.aruco dictionary or one with too few markers."""
+    if not (name.startswith("DICT_") and hasattr(cv2.aruco, name)):
+        raise InputError(f"--dictionary {name}: not a cv2.aruco dictionary (e.g. DICT_5X5_250, DICT_4X4_250)")
+    needed = squares[0] * squares[1] // 2
+    have = len(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name)).bytesList)
+    if have < needed:
+        raise InputError(f"--dictionary {name}: has {have} markers, the board needs {needed}; take a larger "
+                         f"one (e.g. DICT_5X5_250) or larger --square-mm")
+
+
+def make_board(mesh_name: str, mesh_scale: float = 1.0, paper: str = "a4", dictionary: str = "DICT_5X5_250",
+               square_mm: float = 20.0, marker_mm: float | None = None) -> BoardSpec:
+    """The board for the object ``mesh_name`` (file or built-in, times ``mesh_scale`` in metres): its
+    footprint at rest, the page layout, the placement. :class:`InputError` (one line naming the mesh
+    or option) for a mesh that cannot be used, a footprint that does not fit, bad sizes."""
+    if not (np.isfinite(square_mm) and square_mm > 0):
+        raise InputError(f"--square-mm {square_mm}: give a positive size in mm")
+    marker_mm = round(square_mm * MARKER_RATIO, 2) if marker_mm is None else marker_mm
+    if not 0 < marker_mm < square_mm:
+        raise InputError(f"--marker-mm {marker_mm}: a marker must be smaller than the square ({square_mm:g} mm)")
+    fp = footprint(_read_mesh(mesh_name, mesh_scale))
+    try:
+        placed = layout_page.layout(fp, PAPER_MM[paper], square_mm)
+    except layout_page.LayoutError as error:
+        others = [p for p in sorted(PAPER_MM, key=lambda p: np.prod(PAPER_MM[p]))
+                  if p != paper and layout_page.fits(fp.size_mm, PAPER_MM[p], square_mm)]
+        smaller = [s for s in (15.0, 12.0, 10.0) if s < square_mm and layout_page.fits(fp.size_mm, PAPER_MM["a3"], s)]
+        hint = (f"use --paper {others[0]}" if others else f"use --paper a3 --square-mm {smaller[0]:g}" if smaller
+                else "it is too large for any paper (a4, letter, a3); is --mesh-scale right?")
+        raise InputError(f"{mesh_name}: {error} {paper}; {hint}") from None
+    _check_dictionary(dictionary, placed.squares)
+    fp = placed.footprint
+    return BoardSpec(dictionary=dictionary, squares=placed.squares, square_mm=float(square_mm),
+                     marker_mm=float(marker_mm), paper=paper, paper_mm=PAPER_MM[paper], origin_mm=placed.origin_mm,
+                     free_squares=placed.free_squares, placement=Placement(fp.R, fp.t), footprint_mm=fp.outline_mm,
+                     front_mm=fp.front_mm, mesh={"file": mesh_name, "scale": mesh_scale})
+
+
+def page_image(spec: BoardSpec, dpi: float) -> np.ndarray:
+    """uint8 (H,W) page at ``dpi``: the board (:meth:`BoardSpec.pattern_image`: grid, free area,
+    footprint, front arrow) and, in the band below it, a 100 mm ruler and the board's description.
+    The image ``board.pdf`` holds and the rendered captures warp."""
+    page = spec.pattern_image(dpi)
+    band = layout_page.band_top_mm(spec.paper_mm)
+    left = layout_page.MARGIN_MM
+    layout_page.draw_ruler(page, left, band + 7.0, dpi)
+    cols, rows = spec.squares
+    lines = ["Print at 100 % (actual size, no fit to page): the ruler above must measure 100 mm.",
+             f"ChArUco {spec.dictionary}, {cols} x {rows} squares of {spec.square_mm:g} mm, markers "
+             f"{spec.marker_mm:g} mm, paper {spec.paper}."]
+    if spec.mesh.get("file"):
+        lines.append(f"Object {Path(spec.mesh['file']).name} (scale {spec.mesh.get('scale', 1.0):g}): stand it on its "
+                     "outline, its front along the arrow.")
+    for i, text in enumerate(lines):
+        layout_page.draw_text(page, text, (left, band + 15.5 + 4.2 * i), 2.2, dpi)
+    return page
+
+
+def _check_out(out: Path, overwrite: bool) -> None:
+    """:class:`InputError` where ``out`` is a file, or holds a board and ``overwrite`` is not set."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: is a file; give a folder as --out")
+    held = [name for name in BOARD_FILES if (out / name).exists()]
+    if held and not overwrite:
+        raise InputError(f"{out / held[0]}: the output folder already holds a board; pass --overwrite to replace it "
+                         "or give another --out")
+
+
+def write_board(spec: BoardSpec, out: Path, dpi: float = 300.0, overwrite: bool = False) -> None:
+    """Write :data:`BOARD_FILES` into ``out`` all at once (made in a temporary folder beside it, then
+    moved in). :class:`InputError` where ``out`` already holds a board and ``overwrite`` is not set."""
+    out = Path(out)
+    _check_out(out, overwrite)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    temp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        layout_page.write_page(page_image(spec, dpi), spec.paper_mm, temp / "board.pdf", temp / "board.png", dpi)
+        spec.save(temp / "board.json")
+        out.mkdir(exist_ok=True)
+        for name in BOARD_FILES:
+            os.replace(temp / name, out / name)
+    finally:
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``singleshot6d board …`` (see ``--help``)."""
+    args = _parser().parse_args(argv)
+    if not (np.isfinite(args.dpi) and 50 <= args.dpi <= 1200):
+        raise InputError(f"--dpi {args.dpi}: give a resolution between 50 and 1200")
+    out = Path(args.out)
+    _check_out(out, args.overwrite)  # before the mesh is read
+    spec = make_board(args.mesh, args.mesh_scale, args.paper, args.dictionary, args.square_mm, args.marker_mm)
+    write_board(spec, out, args.dpi, args.overwrite)
+    cols, rows = spec.squares
+    print(f"wrote {out}/board.pdf, board.png, board.json: {spec.paper}, {cols} x {rows} squares of "
+          f"{spec.square_mm:g} mm ({spec.dictionary}); print board.pdf at 100 % and check its ruler")
+
+
+if __name__ == "__main__":
+    run_tool(main)

@@ -27,7 +27,8 @@ def warp_page(page: np.ndarray, spec: BoardSpec, dpi: float, K: np.ndarray, R_cb
               size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """The page (uint8 (H,W) or (H,W,3) at ``dpi``) as the camera sees it: (image like ``page`` of
     ``size``, bool (h,w) mask of the paper). Page pixels are mapped through their centres."""
-    H = board_homography(K, R_cb, t_cb) @ np.linalg.inv(spec.board_to_page(dpi))
+    centres = np.array([[1.0, 0, -0.5], [0, 1, -0.5], [0, 0, 1]])  # board_to_page's pixel corners → centres
+    H = board_homography(K, R_cb, t_cb) @ np.linalg.inv(centres @ spec.board_to_page(dpi))
     width, height = size
     image = cv2.warpPerspective(page, H, (width, height), flags=cv2.INTER_LINEAR)
     paper = cv2.warpPerspective(np.ones(page.shape[:2], np.uint8), H, (width, height), flags=cv2.INTER_NEAREST)
