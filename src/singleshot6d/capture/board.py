@@ -228,8 +228,10 @@ class BoardSpec:
 
     def scaled(self, factor: float) -> "BoardSpec":
         """The same board printed at ``factor`` of its size (0.95: a 95 % print): squares, markers and
-        the placement's translation scaled; the page's layout and the object itself are unchanged."""
-        placement = None if self.placement is None else Placement(self.placement.R, self.placement.t * factor)
+        the placement's x, y scaled (the object stands on the shrunken outline; its height above the
+        paper, z, is its own); the page's layout and the object itself are unchanged."""
+        placement = None if self.placement is None else Placement(
+            self.placement.R, self.placement.t * np.array([factor, factor, 1.0]))
         return replace(self, square_mm=self.square_mm * factor, marker_mm=self.marker_mm * factor,
                        placement=placement)
 
@@ -258,7 +260,7 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _read_mesh(name: str, scale: float):
+def read_mesh(name: str, scale: float):
     """The mesh in metres, or :class:`InputError` naming the file (unreadable, or in another unit)."""
     from singleshot6d.data.check.checks import diameter_problem
     from singleshot6d.data.check.report import CheckLimits
@@ -305,7 +307,7 @@ def make_board(mesh_name: str, mesh_scale: float = 1.0, paper: str = "a4", dicti
     marker_mm = round(square_mm * MARKER_RATIO, 2) if marker_mm is None else marker_mm
     if not 0 < marker_mm < square_mm:
         raise InputError(f"--marker-mm {marker_mm}: a marker must be smaller than the square ({square_mm:g} mm)")
-    fp = footprint(_read_mesh(mesh_name, mesh_scale))
+    fp = footprint(read_mesh(mesh_name, mesh_scale))
     try:
         placed = layout_page.layout(fp, PAPER_MM[paper], square_mm)
     except layout_page.LayoutError as error:

@@ -23,16 +23,33 @@ def object_pose(placement: Placement, R_cb: np.ndarray, t_cb: np.ndarray) -> tup
     return R_cb @ placement.R, R_cb @ placement.t + t_cb
 
 
+def in_front(K: np.ndarray, R_cb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """bool (h,w): the pixels whose rays meet the board plane in front of the camera (below the
+    horizon), for a camera above the plane."""
+    width, height = size
+    a = (R_cb[:, 2] @ np.linalg.inv(K)).astype(np.float32)  # board z of the ray through (u, v, 1)
+    return (a[0] * np.arange(width, dtype=np.float32))[None, :] + (a[1] * np.arange(height, dtype=np.float32) + a[2])[:, None] > 0
+
+
+def warp_plane(image: np.ndarray, plane_to_image: np.ndarray, K: np.ndarray, R_cb: np.ndarray, t_cb: np.ndarray,
+               size: tuple[int, int], front: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """An image lying on the board plane (``plane_to_image`` (3,3): board points (x, y, 1) m → its
+    pixels measured from its top-left corner, :meth:`BoardSpec.board_to_page`'s convention) as the
+    camera sees it: (warped image of ``size``, bool (h,w) mask of where it is seen; ``front``, the
+    :func:`in_front` mask, when already known)."""
+    centres = np.array([[1.0, 0, -0.5], [0, 1, -0.5], [0, 0, 1]])  # pixel corners → centres (cv2's warping)
+    H = board_homography(K, R_cb, t_cb) @ np.linalg.inv(centres @ plane_to_image)
+    width, height = size
+    warped = cv2.warpPerspective(image, H, (width, height), flags=cv2.INTER_LINEAR)
+    seen = cv2.warpPerspective(np.ones(image.shape[:2], np.uint8), H, (width, height), flags=cv2.INTER_NEAREST)
+    return warped, seen.astype(bool) & (in_front(K, R_cb, size) if front is None else front)
+
+
 def warp_page(page: np.ndarray, spec: BoardSpec, dpi: float, K: np.ndarray, R_cb: np.ndarray, t_cb: np.ndarray,
               size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """The page (uint8 (H,W) or (H,W,3) at ``dpi``) as the camera sees it: (image like ``page`` of
     ``size``, bool (h,w) mask of the paper). Page pixels are mapped through their centres."""
-    centres = np.array([[1.0, 0, -0.5], [0, 1, -0.5], [0, 0, 1]])  # board_to_page's pixel corners → centres
-    H = board_homography(K, R_cb, t_cb) @ np.linalg.inv(centres @ spec.board_to_page(dpi))
-    width, height = size
-    image = cv2.warpPerspective(page, H, (width, height), flags=cv2.INTER_LINEAR)
-    paper = cv2.warpPerspective(np.ones(page.shape[:2], np.uint8), H, (width, height), flags=cv2.INTER_NEAREST)
-    return image, paper.astype(bool)
+    return warp_plane(page, spec.board_to_page(dpi), K, R_cb, t_cb, size)
 
 
 def render_view(page: np.ndarray, spec: BoardSpec, dpi: float, K: np.ndarray, R_cb: np.ndarray, t_cb: np.ndarray,
