@@ -242,7 +242,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="singleshot6d board",
         description="Write a ChArUco board to print (board.pdf at exact scale, board.png) with the object's "
                     "footprint drawn to scale in its middle, and board.json (the board and the object's pose "
-                    "on it) for `singleshot6d label`. Print board.pdf at 100 %% and stand the object on its "
+                    "on it) for `singleshot6d label`. Print board.pdf at 100 % and stand the object on its "
                     "outline, its front along the arrow.")
     parser.add_argument("--mesh", required=True,
                         help="the object's mesh (PLY, OBJ or STL; or a built-in object name such as duck)")
@@ -308,6 +308,8 @@ def make_board(mesh_name: str, mesh_scale: float = 1.0, paper: str = "a4", dicti
     if not 0 < marker_mm < square_mm:
         raise InputError(f"--marker-mm {marker_mm}: a marker must be smaller than the square ({square_mm:g} mm)")
     fp = footprint(read_mesh(mesh_name, mesh_scale))
+    if Path(mesh_name).is_file():  # board.json names the file wherever it is used from
+        mesh_name = str(Path(mesh_name).resolve())
     try:
         placed = layout_page.layout(fp, PAPER_MM[paper], square_mm)
     except layout_page.LayoutError as error:

@@ -23,8 +23,9 @@ MARGIN_MM = 10.0
 #: Height of the band below the grid that holds the ruler and the text, mm.
 BAND_MM = 27.0
 #: Blank paper kept around the footprint inside the free area (at least), mm.
-FREE_MARGIN_MM = 8.0
-#: Squares of the grid kept on every side of the free area (corners with markers around the object).
+FREE_MARGIN_MM = 5.0
+#: Squares of the grid kept beside the free area on two opposite sides at least (there are chessboard
+#: corners only where two squares lie between the free area and the edge); one on the other two.
 RING_SQUARES = 2
 #: Length of the printed ruler, mm.
 RULER_MM = 100.0
@@ -61,10 +62,11 @@ def _free_squares(size_mm: np.ndarray, square_mm: float) -> tuple[int, int]:
 
 
 def fits(size_mm: np.ndarray, paper_mm: tuple[float, float], square_mm: float) -> bool:
-    """A footprint box ``size_mm`` (x, y) mm fits the paper with a ring of :data:`RING_SQUARES` around it."""
+    """A footprint box ``size_mm`` (x, y) mm fits the paper: its free area leaves at least one square
+    on each side and :data:`RING_SQUARES` on two opposite sides."""
     (cols, rows), _ = _grid(paper_mm, square_mm)
     nc, nr = _free_squares(size_mm, square_mm)
-    return cols - nc >= 2 * RING_SQUARES and rows - nr >= 2 * RING_SQUARES
+    return min(cols - nc, rows - nr) >= 2 and max(cols - nc, rows - nr) >= 2 * RING_SQUARES
 
 
 def layout(fp: Footprint, paper_mm: tuple[float, float], square_mm: float) -> PageLayout:
@@ -72,8 +74,8 @@ def layout(fp: Footprint, paper_mm: tuple[float, float], square_mm: float) -> Pa
     centred in it; :class:`LayoutError` when it does not fit (:func:`fits`)."""
     if not fits(fp.size_mm, paper_mm, square_mm):
         w, h = fp.size_mm
-        raise LayoutError(f"the object's footprint ({w:.0f} x {h:.0f} mm) with {FREE_MARGIN_MM:.0f} mm around it and "
-                          f"{RING_SQUARES} rows of {square_mm:g} mm squares on each side does not fit")
+        raise LayoutError(f"the object's footprint ({w:.0f} x {h:.0f} mm) with {FREE_MARGIN_MM:.0f} mm around it, "
+                          f"one row of {square_mm:g} mm squares on each side and {RING_SQUARES} on two, does not fit")
     squares, origin = _grid(paper_mm, square_mm)
     nc, nr = _free_squares(fp.size_mm, square_mm)
     c0, r0 = (squares[0] - nc) // 2, (squares[1] - nr) // 2

@@ -267,7 +267,12 @@ def main(argv: list[str] | None = None) -> None:
         prog="python -m singleshot6d.capture.synth",
         description="Render photos of the object standing on the printed board (board.json's page), with "
                     "a known truth (truth.json: camera K, per photo the board and object poses, the true "
-                    "placement), to test `singleshot6d label`.")
+                    "placement), to test `singleshot6d label`.",
+        epilog="truth.json: K (3x3, px), image_size [width, height], placement {R, t} (the true model -> board "
+               "pose, m), placement_nominal (board.json's), placement_error {shift_mm [x, y], yaw_deg, tilt_deg "
+               "[about x, about y]}, print_scale, and photos: per photo file, mask, R_cb, t_cb (board -> camera, "
+               "m), R, t (model -> camera, m), view {elevation_deg, azimuth_deg, span_px, roll_deg, distance_m}, "
+               "jpeg_quality, blur, noise_sigma, paper_tint, light, visible_px.")
     parser.add_argument("--board", required=True, help="board.json written by `singleshot6d board`")
     parser.add_argument("--mesh", default=None, help="the object's mesh (default: the one board.json names)")
     parser.add_argument("--mesh-scale", type=float, default=None, help="mesh units to metres (default: board.json's)")
