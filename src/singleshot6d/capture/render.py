@@ -32,17 +32,16 @@ def in_front(K: np.ndarray, R_cb: np.ndarray, size: tuple[int, int]) -> np.ndarr
 
 
 def warp_plane(image: np.ndarray, plane_to_image: np.ndarray, K: np.ndarray, R_cb: np.ndarray, t_cb: np.ndarray,
-               size: tuple[int, int], front: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+               size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """An image lying on the board plane (``plane_to_image`` (3,3): board points (x, y, 1) m → its
     pixels measured from its top-left corner, :meth:`BoardSpec.board_to_page`'s convention) as the
-    camera sees it: (warped image of ``size``, bool (h,w) mask of where it is seen; ``front``, the
-    :func:`in_front` mask, when already known)."""
+    camera sees it: (warped image of ``size``, bool (h,w) mask of where it is seen in front of the camera)."""
     centres = np.array([[1.0, 0, -0.5], [0, 1, -0.5], [0, 0, 1]])  # pixel corners → centres (cv2's warping)
     H = board_homography(K, R_cb, t_cb) @ np.linalg.inv(centres @ plane_to_image)
     width, height = size
     warped = cv2.warpPerspective(image, H, (width, height), flags=cv2.INTER_LINEAR)
     seen = cv2.warpPerspective(np.ones(image.shape[:2], np.uint8), H, (width, height), flags=cv2.INTER_NEAREST)
-    return warped, seen.astype(bool) & (in_front(K, R_cb, size) if front is None else front)
+    return warped, seen.astype(bool) & in_front(K, R_cb, size)
 
 
 def warp_page(page: np.ndarray, spec: BoardSpec, dpi: float, K: np.ndarray, R_cb: np.ndarray, t_cb: np.ndarray,
@@ -52,24 +51,26 @@ def warp_page(page: np.ndarray, spec: BoardSpec, dpi: float, K: np.ndarray, R_cb
     return warp_plane(page, spec.board_to_page(dpi), K, R_cb, t_cb, size)
 
 
-def render_view(page: np.ndarray, spec: BoardSpec, dpi: float, K: np.ndarray, R_cb: np.ndarray, t_cb: np.ndarray,
-                size: tuple[int, int], background: np.ndarray, mesh: RenderMesh | None = None,
+def render_view(page: np.ndarray | None, spec: BoardSpec, dpi: float, K: np.ndarray, R_cb: np.ndarray,
+                t_cb: np.ndarray, size: tuple[int, int], background: np.ndarray, mesh: RenderMesh | None = None,
                 placement: Placement | None = None, light: dict | None = None,
                 paper_tint: np.ndarray = np.ones(3)) -> tuple[np.ndarray, np.ndarray]:
     """A rendered photo: (rgb uint8 (h,w,3), bool (h,w) visible object mask). ``background`` uint8
-    (h,w,3) shows outside the paper; ``placement`` (default: the board's) puts ``mesh`` on the board;
-    ``light`` = {light_dir, ambient, light_color} as :func:`singleshot6d.data.render.render` takes;
-    ``paper_tint`` (3,) multiplies the page (paper colour and illumination)."""
-    warped, paper = warp_page(page, spec, dpi, K, R_cb, t_cb, size)
-    if warped.ndim == 2:
-        warped = np.repeat(warped[..., None], 3, axis=2)
+    (h,w,3) shows outside the paper (``page`` None: no paper, the object on the background alone);
+    ``placement`` (default: the board's) puts ``mesh`` on the board; ``light`` = {light_dir, ambient,
+    light_color} as :func:`singleshot6d.data.render.render` takes; ``paper_tint`` (3,) multiplies
+    the page (paper colour and illumination)."""
     rgb = background.copy()
-    rgb[paper] = np.clip(warped[paper] * np.asarray(paper_tint), 0, 255).astype(np.uint8)
+    if page is not None:
+        warped, paper = warp_page(page, spec, dpi, K, R_cb, t_cb, size)
+        channels = [warped] * 3 if warped.ndim == 2 else cv2.split(warped)
+        tinted = cv2.merge([cv2.convertScaleAbs(c, alpha=float(a)) for c, a in zip(channels, paper_tint)])
+        cv2.copyTo(tinted, paper.view(np.uint8), rgb)
     mask = np.zeros(rgb.shape[:2], dtype=bool)
     placement = placement or spec.placement
     if mesh is not None and placement is not None:
         R, t = object_pose(placement, R_cb, t_cb)
         drawn = render([mesh], [(R, t)], K, size, **(light or {}))
         mask = drawn.object_index == 0
-        rgb[mask] = drawn.rgb[mask]
+        cv2.copyTo(drawn.rgb, mask.view(np.uint8), rgb)
     return rgb, mask

@@ -33,11 +33,11 @@ import numpy as np
 from tqdm import tqdm
 
 from singleshot6d.capture.board import BoardSpec, Placement, page_image, read_mesh
-from singleshot6d.capture.render import board_homography, in_front, object_pose, warp_plane
+from singleshot6d.capture.render import object_pose, render_view, warp_plane
 from singleshot6d.core.errors import InputError, run_tool
 from singleshot6d.data.backgrounds import BackgroundSource
 from singleshot6d.data.linemod import scaled_camera
-from singleshot6d.data.render import RenderMesh, render
+from singleshot6d.data.render import RenderMesh
 from singleshot6d.data.sample import write_jpg, write_mask_png
 from singleshot6d.data.synthesize import random_light
 from singleshot6d.geometry import diameter, rotation_matrix
@@ -150,33 +150,25 @@ def render_photo(rng: np.random.Generator, pyramid: PagePyramid | None, spec: Bo
     s = SUPERSAMPLE
     big = (size[0] * s, size[1] * s)
     K_big = np.diag([s, s, 1.0]) @ K + np.array([[0, 0, (s - 1) / 2], [0, 0, (s - 1) / 2], [0, 0, 0]])  # pixel centres
-    front = in_front(K_big, R_cb, big)
-    rgb = backgrounds.sample(rng, big).copy()  # beyond the table
+    background = backgrounds.sample(rng, big).copy()  # beyond the table
     table = backgrounds.sample(rng, (1024, 1024))
     x0, y0, x1, y1 = spec.free_area_m()
     centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
     table_px = 1024 / TABLE_M
     to_table = np.array([[table_px, 0, 512 - table_px * centre[0]], [0, table_px, 512 - table_px * centre[1]], [0, 0, 1]])
-    warped, seen = warp_plane(table, to_table, K_big, R_cb, t_cb, big, front)
-    cv2.copyTo(warped, seen.view(np.uint8), rgb)
+    warped, seen = warp_plane(table, to_table, K_big, R_cb, t_cb, big)
+    cv2.copyTo(warped, seen.view(np.uint8), background)
     tint = rng.uniform(0.6, 1.1) * (1 + rng.uniform(-0.06, 0.06, 3))
-    drawn = {"paper_tint": tint.tolist()}
+    page, dpi = None, 0.0
     if pyramid is not None:
         depth = float((R_cb @ np.array([*centre, 0.0]) + t_cb)[2])
         page, dpi = pyramid.level(K_big[0, 0] / depth)
-        warped, paper = warp_plane(page, spec.board_to_page(dpi), K_big, R_cb, t_cb, big, front)
-        tinted = cv2.merge([cv2.convertScaleAbs(warped, alpha=float(c)) for c in tint])
-        cv2.copyTo(tinted, paper.view(np.uint8), rgb)
     light = random_light(rng)
-    R, t = object_pose(placement, R_cb, t_cb)
-    rendering = render([mesh], [(R, t)], K_big, big, **light)
-    hit = rendering.object_index == 0
-    cv2.copyTo(rendering.rgb, hit.view(np.uint8), rgb)
+    rgb, hit = render_view(page, spec, dpi, K_big, R_cb, t_cb, big, background, mesh, placement, light, tint)
     rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
     mask = cv2.resize(hit.astype(np.float32), size, interpolation=cv2.INTER_AREA) >= 0.5
     rgb, degraded = _degrade(rgb, rng)
-    drawn.update(degraded, light={k: np.asarray(v).tolist() for k, v in light.items()})
-    return rgb, mask, drawn
+    return rgb, mask, {"paper_tint": tint.tolist(), **degraded, "light": {k: np.asarray(v).tolist() for k, v in light.items()}}
 
 
 def synthesize_capture(board: str | Path, out: str | Path, mesh: str | None = None, mesh_scale: float | None = None,
