@@ -130,5 +130,6 @@ def write_page(page: np.ndarray, paper_mm: tuple[float, float], pdf: Path, png: 
     ``png`` (``dpi`` noted)."""
     image = Image.fromarray(page)
     w_in, h_in = (np.asarray(paper_mm) / 25.4).tolist()
-    image.save(pdf, format="PDF", dpi=(page.shape[1] / w_in, page.shape[0] / h_in))
+    # dpi per axis makes the MediaBox the paper exactly (a Pillow without it reads resolution: 0.03 mm off)
+    image.save(pdf, format="PDF", resolution=dpi, dpi=(page.shape[1] / w_in, page.shape[0] / h_in))
     image.save(png, format="PNG", dpi=(dpi, dpi))
