@@ -185,3 +185,29 @@ def test_out_folder_holding_a_board_is_kept(bracket_ply, tmp_path, capsys):
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     main(["--mesh", str(bracket_ply), "--out", str(out), "--paper", "a3", "--dpi", "60", "--overwrite"])
     assert BoardSpec.load(out / "board.json").paper == "a3"
+
+
+def test_the_ruler_has_101_mm_ticks_100_mm_apart(board):
+    from singleshot6d.capture.page import MARGIN_MM, band_top_mm
+
+    folder, _ = board
+    spec = BoardSpec.load(folder / "board.json")
+    page = page_image(spec, DPI)
+    row = page[int((band_top_mm(spec.paper_mm) + 7.0 - 1.0) / 25.4 * DPI)]  # 1 mm above the baseline
+    dark = np.flatnonzero(row < 128)
+    runs = np.split(dark, np.flatnonzero(np.diff(dark) > 1) + 1)
+    ticks_mm = np.array([(r.mean() + 0.5) / DPI * 25.4 for r in runs])  # page mm of each tick's centre
+    assert len(ticks_mm) == 101
+    np.testing.assert_allclose(ticks_mm, MARGIN_MM + np.arange(101), atol=0.05)
+
+
+@pytest.mark.parametrize("args, names", [
+    (["--mesh", "no_such_widget.ply"], "no_such_widget.ply"),
+    (["--mesh", "bracket", "--dictionary", "DICT_9X9_1"], "--dictionary DICT_9X9_1"),
+    (["--mesh", "bracket", "--dictionary", "DICT_4X4_50"], "--dictionary DICT_4X4_50"),
+    (["--mesh", "bracket", "--square-mm", "-5"], "--square-mm -5"),
+])
+def test_bad_options_name_themselves(args, names, tmp_path, capsys):
+    code, err = run_board([*args, "--out", str(tmp_path / "out")], capsys)
+    assert_one_error(code, err, names)
+    assert not (tmp_path / "out").exists()
