@@ -28,7 +28,8 @@ def in_front(K: np.ndarray, R_cb: np.ndarray, size: tuple[int, int]) -> np.ndarr
     horizon), for a camera above the plane."""
     width, height = size
     a = (R_cb[:, 2] @ np.linalg.inv(K)).astype(np.float32)  # board z of the ray through (u, v, 1)
-    return (a[0] * np.arange(width, dtype=np.float32))[None, :] + (a[1] * np.arange(height, dtype=np.float32) + a[2])[:, None] > 0
+    u, v = np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32)
+    return (a[0] * u)[None, :] + (a[1] * v + a[2])[:, None] > 0
 
 
 def warp_plane(image: np.ndarray, plane_to_image: np.ndarray, K: np.ndarray, R_cb: np.ndarray, t_cb: np.ndarray,

@@ -16,7 +16,8 @@ Written: ``photos/NNNNNN.jpg``, ``masks/NNNNNN.png`` (the object's visible mask)
 ``tilt_deg`` (2,) about board x and y), ``print_scale`` and per photo (``photos``): ``file``, ``mask``,
 ``R_cb``/``t_cb`` (board → camera, m: ``X_cam = R_cb X_board + t_cb``), ``R``/``t`` (model → camera, m)
 and the view and degradations drawn. The board frame is that of the board as printed: at
-``--print-scale`` 0.95 it is 95 % of board.json's. Everything is determined by ``--seed``.
+``--print-scale`` 0.95 it is 95 % of board.json's; with ``--no-board`` it is where the board would
+lie. Everything is determined by ``--seed``.
 """
 from __future__ import annotations
 
@@ -74,8 +75,9 @@ def placement_error(placement: Placement, vertices: np.ndarray, rng: np.random.G
     shift = rng.uniform(-error_mm, error_mm, 2)
     yaw = rng.uniform(-error_deg, error_deg)
     tilt = rng.uniform(-tilt_deg, tilt_deg, 2)
-    R_err = (rotation_matrix(np.array([0.0, 0, 1]), math.radians(yaw)) @ rotation_matrix(np.array([1.0, 0, 0]), math.radians(tilt[0]))
-             @ rotation_matrix(np.array([0.0, 1, 0]), math.radians(tilt[1])))
+    x, y, z = np.eye(3)
+    R_err = (rotation_matrix(z, math.radians(yaw)) @ rotation_matrix(x, math.radians(tilt[0]))
+             @ rotation_matrix(y, math.radians(tilt[1])))
     pivot = np.array([placement.t[0], placement.t[1], 0.0])
     R = R_err @ placement.R
     t = R_err @ (placement.t - pivot) + pivot + np.array([shift[0] / 1000.0, shift[1] / 1000.0, 0.0])
@@ -121,7 +123,8 @@ def _degrade(rgb: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, dic
     """A lighting gradient, blur (Gaussian or motion) and noise on an RGB uint8 image; what was drawn."""
     h, w = rgb.shape[:2]
     gx, gy = (float(g) for g in rng.uniform(-0.25, 0.25, 2))
-    gain = (1.0 + gx * (np.arange(w, dtype=np.float32) / w - 0.5))[None, :] + (gy * (np.arange(h, dtype=np.float32) / h - 0.5))[:, None]
+    u, v = np.arange(w, dtype=np.float32) / w - 0.5, np.arange(h, dtype=np.float32) / h - 0.5
+    gain = (1.0 + gx * u)[None, :] + (gy * v)[:, None]
     image = rgb.astype(np.float32) * gain[..., None]
     kind = rng.choice(["none", "gaussian", "motion"], p=[0.3, 0.5, 0.2])
     blur = {"kind": str(kind)}
@@ -288,7 +291,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--roll-deg", type=float, default=30.0, help="± camera roll, degrees (default 30)")
     parser.add_argument("--print-scale", type=float, default=1.0, help="the board as printed at this scale (default 1)")
     parser.add_argument("--page-dpi", type=float, default=300.0, help="resolution of the page image, dpi (default 300)")
-    parser.add_argument("--backgrounds", default=None, help="folder of background/table images (default: package photos and textures)")
+    parser.add_argument("--backgrounds", default=None,
+                        help="folder of background and table images (default: package photos and textures)")
     parser.add_argument("--overwrite", action="store_true", help="replace a capture already in --out")
     args = parser.parse_args(argv)
     if args.views < 1 or min(args.size) < 16:
