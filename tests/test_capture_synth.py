@@ -190,3 +190,22 @@ def test_a_capture_is_not_overwritten(board, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert exit_info.value.code == 1 and len(err) == 1 and str(tmp_path / "cap" / "truth.json") in err[0]
     assert (tmp_path / "cap" / "truth.json").read_bytes() == before
+
+
+def test_a_light_straight_above_casts_the_footprint_as_shadow(board):
+    from singleshot6d.capture.render import board_homography, shadow_mask
+    from singleshot6d.capture.synth import look_at
+
+    spec = BoardSpec.load(board)
+    mesh = RenderMesh.from_mesh(get_mesh("bracket"))
+    K = scaled_camera(SIZE)
+    centre = spec.placement.t * np.array([1.0, 1.0, 0.0])
+    R_cb, t_cb = look_at(centre, 50.0, 30.0, 0.45, 10.0)
+    above = R_cb @ np.array([0.0, 0.0, -1.0])  # towards a light over the board (up is −z), camera frame
+    cast = shadow_mask(mesh, spec.placement, K, R_cb, t_cb, SIZE, above)
+    outline = cv2.perspectiveTransform(spec.footprint_mm.reshape(-1, 1, 2) / 1000.0, board_homography(K, R_cb, t_cb))
+    drawn = np.zeros_like(cast, dtype=np.uint8)
+    cv2.fillPoly(drawn, [np.round(outline).astype(np.int32)], 1)
+    inside = drawn.astype(bool)
+    assert (cast & inside).sum() > 0.9 * cast.sum() and cast.sum() > 0.6 * inside.sum()
+    assert not shadow_mask(mesh, spec.placement, K, R_cb, t_cb, SIZE, -above).any()  # a light under the table

@@ -52,15 +52,33 @@ def warp_page(page: np.ndarray, spec: BoardSpec, dpi: float, K: np.ndarray, R_cb
     return warp_plane(page, spec.board_to_page(dpi), K, R_cb, t_cb, size)
 
 
+def shadow_mask(mesh: RenderMesh, placement: Placement, K: np.ndarray, R_cb: np.ndarray, t_cb: np.ndarray,
+                size: tuple[int, int], light_dir: np.ndarray) -> np.ndarray:
+    """bool (h,w): where the object at ``placement`` casts its shadow on the board plane, for a light in
+    the direction ``light_dir`` (3,) (camera frame, towards the light, as :func:`singleshot6d.data.render.render`
+    takes); all False when that light is not above the table (less than ~12° over it)."""
+    towards = R_cb.T @ np.asarray(light_dir, dtype=np.float64)
+    towards /= np.linalg.norm(towards)
+    if towards[2] > -0.2:  # up is −z
+        return np.zeros((size[1], size[0]), dtype=bool)
+    points = mesh.vertices @ placement.R.T + placement.t
+    flat = points - (points[:, 2] / towards[2])[:, None] * towards  # along the light onto z = 0
+    cam = flat @ R_cb.T + t_cb
+    n = len(mesh.faces)
+    flattened = RenderMesh(cam, mesh.faces, np.zeros((n, 3)), np.zeros((n, 3)), closed=False)
+    return render([flattened], [(np.eye(3), np.zeros(3))], K, size).object_index == 0
+
+
 def render_view(page: np.ndarray | None, spec: BoardSpec, dpi: float, K: np.ndarray, R_cb: np.ndarray,
                 t_cb: np.ndarray, size: tuple[int, int], background: np.ndarray, mesh: RenderMesh | None = None,
                 placement: Placement | None = None, light: dict | None = None,
-                paper_tint: np.ndarray = np.ones(3)) -> tuple[np.ndarray, np.ndarray]:
+                paper_tint: np.ndarray = np.ones(3), shadow: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """A rendered photo: (rgb uint8 (h,w,3), bool (h,w) visible object mask). ``background`` uint8
     (h,w,3) shows outside the paper (``page`` None: no paper, the object on the background alone);
     ``placement`` (default: the board's) puts ``mesh`` on the board; ``light`` = {light_dir, ambient,
     light_color} as :func:`singleshot6d.data.render.render` takes; ``paper_tint`` (3,) multiplies
-    the page (paper colour and illumination)."""
+    the page (paper colour and illumination); ``shadow`` (0–1) darkens the object's soft shadow
+    (:func:`shadow_mask`) by that fraction."""
     rgb = background.copy()
     if page is not None:
         warped, paper = warp_page(page, spec, dpi, K, R_cb, t_cb, size)
@@ -70,8 +88,13 @@ def render_view(page: np.ndarray | None, spec: BoardSpec, dpi: float, K: np.ndar
     mask = np.zeros(rgb.shape[:2], dtype=bool)
     placement = placement or spec.placement
     if mesh is not None and placement is not None:
+        light = light or {}
+        if shadow > 0:
+            cast = shadow_mask(mesh, placement, K, R_cb, t_cb, size, light.get("light_dir", np.array([0.0, 0, -1])))
+            soft = cv2.GaussianBlur(cast.astype(np.float32), (0, 0), max(1.0, size[0] / 400))
+            rgb = (rgb * (1.0 - shadow * soft)[..., None]).astype(np.uint8)
         R, t = object_pose(placement, R_cb, t_cb)
-        drawn = render([mesh], [(R, t)], K, size, **(light or {}))
+        drawn = render([mesh], [(R, t)], K, size, **light)
         mask = drawn.object_index == 0
         cv2.copyTo(drawn.rgb, mask.view(np.uint8), rgb)
     return rgb, mask

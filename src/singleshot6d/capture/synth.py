@@ -7,7 +7,8 @@ the table, and the object standing on its footprint, but displaced by a known ra
 (uniform within ±``--placement-error-mm`` in board x and y and ±``--placement-error-deg`` about the
 board normal, tilted by up to ``--tilt-deg``; its lowest point stays on the paper). Viewpoints lie
 around the object (elevation above the board, azimuth, distance for an object ``--span-px`` across,
-roll), looking near it; lighting, paper tint, blur, noise and JPEG quality vary per photo. With
+roll), looking near it; lighting (and the object's shadow), paper tint, blur, noise and JPEG
+quality vary per photo. With
 ``--no-board`` the object stands on a table texture alone (for a model tested without the board).
 
 Written: ``photos/NNNNNN.jpg``, ``masks/NNNNNN.png`` (the object's visible mask) and ``truth.json``:
@@ -167,11 +168,12 @@ def render_photo(rng: np.random.Generator, pyramid: PagePyramid | None, spec: Bo
         depth = float((R_cb @ np.array([*centre, 0.0]) + t_cb)[2])
         page, dpi = pyramid.level(K_big[0, 0] / depth)
     light = random_light(rng)
-    rgb, hit = render_view(page, spec, dpi, K_big, R_cb, t_cb, big, background, mesh, placement, light, tint)
+    shadow = float(rng.uniform(0.2, 0.5))
+    rgb, hit = render_view(page, spec, dpi, K_big, R_cb, t_cb, big, background, mesh, placement, light, tint, shadow)
     rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
     mask = cv2.resize(hit.astype(np.float32), size, interpolation=cv2.INTER_AREA) >= 0.5
     rgb, degraded = _degrade(rgb, rng)
-    return rgb, mask, {"paper_tint": tint.tolist(), **degraded, "light": {k: np.asarray(v).tolist() for k, v in light.items()}}
+    return rgb, mask, {"paper_tint": tint.tolist(), "shadow": shadow, **degraded, "light": {k: np.asarray(v).tolist() for k, v in light.items()}}
 
 
 def synthesize_capture(board: str | Path, out: str | Path, mesh: str | None = None, mesh_scale: float | None = None,
