@@ -69,6 +69,19 @@ def shadow_mask(mesh: RenderMesh, placement: Placement, K: np.ndarray, R_cb: np.
     return render([flattened], [(np.eye(3), np.zeros(3))], K, size).object_index == 0
 
 
+def _darken(rgb: np.ndarray, cast: np.ndarray, strength: float, sigma_px: float) -> None:
+    """Darken ``rgb`` (h,w,3) in place by ``strength`` under the mask ``cast`` blurred by ``sigma_px``."""
+    ys, xs = np.nonzero(cast)
+    if len(xs) == 0:
+        return
+    pad = int(np.ceil(4 * sigma_px))
+    y0, y1 = max(0, ys.min() - pad), min(cast.shape[0], ys.max() + pad + 1)
+    x0, x1 = max(0, xs.min() - pad), min(cast.shape[1], xs.max() + pad + 1)
+    soft = cv2.GaussianBlur(cast[y0:y1, x0:x1].astype(np.float32), (0, 0), sigma_px)
+    crop = rgb[y0:y1, x0:x1]
+    crop[:] = (crop * (1.0 - strength * soft)[..., None].astype(np.float32)).astype(np.uint8)
+
+
 def render_view(page: np.ndarray | None, spec: BoardSpec, dpi: float, K: np.ndarray, R_cb: np.ndarray,
                 t_cb: np.ndarray, size: tuple[int, int], background: np.ndarray, mesh: RenderMesh | None = None,
                 placement: Placement | None = None, light: dict | None = None,
@@ -90,9 +103,8 @@ def render_view(page: np.ndarray | None, spec: BoardSpec, dpi: float, K: np.ndar
     if mesh is not None and placement is not None:
         light = light or {}
         if shadow > 0:
-            cast = shadow_mask(mesh, placement, K, R_cb, t_cb, size, light.get("light_dir", np.array([0.0, 0, -1])))
-            soft = cv2.GaussianBlur(cast.astype(np.float32), (0, 0), max(1.0, size[0] / 400))
-            rgb = (rgb * (1.0 - shadow * soft)[..., None]).astype(np.uint8)
+            _darken(rgb, shadow_mask(mesh, placement, K, R_cb, t_cb, size, light.get("light_dir", np.array([0.0, 0, -1]))),
+                    shadow, max(1.0, size[0] / 400))
         R, t = object_pose(placement, R_cb, t_cb)
         drawn = render([mesh], [(R, t)], K, size, **light)
         mask = drawn.object_index == 0
