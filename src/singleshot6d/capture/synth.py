@@ -194,6 +194,8 @@ def synthesize_capture(board: str | Path, out: str | Path, mesh: str | None = No
         raise InputError(f"{board}: names no mesh; give --mesh")
     scale = mesh_scale if mesh_scale is not None else float(spec.mesh.get("scale", 1.0))
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: is a file; give a folder as --out")
     if (out / "truth.json").exists() and not overwrite:
         raise InputError(f"{out / 'truth.json'}: the output folder already holds a capture; pass --overwrite to replace it")
     model = read_mesh(mesh_name, scale)
