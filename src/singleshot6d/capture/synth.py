@@ -233,7 +233,7 @@ def synthesize_capture(board: str | Path, out: str | Path, mesh: str | None = No
         truth = {
             "format": TRUTH_FORMAT,
             "units": "K px; R_cb, t_cb board -> camera and R, t model -> camera, metres; placement model -> board, metres",
-            "board": str(board), "mesh": {"file": mesh_name, "scale": scale}, "no_board": no_board,
+            "board": str(Path(board).resolve()), "mesh": {"file": mesh_name, "scale": scale}, "no_board": no_board,
             "K": K.tolist(), "image_size": list(size), "print_scale": print_scale,
             "placement": true_placement.to_dict(), "placement_nominal": spec.placement.to_dict(),
             "placement_error": error,
