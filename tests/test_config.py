@@ -21,7 +21,8 @@ CONF = REPO / "conf"
 # groups chosen as a whole config (`group=option`); hydra/ and module/ are used as they are
 GROUPS = ["object", "objects", "data", "data/augment", "model", "loss", "decode", "evaluation", "optim", "recipe",
           "trainer", "logger", "callbacks", "experiment", "debug"]
-NEEDS = {"object=custom": ["object.name=myobj"], "experiment=custom_cpu": ["object.name=myobj"]}
+NEEDS = {"object=custom": ["object.name=myobj"], "experiment=custom_cpu": ["object.name=myobj"],
+         "objects=custom": ["custom_objects=[mine,yours]"], "experiment=custom_multi_cpu": ["custom_objects=[mine,yours]"]}
 
 
 def options(group: str) -> list[str]:

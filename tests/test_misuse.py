@@ -55,6 +55,10 @@ def files(tmp_path_factory) -> Path:
 CASES = [
     # train.py / eval.py: the composed config, checked before the task runs
     ([TRAIN, "objects=[{name: duck}]"], ["objects=[{name: duck}]", "config group", "single", "linemod13"]),
+    ([TRAIN, "experiment=custom_multi_cpu", "objects=[mug,box]", "data.root=."],
+     ["objects=[mug,box]", "config group objects has no option", "custom_objects=[mug,box]"]),
+    ([TRAIN, "experiment=custom_multi_cpu", "custom_objects=[mug]", "data.root=."],
+     ["custom_objects=['mug']", "experiment=custom_cpu object.name=mug"]),
     ([TRAIN, "trainer.max_epochs=abc"], ["trainer.max_epochs=abc", "takes an integer"]),
     ([TRAIN, "trainer.max_epochs=2.5"], ["trainer.max_epochs=2.5", "takes an integer"]),
     ([TRAIN, "trainer.budget_minutes=ten"], ["trainer.budget_minutes=ten", "integer"]),
@@ -95,6 +99,8 @@ CASES = [
     pytest.param([EVAL, "ckpt_path=bad.ckpt"], ["checkpoint bad.ckpt is truncated or corrupt"], marks=slow),
     pytest.param([TRAIN, "debug=fast_dev_run", "logger=csv", "trainer.budget_minutes=-3"],
                  ["trainer.budget_minutes=-3", "must be positive"], marks=slow),
+    pytest.param([TRAIN, "experiment=custom_multi_cpu", "custom_objects=[mug,box]", "data.root=."],
+                 ["object 'mug' has no folder under data.root=.", "folders there: empty, images"], marks=slow),
     pytest.param([PREDICT, "ckpt_path=plain.ckpt", "input=images"],
                  ["plain.ckpt is not a singleshot6d PoseModule checkpoint"], marks=slow),
 ]

@@ -199,6 +199,7 @@ def has_module(module: str) -> bool:
 
 _UNKNOWN_KEY = re.compile(r"Could not override '([^']+)'|Could not delete from config\. '([^']+)' does not exist")
 _MISSING_OPTION = re.compile(r"Could not find '([^']+)'")
+_MISSING_LISTED = re.compile(r"Could not load '([^']+)/([^'/]+)'")  # an option of a `group=[a,b]` list
 _OPTIONS = re.compile(r"Available options in '([^']+)':\s*\n((?:\s+\S.*\n?)+)")
 _UNEXPECTED_KWARG = re.compile(r"unexpected keyword argument '([^']+)'")
 _MISSING_VALUE = re.compile(r"Missing mandatory value: ([\w.]+)")
@@ -305,6 +306,19 @@ def _missing_option_message(text: str, argv: list[str]) -> str:
     return f"{what}: config group {group} has no option {option!r}; {hint}options: {', '.join(options) or 'none'}"
 
 
+def _listed_option_message(text: str, argv: list[str]) -> str | None:
+    """For ``group=[a,b]`` naming an option the group does not have: its options, and for ``objects``
+    where a list of one's own object folders goes (``custom_objects``)."""
+    group, option = _MISSING_LISTED.search(text).groups()
+    typed = next((item for key, item in _override_keys(argv) if key == group and "[" in item), None)
+    if typed is None:
+        return None
+    options = sorted(f.stem for f in (CONF / group).glob("*.yaml"))
+    hint = (f"; the folders of your own objects under data.root are a list of custom_objects: "
+            f"experiment=custom_multi_cpu 'custom_{typed}'" if group == "objects" else "")
+    return f"{typed}: config group {group} has no option {option!r} (options: {', '.join(options)}){hint}"
+
+
 def _group_value_message(argv: list[str]) -> str | None:
     """For ``group=[{…}]`` (values given to a config group, which takes option names): what to write."""
     for key, item in _override_keys(argv):
@@ -328,6 +342,10 @@ def config_error_message(error: BaseException, argv: list[str], config_name: str
         return _unknown_key_message(match.group(1) or match.group(2), argv, config_name)
     if _MISSING_OPTION.search(text):
         return _missing_option_message(text, argv)
+    if _MISSING_LISTED.search(text):
+        message = _listed_option_message(text, argv)
+        if message:
+            return message
     match = _UNEXPECTED_KWARG.search(text)
     if match:
         given = [key for key, _ in _override_keys(argv) if key.rpartition(".")[2] == match.group(1)]

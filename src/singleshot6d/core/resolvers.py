@@ -40,6 +40,51 @@ def _positions(objects) -> list[int]:
     return list(range(len(objects)))
 
 
+def _config_error(message: str) -> ValueError:
+    """A ValueError marked as the user's config error: the entry points print it as one line
+    (``singleshot6d_input_error``, :func:`singleshot6d.core.errors.as_input_error`; this module imports
+    nothing of the package)."""
+    error = ValueError(message)
+    error.singleshot6d_input_error = True
+    return error
+
+
+#: The keys of an object config (conf/object/custom.yaml) that an entry of ``custom_objects`` may set.
+OBJECT_KEYS = ("name", "obj_id", "diameter", "symmetric", "mesh")
+
+
+def _custom_objects(entries) -> list[dict]:
+    """The object configs of ``custom_objects`` (conf/objects/custom.yaml): each entry a folder name or a
+    mapping with ``name`` and any of :data:`OBJECT_KEYS`. Class index = position; ``obj_id`` = position
+    + 1 unless given; ``diameter`` (m) null (from the mesh), ``symmetric`` false unless given. At least
+    two objects (one is ``experiment=custom_cpu``); a bad entry is a one-line config error (:func:`_config_error`)."""
+    if isinstance(entries, str) or not hasattr(entries, "__len__"):
+        raise _config_error(f"custom_objects={entries}: a list of the object folders under data.root, "
+                          "e.g. 'custom_objects=[mug,drill,box]'")
+    out = []
+    for position, entry in enumerate(entries):
+        given = {"name": entry} if isinstance(entry, str) else dict(entry) if hasattr(entry, "keys") else None
+        if given is None or not isinstance(given.get("name"), str) or not given["name"]:
+            raise _config_error(f"custom_objects entry {position} ({entry}): a folder name or a mapping with a "
+                              "name, e.g. {name: box, symmetric: true}")
+        unknown = sorted(set(given) - set(OBJECT_KEYS))
+        if unknown:
+            raise _config_error(f"custom_objects entry {given['name']!r}: unknown key {unknown[0]!r} "
+                              f"(an object takes {', '.join(OBJECT_KEYS)})")
+        out.append({"name": given["name"], "obj_id": given.get("obj_id") or position + 1,
+                    "diameter": given.get("diameter"), "symmetric": bool(given.get("symmetric", False)),
+                    "mesh": given.get("mesh")})
+    names = _names(out)
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise _config_error(f"custom_objects names {repeated[0]!r} more than once: one folder per object")
+    if len(out) < 2:
+        one = names[0] if names else "OBJ"
+        raise _config_error(f"custom_objects={names}: a model of one object is experiment=custom_cpu "
+                          f"object.name={one} data.root=…; custom_objects takes two or more")
+    return out
+
+
 def _slug(objects) -> str:
     return "-".join(_names(objects))
 
@@ -69,7 +114,8 @@ def _as_node(fn):
 
 
 RESOLVERS = {"s6d.names": _names, "s6d.by_name": _by_name, "s6d.where": _where, "s6d.obj_ids": _obj_ids,
-             "s6d.positions": _positions, "s6d.synthetic_root": _synthetic_root, "s6d.cwd": _cwd}
+             "s6d.positions": _positions, "s6d.custom_objects": _custom_objects,
+             "s6d.synthetic_root": _synthetic_root, "s6d.cwd": _cwd}
 for _name, _fn in RESOLVERS.items():
     if not OmegaConf.has_resolver(_name):
         OmegaConf.register_new_resolver(_name, _as_node(_fn))

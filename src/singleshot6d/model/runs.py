@@ -29,8 +29,9 @@ log = logging.getLogger(__name__)
 
 #: The names ``ckpt_path=`` takes besides a run folder or a file.
 CHECKPOINT_NAMES = ("best", "last")
-#: The config sections a resumed run must share with the run it continues (``data.loader`` aside).
-RUN_IDENTITY = ("object", "objects", "model", "data")
+#: The config sections a resumed run must share with the run it continues (``data.loader`` aside;
+#: ``custom_objects``: the folder list behind ``objects=custom``, which its unresolved form does not show).
+RUN_IDENTITY = ("object", "objects", "custom_objects", "model", "data")
 
 
 @dataclass(frozen=True)

@@ -38,7 +38,8 @@ SYNTHETIC_HINT = (
 
 def check_data(cfg: DictConfig) -> None:
     """Raise FileNotFoundError with the expected layout when a real-data config has no data folder,
-    or when a synthetic config names an object that has neither a built-in nor a given mesh."""
+    when a LINEMOD-layout config names an object without a folder there (one line, the folders that
+    are there), or when a synthetic config names an object that has neither a built-in nor a given mesh."""
     choice = _choice("data")
     root = cfg.data.get("root") if "root" in cfg.data else None
     if cfg.data.get("layout") == "synthetic":
@@ -48,6 +49,17 @@ def check_data(cfg: DictConfig) -> None:
     if not root or not Path(str(root)).is_dir():
         what = "no data folder given (data.root=null)" if not root else f"data folder not found: {root}"
         raise FileNotFoundError(f"data={choice}: {what}.\n{DATA_HELP[choice]}\n{SYNTHETIC_HINT}")
+    if cfg.data.get("layout") == "linemod":
+        _check_object_folders(Path(str(root)), list(cfg.data.get("objects") or []))
+
+
+def _check_object_folders(root: Path, names: list[str]) -> None:
+    """One line naming the first object without a folder under ``root`` and the folders that are there."""
+    for name in names:
+        if not (root / name).is_dir():
+            there = sorted(p.name for p in root.iterdir() if p.is_dir())
+            raise FileNotFoundError(f"object {name!r} has no folder under data.root={root}; "
+                                    f"folders there: {', '.join(there) or 'none'}")
 
 
 def _check_synthetic_objects(data: DictConfig) -> None:
