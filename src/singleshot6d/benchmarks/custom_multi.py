@@ -71,7 +71,7 @@ def table(run_dir: Path) -> list[str]:
                     f"{metrics[f'test/{name}/add10']:.1f} % | {100 * classes[name]['ap50']:.1f} % | "
                     + (f"{median:.1f} px |" if median is not None else "n/a |"))
     rows.append(f"| mean | | {metrics['test/proj5']:.1f} % | {metrics['test/add10']:.1f} % | "
-                f"mAP50 {metrics['test/map50']:.1f} % | |")
+                f"mAP50 {100 * metrics['test/map50']:.1f} % | |")  # AP: fractions
     return rows
 
 
@@ -97,14 +97,16 @@ def main(argv: list[str] | None = None) -> int:
     if result.returncode != 0:
         print(f"error: the run failed (exit {result.returncode}); its output: {args.run.parent / 'custom_multi.log'}")
         return 1
+    end = os.getloadavg()[0]
     out = Printer()
     out(f"3 objects of one's own ({', '.join(MESHES)}; gizmo symmetric, ADD-S) as one model: "
         f"{args.num_train} training frames per object (+ as many views rendered from its mesh, objects of the "
         f"other folders pasted in), tested on {args.num_occlusion} 640×480 frames of all 3 partly occluding each "
         f"other. {args.budget_minutes:g}-minute budget: {format_duration(result.wall_s)} wall in all "
         f"(rendering the mesh views and the test included), {_max_step(args.run / 'csv' / 'metrics.csv') or 'n/a'} "
-        f"steps; load average {load:.1f} at the start, {os.getloadavg()[0]:.1f} at the end on "
-        f"{os.cpu_count()} cores; {cpu_info().describe()}.")
+        f"steps; load average {load:.1f} at the start, {end:.1f} at the end on {os.cpu_count()} cores"
+        f"{' (contended: other jobs shared the cores)' if max(load, end) > os.cpu_count() else ''}; "
+        f"{cpu_info().describe()}.")
     out()
     for line in table(args.run):
         out(line)
