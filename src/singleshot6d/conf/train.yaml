@@ -3,7 +3,7 @@
 defaults:
   - _self_
   - object: builtin_duck
-  - objects: single  # single: the one `object`; linemod13: the 13 LINEMOD classes
+  - objects: single  # single: the one `object`; linemod13: the 13 LINEMOD classes; custom: custom_objects=[a,b,…]
   - loss: paper  # paper | reference
   - decode: paper  # paper | reference
   - evaluation: paper  # paper | reference
