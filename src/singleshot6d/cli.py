@@ -180,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     command, rest = argv[0], argv[1:]
     sys.argv = [sys.argv[0], *rest]
     result = COMMANDS[command][0]()
-    return result if command == "check" and isinstance(result, int) else 0
+    return result if command in ("check", "label") and isinstance(result, int) else 0
 
 
 if __name__ == "__main__":

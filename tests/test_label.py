@@ -1,0 +1,230 @@
+"""`singleshot6d label`: rendered photos of a box standing on its printed ChArUco board, labelled
+through the console script as a user types it, give a LINEMOD folder that the checker passes and the
+reader reads, with labels on the truth's projection (camera given or calibrated from the photos); each
+bad input is one `error:` line naming the file, with nothing written."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from singleshot6d.capture.board import PAPER_MM, BoardSpec, Placement
+from singleshot6d.capture.render import object_pose, render_view
+from singleshot6d.core.camera import load_camera
+from singleshot6d.data.check import check_dataset
+from singleshot6d.data.linemod import read_linemod
+from singleshot6d.data.render import RenderMesh
+from singleshot6d.data.records import open_dataset
+from singleshot6d.geometry import Mesh, camera_matrix, control_points, project, rotation_matrix
+
+SIZE = (640, 480)
+K_TRUE = camera_matrix(610.0, 612.0, 318.0, 243.0)  # not the LINEMOD camera (572.4, 573.6, 325.3, 242.0)
+BOX = (0.05, 0.03, 0.04)  # m
+DPI = 200
+
+
+def board_spec(dictionary: str = "DICT_5X5_100") -> BoardSpec:
+    """An A4 board of 7×10 squares of 25 mm with a free area of 3×4 squares; the box stands in its
+    middle, its top (model +z) up (board −z)."""
+    cols, rows, square = 7, 10, 25.0
+    width, height = PAPER_MM["a4"]
+    placement = Placement(np.diag([1.0, -1.0, -1.0]), np.array([0.0875, 0.125, -BOX[2] / 2]))
+    return BoardSpec(dictionary, (cols, rows), square, 18.0, "a4", (width, height),
+                     ((width - cols * square) / 2, (height - rows * square) / 2), (2, 3, 5, 7), placement=placement)
+
+
+def box_mesh() -> Mesh:
+    import trimesh
+
+    box = trimesh.creation.box(BOX)
+    colours = np.array([[200, 60, 40], [40, 160, 60], [50, 70, 200], [220, 200, 40], [150, 50, 160], [30, 180, 190],
+                        [120, 120, 120], [240, 140, 60]], np.uint8)
+    return Mesh(np.asarray(box.vertices, float), np.asarray(box.faces), colors=colours)
+
+
+def camera_pose(elevation: float, azimuth: float, distance: float, roll: float,
+                aim: np.ndarray = np.zeros(3)) -> tuple[np.ndarray, np.ndarray]:
+    """(R_cb, t_cb) of a camera ``distance`` m from the board's centre (+ ``aim`` m, the point it looks
+    at) at ``elevation``° above the board and ``azimuth``° around it, rolled by ``roll``° about its axis."""
+    centre = np.array([0.0875, 0.125, 0.0]) + aim
+    e, a = np.radians(elevation), np.radians(azimuth)
+    eye = centre + distance * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), -np.sin(e)])
+    z = (centre - eye) / np.linalg.norm(centre - eye)
+    x = np.cross(z, [0.0, 0.0, -1.0])
+    x /= np.linalg.norm(x)
+    R = rotation_matrix(np.array([0.0, 0.0, 1.0]), np.radians(roll)) @ np.stack([x, np.cross(z, x), z])
+    return R, -R @ eye
+
+
+def render_photos(folder: Path, count: int, spec: BoardSpec, seed: int = 0, K: np.ndarray = K_TRUE,
+                  with_board: bool = True) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``count`` JPEG photos ``photo_00.jpg``… around the box; returns the true object poses."""
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    page = spec.pattern_image(DPI) if with_board else np.full_like(spec.pattern_image(DPI), 200)
+    mesh = RenderMesh.from_mesh(box_mesh())
+    poses = []
+    for i in range(count):
+        R_cb, t_cb = camera_pose(rng.uniform(30, 70), 360.0 * i / count + rng.uniform(-10, 10),
+                                 rng.uniform(0.5, 0.6), rng.uniform(-70, 70), np.r_[rng.uniform(-0.03, 0.03, 2), 0])
+        background = np.clip(rng.normal(rng.uniform(60, 140), 12, (SIZE[1], SIZE[0], 3)), 0, 255).astype(np.uint8)
+        light = {"light_dir": np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), -1.0]), "ambient": 0.5}
+        rgb, _ = render_view(page, spec, DPI, K, R_cb, t_cb, SIZE, background, mesh, light=light,
+                             paper_tint=rng.uniform(0.8, 1.0, 3))
+        rgb = cv2.GaussianBlur(rgb, (0, 0), 0.6)
+        rgb = np.clip(rgb + rng.normal(0, 2.0, rgb.shape), 0, 255).astype(np.uint8)
+        cv2.imwrite(str(folder / f"photo_{i:02d}.jpg"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                    [cv2.IMWRITE_JPEG_QUALITY, 92])
+        poses.append(object_pose(spec.placement, R_cb, t_cb))
+    return poses
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    """12 photos, board.json, the box's mesh in metres and in millimetres, the true camera file."""
+    base = tmp_path_factory.mktemp("capture")
+    spec = board_spec()
+    spec.save(base / "board.json")
+    poses = render_photos(base / "photos", 12, spec)
+    mesh = box_mesh()
+    from singleshot6d.capture.dataset import write_camera, write_ply
+
+    write_ply(mesh, base / "box.ply")
+    write_ply(Mesh(mesh.vertices * 1000, mesh.faces, colors=mesh.colors), base / "box_mm.ply")
+    write_camera(base / "camera.json", K_TRUE, SIZE)
+    return base, poses
+
+
+#: The console script beside this Python (a checkout without it installed: the same entry point via -m).
+SCRIPT = Path(sys.executable).with_name("singleshot6d")
+COMMAND = [str(SCRIPT)] if SCRIPT.is_file() else [sys.executable, "-m", "singleshot6d.cli"]
+
+
+def run_label(*args, cwd: Path) -> subprocess.CompletedProcess:
+    """``singleshot6d label ARGS`` as typed in a shell, run in ``cwd``."""
+    return subprocess.run([*COMMAND, "label", *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=300)
+
+
+def label_errors(root: Path, name: str, poses, K: np.ndarray) -> np.ndarray:
+    """Per labelled frame the largest distance (px) of its 9 label points from the truth's projection."""
+    report = json.loads((root / name / "label_report.json").read_text())
+    truth = {r["frame"]: poses[r["order"]] for r in report["photos"] if r["status"] == "labelled"}
+    cp = control_points(box_mesh().vertices)
+    errors = []
+    for split in ("train", "test"):
+        for record in read_linemod(root, name, split, K=K):
+            R, t = truth[Path(record.image_path).stem]
+            errors.append(np.linalg.norm(record.objects[0].points - project(cp, K_TRUE, R, t), axis=1).max())
+    return np.array(errors)
+
+
+def test_labels_with_the_camera_given_match_the_truth(capture):
+    base, poses = capture
+    result = run_label("photos", "--board", "board.json", "--mesh", "box.ply", "--out", "data/widget",
+                       "--camera", "camera.json", cwd=base)
+    assert result.returncode == 0, result.stderr
+    out = base / "data" / "widget"
+    assert "next: python train.py experiment=custom_cpu object.name=widget object.obj_id=1 data.root=data " \
+           "data.camera=data/widget/camera.json" in result.stdout
+    assert check_dataset(out, "linemod", K=K_TRUE).ok
+    report = json.loads((out / "label_report.json").read_text())
+    assert report["labelled"] == 12 and report["rejected"] == 0
+    assert report["split"]["train"] == 10 and report["split"]["test"] == 2
+    records, _ = open_dataset(base / "data", "linemod", "train", K=load_camera(out / "camera.json").K)
+    assert len(records) == 10
+    assert load_camera(out / "camera.json").image_size == SIZE
+    errors = label_errors(base / "data", "widget", poses, K_TRUE)
+    assert len(errors) == 12 and errors.max() < 1.0, errors
+    assert (out / "widget.ply").is_file() and (out / "contact_sheet.png").is_file()
+    assert len(list((out / "mask").glob("*.png"))) == 12
+
+
+def test_the_camera_calibrated_from_the_photos(capture):
+    base, poses = capture
+    result = run_label("photos", "--board", "board.json", "--mesh", "box.ply", "--out", "calibrated/widget",
+                       cwd=base)
+    assert result.returncode == 0, result.stderr
+    out = base / "calibrated" / "widget"
+    K = load_camera(out / "camera.json").K
+    assert abs(K[0, 0] / K_TRUE[0, 0] - 1) < 0.01 and abs(K[1, 1] / K_TRUE[1, 1] - 1) < 0.01, K
+    assert abs(K[0, 0] / 572.4114 - 1) > 0.05  # not the default camera
+    report = json.loads((out / "label_report.json").read_text())
+    assert report["camera"]["source"] == "calibrated from 12 photos"
+    assert "RMS reprojection" in result.stdout
+    errors = label_errors(base / "calibrated", "widget", poses, K)
+    assert np.median(errors) < 1.0 and errors.max() < 2.0, errors
+
+
+def test_a_video_every_second_frame(capture, tmp_path):
+    base, poses = capture
+    video = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, SIZE)
+    for path in sorted((base / "photos").glob("*.jpg")):
+        writer.write(cv2.imread(str(path)))
+    writer.release()
+    result = run_label(video, "--board", base / "board.json", "--mesh", base / "box.ply", "--out", "widget",
+                       "--camera", base / "camera.json", "--every", "2", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((tmp_path / "widget" / "label_report.json").read_text())
+    assert [p["name"] for p in report["photos"]] == [f"clip.avi frame {i}" for i in range(0, 12, 2)]
+    assert report["labelled"] == 6 and report["every"] == 2
+    errors = label_errors(tmp_path, "widget", poses, K_TRUE)
+    assert errors.max() < 1.5, errors
+
+
+def _bad_inputs(base: Path, tmp: Path) -> dict[str, tuple[list, str]]:
+    """name → (arguments, the file the error must name)."""
+    spec = board_spec()
+    render_photos(tmp / "empty", 3, spec, seed=1, with_board=False)
+    other = board_spec("DICT_4X4_50")
+    render_photos(tmp / "other", 3, other, seed=2)
+    render_photos(tmp / "few", 3, spec, seed=3)
+    (tmp / "broken.avi").write_text("not a video\n")
+    (tmp / "taken" / "widget" / "JPEGImages").mkdir(parents=True)
+    (tmp / "taken" / "widget" / "train.txt").write_text("")
+    common = ["--board", base / "board.json", "--mesh", base / "box.ply"]
+    return {
+        "no board": ([tmp / "empty", *common, "--out", tmp / "o1" / "widget"], str(tmp / "empty")),
+        "wrong dictionary": ([tmp / "other", *common, "--out", tmp / "o2" / "widget"], "DICT_4X4"),
+        "unreadable video": ([tmp / "broken.avi", *common, "--out", tmp / "o3" / "widget"], str(tmp / "broken.avi")),
+        "mesh in mm": ([base / "photos", "--board", base / "board.json", "--mesh", base / "box_mm.ply", "--out",
+                        tmp / "o4" / "widget"], str(base / "box_mm.ply")),
+        "too few photos": ([tmp / "few", *common, "--out", tmp / "o5" / "widget"], str(tmp / "few")),
+        "existing output": ([base / "photos", *common, "--out", tmp / "taken" / "widget"], str(tmp / "taken" / "widget")),
+    }
+
+
+def console(argv: list, capsys) -> tuple[int, str]:
+    """The console script's entry point (:func:`singleshot6d.cli.main`) in this process: (exit status, stderr)."""
+    from singleshot6d.cli import main
+
+    saved = sys.argv[:]
+    try:
+        code = main(["label", *map(str, argv)])
+    except SystemExit as exit_:
+        code = exit_.code
+    finally:
+        sys.argv = saved
+    return code, capsys.readouterr().err
+
+
+def test_each_bad_input_is_one_error_line_and_writes_nothing(capture, tmp_path, capsys):
+    base, _ = capture
+    cases = _bad_inputs(base, tmp_path)
+    for what, (args, named) in cases.items():
+        code, stderr = console(args, capsys)
+        lines = stderr.strip().splitlines()
+        assert code == 1, (what, stderr)
+        assert len(lines) == 1 and lines[0].startswith("error: ") and named in lines[0], (what, stderr)
+        out = Path(args[args.index("--out") + 1])
+        if what != "existing output":
+            assert not out.parent.exists() or not any(out.parent.iterdir()), (what, list(out.parent.iterdir()))
+    assert "markers of DICT_4X4" in console(cases["wrong dictionary"][0], capsys)[1]
+    assert sorted(p.name for p in (tmp_path / "taken" / "widget").iterdir()) == ["JPEGImages", "train.txt"]
+    result = run_label(*cases["existing output"][0], cwd=tmp_path)  # the same through the installed script
+    assert result.returncode == 1 and result.stderr.startswith("error: --out "), result.stderr
