@@ -228,3 +228,57 @@ def test_each_bad_input_is_one_error_line_and_writes_nothing(capture, tmp_path, 
     assert sorted(p.name for p in (tmp_path / "taken" / "widget").iterdir()) == ["JPEGImages", "train.txt"]
     result = run_label(*cases["existing output"][0], cwd=tmp_path)  # the same through the installed script
     assert result.returncode == 1 and result.stderr.startswith("error: --out "), result.stderr
+
+
+def test_every_rejected_photo_is_listed_with_its_reason(capture, tmp_path, capsys):
+    base, _ = capture
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for path in sorted((base / "photos").glob("*.jpg"))[:6]:
+        (photos / path.name).write_bytes(path.read_bytes())
+    first = cv2.imread(str(photos / "photo_00.jpg"))
+    cv2.imwrite(str(photos / "photo_06_blurred.jpg"), cv2.GaussianBlur(first, (0, 0), 3.0))
+    cv2.imwrite(str(photos / "photo_07_table.jpg"), np.full_like(first, 120))
+    (photos / "photo_08_broken.jpg").write_bytes(b"not a jpeg")
+    code, _ = console([photos, "--board", base / "board.json", "--mesh", base / "box.ply", "--out",
+                       tmp_path / "widget", "--camera", base / "camera.json"], capsys)
+    assert code == 0
+    report = json.loads((tmp_path / "widget" / "label_report.json").read_text())
+    reasons = {p["name"]: p["reason"] for p in report["photos"] if p["status"] == "rejected"}
+    assert report["labelled"] == 6 and report["rejected"] == 3 and len(report["photos"]) == 9
+    assert "blurred" in reasons["photo_06_blurred.jpg"]
+    assert reasons["photo_07_table.jpg"] == "no board found (no marker seen)"
+    assert reasons["photo_08_broken.jpg"].startswith("cannot read the image")
+
+
+def test_too_few_corners_too_blurred_too_oblique_and_a_poor_fit_are_reasons():
+    from singleshot6d.capture.detect import Corners, DetectLimits, corner_problem, pose_problem
+
+    limits = DetectLimits()
+    few = Corners(np.arange(4), np.zeros((4, 2)), 3, 1.0)
+    assert corner_problem(few, limits).startswith("too few corners: 4 found, at least 10 needed")
+    blurred = Corners(np.arange(20), np.zeros((20, 2)), 12, 0.1)
+    assert corner_problem(blurred, limits).startswith("too blurred: sharpness 0.100")
+    spec = board_spec()
+    R, t = camera_pose(10.0, 0.0, 0.5, 0.0)  # 10° above the board: 80° from its normal
+    assert pose_problem(R, t, 0.2, spec, limits).startswith("too oblique: the view is 80° from the board's normal")
+    R, t = camera_pose(60.0, 0.0, 0.5, 0.0)
+    assert pose_problem(R, t, 0.2, spec, limits) == ""
+    assert pose_problem(R, t, 3.0, spec, limits).startswith("the board's pose does not fit its corners")
+
+
+def test_the_next_command_trains_with_the_board_replaced_by_other_backgrounds(capture):
+    """experiment=custom_cpu composites the object onto other backgrounds through its mask in every
+    training photo (the paper's augmentation), so the network never sees the board."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from singleshot6d.core.errors import CONF
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("train", overrides=["experiment=custom_cpu", "object.name=widget", "object.obj_id=1",
+                                          "data.root=data", "data.camera=data/widget/camera.json"])
+    GlobalHydra.instance().clear()
+    assert cfg.data.augment.enabled and cfg.data.augment.background_prob == 1.0
+    assert cfg.data.layout == "linemod" and not cfg.data.allow_missing_masks

@@ -38,11 +38,13 @@ def frame_stem(index: int) -> str:
 
 
 def write_linemod(folder: Path, name: str, list_prefix: str, photos: list[LabelledPhoto], mesh: Mesh,
-                  K: np.ndarray, train: list[int], test: list[int], jpeg_quality: int = 95) -> list[np.ndarray]:
+                  K: np.ndarray, train: list[int], test: list[int], distortion: np.ndarray | None = None,
+                  jpeg_quality: int = 95) -> list[np.ndarray]:
     """Write ``photos`` (frame i gets :func:`frame_stem` (i)) into ``folder`` (created) as the object
     ``name``; ``train``/``test`` index ``photos``; list entries are ``list_prefix/JPEGImages/…jpg``
     (the object folder as seen from the LINEMOD root's parent, e.g. ``data/widget``). ``mesh`` in
-    metres, ``K`` (3,3) px the camera of every photo. Returns the masks written (bool (H,W) each)."""
+    metres, ``K`` (3,3) px the camera of every (undistorted) photo, ``distortion`` that of the originals
+    (:func:`write_camera`). Returns the masks written (bool (H,W) each)."""
     for sub in ("JPEGImages", "labels", "mask"):
         (folder / sub).mkdir(parents=True, exist_ok=True)
     write_ply(mesh, folder / f"{name}.ply")
@@ -62,14 +64,18 @@ def write_linemod(folder: Path, name: str, list_prefix: str, photos: list[Labell
     for split, indices in (("train", train), ("test", test)):
         lines = [f"{list_prefix}/JPEGImages/{frame_stem(i)}.jpg\n" for i in sorted(indices)]
         (folder / f"{split}.txt").write_text("".join(lines))
-    write_camera(folder / CAMERA_FILE, K, size)
+    write_camera(folder / CAMERA_FILE, K, size, distortion)
     return masks
 
 
-def write_camera(path: Path, K: np.ndarray, image_size: tuple[int, int]) -> None:
-    """``{fx, fy, cx, cy, width, height}`` (px) of ``K`` (3,3) for images of ``image_size`` (width, height)."""
+def write_camera(path: Path, K: np.ndarray, image_size: tuple[int, int], distortion: np.ndarray | None = None) -> None:
+    """``{fx, fy, cx, cy, width, height}`` (px) of ``K`` (3,3) for images of ``image_size`` (width,
+    height); ``distortion`` (5,), OpenCV's (k1, k2, p1, p2, k3) of the original photos, is kept for
+    reference under that key (the images written are undistorted: K alone describes them)."""
     data = {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
             "width": int(image_size[0]), "height": int(image_size[1])}
+    if distortion is not None and np.any(distortion != 0):
+        data["distortion"] = np.asarray(distortion, dtype=np.float64).tolist()
     path.write_text(json.dumps(data, indent=1) + "\n")
 
 

@@ -31,12 +31,13 @@ class DetectLimits:
 class Corners:
     """The ChArUco corners found in one photo: ``ids`` (N,) corner ids (only those the printed board
     has: :meth:`BoardSpec.usable_corner_ids`), ``points`` (N,2) px, ``markers`` the number of markers
-    found, ``sharpness`` of the board area."""
+    found, ``sharpness`` (:func:`sharpness`) of the board area, or without corners of the whole photo
+    (None for a flat one)."""
 
     ids: np.ndarray
     points: np.ndarray
     markers: int
-    sharpness: float
+    sharpness: float | None
 
 
 class BoardDetector:
@@ -54,7 +55,7 @@ class BoardDetector:
         points, ids, _, marker_ids = self.detector.detectBoard(gray)
         markers = 0 if marker_ids is None else len(marker_ids)
         if ids is None or len(ids) == 0:
-            return Corners(np.zeros(0, np.int64), np.zeros((0, 2)), markers, 0.0)
+            return Corners(np.zeros(0, np.int64), np.zeros((0, 2)), markers, frame_sharpness(gray))
         ids = ids.ravel().astype(np.int64)
         points = points.reshape(-1, 2).astype(np.float64)
         keep = np.isin(ids, self.usable)
@@ -83,6 +84,19 @@ def sharpness(gray: np.ndarray, points: np.ndarray) -> float:
     contrast = max(hi - lo, 1.0)
     laplacian = cv2.Laplacian(gray.astype(np.float64), cv2.CV_64F, ksize=3)
     return float(laplacian[inside].std() / contrast)
+
+
+#: A photo whose grey levels span less than this (p98 − p2) is flat: no sharpness is measured in it.
+FLAT_RANGE = 20.0
+
+
+def frame_sharpness(gray: np.ndarray) -> float | None:
+    """:func:`sharpness` of the whole photo (uint8 (H,W)); None for a flat one (:data:`FLAT_RANGE`)."""
+    lo, hi = np.percentile(gray, [2, 98])
+    if hi - lo < FLAT_RANGE:
+        return None
+    h, w = gray.shape
+    return sharpness(gray, np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], dtype=np.float64))
 
 
 def board_pose(object_points: np.ndarray, image_points: np.ndarray, K: np.ndarray,
@@ -120,8 +134,10 @@ def board_centre(spec: BoardSpec) -> np.ndarray:
 def corner_problem(corners: Corners, limits: DetectLimits) -> str:
     """Why the corners of a photo are not enough to label it; '' when they are."""
     if len(corners.ids) == 0:
+        blurred = corners.sharpness is not None and corners.sharpness < limits.min_sharpness / 2
+        hint = f"; the photo looks blurred: sharpness {corners.sharpness:.3f} of the whole photo" if blurred else ""
         return (f"no board corner found ({corners.markers} marker(s) seen: too blurred, or a board with other "
-                "squares than the board file's?)" if corners.markers else "no board found (no marker seen)")
+                f"squares than the board file's?{hint})" if corners.markers else f"no board found (no marker seen{hint})")
     if len(corners.ids) < limits.min_corners:
         return f"too few corners: {len(corners.ids)} found, at least {limits.min_corners} needed (board hidden or cut off?)"
     if corners.sharpness < limits.min_sharpness:

@@ -168,7 +168,7 @@ def label(args: argparse.Namespace) -> int:
             continue
         corners = detector.detect(photo.rgb)
         results[k].corners, results[k].markers = len(corners.ids), corners.markers
-        results[k].sharpness = round(corners.sharpness, 4)
+        results[k].sharpness = None if corners.sharpness is None else round(corners.sharpness, 4)
         results[k].reason = corner_problem(corners, limits)
         if len(corners.ids):
             found[k] = corners
@@ -234,7 +234,7 @@ def label(args: argparse.Namespace) -> int:
         "photos": [vars(r) for r in results],
     }
     list_prefix = f"{out.resolve().parent.name}/{name}"
-    _write_atomically(out, lambda folder: _write(folder, name, list_prefix, written, mesh, K, train, test,
+    _write_atomically(out, lambda folder: _write(folder, name, list_prefix, written, mesh, K, dist, train, test,
                                                  report, [photos[k].name for k in labelled]))
 
     print(f"camera: {_camera_line(camera.report)}")
@@ -257,10 +257,10 @@ def label(args: argparse.Namespace) -> int:
 
 
 def _write(folder: Path, name: str, list_prefix: str, photos: list[LabelledPhoto], mesh: Mesh, K: np.ndarray,
-           train: list[int], test: list[int], report: dict, names: list[str]) -> None:
+           dist: np.ndarray, train: list[int], test: list[int], report: dict, names: list[str]) -> None:
     """The dataset (:func:`~singleshot6d.capture.dataset.write_linemod`), the contact sheets and the
     report into ``folder``."""
-    masks = write_linemod(folder, name, list_prefix, photos, mesh, K, train, test)
+    masks = write_linemod(folder, name, list_prefix, photos, mesh, K, train, test, dist)
     cp = control_points(mesh.vertices)
     tiles = [Tile(p.rgb, m, project(cp, K, p.R, p.t), f"{frame_stem(i)} {n}")
              for i, (p, m, n) in enumerate(zip(photos, masks, names))]
