@@ -65,6 +65,19 @@ def pnp_residuals(object_points: np.ndarray, image_points: np.ndarray, K: np.nda
             for r, e, Ri, ti in zip(results, errors, R, t)]
 
 
+def pose_distances(R_a: np.ndarray, t_a: np.ndarray, R_b: np.ndarray, t_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """How far every pose a_i lies from every pose b_j: ``(angle_deg (na,nb), shift (na,nb))``, the
+    angle of the relative rotation ``R_a R_bᵀ`` in degrees and ``‖t_a − t_b‖`` as a fraction of the
+    larger distance ``max(‖t_a‖, ‖t_b‖)``. ``R`` (n,3,3), ``t`` (n,3) metres (camera poses of one object)."""
+    R_a, R_b = np.asarray(R_a, dtype=np.float64), np.asarray(R_b, dtype=np.float64)
+    t_a, t_b = np.asarray(t_a, dtype=np.float64), np.asarray(t_b, dtype=np.float64)
+    trace = R_a.reshape(-1, 9) @ R_b.reshape(-1, 9).T  # tr(R_a R_bᵀ)
+    angle = np.degrees(np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0)))
+    d2 = (t_a**2).sum(1)[:, None] + (t_b**2).sum(1)[None, :] - 2.0 * t_a @ t_b.T
+    scale = np.maximum(np.linalg.norm(t_a, axis=1)[:, None], np.linalg.norm(t_b, axis=1)[None, :])
+    return angle, np.sqrt(np.maximum(d2, 0.0)) / np.maximum(scale, 1e-12)
+
+
 def normalisation_problem(coords: np.ndarray, size: tuple[int, int]) -> str:
     """Why label coordinates (9,2) look like pixels rather than normalised values; '' when plausible."""
     top = float(np.abs(coords).max())
