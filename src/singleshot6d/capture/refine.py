@@ -1,0 +1,446 @@
+"""The object's placement on the board, refined from the photos, and the print scale of the board.
+
+The object stands on its printed footprint, so the board's ``placement`` fixes its pose to within a
+few millimetres and degrees. This module refines it jointly over all photos: a shift ``dx, dy`` on
+the board, a rotation ``yaw`` about the board normal through the footprint's centre, two small tilts
+about the board's x and y axes (the object kept resting on the paper) and a uniform scale ``s``.
+
+The scale detects a board printed at the wrong size: the board poses come from the nominal board, so
+a board printed at ``print_scale`` puts the cameras ``1 / print_scale`` too close and the object looks
+``1 / print_scale`` times its size against the board (``s = 1 / print_scale``).
+
+What is aligned. Each photo's board pose tells how the printed page looks in it (the page warped by
+the camera, :func:`~singleshot6d.capture.render.warp_page`); its brightness and colour are matched to
+the photo, and the difference of the two shows the object alone: the printed pattern, the footprint
+outline included, drops out. The mesh's silhouette is aligned with the outer boundary of that
+difference, on the paper only (outside it the background is unknown):
+
+* coarse: a grid over shift and yaw (± ``max_shift_mm``, ± ``max_angle_deg``), halved twice around
+  the best, scoring the intersection over union of the mesh's silhouette and the difference mask at
+  a quarter of the resolution on a subset of the photos;
+* fine: Gauss–Newton over all six parameters and all photos. Points on the mesh's silhouette edges
+  (mesh edges between a face that faces the camera and one that does not, on the outer outline)
+  are matched, along their image normal, with the sub-pixel position where the difference crosses
+  half its contrast; the point-to-line distances are minimised (Huber), the matches renewed
+  after every few steps.
+
+Units: mm and degrees for the corrections, metres for poses, pixels in the images.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from singleshot6d.capture.board import BoardSpec, Placement
+from singleshot6d.capture.render import warp_page
+from singleshot6d.core.raster import is_closed_outward, render_mask
+from singleshot6d.geometry import Mesh
+
+#: The page is rendered at this resolution when none is given (dots per inch).
+DEFAULT_DPI = 150.0
+#: Coarse search: the image is reduced by this factor; at most this many photos take part.
+COARSE_FACTOR = 4
+COARSE_PHOTOS = 6
+#: The difference of photo and expected board counts as object above this fraction of the white level …
+MIN_CONTRAST = 0.12
+#: … and above this many times its median over the paper (the noise and the misregistration).
+NOISE_FACTOR = 6.0
+#: The brightness, colour and blur of the paper are measured on about this many of its pixels …
+SAMPLE_PIXELS = 20000
+#: … the blur as one of these Gaussian sigmas (px).
+BLUR_SIGMAS = (0.0, 0.7, 1.2, 1.8, 2.6)
+#: Fine stage: the normal search reaches this far (px), per round of matching.
+SEARCH_PX = (8.0, 6.0, 4.0, 3.0, 3.0, 3.0)
+#: Gauss–Newton steps per round; Huber threshold (px); silhouette samples per photo at most.
+STEPS_PER_ROUND = 3
+HUBER_PX = 1.0
+MAX_POINTS = 400
+#: Finite-difference steps of the parameters (mm, deg, deg, deg, deg, % of scale).
+PARAMETER_STEP = np.array([0.02, 0.02, 0.02, 0.02, 0.02, 0.02])
+#: The tilts are kept small by a prior of this standard deviation (deg) …
+TILT_PRIOR_DEG = 5.0
+#: … and the scale by one of this (%): a board printed at 90–110 % is well inside.
+SCALE_PRIOR_PCT = 10.0
+#: The residual of a photo: mean distance (px) of its silhouette samples to the object's boundary,
+#: each capped at this distance.
+RESIDUAL_CAP_PX = 30.0
+
+
+@dataclass
+class PlacementFit:
+    """The refined placement. ``placement``: the object's pose on the board as printed (metres of the
+    printed board: with :meth:`BoardSpec.scaled` ``(print_scale)`` the photos' board poses are
+    ``(R_cb, print_scale · t_cb)`` and the object's camera pose is
+    ``object_pose(placement, R_cb, print_scale · t_cb)``). ``shift_mm`` (2,) the board x, y correction,
+    mm; ``yaw_deg`` the rotation about the board normal; ``tilt_deg`` (2,) the tilts about the board's
+    x and y axes; ``print_scale`` the board's estimated print scale (1.0 = 100 %); ``residual_px`` (N,)
+    per photo the mean silhouette misalignment after the fit, px; ``residual_before_px`` (N,) the same
+    at the nominal placement (NaN for a photo whose object is not seen on the paper)."""
+
+    placement: Placement
+    shift_mm: np.ndarray
+    yaw_deg: float
+    tilt_deg: np.ndarray
+    print_scale: float
+    residual_px: np.ndarray
+    residual_before_px: np.ndarray
+
+
+def refine_placement(images: list[np.ndarray], board_poses: list[tuple[np.ndarray, np.ndarray]],
+                     K: np.ndarray, spec: BoardSpec, mesh: Mesh, page: np.ndarray | None = None,
+                     dpi: float | None = None, max_shift_mm: float = 15.0,
+                     max_angle_deg: float = 15.0) -> PlacementFit:
+    """Refine ``spec.placement`` from N photos: ``images`` RGB uint8 (h,w,3), ``board_poses`` their
+    board poses ``(R_cb (3,3), t_cb (3,) m)`` found with the nominal ``spec``, ``K`` (3,3) px, ``mesh``
+    in metres. ``page`` uint8 (H,W) is the printed page at ``dpi`` (default: the board's pattern at
+    :data:`DEFAULT_DPI`). The search covers ± ``max_shift_mm`` and ± ``max_angle_deg`` of yaw."""
+    if spec.placement is None:
+        raise ValueError("refine_placement: the board has no object placement (board.json without 'placement')")
+    if len(images) != len(board_poses) or not images:
+        raise ValueError(f"refine_placement: {len(images)} images and {len(board_poses)} board poses "
+                         "(need the same number, at least one)")
+    if page is None:
+        dpi = DEFAULT_DPI if dpi is None else dpi
+        page = spec.pattern_image(dpi)
+    elif dpi is None:
+        raise ValueError("refine_placement: the page image needs its dpi")
+    K = np.asarray(K, dtype=np.float64)
+    photos = [_Photo(image, page, spec, dpi, K, np.asarray(R, np.float64), np.asarray(t, np.float64).reshape(3))
+              for image, (R, t) in zip(images, board_poses)]
+    model = _PlacementModel(spec, mesh)
+    before = np.array([model.residual(p, np.zeros(6)) for p in photos])
+    theta = _coarse(model, photos, max_shift_mm, max_angle_deg)
+    theta = _fine(model, photos, theta)
+    after = np.array([model.residual(p, theta) for p in photos])
+    scale = float(np.exp(theta[5] / 100.0))
+    return PlacementFit(placement=model.placement(theta), shift_mm=theta[:2] / scale, yaw_deg=float(theta[2]),
+                        tilt_deg=theta[3:5].copy(), print_scale=1.0 / scale, residual_px=after,
+                        residual_before_px=before)
+
+
+# ------------------------------------------------------------------------------------------ photos
+class _Photo:
+    """One photo: its camera, the object's evidence (the difference from the expected board, as a
+    fraction of the white level, float32 (h,w)), the paper it may be trusted on, and the threshold."""
+
+    def __init__(self, image: np.ndarray, page: np.ndarray, spec: BoardSpec, dpi: float, K: np.ndarray,
+                 R_cb: np.ndarray, t_cb: np.ndarray):
+        self.K, self.R_cb, self.t_cb = K, R_cb, t_cb
+        height, width = image.shape[:2]
+        self.size = (width, height)
+        expected, paper = warp_page(page if page.ndim == 2 else cv2.cvtColor(page, cv2.COLOR_RGB2GRAY),
+                                    spec, dpi, K, R_cb, t_cb, self.size)
+        self.paper = cv2.erode(paper.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        self.difference = _board_difference(image.astype(np.float32), expected.astype(np.float32), self.paper)
+        on_paper = self.difference[self.paper]
+        self.threshold = float(max(MIN_CONTRAST, NOISE_FACTOR * np.median(on_paper))) if on_paper.size else np.inf
+        mask = ((self.difference > self.threshold) & self.paper).astype(np.uint8)
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        self.mask = mask.astype(bool)
+        small = (width // COARSE_FACTOR, height // COARSE_FACTOR)
+        self.mask_small = cv2.resize(mask.astype(np.float32), small, interpolation=cv2.INTER_AREA) > 0.5
+        self.paper_small = cv2.resize(self.paper.astype(np.float32), small, interpolation=cv2.INTER_AREA) > 0.99
+        boundary = self.mask & ~cv2.erode(mask, np.ones((3, 3), np.uint8)).astype(bool)
+        self.boundary_distance = cv2.distanceTransform((~boundary).astype(np.uint8), cv2.DIST_L2, 5)
+
+
+def _board_difference(image: np.ndarray, expected: np.ndarray, paper: np.ndarray) -> np.ndarray:
+    """|photo − expected board| (h,w) float32 as a fraction of the paper's white level: the expected
+    grey page (h,w) is blurred as much as the photo seems to be and mapped to each colour channel by
+    the gain and offset of the photo's white and black print (medians over a sample of the paper)."""
+    if image.ndim == 2:
+        image = image[..., None]
+    on_paper = np.flatnonzero(paper.ravel())
+    if not len(on_paper):
+        return np.zeros(paper.shape, np.float32)
+    sample = on_paper[:: max(1, len(on_paper) // SAMPLE_PIXELS)]
+    pixels = image.reshape(-1, image.shape[2])[sample]  # (S,C)
+    page = expected.ravel()[sample]
+    white, black = page > 200, page < 55
+    if not white.any():
+        return np.zeros(paper.shape, np.float32)
+    high = np.median(pixels[white], axis=0)
+    low = np.median(pixels[black], axis=0) if black.any() else np.zeros(image.shape[2])
+    gain, offset = (high - low).astype(np.float32), low.astype(np.float32)
+    gray = pixels.mean(axis=1)
+
+    def blurred(sigma: float) -> np.ndarray:
+        return cv2.GaussianBlur(expected, (0, 0), sigma) if sigma else expected
+
+    # the blur of the photo: the one whose blurred page explains the sample best
+    sigma = min(BLUR_SIGMAS, key=lambda sg: float(np.median(np.abs(
+        gray - (blurred(sg).ravel()[sample] / 255.0 * gain.mean() + offset.mean())))))
+    predicted = blurred(sigma)[..., None] / 255.0 * gain + offset
+    diff = np.sqrt(((image - predicted) ** 2).sum(axis=2)) / max(float((gain + offset).mean()), 1.0)
+    return diff.astype(np.float32)
+
+
+# ------------------------------------------------------------------------------- placement model
+class _PlacementModel:
+    """The mesh at the placement ``theta`` = (dx mm, dy mm, yaw deg, tilt x deg, tilt y deg, 100·ln s)
+    in the nominal board's frame: ``X = c + Δ + s · (Rδ (R0 X_m + t0 − c) + h e_z)``, ``c`` the
+    footprint's centre on the paper, ``Rδ = Rz(yaw) Rx(tilt x) Ry(tilt y)``, ``h`` the lift that keeps
+    the lowest point (largest board z) where the nominal placement has it."""
+
+    def __init__(self, spec: BoardSpec, mesh: Mesh):
+        self.R0, self.t0 = np.asarray(spec.placement.R, np.float64), np.asarray(spec.placement.t, np.float64)
+        self.vertices = np.asarray(mesh.vertices, np.float64)
+        self.faces = np.asarray(mesh.faces, np.int64).reshape(-1, 3)
+        if spec.footprint_mm is not None and len(spec.footprint_mm) >= 3:
+            centre = _polygon_centroid(np.asarray(spec.footprint_mm, np.float64) / 1000.0)
+        else:
+            centre = self.t0[:2]
+        self.centre = np.array([centre[0], centre[1], 0.0])
+        self.placed = self.vertices @ self.R0.T + self.t0 - self.centre  # (N,3) about the centre
+        self.bottom = float(self.placed[:, 2].max())
+        self.closed = is_closed_outward(self.vertices, self.faces)
+        self.edges, self.edge_faces = _edges(self.faces)
+        self._last = (b"", (np.eye(3), np.zeros(3)))
+
+    def affine(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(A (3,3), b (3,)): model → nominal board, ``X = A X_m + b`` (the last one is kept)."""
+        key = np.asarray(theta, dtype=np.float64).tobytes()
+        if key != self._last[0]:
+            self._last = (key, self._affine(theta))
+        return self._last[1]
+
+    def _affine(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        dx, dy, yaw, tx, ty, log_s = theta
+        Rd = _rotation_zxy(*np.radians([yaw, tx, ty]))
+        s = np.exp(log_s / 100.0)
+        lift = self.bottom - float((self.placed @ Rd[2]).max())
+        b = self.centre + np.array([dx, dy, 0.0]) / 1000.0 + s * (Rd @ (self.t0 - self.centre) + np.array([0, 0, lift]))
+        return s * Rd @ self.R0, b
+
+    def placement(self, theta: np.ndarray) -> Placement:
+        """The rigid placement on the board as printed (its metres are the nominal ones / s)."""
+        A, b = self.affine(theta)
+        s = np.exp(theta[5] / 100.0)
+        return Placement(A / s, b / s)
+
+    def camera(self, photo: _Photo, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(M (3,3), m (3,)): model → camera of ``photo`` (M is s times a rotation)."""
+        A, b = self.affine(theta)
+        return photo.R_cb @ A, photo.R_cb @ b + photo.t_cb
+
+    def silhouette(self, photo: _Photo, theta: np.ndarray, size: tuple[int, int] | None = None,
+                   K: np.ndarray | None = None) -> np.ndarray:
+        M, m = self.camera(photo, theta)
+        return render_mask(self.vertices, self.faces, photo.K if K is None else K, M, m,
+                           size or photo.size, closed=self.closed)
+
+    def outline_points(self, photo: _Photo, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points on the outer silhouette at ``theta``: (model points (P,3) m, their outward image
+        normals (P,2)), sampled every ~2 px along the silhouette edges, at most :data:`MAX_POINTS`."""
+        M, m = self.camera(photo, theta)
+        cam = self.vertices @ M.T + m
+        if (cam[:, 2] <= 1e-6).any():
+            return np.zeros((0, 3)), np.zeros((0, 2))
+        a, b, c = cam[self.faces[:, 0]], cam[self.faces[:, 1]], cam[self.faces[:, 2]]
+        facing = np.einsum("ij,ij->i", np.cross(b - a, c - a), a) < 0
+        f1, f2 = self.edge_faces[:, 0], self.edge_faces[:, 1]
+        rim = np.where(f2 < 0, True, facing[f1] != facing[np.maximum(f2, 0)])
+        edges = self.edges[rim]
+        uv = _to_pixels(cam, photo.K)
+        p, q = uv[edges[:, 0]], uv[edges[:, 1]]
+        counts = np.clip(np.ceil(np.linalg.norm(q - p, axis=1) / 2.0), 1, 50).astype(np.int64)
+        which = np.repeat(np.arange(len(edges)), counts)
+        lam = (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts) + 0.5) / np.repeat(counts, counts)
+        points = self.vertices[edges[which, 0]] * (1 - lam[:, None]) + self.vertices[edges[which, 1]] * lam[:, None]
+        pixels = p[which] * (1 - lam[:, None]) + q[which] * lam[:, None]
+        direction = q[which] - p[which]
+        normal = np.stack([direction[:, 1], -direction[:, 0]], axis=1)
+        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+        silhouette = self.silhouette(photo, theta)
+        width, height = photo.size
+        inside = lambda xy: silhouette[np.clip(np.round(xy[:, 1]).astype(int), 0, height - 1),  # noqa: E731
+                                       np.clip(np.round(xy[:, 0]).astype(int), 0, width - 1)]
+        out_plus, out_minus = ~inside(pixels + 1.5 * normal), ~inside(pixels - 1.5 * normal)
+        outer = out_plus ^ out_minus  # one side outside: the outer outline (not an inner fold)
+        normal[out_minus] *= -1
+        keep = np.flatnonzero(outer & (pixels[:, 0] > 2) & (pixels[:, 1] > 2) & (pixels[:, 0] < width - 3)
+                              & (pixels[:, 1] < height - 3))
+        if len(keep) > MAX_POINTS:
+            keep = keep[np.linspace(0, len(keep) - 1, MAX_POINTS).round().astype(int)]
+        return points[keep], normal[keep]
+
+    def project(self, photo: _Photo, theta: np.ndarray, points: np.ndarray) -> np.ndarray:
+        M, m = self.camera(photo, theta)
+        return _to_pixels(points @ M.T + m, photo.K)
+
+    def residual(self, photo: _Photo, theta: np.ndarray) -> float:
+        """Mean distance (px, each capped at :data:`RESIDUAL_CAP_PX`) of the outline points on the paper
+        to the boundary of the object's difference mask; NaN when none lies on the paper."""
+        points, _ = self.outline_points(photo, theta)
+        uv = self.project(photo, theta, points)
+        if not len(uv):
+            return float("nan")
+        x, y = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+        on_paper = photo.paper[y, x]
+        if not on_paper.any():
+            return float("nan")
+        return float(np.minimum(photo.boundary_distance[y[on_paper], x[on_paper]], RESIDUAL_CAP_PX).mean())
+
+
+def _rotation_zxy(yaw: float, tilt_x: float, tilt_y: float) -> np.ndarray:
+    """Rz(yaw) @ Rx(tilt_x) @ Ry(tilt_y), angles in radians."""
+    cz, sz, cx, sx, cy, sy = np.cos(yaw), np.sin(yaw), np.cos(tilt_x), np.sin(tilt_x), np.cos(tilt_y), np.sin(tilt_y)
+    Rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
+    Ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
+    return Rz @ Rx @ Ry
+
+
+def _to_pixels(cam: np.ndarray, K: np.ndarray) -> np.ndarray:
+    uvw = cam @ K.T
+    return uvw[:, :2] / uvw[:, 2:3]
+
+
+def _edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unique edges (E,2) of a triangle mesh and the faces beside each (E,2), −1 where an edge has one
+    face (an edge shared by more than two faces keeps two of them)."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    face = np.tile(np.arange(len(faces)), 3)
+    key = np.sort(e, axis=1)
+    unique, inverse = np.unique(key, axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    order = np.argsort(inverse, kind="stable")
+    first = np.full(len(unique), -1)
+    second = np.full(len(unique), -1)
+    sorted_edges = inverse[order]
+    starts = np.searchsorted(sorted_edges, np.arange(len(unique)))
+    first[:] = face[order[starts]]
+    has_second = (starts + 1 < len(order)) & (sorted_edges[np.minimum(starts + 1, len(order) - 1)] == np.arange(len(unique)))
+    second[has_second] = face[order[starts[has_second] + 1]]
+    return unique, np.stack([first, second], axis=1)
+
+
+def _polygon_centroid(points: np.ndarray) -> np.ndarray:
+    """Area centroid (2,) of a closed polygon (N,2); the vertices' mean when it has no area."""
+    x, y = points[:, 0], points[:, 1]
+    cross = x * np.roll(y, -1) - np.roll(x, -1) * y
+    area = cross.sum() / 2
+    if abs(area) < 1e-12:
+        return points.mean(axis=0)
+    return np.array([((x + np.roll(x, -1)) * cross).sum(), ((y + np.roll(y, -1)) * cross).sum()]) / (6 * area)
+
+
+# ------------------------------------------------------------------------------------ the search
+def _coarse(model: _PlacementModel, photos: list[_Photo], max_shift_mm: float, max_angle_deg: float) -> np.ndarray:
+    """Shift and yaw of the best silhouette–mask IoU on a grid (5 values per axis), then on grids of
+    3 values per axis of half and a quarter the spacing around the best; at 1 / :data:`COARSE_FACTOR`
+    of the resolution, on :data:`COARSE_PHOTOS` photos."""
+    usable = [p for p in photos if p.mask_small.any()]
+    if not usable:
+        return np.zeros(6)
+    subset = [usable[i] for i in np.unique(np.linspace(0, len(usable) - 1, COARSE_PHOTOS).round().astype(int))]
+    f = float(COARSE_FACTOR)
+    K_small = np.diag([1 / f, 1 / f, 1.0]) @ subset[0].K
+    K_small[:2, 2] += (1 / f - 1) / 2  # pixel centres: u_small = (u + 0.5) / f − 0.5
+
+    def score(theta: np.ndarray) -> float:
+        total = 0.0
+        for p in subset:
+            K_p = np.diag([1 / f, 1 / f, 1.0]) @ p.K
+            K_p[:2, 2] += (1 / f - 1) / 2
+            shown = model.silhouette(p, theta, p.mask_small.shape[::-1], K_p) & p.paper_small
+            union = (shown | p.mask_small).sum()
+            total += (shown & p.mask_small).sum() / union if union else 0.0
+        return total
+
+    best = np.zeros(6)
+    step = np.array([max_shift_mm, max_shift_mm, max_angle_deg]) / 2
+    best_score = score(best)
+    for reach in (2, 1, 1):
+        centre = best.copy()
+        grid = np.stack(np.meshgrid(*[np.arange(-reach, reach + 1)] * 3, indexing="ij"), -1).reshape(-1, 3) * step
+        for offset in grid:
+            theta = centre.copy()
+            theta[:3] += offset
+            value = score(theta)
+            if value > best_score:
+                best, best_score = theta, value
+        step = step / 2
+    return best
+
+
+def _fine(model: _PlacementModel, photos: list[_Photo], theta: np.ndarray) -> np.ndarray:
+    """Gauss–Newton over the six parameters and all photos on the point-to-line distances of the
+    outline points to the object's boundary, the matches renewed each round (:data:`SEARCH_PX`)."""
+    theta = theta.astype(np.float64).copy()
+    for reach in SEARCH_PX:
+        matches = [m for m in (_match(model, p, theta, reach) for p in photos) if m is not None]
+        if not matches:
+            break
+        for _ in range(STEPS_PER_ROUND):
+            r, J = _linearise(model, matches, theta)
+            weight = np.minimum(1.0, HUBER_PX / np.maximum(np.abs(r), 1e-9))
+            # priors: the tilts near zero, the scale near one
+            prior_w = np.array([0, 0, 0, 1 / TILT_PRIOR_DEG, 1 / TILT_PRIOR_DEG, 1 / SCALE_PRIOR_PCT]) ** 2
+            A = (J * weight[:, None]).T @ J + np.diag(prior_w) + 1e-9 * np.eye(6)
+            g = (J * weight[:, None]).T @ r + prior_w * theta
+            step = -np.linalg.solve(A, g)
+            theta = theta + step
+            if np.abs(step).max() < 1e-3:
+                break
+    return theta
+
+
+def _match(model: _PlacementModel, photo: _Photo, theta: np.ndarray, reach: float):
+    """The outline points of ``photo`` at ``theta`` that find the object's boundary along their
+    normal within ``reach`` px: (model points (P,3), normals (P,2), boundary points (P,2) px), or
+    None. The boundary is where the difference, coming from the paper outside, first rises above
+    the threshold, placed at sub-pixel where it crosses half of its contrast."""
+    points, normals = model.outline_points(photo, theta)
+    if not len(points):
+        return None
+    uv = model.project(photo, theta, points)
+    offsets = np.arange(-reach, reach + 0.25, 0.5, dtype=np.float32)  # inside (−) to outside (+)
+    xy = uv[:, None, :] + offsets[None, :, None] * normals[:, None, :]  # (P,S,2)
+    maps = xy.astype(np.float32)
+    profile = cv2.remap(photo.difference, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderValue=np.inf)
+    paper = cv2.remap(photo.paper.astype(np.uint8), maps[..., 0], maps[..., 1], cv2.INTER_NEAREST, borderValue=0)
+    T = photo.threshold
+    above = profile > T
+    # from the outside in: the first sample above the threshold
+    from_outside = above[:, ::-1]
+    first = len(offsets) - 1 - np.argmax(from_outside, axis=1)
+    found = from_outside.any(axis=1) & ~above[:, -1]
+    band = 6  # samples (3 px) inside the first one give the object's contrast
+    idx = np.arange(len(offsets))
+    inner = (idx[None, :] <= first[:, None]) & (idx[None, :] >= first[:, None] - band)
+    high = np.where(inner, profile, -np.inf).max(axis=1)
+    outer = idx[None, :] > first[:, None]
+    low = np.where(outer, profile, 0.0).sum(axis=1) / np.maximum(outer.sum(axis=1), 1)  # the paper's level
+    half = (high + low) / 2
+    # walking inwards from the first sample: the first one at or above half the contrast
+    at_half = inner & (profile >= half[:, None])
+    k = np.where(at_half.any(axis=1), len(offsets) - 1 - np.argmax(at_half[:, ::-1], axis=1), first)
+    kk = np.minimum(k + 1, len(offsets) - 1)
+    p_in, p_out = profile[np.arange(len(k)), k], profile[np.arange(len(k)), kk]
+    frac = np.clip((p_in - half) / np.maximum(p_in - p_out, 1e-6), 0.0, 1.0)
+    edge = offsets[k] + 0.5 * frac
+    outside_paper = (paper * (idx[None, :] >= k[:, None])).sum(axis=1) < (idx[None, :] >= k[:, None]).sum(axis=1)
+    ok = found & ~outside_paper & np.isfinite(high) & (high > T)
+    if not ok.any():
+        return None
+    target = uv[ok] + edge[ok, None] * normals[ok]
+    return points[ok], normals[ok], target, photo
+
+
+def _linearise(model: _PlacementModel, matches, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Point-to-line residuals (P,) px of all matches at ``theta`` and their Jacobian (P,6)
+    (central differences of :data:`PARAMETER_STEP`)."""
+    def residuals(th: np.ndarray) -> np.ndarray:
+        return np.concatenate([np.einsum("ij,ij->i", model.project(photo, th, points) - target, normals)
+                               for points, normals, target, photo in matches])
+
+    r = residuals(theta)
+    J = np.empty((len(r), 6))
+    for k in range(6):
+        h = np.zeros(6)
+        h[k] = PARAMETER_STEP[k]
+        J[:, k] = (residuals(theta + h) - residuals(theta - h)) / (2 * h[k])
+    return r, J
