@@ -15,7 +15,9 @@ Reports, each with the file (and line where there is one):
 * units that look wrong: mesh diameters outside 1 mm – 10 m (mm where m is expected and vice versa),
   translations beyond 20 m or inside the object;
 * intrinsics that do not fit the images: principal point outside the image, object centre
-  projected outside the image.
+  projected outside the image;
+* test images that nearly duplicate a training image: the same object posed within a few degrees
+  and a few % of its distance (a warning naming both; the summary counts them).
 
 Errors make training fail or learn nothing; warnings are worth a look. Exit status 1 when there is
 at least one error. Overlays of a sample of frames (label cuboid green, the mesh's control points
@@ -141,6 +143,7 @@ def check_dataset(root: str | Path, layout: str = "auto", out: str | Path | None
     else:
         checker = check_bop(root, report, limits)
     report.residual = residual_summary(checker.residuals)
+    report.duplicates = checker.near_duplicates()
     if out is not None:
         out = Path(out)
         if (out / "report.json").is_file():  # a previous check: replace its overlays, say so

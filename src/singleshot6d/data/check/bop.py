@@ -75,6 +75,13 @@ def _bop_model(checker: _Checker, root: Path, obj_id: int, info: dict, models: d
     return model
 
 
+def _split_side(split: str) -> str:
+    """The side of a BOP split folder for the near-duplicate rule: train* "train", test*/val* "test"."""
+    if split.startswith("train"):
+        return "train"
+    return "test" if split.startswith(("test", "val")) else ""
+
+
 def _check_bop_scene(checker: _Checker, root: Path, scene_dir: Path, info: dict, models: dict) -> None:
     report = checker.report
     gt_path, cam_path = scene_dir / "scene_gt.json", scene_dir / "scene_camera.json"
@@ -113,7 +120,7 @@ def _check_bop_scene(checker: _Checker, root: Path, scene_dir: Path, info: dict,
             continue
         if not checker.camera(K, size, f"{cam_path}, image {key}"):
             continue
-        frame = _Overlay(image_path, f"{split}_{scene_dir.name}")
+        frame = _Overlay(image_path, f"{split}_{scene_dir.name}", split=_split_side(split))
         entries = gts[key]
         if not isinstance(entries, list):
             report.add(ERROR, "malformed-pose", f"{where}: expected a list of objects, got {type(entries).__name__}", gt_path)

@@ -255,6 +255,7 @@ class _Overlay:
     reprojected: list[np.ndarray] = field(default_factory=list)
     mask_paths: list[Path] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
+    split: str = ""  # "train", "test" (test and validation images) or "" (in no list): for near-duplicates
 
 
 class _Checker:
@@ -264,6 +265,7 @@ class _Checker:
         self.frames: list[_Overlay] = []
         self._checked_cameras: set[tuple] = set()
         self.residuals: list[float] = []  # PnP reprojection residual (px) of every labelled annotation
+        self.poses: list[tuple[str, str, str, np.ndarray, np.ndarray]] = []  # (split, object, image, R, t)
 
     def camera(self, K: np.ndarray, size: tuple[int, int], where: str | Path) -> bool:
         """Checks intrinsics against the image size once per distinct (K, size); False when unusable."""
@@ -310,6 +312,8 @@ class _Checker:
                        f"cy {K[1, 2]:.1f}): wrong intrinsics or pose?", where, line)
         reprojected = None
         if R is not None and t[2] > 0:
+            if frame.split:
+                self.poses.append((frame.split, model.name, str(frame.image_path), R, t))
             reprojected = project(model.cp, K, R, t)
             if mask is not None and mask.any():
                 self._mask(model, K, R, t, size, mask, full_mask, where, line)
@@ -370,3 +374,55 @@ class _Checker:
         elif score < self.limits.mask_iou_warning:
             self.report.add(WARNING, "pose-mask",
                             f"the pose matches the mask only roughly: {what} is {score:.2f}", where, line)
+
+    def near_duplicates(self) -> str:
+        """Flags each test image whose object pose nearly repeats that of a training image of the same
+        object (:func:`near_duplicate_twins`): one warning per test image, naming its training twin.
+        Returns the summary line ('' without both training and test poses)."""
+        limits, report = self.limits, self.report
+        flagged: dict[str, str] = {}
+        tested: set[str] = set()
+        for name in dict.fromkeys(p[1] for p in self.poses):
+            train = [p for p in self.poses if p[1] == name and p[0] == "train"]
+            test = [p for p in self.poses if p[1] == name and p[0] == "test"]
+            if not train or not test:
+                continue
+            tested.update(p[2] for p in test)
+            twins, angles, shifts = near_duplicate_twins(
+                np.stack([p[3] for p in test]), np.stack([p[4] for p in test]),
+                np.stack([p[3] for p in train]), np.stack([p[4] for p in train]),
+                limits.duplicate_angle_deg, limits.duplicate_translation)
+            for k in np.flatnonzero(twins >= 0):
+                image = test[k][2]
+                if image in flagged:
+                    continue
+                twin = train[twins[k]][2]
+                flagged[image] = twin
+                report.add(WARNING, "near-duplicate",
+                           f"nearly duplicates the training image {twin}: {name!r} is posed within "
+                           f"{angles[k]:.1f}° and {100 * shifts[k]:.1f} % of its distance (limits "
+                           f"{limits.duplicate_angle_deg:g}°, {100 * limits.duplicate_translation:g} %), so it "
+                           "tests little that training has not seen", image)
+        if not tested:
+            return ""
+        return (f"{len(flagged)} of {len(tested)} test image(s) nearly duplicate a training image (pose within "
+                f"{limits.duplicate_angle_deg:g}° and {100 * limits.duplicate_translation:g} % of the distance)")
+
+
+def near_duplicate_twins(R_test: np.ndarray, t_test: np.ndarray, R_train: np.ndarray, t_train: np.ndarray,
+                         angle_deg: float, translation: float, block: int = 1024):
+    """For each test pose (R (n,3,3), t (n,3) m), the nearest training pose (by rotation) within
+    ``angle_deg`` and ``translation`` × distance (:func:`pose_distances`): ``(twin (n,) index, −1
+    where none, angle_deg (n,), shift (n,))``. Vectorised in blocks of ``block`` test poses."""
+    n = len(R_test)
+    twins, angles, shifts = np.full(n, -1), np.full(n, np.inf), np.full(n, np.inf)
+    for start in range(0, n, block):
+        angle, shift = pose_distances(R_test[start:start + block], t_test[start:start + block], R_train, t_train)
+        close = (angle <= angle_deg) & (shift <= translation)
+        best = np.where(close, angle, np.inf).argmin(axis=1)
+        rows = np.arange(len(best))
+        hit = close[rows, best]
+        twins[start:start + block] = np.where(hit, best, -1)
+        angles[start:start + block] = angle[rows, best]
+        shifts[start:start + block] = shift[rows, best]
+    return twins, angles, shifts

@@ -60,9 +60,10 @@ def check_linemod(root: Path, report: CheckReport, limits: CheckLimits, K: np.nd
     for name in names:
         occlusion = _list_entries(report, lroot, name, OCCLUSION_LIST)
         excluded = {p.resolve() for p in occlusion}
-        images = [p for p in _linemod_images(report, lroot, name, occlusion) if p.resolve() not in excluded]
+        images, splits = _linemod_images(report, lroot, name, occlusion)
+        images = [p for p in images if p.resolve() not in excluded]
         for image_path in tqdm(images, desc=f"check {name}", unit="img", leave=False):
-            _check_linemod_frame(checker, lroot, name, image_path, models[name], K)
+            _check_linemod_frame(checker, lroot, name, image_path, models[name], K, splits.get(image_path.resolve(), ""))
         if occlusion:
             classes = _stored_classes(lroot, names)
             for image_path in tqdm(occlusion, desc=f"check {name} occlusion", unit="img", leave=False):
@@ -108,11 +109,14 @@ def _list_entries(report: CheckReport, lroot: Path, name: str, split: str, requi
     return entries
 
 
-def _linemod_images(report: CheckReport, lroot: Path, name: str, other_lists: list[Path]) -> list[Path]:
+def _linemod_images(report: CheckReport, lroot: Path, name: str, other_lists: list[Path]) -> tuple[list[Path], dict]:
     """Images of train.txt/test.txt and the images of JPEGImages/ in no list (``other_lists``: the
-    entries of the other list files); a warning counts the latter."""
+    entries of the other list files), a warning counting the latter; and the split ("train" or
+    "test") of each listed image by resolved path (an image in both lists: "test")."""
     folder = lroot / name
-    listed = [p for split in ("train", "test") for p in _list_entries(report, lroot, name, split, required=True)]
+    entries = {split: _list_entries(report, lroot, name, split, required=True) for split in ("train", "test")}
+    listed = entries["train"] + entries["test"]
+    splits = {p.resolve(): split for split, paths in entries.items() for p in paths}
     on_disk = sorted(p for p in (folder / "JPEGImages").glob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
     seen = {p.resolve() for p in listed + other_lists}
     unlisted = [p for p in on_disk if p.resolve() not in seen]
@@ -124,7 +128,7 @@ def _linemod_images(report: CheckReport, lroot: Path, name: str, other_lists: li
     orphans = sorted(p.name for p in labels_dir.glob("*.txt") if p.stem not in stems) if labels_dir.is_dir() else []
     if orphans:
         report.add(WARNING, "orphan-label", f"{len(orphans)} label file(s) without an image (first: {orphans[0]})", labels_dir)
-    return list(dict.fromkeys(listed + unlisted))
+    return list(dict.fromkeys(listed + unlisted)), splits
 
 
 def _check_occlusion_frame(checker: _Checker, image_path: Path, models: dict[str, _Model | None],
@@ -140,7 +144,7 @@ def _check_occlusion_frame(checker: _Checker, image_path: Path, models: dict[str
     size = (image.shape[1], image.shape[0])
     if not checker.camera(K, size, f"camera from {report.camera}"):
         return
-    frame = _Overlay(image_path, f"{image_path.parent.parent.name}_occlusion")
+    frame = _Overlay(image_path, f"{image_path.parent.parent.name}_occlusion", split="test")
     for line, row in rows:
         cls = int(row[0])
         name = classes.get(cls)
@@ -159,10 +163,10 @@ def _check_occlusion_frame(checker: _Checker, image_path: Path, models: dict[str
 
 
 def _check_linemod_frame(checker: _Checker, lroot: Path, name: str, image_path: Path, model: _Model | None,
-                         K: np.ndarray) -> None:
+                         K: np.ndarray, split: str = "") -> None:
     report = checker.report
     report.frames += 1
-    frame = _Overlay(image_path, name)
+    frame = _Overlay(image_path, name, split=split)
     image = _check_image_file(report, image_path)
     if image is not None:
         size = (image.shape[1], image.shape[0])

@@ -47,6 +47,7 @@ class CheckReport:
     camera: str = ""  # where the LINEMOD layout's intrinsics came from
     replaced: str = ""  # note when an earlier report in the output folder was replaced
     residual: str = ""  # the PnP reprojection-residual statistic of the labels (checks.residual_summary)
+    duplicates: str = ""  # how many test images nearly duplicate a training image (_Checker.near_duplicates)
 
     def add(self, severity: str, code: str, message: str, path: str | Path = "", line: int | None = None) -> None:
         self.findings.append(Finding(severity, code, message, str(path), line))
@@ -91,6 +92,8 @@ class CheckReport:
             lines.append(f"  intrinsics: {self.camera}")
         if self.residual:
             lines.append(f"  reprojection residual: {self.residual}")
+        if self.duplicates:
+            lines.append(f"  near-duplicates: {self.duplicates}")
         for title, severity in (("errors", ERROR), ("warnings", WARNING)):
             counts = self.codes(severity)
             detail = ", ".join(f"{c} {n}" for c, n in sorted(counts.items()))
@@ -108,7 +111,8 @@ class CheckReport:
         out.mkdir(parents=True, exist_ok=True)
         (out / "report.txt").write_text(self.format(max_per_code=10**9) + "\n")
         data = {"root": self.root, "layout": self.layout, "frames": self.frames, "annotations": self.annotations,
-                "objects": self.objects, "ok": self.ok, "residual": self.residual, "findings": [asdict(f) for f in self.findings]}
+                "objects": self.objects, "ok": self.ok, "residual": self.residual,
+                "duplicates": self.duplicates, "findings": [asdict(f) for f in self.findings]}
         (out / "report.json").write_text(json.dumps(data, indent=1))
 
 
@@ -126,3 +130,5 @@ class CheckLimits:
     diameter_m: tuple[float, float] = PLAUSIBLE_DIAMETER_M
     range_tolerance_px: float = 2.0  # label x_range / y_range against the box of the 8 corners
     origin_offset: float = 0.5  # model origin farther than this × diameter from the box centre
+    duplicate_angle_deg: float = 5.0  # a test pose this close to a training pose (rotation) …
+    duplicate_translation: float = 0.05  # … and this close (fraction of the distance) nearly duplicates it

@@ -74,13 +74,15 @@ def check_records(splits: list[SplitRecords], objects: dict[int, ObjectModel], m
                            source)
         fresh = [r for r in s.records if id(r) not in seen]
         seen.update(id(r) for r in fresh)
-        _check_split(checker, fresh, models, camera)
+        _check_split(checker, fresh, models, camera, "train" if s.which == "train" else "test")
     report.residual = residual_summary(checker.residuals)
+    report.duplicates = checker.near_duplicates()
     return report
 
 
 def _check_split(checker: _Checker, records: list[FrameRecord], models: dict[int, _Model],
-                 camera: Camera | None) -> None:
+                 camera: Camera | None, side: str) -> None:
+    """The checks of one split's records; ``side`` ("train" or "test") for the near-duplicate rule."""
     report, limits = checker.report, checker.limits
     labelled = []  # (record, object) of the LINEMOD labels whose pose comes from PnP
     for record in records:
@@ -105,7 +107,7 @@ def _check_split(checker: _Checker, records: list[FrameRecord], models: dict[int
                 else:
                     labelled.append((record, obj))
             elif obj.R is not None:
-                checker.annotation(_Overlay(path, ""), models[obj.cls], record.K, record.size, where, line,
+                checker.annotation(_Overlay(path, "", split=side), models[obj.cls], record.K, record.size, where, line,
                                    R=obj.R, t=obj.t)
     if not labelled:
         return
@@ -124,7 +126,7 @@ def _check_split(checker: _Checker, records: list[FrameRecord], models: dict[int
                 checker.residuals.append(residual)
                 continue
             searches += 1
-        checker.annotation(_Overlay(Path(record.image_path), model.name), model, record.K, record.size, where,
+        checker.annotation(_Overlay(Path(record.image_path), model.name, split=side), model, record.K, record.size, where,
                            line, points=obj.points, pose=pose)
         if R is not None and not misfit:
             obj.R, obj.t = R, t  # the reader's PnP, done: FrameRecord.load uses it
@@ -136,13 +138,14 @@ def _check_split(checker: _Checker, records: list[FrameRecord], models: dict[int
 
 
 def enforce(report: CheckReport, mode: str, hint: str = "") -> None:
-    """Log the check's summary (frames, labels, the reprojection residual); ``strict``: raise
+    """Log the check's summary (frames, labels, the reprojection residual, the near-duplicates); ``strict``: raise
     :class:`DataCheckError` listing the errors when there is one; ``warn``: log them and go on."""
     if mode not in VALIDATE_MODES:
         raise ValueError(f"data.validate must be one of {'|'.join(VALIDATE_MODES)}, got {mode!r}")
     residual = f"; reprojection residual {report.residual}" if report.residual else ""
-    log.info("data check (data.validate=%s): %d image(s), %d annotation(s), %d error(s), %d warning(s)%s",
-             mode, report.frames, report.annotations, len(report.errors), len(report.warnings), residual)
+    duplicates = f"; near-duplicates: {report.duplicates}" if report.duplicates else ""
+    log.info("data check (data.validate=%s): %d image(s), %d annotation(s), %d error(s), %d warning(s)%s%s",
+             mode, report.frames, report.annotations, len(report.errors), len(report.warnings), residual, duplicates)
     problems = _lines(report)
     if report.errors and mode == "strict":
         raise DataCheckError(
