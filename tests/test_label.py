@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from singleshot6d.capture.board import PAPER_MM, BoardSpec, Placement
+from singleshot6d.capture.board import PAPER_MM, BoardSpec, Placement, page_image
 from singleshot6d.capture.render import object_pose, render_view
 from singleshot6d.core.camera import load_camera
 from singleshot6d.data.check import check_dataset
@@ -66,7 +66,7 @@ def render_photos(folder: Path, count: int, spec: BoardSpec, seed: int = 0, K: n
     """``count`` JPEG photos ``photo_00.jpg``… around the box; returns the true object poses."""
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
-    page = spec.pattern_image(DPI) if with_board else np.full_like(spec.pattern_image(DPI), 200)
+    page = page_image(spec, DPI) if with_board else np.full_like(spec.pattern_image(DPI), 200)
     mesh = RenderMesh.from_mesh(box_mesh())
     poses = []
     for i in range(count):
@@ -282,3 +282,32 @@ def test_the_next_command_trains_with_the_board_replaced_by_other_backgrounds(ca
     GlobalHydra.instance().clear()
     assert cfg.data.augment.enabled and cfg.data.augment.background_prob == 1.0
     assert cfg.data.layout == "linemod" and not cfg.data.allow_missing_masks
+
+
+def test_a_misplaced_object_is_refined_and_a_board_printed_at_95_percent_is_named(capture, tmp_path, capsys):
+    base, poses = capture
+    spec = board_spec()
+    off = Placement(rotation_matrix(np.array([0.0, 0.0, 1.0]), np.radians(8.0)) @ spec.placement.R,
+                    spec.placement.t + np.array([0.008, -0.006, 0.0]))
+    BoardSpec(**{**vars(spec), "placement": off}).save(tmp_path / "off.json")  # 10 mm, 8° from where it stands
+    args = [base / "photos", "--mesh", base / "box.ply", "--camera", base / "camera.json"]
+    code, _ = console([*args, "--board", tmp_path / "off.json", "--out", tmp_path / "data" / "widget"], capsys)
+    assert code == 0
+    report = json.loads((tmp_path / "data" / "widget" / "label_report.json").read_text())
+    refinement = report["refinement"]
+    assert np.allclose(refinement["shift_mm"], [-8.0, 6.0], atol=0.5) and abs(refinement["yaw_deg"] + 8.0) < 0.5
+    errors = label_errors(tmp_path / "data", "widget", poses, K_TRUE)
+    assert np.median(errors) < 1.0 and errors.max() < 2.0, errors
+
+    printed = spec.scaled(0.95)
+    truth = render_photos(tmp_path / "small", 8, printed, seed=4)
+    small = [tmp_path / "small", "--mesh", base / "box.ply", "--camera", base / "camera.json", "--board",
+             base / "board.json"]
+    code, stderr = console([*small, "--out", tmp_path / "o95" / "widget"], capsys)
+    assert code == 1 and stderr.startswith(f"error: {base / 'board.json'}: the board looks printed at 9"), stderr
+    suggested = float(stderr.split("--board-scale ")[1])
+    assert abs(suggested - 0.95) <= 0.02 and not (tmp_path / "o95").exists(), stderr
+    code, _ = console([*small, "--board-scale", "0.95", "--out", tmp_path / "ok95" / "widget"], capsys)
+    assert code == 0
+    errors = label_errors(tmp_path / "ok95", "widget", truth, K_TRUE)
+    assert np.median(errors) < 1.0 and errors.max() < 2.0, errors

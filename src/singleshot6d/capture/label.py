@@ -28,24 +28,30 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from singleshot6d.capture.board import BoardSpec
+from singleshot6d.capture.board import BoardSpec, Placement, page_image, read_mesh
 from singleshot6d.capture.calibrate import DISTORTION_MODELS, calibrated_camera, given_camera
 from singleshot6d.capture.dataset import CAMERA_FILE, LabelledPhoto, frame_stem, write_linemod
 from singleshot6d.capture.detect import (BoardDetector, Corners, DetectLimits, board_pose, board_centre,
                                          corner_problem, other_dictionary, pose_problem, view_angle_deg)
 from singleshot6d.capture.photos import VIDEO_EVERY, Photo, read_photos
+from singleshot6d.capture.refine import refine_placement
 from singleshot6d.capture.render import object_pose
 from singleshot6d.capture.sheet import Tile, write_sheets
+from singleshot6d.capture.split import split_near_duplicates
 from singleshot6d.core.errors import InputError, run_tool
 from singleshot6d.data.check import check_dataset
-from singleshot6d.data.check.checks import diameter_problem
-from singleshot6d.data.check.report import CheckLimits
-from singleshot6d.geometry import Mesh, control_points, diameter, load_mesh, project
+from singleshot6d.geometry import Mesh, control_points, load_mesh, project
 
 REPORT_FILE = "label_report.json"
 REPORT_FORMAT = "singleshot6d-label-report/1"
 #: The fewest labelled photos a dataset is written with (one to train on, one to test on).
 MIN_LABELLED = 2
+#: The page the refinement compares the photos with is drawn at this resolution (dots per inch).
+REFINE_DPI = 150.0
+#: A print scale estimated this far from the one given (as a fraction) is an error.
+PRINT_SCALE_TOLERANCE = 0.03
+#: A photo whose mesh outline stays this far (px, mean) off the object after the refinement is flagged.
+SILHOUETTE_WARNING_PX = 3.0
 
 
 @dataclass
@@ -63,27 +69,21 @@ class PhotoResult:
     sharpness: float | None = None
     view_angle_deg: float | None = None
     rms_px: float | None = None
+    silhouette_px: float | None = None  # the mesh's outline off the object after the refinement
     pose: dict = field(default_factory=dict)  # board and object camera poses (R row-major, t m)
 
 
 # ------------------------------------------------------------------------------------------ inputs
-def read_mesh(path: Path, scale: float) -> Mesh:
-    """The mesh in metres; InputError naming the file for a wrong unit (the dataset checker's rule) or
-    a mesh without faces."""
-    if not path.is_file():
-        raise InputError(f"{path}: no such mesh file")
-    try:
-        with warnings.catch_warnings():  # the unit is checked below, with the checker's rule
-            warnings.simplefilter("ignore")
-            mesh = load_mesh(path, scale)
-    except ValueError as error:
-        raise InputError(str(error)) from None
-    problem = diameter_problem(diameter(mesh.vertices), CheckLimits(), "metres")
-    if problem:
-        raise InputError(f"{path}: {problem}; give --mesh-scale, the factor to metres (0.001 for millimetres)")
-    if len(mesh.faces) == 0:
-        raise InputError(f"{path}: the mesh has no faces (a point cloud); labels need a triangle mesh")
-    return mesh
+def read_object_mesh(name: str, scale: float) -> Mesh:
+    """The object's mesh in metres (:func:`~singleshot6d.capture.board.read_mesh`: a file or a built-in
+    object, one-line errors for a wrong unit or no faces), a file's with its own vertex colours only:
+    training bakes colours from the photos into a mesh without."""
+    mesh = read_mesh(name, scale)
+    if not Path(name).is_file():
+        return mesh
+    with warnings.catch_warnings():  # read_mesh has checked the size
+        warnings.simplefilter("ignore")
+        return load_mesh(name, scale)
 
 
 def check_output(out: Path, overwrite: bool) -> None:
@@ -103,6 +103,25 @@ def check_output(out: Path, overwrite: bool) -> None:
                          "--overwrite replaces datasets only: choose another folder")
 
 
+def check_arguments(args: argparse.Namespace) -> None:
+    if args.every is not None and args.every < 1:
+        raise InputError(f"--every {args.every}: must be 1 or more")
+    if not 0 < args.test_fraction < 1:
+        raise InputError(f"--test-fraction {args.test_fraction}: must lie between 0 and 1")
+    if not args.board_scale > 0:
+        raise InputError(f"--board-scale {args.board_scale}: must be a positive factor (0.95: printed at 95 %)")
+    check_output(Path(args.out), args.overwrite)
+
+
+def load_board(board_file: Path, board_scale: float) -> BoardSpec:
+    """board.json at the scale it was printed at; InputError naming it when it places no object."""
+    spec = BoardSpec.load(board_file)
+    if spec.placement is None:
+        raise InputError(f"{board_file}: has no placement of the object (write the board with: singleshot6d board "
+                         "--mesh MESH --out DIR)")
+    return spec if board_scale == 1.0 else spec.scaled(board_scale)
+
+
 # -------------------------------------------------------------------------------------- labelling
 def board_missing_error(source: Path, photos: list[Photo], spec: BoardSpec, board_file: Path) -> InputError:
     """The error for photos none of which shows the board, with the dictionary found instead if any."""
@@ -117,46 +136,11 @@ def board_missing_error(source: Path, photos: list[Photo], spec: BoardSpec, boar
                       f"squares) is in none of the {len(photos)} photos; the whole page must be in view, sharp")
 
 
-def block_split(count: int, test_fraction: float, blocks: int = 5) -> tuple[list[int], list[int]]:
-    """(train, test) indices of ``count`` photos in capture order: the capture cut into ``blocks`` runs
-    and the last photos of each run tested (``test_fraction`` of all, at least one), so that
-    neighbouring photos and frames mostly fall on one side."""
-    n_test = int(min(count - 1, max(1, round(test_fraction * count))))
-    k = min(blocks, n_test)
-    block = np.arange(count) * k // count
-    test = []
-    for b in range(k):
-        members = np.flatnonzero(block == b)
-        share = n_test // k + (1 if b < n_test % k else 0)
-        test += members[len(members) - share:].tolist()
-    return [i for i in range(count) if i not in set(test)], sorted(test)
-
-
-def label(args: argparse.Namespace) -> int:
-    """Run the labeller on parsed arguments (:func:`main`); returns the exit status."""
-    source, out, board_file = Path(args.source), Path(args.out), Path(args.board)
-    if args.every is not None and args.every < 1:
-        raise InputError(f"--every {args.every}: must be 1 or more")
-    if not 0 < args.test_fraction < 1:
-        raise InputError(f"--test-fraction {args.test_fraction}: must lie between 0 and 1")
-    if not args.board_scale > 0:
-        raise InputError(f"--board-scale {args.board_scale}: must be a positive factor (0.95: printed at 95 %)")
-    name = out.resolve().name
-    check_output(out, args.overwrite)
-    spec = BoardSpec.load(board_file)
-    if spec.placement is None:
-        raise InputError(f"{board_file}: has no placement of the object (write the board with: singleshot6d board "
-                         "--mesh MESH --out DIR)")
-    if args.board_scale != 1.0:
-        spec = spec.scaled(args.board_scale)
-    mesh = read_mesh(Path(args.mesh), args.mesh_scale)
-    photos, step = read_photos(source, args.every)
-    limits = DetectLimits(min_corners=args.min_corners, max_rms_px=args.max_rms)
-
-    detector = BoardDetector(spec)
-    results = [PhotoResult(p.name, p.order) for p in photos]
-    found: dict[int, Corners] = {}
-    size = None
+def detect_all(photos: list[Photo], detector: BoardDetector, limits: DetectLimits,
+               results: list[PhotoResult]) -> tuple[dict[int, Corners], tuple[int, int] | None]:
+    """The corners of every readable photo of the first one's size (index → corners, where any were
+    found) and that size; each photo's problem goes into its result."""
+    found, size = {}, None
     for k, photo in enumerate(photos):
         if photo.rgb is None:
             results[k].reason = photo.problem
@@ -172,6 +156,53 @@ def label(args: argparse.Namespace) -> int:
         results[k].reason = corner_problem(corners, limits)
         if len(corners.ids):
             found[k] = corners
+    return found, size
+
+
+def refine(args: argparse.Namespace, spec: BoardSpec, board_file: Path, mesh: Mesh, images: list[np.ndarray],
+           board_poses: list[tuple[np.ndarray, np.ndarray]], K: np.ndarray) -> tuple[Placement, dict, list[str]]:
+    """The object's placement on the board refined from the photos (:func:`refine_placement`): the
+    placement, its report entry and notes to print. A board printed at another scale than
+    ``--board-scale`` is an InputError naming board.json, the scale and the fix; within
+    :data:`PRINT_SCALE_TOLERANCE` the scale is taken as given (the object's size against the board
+    measures it less precisely than the board's corners do)."""
+    if args.no_refine:
+        return spec.placement, {"run": False}, []
+    fit = refine_placement(images, board_poses, K, spec, mesh, page=page_image(spec, REFINE_DPI), dpi=REFINE_DPI)
+    scale = fit.print_scale * args.board_scale
+    if abs(fit.print_scale - 1.0) > PRINT_SCALE_TOLERANCE:
+        raise InputError(f"{board_file}: the board looks printed at {scale:.0%} of its size (the object looks "
+                         f"{1 / fit.print_scale:.2f} times its size against it): reprint board.pdf at 100 % (actual "
+                         f"size; its ruler must measure 100 mm), or pass --board-scale {scale:.2f}")
+    t = fit.placement.t
+    placement = Placement(fit.placement.R, np.array([t[0] / fit.print_scale, t[1] / fit.print_scale, t[2]]))
+    after, before = fit.residual_px, fit.residual_before_px
+    entry = {"run": True, "shift_mm": fit.shift_mm.tolist(), "yaw_deg": fit.yaw_deg, "tilt_deg": fit.tilt_deg.tolist(),
+             "print_scale": scale, "silhouette_px_before": float(np.nanmedian(before)),
+             "silhouette_px_after": float(np.nanmedian(after))}
+    notes = [f"placement: refined by {fit.shift_mm[0]:+.1f}, {fit.shift_mm[1]:+.1f} mm, yaw {fit.yaw_deg:+.1f}°, tilt "
+             f"{fit.tilt_deg[0]:+.1f}°, {fit.tilt_deg[1]:+.1f}°; print scale {scale:.1%}; outline off by "
+             f"{entry['silhouette_px_before']:.2f} px before, {entry['silhouette_px_after']:.2f} px after (median)"]
+    off = int(np.sum(after > SILHOUETTE_WARNING_PX))
+    if off:
+        notes.append(f"warning: in {off} photo(s) the mesh's outline stays more than {SILHOUETTE_WARNING_PX:g} px off "
+                     "the object (did it move, or is it hidden?): look at them on the contact sheet")
+    entry["silhouette_px"] = after.tolist()
+    return placement, entry, notes
+
+
+def label(args: argparse.Namespace) -> int:
+    """Run the labeller on parsed arguments (:func:`main`); returns the exit status."""
+    check_arguments(args)
+    source, out, board_file = Path(args.source), Path(args.out), Path(args.board)
+    name = out.resolve().name
+    spec = load_board(board_file, args.board_scale)
+    mesh = read_object_mesh(args.mesh, args.mesh_scale)
+    photos, step = read_photos(source, args.every)
+    limits = DetectLimits(min_corners=args.min_corners, max_rms_px=args.max_rms)
+    detector = BoardDetector(spec)
+    results = [PhotoResult(p.name, p.order) for p in photos]
+    found, size = detect_all(photos, detector, limits, results)
     if not found:
         raise board_missing_error(source, photos, spec, board_file)
     usable = [k for k in found if not results[k].reason]
@@ -185,9 +216,7 @@ def label(args: argparse.Namespace) -> int:
             results[usable[i]].reason = "its corners do not fit the calibration of the other photos (a bent page?)"
     K, dist = camera.K, camera.dist
 
-    labelled: list[int] = []
-    poses = {}
-    cp = control_points(mesh.vertices)
+    board_poses = {}
     for k in usable:
         if results[k].reason:
             continue
@@ -195,52 +224,71 @@ def label(args: argparse.Namespace) -> int:
         results[k].rms_px = round(rms, 4)
         results[k].view_angle_deg = round(view_angle_deg(R_cb, t_cb, board_centre(spec)), 2)
         results[k].reason = pose_problem(R_cb, t_cb, rms, spec, limits)
-        if results[k].reason:
-            continue
-        R, t = object_pose(spec.placement, R_cb, t_cb)
-        centre = project(cp[:1], K, R, t)[0]
-        if t[2] <= 0 or not (0 <= centre[0] < size[0] and 0 <= centre[1] < size[1]):
-            results[k].reason = "the object's centre is outside the photo"
-            continue
-        poses[k] = (R_cb, t_cb, R, t)
-        labelled.append(k)
+        if not results[k].reason:
+            board_poses[k] = (R_cb, t_cb)
     _print_rejections(photos, results)
-    if len(labelled) < MIN_LABELLED:
-        raise InputError(f"{source}: only {len(labelled)} of {len(photos)} photos could be labelled (at least "
+    if len(board_poses) < MIN_LABELLED:
+        raise InputError(f"{source}: only {len(board_poses)} of {len(photos)} photos could be labelled (at least "
                          f"{MIN_LABELLED} needed); the reasons are listed above")
-
-    train, test = block_split(len(labelled), args.test_fraction)
-    split = {i: "train" for i in train} | {i: "test" for i in test}
     undistort = bool(np.any(dist != 0))
+    images = {k: cv2.undistort(photos[k].rgb, K, dist) if undistort else photos[k].rgb for k in board_poses}
+    placement, refinement, notes = refine(args, spec, board_file, mesh, list(images.values()),
+                                          list(board_poses.values()), K)
+    silhouettes = dict(zip(board_poses, refinement.pop("silhouette_px", [])))
+
+    labelled, poses = [], []
+    for k in board_poses:
+        R, t = object_pose(placement, *board_poses[k])
+        centre = K @ t
+        if t[2] <= 0 or not (0 <= centre[0] / centre[2] < size[0] and 0 <= centre[1] / centre[2] < size[1]):
+            results[k].reason = "the object's centre is outside the photo"
+            print(f"  {results[k].name}: {results[k].reason}")
+            continue
+        labelled.append(k)
+        poses.append((R, t))
+    if len(labelled) < MIN_LABELLED:
+        raise InputError(f"{source}: the object is in only {len(labelled)} of the photos (at least {MIN_LABELLED} "
+                         "needed)")
+    train, test = split_near_duplicates(poses, [photos[k].order for k in labelled], args.test_fraction, seed=0)
+    kept = sorted(train + test)
+    split = {i: "train" for i in train} | {i: "test" for i in test}
     written = []
     for i, k in enumerate(labelled):
-        R_cb, t_cb, R, t = poses[k]
-        rgb = cv2.undistort(photos[k].rgb, K, dist) if undistort else photos[k].rgb
-        written.append(LabelledPhoto(rgb, R, t))
+        (R_cb, t_cb), (R, t) = board_poses[k], poses[i]
         results[k].status, results[k].reason = "labelled", ""
-        results[k].frame, results[k].split = frame_stem(i), split[i]
         results[k].pose = {"board_R": R_cb.ravel().tolist(), "board_t": t_cb.tolist(),
                            "object_R": R.ravel().tolist(), "object_t": t.tolist()}
+        if np.isfinite(silhouettes.get(k, np.nan)):
+            results[k].silhouette_px = round(float(silhouettes[k]), 3)
+        if i not in split:
+            results[k].reason = "a near-duplicate of the test photos: in neither train.txt nor test.txt, not written"
+            continue
+        results[k].frame, results[k].split = frame_stem(len(written)), split[i]
+        written.append(LabelledPhoto(images[k], R, t))
+    frames = {i: n for n, i in enumerate(kept)}
+    train, test = [frames[i] for i in train], [frames[i] for i in test]
 
     report = {
         "format": REPORT_FORMAT, "source": str(source), "every": step, "board": str(board_file),
         "board_scale": args.board_scale, "mesh": str(args.mesh), "mesh_scale": args.mesh_scale,
-        "object": name, "image_size": list(size), "camera": camera.report,
-        "undistorted": undistort,
-        "placement": {**spec.placement.to_dict(), "source": f"{board_file} (as printed, not refined)"},
-        "split": {"method": "runs of the capture order", "test_fraction": args.test_fraction,
-                  "train": len(train), "test": len(test)},
+        "object": name, "image_size": list(size), "camera": camera.report, "undistorted": undistort,
+        "placement": placement.to_dict(), "refinement": refinement,
+        "split": {"method": "near-duplicates on one side", "test_fraction": args.test_fraction,
+                  "train": len(train), "test": len(test), "left_out": len(labelled) - len(kept)},
         "labelled": len(labelled), "rejected": len(photos) - len(labelled),
         "photos": [vars(r) for r in results],
     }
     list_prefix = f"{out.resolve().parent.name}/{name}"
+    names = [photos[labelled[i]].name for i in kept]
     _write_atomically(out, lambda folder: _write(folder, name, list_prefix, written, mesh, K, dist, train, test,
-                                                 report, [photos[k].name for k in labelled]))
+                                                 report, names))
 
     print(f"camera: {_camera_line(camera.report)}")
-    for note in camera.notes:
+    for note in camera.notes + notes:
         print(note)
-    print(f"labelled {len(labelled)} of {len(photos)} photos: {len(train)} train, {len(test)} test -> {out}")
+    print(f"labelled {len(labelled)} of {len(photos)} photos: {len(train)} train, {len(test)} test"
+          + (f", {len(labelled) - len(kept)} left out (near-duplicates of the test photos)" if len(kept) < len(labelled)
+             else "") + f" -> {out}")
     check = check_dataset(out, "linemod", K=K)
     print(check.format())
     report["check"] = {"ok": check.ok, "errors": [str(f) for f in check.errors],
@@ -324,6 +372,8 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"fewest board corners a photo needs (default {DetectLimits.min_corners})")
     parser.add_argument("--max-rms", type=float, default=DetectLimits.max_rms_px,
                         help=f"largest reprojection RMS of the board's corners, px (default {DetectLimits.max_rms_px})")
+    parser.add_argument("--no-refine", action="store_true", help="take the object's placement as board.json "
+                        "gives it (no refinement from the photos, no print-scale check)")
     parser.add_argument("--overwrite", action="store_true", help="replace a dataset already in --out")
     return label(parser.parse_args(argv))
 
