@@ -19,7 +19,8 @@ DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 SHELL_BLOCKS = {"bash", "sh", "shell", "console"}
 HYDRA_SCRIPTS = {"train.py", "eval.py", "predict.py"}
 HYDRA_COMMANDS = {"train", "eval", "predict"}
-TOOL_COMMANDS = {"export": "singleshot6d.predict.export", "check": "singleshot6d.data.check"}
+TOOL_COMMANDS = {"export": "singleshot6d.predict.export", "check": "singleshot6d.data.check",
+                 "board": "singleshot6d.capture.board", "label": "singleshot6d.capture.label"}
 #: commands of other programs, not checked here: the install steps, the tests, W&B and TensorBoard
 OTHER_PROGRAMS = {"pip", ".", "source", "rm", "wandb", "tensorboard", "git", "cd"}
 OTHER_MODULES = {"venv", "pytest", "pip"}

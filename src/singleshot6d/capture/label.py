@@ -1,11 +1,13 @@
 """6D labels from photos (or a video) of the object standing on its printed board: the board's ChArUco
 corners give the camera (calibrated from the same photos unless one is given) and each photo's board
-pose; the board pose composed with the object's placement on the board (board.json) is the object's
-pose. The result is one object folder of the LINEMOD layout, checked, ready to train on.
+pose; the board pose composed with the object's placement on the board (board.json, refined from the
+photos: :mod:`singleshot6d.capture.refine`) is the object's pose. The result is one object folder of
+the LINEMOD layout, split with near-duplicates on one side (:mod:`singleshot6d.capture.split`),
+checked, ready to train on.
 
 ``singleshot6d label PHOTOS_OR_VIDEO --board board/board.json --mesh widget.ply [--mesh-scale 0.001]
 --out data/widget [--camera camera.json] [--every N] [--test-fraction 0.2] [--board-scale 1.0]
-[--overwrite]`` (= ``python -m singleshot6d.capture.label``).
+[--no-refine] [--overwrite]`` (= ``python -m singleshot6d.capture.label``).
 
 ``--out`` names the object's folder: its last part is the object's name and its parent the LINEMOD
 root (``--out data/widget``: ``data.root=data object.name=widget``). The folder gets the LINEMOD files
@@ -353,7 +355,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="singleshot6d label", description=__doc__.split("\n\n")[0])
     parser.add_argument("source", help="a folder of photos (.jpg/.png, in capture order by name) or a video file")
     parser.add_argument("--board", required=True, help="the board.json written with the printed board")
-    parser.add_argument("--mesh", required=True, help="the object's mesh (PLY/OBJ/STL)")
+    parser.add_argument("--mesh", required=True, help="the object's mesh (PLY/OBJ/STL, or a built-in "
+                        "object name), as given to singleshot6d board")
     parser.add_argument("--mesh-scale", type=float, default=1.0, help="factor of the mesh's unit to metres "
                         "(0.001 for millimetres; default 1)")
     parser.add_argument("--out", required=True, help="the object's folder to write: its name is the object's, "
