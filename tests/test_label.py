@@ -255,9 +255,11 @@ def test_too_few_corners_too_blurred_too_oblique_and_a_poor_fit_are_reasons():
     from singleshot6d.capture.detect import Corners, DetectLimits, corner_problem, pose_problem
 
     limits = DetectLimits()
-    few = Corners(np.arange(4), np.zeros((4, 2)), 3, 1.0)
+    few = Corners(np.arange(4), np.zeros((4, 2)), 3, 1.0, 1.0)
     assert corner_problem(few, limits).startswith("too few corners: 4 found, at least 10 needed")
-    blurred = Corners(np.arange(20), np.zeros((20, 2)), 12, 0.1)
+    line = Corners(np.arange(12), np.zeros((12, 2)), 8, 1.0, 0.0)
+    assert "lie along one line" in corner_problem(line, limits)
+    blurred = Corners(np.arange(20), np.zeros((20, 2)), 12, 0.1, 2.0)
     assert corner_problem(blurred, limits).startswith("too blurred: sharpness 0.100")
     spec = board_spec()
     R, t = camera_pose(10.0, 0.0, 0.5, 0.0)  # 10° above the board: 80° from its normal

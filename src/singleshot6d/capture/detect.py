@@ -17,11 +17,13 @@ from singleshot6d.capture.board import BoardSpec
 
 @dataclass(frozen=True)
 class DetectLimits:
-    """When a photo is rejected: fewer than ``min_corners`` ChArUco corners; the view ray at more than
+    """When a photo is rejected: fewer than ``min_corners`` ChArUco corners, or corners spread less
+    than ``min_width_squares`` across (:attr:`Corners.width`: two rows of corners at least); the view ray at more than
     ``max_angle_deg`` to the board normal; a ``sharpness`` (:func:`sharpness`) below ``min_sharpness``;
     a board pose whose corners reproject with an RMS above ``max_rms_px``."""
 
     min_corners: int = 10
+    min_width_squares: float = 0.5
     max_angle_deg: float = 75.0
     min_sharpness: float = 0.3
     max_rms_px: float = 1.5
@@ -32,20 +34,39 @@ class Corners:
     """The ChArUco corners found in one photo: ``ids`` (N,) corner ids (only those the printed board
     has: :meth:`BoardSpec.usable_corner_ids`), ``points`` (N,2) px, ``markers`` the number of markers
     found, ``sharpness`` (:func:`sharpness`) of the board area, or without corners of the whole photo
-    (None for a flat one)."""
+    (None for a flat one); ``width`` the corners' standard deviation across their main direction on
+    the board, in squares (0: all on one line)."""
 
     ids: np.ndarray
     points: np.ndarray
     markers: int
     sharpness: float | None
+    width: float = 0.0
+
+
+def marker_parameters() -> "cv2.aruco.DetectorParameters":
+    """OpenCV's marker detection settings, made to read blurred markers: every bit error the dictionary
+    can correct is corrected (a wrong marker makes the corners near it disagree with the board pose,
+    and the photo is rejected), finer steps of the adaptive threshold, 8 px per marker cell when the
+    bits are read. On rendered captures with motion blur they find the board in more photos than
+    OpenCV's defaults."""
+    parameters = cv2.aruco.DetectorParameters()
+    parameters.errorCorrectionRate = 1.0
+    parameters.adaptiveThreshWinSizeMin, parameters.adaptiveThreshWinSizeMax = 3, 53
+    parameters.adaptiveThreshWinSizeStep = 4
+    parameters.perspectiveRemovePixelPerCell = 8
+    parameters.perspectiveRemoveIgnoredMarginPerCell = 0.3
+    return parameters
 
 
 class BoardDetector:
-    """ChArUco detection of one board (``cv2.aruco.CharucoDetector`` on :meth:`BoardSpec.cv_board`)."""
+    """ChArUco detection of one board (``cv2.aruco.CharucoDetector`` on :meth:`BoardSpec.cv_board`
+    with :func:`marker_parameters`)."""
 
     def __init__(self, spec: BoardSpec):
         self.spec = spec
-        self.detector = cv2.aruco.CharucoDetector(spec.cv_board())
+        self.detector = cv2.aruco.CharucoDetector(spec.cv_board(), cv2.aruco.CharucoParameters(),
+                                                  marker_parameters())
         self.usable = spec.usable_corner_ids()
         self.board_points = spec.corner_points()
 
@@ -60,7 +81,10 @@ class BoardDetector:
         points = points.reshape(-1, 2).astype(np.float64)
         keep = np.isin(ids, self.usable)
         ids, points = ids[keep], points[keep]
-        return Corners(ids, points, markers, sharpness(gray, points))
+        board = self.board_points[ids, :2] / (self.spec.square_mm / 1000.0)
+        width = float(np.linalg.svd(board - board.mean(axis=0), compute_uv=False)[-1] / np.sqrt(len(ids))) \
+            if len(ids) > 1 else 0.0
+        return Corners(ids, points, markers, sharpness(gray, points), width)
 
     def object_points(self, corners: Corners) -> np.ndarray:
         """(N,3) board points (m) of the corners."""
@@ -140,6 +164,9 @@ def corner_problem(corners: Corners, limits: DetectLimits) -> str:
                 f"squares than the board file's?{hint})" if corners.markers else f"no board found (no marker seen{hint})")
     if len(corners.ids) < limits.min_corners:
         return f"too few corners: {len(corners.ids)} found, at least {limits.min_corners} needed (board hidden or cut off?)"
+    if corners.width < limits.min_width_squares:
+        return (f"too few corners: the {len(corners.ids)} corners found lie along one line of the board "
+                "(most of it hidden or cut off?)")
     if corners.sharpness < limits.min_sharpness:
         return (f"too blurred: sharpness {corners.sharpness:.3f}, at least {limits.min_sharpness:.3f} needed "
                 "(hold the camera still, focus on the board)")
