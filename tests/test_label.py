@@ -187,6 +187,7 @@ def _bad_inputs(base: Path, tmp: Path) -> dict[str, tuple[list, str]]:
     (tmp / "broken.avi").write_text("not a video\n")
     (tmp / "taken" / "widget" / "JPEGImages").mkdir(parents=True)
     (tmp / "taken" / "widget" / "train.txt").write_text("")
+    (tmp / "wrong.json").write_text(json.dumps({"fx": 480.0, "fy": 480.0, "cx": 318.0, "cy": 243.0}))
     common = ["--board", base / "board.json", "--mesh", base / "box.ply"]
     return {
         "no board": ([tmp / "empty", *common, "--out", tmp / "o1" / "widget"], str(tmp / "empty")),
@@ -195,6 +196,8 @@ def _bad_inputs(base: Path, tmp: Path) -> dict[str, tuple[list, str]]:
         "mesh in mm": ([base / "photos", "--board", base / "board.json", "--mesh", base / "box_mm.ply", "--out",
                         tmp / "o4" / "widget"], str(base / "box_mm.ply")),
         "too few photos": ([tmp / "few", *common, "--out", tmp / "o5" / "widget"], str(tmp / "few")),
+        "wrong camera": ([base / "photos", *common, "--camera", tmp / "wrong.json", "--out", tmp / "o6" / "widget"],
+                         str(tmp / "wrong.json")),
         "existing output": ([base / "photos", *common, "--out", tmp / "taken" / "widget"], str(tmp / "taken" / "widget")),
     }
 

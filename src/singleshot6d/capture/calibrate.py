@@ -28,8 +28,10 @@ DISTORTION_MODELS = {
 MIN_CALIBRATION_PHOTOS = 5
 #: A given camera is refused when the board's corners reproject worse than this (median over the photos, px).
 CAMERA_FIT_LIMIT_PX = 2.0
-#: A given camera is flagged when a calibration from the photos finds focal lengths this far from it.
+#: A given camera is flagged when a calibration from the photos finds focal lengths this far from it
+#: (a fraction), and refused beyond the second limit where the calibration is sure of it (3 standard deviations).
 CAMERA_FOCAL_WARNING = 0.05
+CAMERA_FOCAL_ERROR = 0.10
 #: A relative standard deviation of fx or fy above this means the photos do not determine the focal length.
 FOCAL_UNCERTAINTY_WARNING = 0.01
 
@@ -126,9 +128,14 @@ def given_camera(path: str, size: tuple[int, int], views: list[tuple[np.ndarray,
         focal = np.diag(found.K)[:2]
         off = np.abs(focal / np.diag(K)[:2] - 1)
         report["calibrated_K"] = found.K.tolist()
+        text = (f"--camera {path}: fx, fy {K[0, 0]:.1f}, {K[1, 1]:.1f} px, but the photos give {focal[0]:.1f}, "
+                f"{focal[1]:.1f} px ({off.max():.0%} apart)")
+        sure = bool(np.all(np.abs(focal - np.diag(K)[:2]) > 3 * found.focal_std))
+        if off.max() > CAMERA_FOCAL_ERROR and sure:
+            raise InputError(f"{text}: not the camera of these photos (another zoom or image size?); leave "
+                             "--camera out to calibrate from the photos")
         if off.max() > CAMERA_FOCAL_WARNING:
-            notes.append(f"warning: --camera {path}: fx, fy {K[0, 0]:.1f}, {K[1, 1]:.1f} px, but the photos "
-                         f"give {focal[0]:.1f}, {focal[1]:.1f} px ({off.max():.0%} apart): is it this camera?")
+            notes.append(f"warning: {text}: is it this camera?")
     return CameraResult(K, np.zeros(5), report, notes)
 
 
