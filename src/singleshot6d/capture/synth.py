@@ -7,7 +7,8 @@ the table, and the object standing on its footprint, but displaced by a known ra
 (uniform within ±``--placement-error-mm`` in board x and y and ±``--placement-error-deg`` about the
 board normal, tilted by up to ``--tilt-deg``; its lowest point stays on the paper). Viewpoints lie
 around the object (elevation above the board, azimuth, distance for an object ``--span-px`` across,
-roll), looking near it; lighting, paper tint, blur, noise and JPEG quality vary per photo. With
+roll), looking near it; lighting (and the object's shadow), paper tint, blur, noise and JPEG
+quality vary per photo. With
 ``--no-board`` the object stands on a table texture alone (for a model tested without the board).
 
 Written: ``photos/NNNNNN.jpg``, ``masks/NNNNNN.png`` (the object's visible mask) and ``truth.json``:
@@ -16,7 +17,8 @@ Written: ``photos/NNNNNN.jpg``, ``masks/NNNNNN.png`` (the object's visible mask)
 ``tilt_deg`` (2,) about board x and y), ``print_scale`` and per photo (``photos``): ``file``, ``mask``,
 ``R_cb``/``t_cb`` (board → camera, m: ``X_cam = R_cb X_board + t_cb``), ``R``/``t`` (model → camera, m)
 and the view and degradations drawn. The board frame is that of the board as printed: at
-``--print-scale`` 0.95 it is 95 % of board.json's. Everything is determined by ``--seed``.
+``--print-scale`` 0.95 it is 95 % of board.json's; with ``--no-board`` it is where the board would
+lie. Everything is determined by ``--seed``.
 """
 from __future__ import annotations
 
@@ -33,11 +35,11 @@ import numpy as np
 from tqdm import tqdm
 
 from singleshot6d.capture.board import BoardSpec, Placement, page_image, read_mesh
-from singleshot6d.capture.render import board_homography, in_front, object_pose, warp_plane
+from singleshot6d.capture.render import object_pose, render_view, warp_plane
 from singleshot6d.core.errors import InputError, run_tool
 from singleshot6d.data.backgrounds import BackgroundSource
 from singleshot6d.data.linemod import scaled_camera
-from singleshot6d.data.render import RenderMesh, render
+from singleshot6d.data.render import RenderMesh
 from singleshot6d.data.sample import write_jpg, write_mask_png
 from singleshot6d.data.synthesize import random_light
 from singleshot6d.geometry import diameter, rotation_matrix
@@ -74,8 +76,9 @@ def placement_error(placement: Placement, vertices: np.ndarray, rng: np.random.G
     shift = rng.uniform(-error_mm, error_mm, 2)
     yaw = rng.uniform(-error_deg, error_deg)
     tilt = rng.uniform(-tilt_deg, tilt_deg, 2)
-    R_err = (rotation_matrix(np.array([0.0, 0, 1]), math.radians(yaw)) @ rotation_matrix(np.array([1.0, 0, 0]), math.radians(tilt[0]))
-             @ rotation_matrix(np.array([0.0, 1, 0]), math.radians(tilt[1])))
+    x, y, z = np.eye(3)
+    R_err = (rotation_matrix(z, math.radians(yaw)) @ rotation_matrix(x, math.radians(tilt[0]))
+             @ rotation_matrix(y, math.radians(tilt[1])))
     pivot = np.array([placement.t[0], placement.t[1], 0.0])
     R = R_err @ placement.R
     t = R_err @ (placement.t - pivot) + pivot + np.array([shift[0] / 1000.0, shift[1] / 1000.0, 0.0])
@@ -121,7 +124,8 @@ def _degrade(rgb: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, dic
     """A lighting gradient, blur (Gaussian or motion) and noise on an RGB uint8 image; what was drawn."""
     h, w = rgb.shape[:2]
     gx, gy = (float(g) for g in rng.uniform(-0.25, 0.25, 2))
-    gain = (1.0 + gx * (np.arange(w, dtype=np.float32) / w - 0.5))[None, :] + (gy * (np.arange(h, dtype=np.float32) / h - 0.5))[:, None]
+    u, v = np.arange(w, dtype=np.float32) / w - 0.5, np.arange(h, dtype=np.float32) / h - 0.5
+    gain = (1.0 + gx * u)[None, :] + (gy * v)[:, None]
     image = rgb.astype(np.float32) * gain[..., None]
     kind = rng.choice(["none", "gaussian", "motion"], p=[0.3, 0.5, 0.2])
     blur = {"kind": str(kind)}
@@ -150,33 +154,26 @@ def render_photo(rng: np.random.Generator, pyramid: PagePyramid | None, spec: Bo
     s = SUPERSAMPLE
     big = (size[0] * s, size[1] * s)
     K_big = np.diag([s, s, 1.0]) @ K + np.array([[0, 0, (s - 1) / 2], [0, 0, (s - 1) / 2], [0, 0, 0]])  # pixel centres
-    front = in_front(K_big, R_cb, big)
-    rgb = backgrounds.sample(rng, big).copy()  # beyond the table
+    background = backgrounds.sample(rng, big).copy()  # beyond the table
     table = backgrounds.sample(rng, (1024, 1024))
     x0, y0, x1, y1 = spec.free_area_m()
     centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
     table_px = 1024 / TABLE_M
     to_table = np.array([[table_px, 0, 512 - table_px * centre[0]], [0, table_px, 512 - table_px * centre[1]], [0, 0, 1]])
-    warped, seen = warp_plane(table, to_table, K_big, R_cb, t_cb, big, front)
-    cv2.copyTo(warped, seen.view(np.uint8), rgb)
+    warped, seen = warp_plane(table, to_table, K_big, R_cb, t_cb, big)
+    cv2.copyTo(warped, seen.view(np.uint8), background)
     tint = rng.uniform(0.6, 1.1) * (1 + rng.uniform(-0.06, 0.06, 3))
-    drawn = {"paper_tint": tint.tolist()}
+    page, dpi = None, 0.0
     if pyramid is not None:
         depth = float((R_cb @ np.array([*centre, 0.0]) + t_cb)[2])
         page, dpi = pyramid.level(K_big[0, 0] / depth)
-        warped, paper = warp_plane(page, spec.board_to_page(dpi), K_big, R_cb, t_cb, big, front)
-        tinted = cv2.merge([cv2.convertScaleAbs(warped, alpha=float(c)) for c in tint])
-        cv2.copyTo(tinted, paper.view(np.uint8), rgb)
     light = random_light(rng)
-    R, t = object_pose(placement, R_cb, t_cb)
-    rendering = render([mesh], [(R, t)], K_big, big, **light)
-    hit = rendering.object_index == 0
-    cv2.copyTo(rendering.rgb, hit.view(np.uint8), rgb)
+    shadow = float(rng.uniform(0.2, 0.5))
+    rgb, hit = render_view(page, spec, dpi, K_big, R_cb, t_cb, big, background, mesh, placement, light, tint, shadow)
     rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
     mask = cv2.resize(hit.astype(np.float32), size, interpolation=cv2.INTER_AREA) >= 0.5
     rgb, degraded = _degrade(rgb, rng)
-    drawn.update(degraded, light={k: np.asarray(v).tolist() for k, v in light.items()})
-    return rgb, mask, drawn
+    return rgb, mask, {"paper_tint": tint.tolist(), "shadow": shadow, **degraded, "light": {k: np.asarray(v).tolist() for k, v in light.items()}}
 
 
 def synthesize_capture(board: str | Path, out: str | Path, mesh: str | None = None, mesh_scale: float | None = None,
@@ -197,6 +194,8 @@ def synthesize_capture(board: str | Path, out: str | Path, mesh: str | None = No
         raise InputError(f"{board}: names no mesh; give --mesh")
     scale = mesh_scale if mesh_scale is not None else float(spec.mesh.get("scale", 1.0))
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: is a file; give a folder as --out")
     if (out / "truth.json").exists() and not overwrite:
         raise InputError(f"{out / 'truth.json'}: the output folder already holds a capture; pass --overwrite to replace it")
     model = read_mesh(mesh_name, scale)
@@ -234,7 +233,7 @@ def synthesize_capture(board: str | Path, out: str | Path, mesh: str | None = No
         truth = {
             "format": TRUTH_FORMAT,
             "units": "K px; R_cb, t_cb board -> camera and R, t model -> camera, metres; placement model -> board, metres",
-            "board": str(board), "mesh": {"file": mesh_name, "scale": scale}, "no_board": no_board,
+            "board": str(Path(board).resolve()), "mesh": {"file": mesh_name, "scale": scale}, "no_board": no_board,
             "K": K.tolist(), "image_size": list(size), "print_scale": print_scale,
             "placement": true_placement.to_dict(), "placement_nominal": spec.placement.to_dict(),
             "placement_error": error,
@@ -267,7 +266,12 @@ def main(argv: list[str] | None = None) -> None:
         prog="python -m singleshot6d.capture.synth",
         description="Render photos of the object standing on the printed board (board.json's page), with "
                     "a known truth (truth.json: camera K, per photo the board and object poses, the true "
-                    "placement), to test `singleshot6d label`.")
+                    "placement), to test `singleshot6d label`.",
+        epilog="truth.json: K (3x3, px), image_size [width, height], placement {R, t} (the true model -> board "
+               "pose, m), placement_nominal (board.json's), placement_error {shift_mm [x, y], yaw_deg, tilt_deg "
+               "[about x, about y]}, print_scale, and photos: per photo file, mask, R_cb, t_cb (board -> camera, "
+               "m), R, t (model -> camera, m), view {elevation_deg, azimuth_deg, span_px, roll_deg, distance_m}, "
+               "jpeg_quality, blur, noise_sigma, paper_tint, light, visible_px.")
     parser.add_argument("--board", required=True, help="board.json written by `singleshot6d board`")
     parser.add_argument("--mesh", default=None, help="the object's mesh (default: the one board.json names)")
     parser.add_argument("--mesh-scale", type=float, default=None, help="mesh units to metres (default: board.json's)")
@@ -291,7 +295,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--roll-deg", type=float, default=30.0, help="± camera roll, degrees (default 30)")
     parser.add_argument("--print-scale", type=float, default=1.0, help="the board as printed at this scale (default 1)")
     parser.add_argument("--page-dpi", type=float, default=300.0, help="resolution of the page image, dpi (default 300)")
-    parser.add_argument("--backgrounds", default=None, help="folder of background/table images (default: package photos and textures)")
+    parser.add_argument("--backgrounds", default=None,
+                        help="folder of background and table images (default: package photos and textures)")
     parser.add_argument("--overwrite", action="store_true", help="replace a capture already in --out")
     args = parser.parse_args(argv)
     if args.views < 1 or min(args.size) < 16:
