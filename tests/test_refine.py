@@ -50,9 +50,11 @@ def _true_placement(spec: BoardSpec, mesh: Mesh, shift_mm, yaw_deg: float, tilt_
     return Placement(Rd @ R0, t)
 
 
-def _capture(n: int, shift_mm=(0.0, 0.0), yaw_deg=0.0, tilt_deg=(0.0, 0.0), scale=1.0, seed=0):
-    """n rendered photos of the object on a board printed at ``scale``: (images, the board poses the
-    labeller finds with the nominal board, spec, mesh, true object camera poses)."""
+def _capture(n: int, shift_mm=(0.0, 0.0), yaw_deg=0.0, tilt_deg=(0.0, 0.0), scale=1.0, seed=0,
+             elevation_deg=(30.0, 70.0), gradient=0.15):
+    """n rendered photos of the object on a board printed at ``scale``, from ``elevation_deg`` above the
+    board, lit unevenly (brightness ± ``gradient`` across the photo), blurred, noisy, JPEG: (images, the
+    board poses the labeller finds with the nominal board, spec, mesh, true object camera poses)."""
     spec, mesh = _board()
     rng = np.random.default_rng(seed)
     page = spec.pattern_image(DPI)
@@ -64,7 +66,7 @@ def _capture(n: int, shift_mm=(0.0, 0.0), yaw_deg=0.0, tilt_deg=(0.0, 0.0), scal
     images, poses, true_poses = [], [], []
     for k in range(n):
         azimuth = 2 * np.pi * (k + rng.uniform(-0.3, 0.3)) / n
-        elevation = np.radians(rng.uniform(30, 70))
+        elevation = np.radians(rng.uniform(*elevation_deg))
         distance = rng.uniform(0.35, 0.5)
         up = -Z  # board −z is up
         eye = target + distance * np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth),
@@ -82,6 +84,10 @@ def _capture(n: int, shift_mm=(0.0, 0.0), yaw_deg=0.0, tilt_deg=(0.0, 0.0), scal
         tint = rng.uniform(0.75, 1.0) * rng.uniform(0.93, 1.0, 3)
         rgb, _ = render_view(page, printed, DPI / scale, K, R_cb, t_cb, SIZE, background, render_mesh, truth,
                              light, tint)
+        direction = rng.normal(size=2)
+        x, y = np.meshgrid(np.linspace(-1, 1, SIZE[0]), np.linspace(-1, 1, SIZE[1]))
+        light_field = 1.0 + gradient * (direction[0] * x + direction[1] * y) / np.linalg.norm(direction)
+        rgb = np.clip(rgb * light_field[..., None], 0, 255).astype(np.uint8)
         sigma = rng.uniform(0.0, 1.0)
         if sigma > 0.3:
             rgb = cv2.GaussianBlur(rgb, (0, 0), sigma)

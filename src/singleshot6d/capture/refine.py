@@ -35,7 +35,7 @@ import numpy as np
 
 from singleshot6d.capture.board import BoardSpec, Placement
 from singleshot6d.capture.render import warp_page
-from singleshot6d.core.raster import is_closed_outward, render_mask
+from singleshot6d.capture.outline import PlacementModel
 from singleshot6d.geometry import Mesh
 
 #: The page is rendered at this resolution when none is given (dots per inch).
@@ -53,19 +53,18 @@ SAMPLE_PIXELS = 20000
 BLUR_SIGMAS = (0.0, 0.7, 1.2, 1.8, 2.6)
 #: Fine stage: the normal search reaches this far (px), per round of matching.
 SEARCH_PX = (8.0, 6.0, 4.0, 3.0, 3.0, 3.0)
-#: Gauss–Newton steps per round; Huber threshold (px); silhouette samples per photo at most.
+#: Gauss–Newton steps per round; Huber threshold (px).
 STEPS_PER_ROUND = 3
 HUBER_PX = 1.0
-MAX_POINTS = 400
 #: Finite-difference steps of the parameters (mm, deg, deg, deg, deg, % of scale).
 PARAMETER_STEP = np.array([0.02, 0.02, 0.02, 0.02, 0.02, 0.02])
 #: The tilts are kept small by a prior of this standard deviation (deg) …
 TILT_PRIOR_DEG = 5.0
 #: … and the scale by one of this (%): a board printed at 90–110 % is well inside.
 SCALE_PRIOR_PCT = 10.0
-#: The residual of a photo: mean distance (px) of its silhouette samples to the object's boundary,
-#: each capped at this distance.
-RESIDUAL_CAP_PX = 30.0
+#: The residual of a photo: the median distance (px) of its outline points to the object's boundary,
+#: found this far along their normals.
+RESIDUAL_REACH_PX = 30.0
 
 
 @dataclass
@@ -76,8 +75,9 @@ class PlacementFit:
     ``object_pose(placement, R_cb, print_scale · t_cb)``). ``shift_mm`` (2,) the board x, y correction,
     mm; ``yaw_deg`` the rotation about the board normal; ``tilt_deg`` (2,) the tilts about the board's
     x and y axes; ``print_scale`` the board's estimated print scale (1.0 = 100 %); ``residual_px`` (N,)
-    per photo the mean silhouette misalignment after the fit, px; ``residual_before_px`` (N,) the same
-    at the nominal placement (NaN for a photo whose object is not seen on the paper)."""
+    per photo the silhouette misalignment after the fit (the median distance of the mesh's outline to
+    the object's boundary in the photo, on the paper), px; ``residual_before_px`` (N,) the same at the
+    nominal placement (NaN for a photo whose object's outline is not seen on the paper)."""
 
     placement: Placement
     shift_mm: np.ndarray
@@ -109,11 +109,11 @@ def refine_placement(images: list[np.ndarray], board_poses: list[tuple[np.ndarra
     K = np.asarray(K, dtype=np.float64)
     photos = [_Photo(image, page, spec, dpi, K, np.asarray(R, np.float64), np.asarray(t, np.float64).reshape(3))
               for image, (R, t) in zip(images, board_poses)]
-    model = _PlacementModel(spec, mesh)
-    before = np.array([model.residual(p, np.zeros(6)) for p in photos])
+    model = PlacementModel(spec, mesh)
+    before = np.array([_residual(model, p, np.zeros(6)) for p in photos])
     theta = _coarse(model, photos, max_shift_mm, max_angle_deg)
     theta = _fine(model, photos, theta)
-    after = np.array([model.residual(p, theta) for p in photos])
+    after = np.array([_residual(model, p, theta) for p in photos])
     scale = float(np.exp(theta[5] / 100.0))
     return PlacementFit(placement=model.placement(theta), shift_mm=theta[:2] / scale, yaw_deg=float(theta[2]),
                         tilt_deg=theta[3:5].copy(), print_scale=1.0 / scale, residual_px=after,
@@ -138,12 +138,9 @@ class _Photo:
         self.threshold = float(max(MIN_CONTRAST, NOISE_FACTOR * np.median(on_paper))) if on_paper.size else np.inf
         mask = ((self.difference > self.threshold) & self.paper).astype(np.uint8)
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-        self.mask = mask.astype(bool)
         small = (width // COARSE_FACTOR, height // COARSE_FACTOR)
         self.mask_small = cv2.resize(mask.astype(np.float32), small, interpolation=cv2.INTER_AREA) > 0.5
         self.paper_small = cv2.resize(self.paper.astype(np.float32), small, interpolation=cv2.INTER_AREA) > 0.99
-        boundary = self.mask & ~cv2.erode(mask, np.ones((3, 3), np.uint8)).astype(bool)
-        self.boundary_distance = cv2.distanceTransform((~boundary).astype(np.uint8), cv2.DIST_L2, 5)
 
 
 def _board_difference(image: np.ndarray, expected: np.ndarray, paper: np.ndarray) -> np.ndarray:
@@ -177,158 +174,19 @@ def _board_difference(image: np.ndarray, expected: np.ndarray, paper: np.ndarray
     return diff.astype(np.float32)
 
 
-# ------------------------------------------------------------------------------- placement model
-class _PlacementModel:
-    """The mesh at the placement ``theta`` = (dx mm, dy mm, yaw deg, tilt x deg, tilt y deg, 100·ln s)
-    in the nominal board's frame: ``X = c + Δ + s · (Rδ (R0 X_m + t0 − c) + h e_z)``, ``c`` the
-    footprint's centre on the paper, ``Rδ = Rz(yaw) Rx(tilt x) Ry(tilt y)``, ``h`` the lift that keeps
-    the lowest point (largest board z) where the nominal placement has it."""
-
-    def __init__(self, spec: BoardSpec, mesh: Mesh):
-        self.R0, self.t0 = np.asarray(spec.placement.R, np.float64), np.asarray(spec.placement.t, np.float64)
-        self.vertices = np.asarray(mesh.vertices, np.float64)
-        self.faces = np.asarray(mesh.faces, np.int64).reshape(-1, 3)
-        if spec.footprint_mm is not None and len(spec.footprint_mm) >= 3:
-            centre = _polygon_centroid(np.asarray(spec.footprint_mm, np.float64) / 1000.0)
-        else:
-            centre = self.t0[:2]
-        self.centre = np.array([centre[0], centre[1], 0.0])
-        self.placed = self.vertices @ self.R0.T + self.t0 - self.centre  # (N,3) about the centre
-        self.bottom = float(self.placed[:, 2].max())
-        self.closed = is_closed_outward(self.vertices, self.faces)
-        self.edges, self.edge_faces = _edges(self.faces)
-        self._last = (b"", (np.eye(3), np.zeros(3)))
-
-    def affine(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(A (3,3), b (3,)): model → nominal board, ``X = A X_m + b`` (the last one is kept)."""
-        key = np.asarray(theta, dtype=np.float64).tobytes()
-        if key != self._last[0]:
-            self._last = (key, self._affine(theta))
-        return self._last[1]
-
-    def _affine(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        dx, dy, yaw, tx, ty, log_s = theta
-        Rd = _rotation_zxy(*np.radians([yaw, tx, ty]))
-        s = np.exp(log_s / 100.0)
-        lift = self.bottom - float((self.placed @ Rd[2]).max())
-        b = self.centre + np.array([dx, dy, 0.0]) / 1000.0 + s * (Rd @ (self.t0 - self.centre) + np.array([0, 0, lift]))
-        return s * Rd @ self.R0, b
-
-    def placement(self, theta: np.ndarray) -> Placement:
-        """The rigid placement on the board as printed (its metres are the nominal ones / s)."""
-        A, b = self.affine(theta)
-        s = np.exp(theta[5] / 100.0)
-        return Placement(A / s, b / s)
-
-    def camera(self, photo: _Photo, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(M (3,3), m (3,)): model → camera of ``photo`` (M is s times a rotation)."""
-        A, b = self.affine(theta)
-        return photo.R_cb @ A, photo.R_cb @ b + photo.t_cb
-
-    def silhouette(self, photo: _Photo, theta: np.ndarray, size: tuple[int, int] | None = None,
-                   K: np.ndarray | None = None) -> np.ndarray:
-        M, m = self.camera(photo, theta)
-        return render_mask(self.vertices, self.faces, photo.K if K is None else K, M, m,
-                           size or photo.size, closed=self.closed)
-
-    def outline_points(self, photo: _Photo, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Points on the outer silhouette at ``theta``: (model points (P,3) m, their outward image
-        normals (P,2)), sampled every ~2 px along the silhouette edges, at most :data:`MAX_POINTS`."""
-        M, m = self.camera(photo, theta)
-        cam = self.vertices @ M.T + m
-        if (cam[:, 2] <= 1e-6).any():
-            return np.zeros((0, 3)), np.zeros((0, 2))
-        a, b, c = cam[self.faces[:, 0]], cam[self.faces[:, 1]], cam[self.faces[:, 2]]
-        facing = np.einsum("ij,ij->i", np.cross(b - a, c - a), a) < 0
-        f1, f2 = self.edge_faces[:, 0], self.edge_faces[:, 1]
-        rim = np.where(f2 < 0, True, facing[f1] != facing[np.maximum(f2, 0)])
-        edges = self.edges[rim]
-        uv = _to_pixels(cam, photo.K)
-        p, q = uv[edges[:, 0]], uv[edges[:, 1]]
-        counts = np.clip(np.ceil(np.linalg.norm(q - p, axis=1) / 2.0), 1, 50).astype(np.int64)
-        which = np.repeat(np.arange(len(edges)), counts)
-        lam = (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts) + 0.5) / np.repeat(counts, counts)
-        points = self.vertices[edges[which, 0]] * (1 - lam[:, None]) + self.vertices[edges[which, 1]] * lam[:, None]
-        pixels = p[which] * (1 - lam[:, None]) + q[which] * lam[:, None]
-        direction = q[which] - p[which]
-        normal = np.stack([direction[:, 1], -direction[:, 0]], axis=1)
-        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-        silhouette = self.silhouette(photo, theta)
-        width, height = photo.size
-        inside = lambda xy: silhouette[np.clip(np.round(xy[:, 1]).astype(int), 0, height - 1),  # noqa: E731
-                                       np.clip(np.round(xy[:, 0]).astype(int), 0, width - 1)]
-        out_plus, out_minus = ~inside(pixels + 1.5 * normal), ~inside(pixels - 1.5 * normal)
-        outer = out_plus ^ out_minus  # one side outside: the outer outline (not an inner fold)
-        normal[out_minus] *= -1
-        keep = np.flatnonzero(outer & (pixels[:, 0] > 2) & (pixels[:, 1] > 2) & (pixels[:, 0] < width - 3)
-                              & (pixels[:, 1] < height - 3))
-        if len(keep) > MAX_POINTS:
-            keep = keep[np.linspace(0, len(keep) - 1, MAX_POINTS).round().astype(int)]
-        return points[keep], normal[keep]
-
-    def project(self, photo: _Photo, theta: np.ndarray, points: np.ndarray) -> np.ndarray:
-        M, m = self.camera(photo, theta)
-        return _to_pixels(points @ M.T + m, photo.K)
-
-    def residual(self, photo: _Photo, theta: np.ndarray) -> float:
-        """Mean distance (px, each capped at :data:`RESIDUAL_CAP_PX`) of the outline points on the paper
-        to the boundary of the object's difference mask; NaN when none lies on the paper."""
-        points, _ = self.outline_points(photo, theta)
-        uv = self.project(photo, theta, points)
-        if not len(uv):
-            return float("nan")
-        x, y = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
-        on_paper = photo.paper[y, x]
-        if not on_paper.any():
-            return float("nan")
-        return float(np.minimum(photo.boundary_distance[y[on_paper], x[on_paper]], RESIDUAL_CAP_PX).mean())
-
-
-def _rotation_zxy(yaw: float, tilt_x: float, tilt_y: float) -> np.ndarray:
-    """Rz(yaw) @ Rx(tilt_x) @ Ry(tilt_y), angles in radians."""
-    cz, sz, cx, sx, cy, sy = np.cos(yaw), np.sin(yaw), np.cos(tilt_x), np.sin(tilt_x), np.cos(tilt_y), np.sin(tilt_y)
-    Rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
-    Rx = np.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
-    Ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
-    return Rz @ Rx @ Ry
-
-
-def _to_pixels(cam: np.ndarray, K: np.ndarray) -> np.ndarray:
-    uvw = cam @ K.T
-    return uvw[:, :2] / uvw[:, 2:3]
-
-
-def _edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unique edges (E,2) of a triangle mesh and the faces beside each (E,2), −1 where an edge has one
-    face (an edge shared by more than two faces keeps two of them)."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    face = np.tile(np.arange(len(faces)), 3)
-    key = np.sort(e, axis=1)
-    unique, inverse = np.unique(key, axis=0, return_inverse=True)
-    inverse = inverse.ravel()
-    order = np.argsort(inverse, kind="stable")
-    first = np.full(len(unique), -1)
-    second = np.full(len(unique), -1)
-    sorted_edges = inverse[order]
-    starts = np.searchsorted(sorted_edges, np.arange(len(unique)))
-    first[:] = face[order[starts]]
-    has_second = (starts + 1 < len(order)) & (sorted_edges[np.minimum(starts + 1, len(order) - 1)] == np.arange(len(unique)))
-    second[has_second] = face[order[starts[has_second] + 1]]
-    return unique, np.stack([first, second], axis=1)
-
-
-def _polygon_centroid(points: np.ndarray) -> np.ndarray:
-    """Area centroid (2,) of a closed polygon (N,2); the vertices' mean when it has no area."""
-    x, y = points[:, 0], points[:, 1]
-    cross = x * np.roll(y, -1) - np.roll(x, -1) * y
-    area = cross.sum() / 2
-    if abs(area) < 1e-12:
-        return points.mean(axis=0)
-    return np.array([((x + np.roll(x, -1)) * cross).sum(), ((y + np.roll(y, -1)) * cross).sum()]) / (6 * area)
-
-
 # ------------------------------------------------------------------------------------ the search
-def _coarse(model: _PlacementModel, photos: list[_Photo], max_shift_mm: float, max_angle_deg: float) -> np.ndarray:
+def _residual(model: PlacementModel, photo: _Photo, theta: np.ndarray) -> float:
+    """The typical (median) distance (px) of the outline points on the paper to the object's
+    boundary found along their normals within :data:`RESIDUAL_REACH_PX` (:func:`_match`); NaN when
+    none finds it."""
+    match = _match(model, photo, theta, RESIDUAL_REACH_PX)
+    if match is None:
+        return float("nan")
+    points, normals, target, _ = match
+    return float(np.median(np.abs(np.einsum("ij,ij->i", model.project(photo, theta, points) - target, normals))))
+
+
+def _coarse(model: PlacementModel, photos: list[_Photo], max_shift_mm: float, max_angle_deg: float) -> np.ndarray:
     """Shift and yaw of the best silhouette–mask IoU on a grid (5 values per axis), then on grids of
     3 values per axis of half and a quarter the spacing around the best; at 1 / :data:`COARSE_FACTOR`
     of the resolution, on :data:`COARSE_PHOTOS` photos."""
@@ -336,16 +194,11 @@ def _coarse(model: _PlacementModel, photos: list[_Photo], max_shift_mm: float, m
     if not usable:
         return np.zeros(6)
     subset = [usable[i] for i in np.unique(np.linspace(0, len(usable) - 1, COARSE_PHOTOS).round().astype(int))]
-    f = float(COARSE_FACTOR)
-    K_small = np.diag([1 / f, 1 / f, 1.0]) @ subset[0].K
-    K_small[:2, 2] += (1 / f - 1) / 2  # pixel centres: u_small = (u + 0.5) / f − 0.5
 
     def score(theta: np.ndarray) -> float:
         total = 0.0
         for p in subset:
-            K_p = np.diag([1 / f, 1 / f, 1.0]) @ p.K
-            K_p[:2, 2] += (1 / f - 1) / 2
-            shown = model.silhouette(p, theta, p.mask_small.shape[::-1], K_p) & p.paper_small
+            shown = model.coarse_silhouette(p, theta, COARSE_FACTOR, p.mask_small.shape[::-1]) & p.paper_small
             union = (shown | p.mask_small).sum()
             total += (shown & p.mask_small).sum() / union if union else 0.0
         return total
@@ -366,7 +219,7 @@ def _coarse(model: _PlacementModel, photos: list[_Photo], max_shift_mm: float, m
     return best
 
 
-def _fine(model: _PlacementModel, photos: list[_Photo], theta: np.ndarray) -> np.ndarray:
+def _fine(model: PlacementModel, photos: list[_Photo], theta: np.ndarray) -> np.ndarray:
     """Gauss–Newton over the six parameters and all photos on the point-to-line distances of the
     outline points to the object's boundary, the matches renewed each round (:data:`SEARCH_PX`)."""
     theta = theta.astype(np.float64).copy()
@@ -388,7 +241,7 @@ def _fine(model: _PlacementModel, photos: list[_Photo], theta: np.ndarray) -> np
     return theta
 
 
-def _match(model: _PlacementModel, photo: _Photo, theta: np.ndarray, reach: float):
+def _match(model: PlacementModel, photo: _Photo, theta: np.ndarray, reach: float):
     """The outline points of ``photo`` at ``theta`` that find the object's boundary along their
     normal within ``reach`` px: (model points (P,3), normals (P,2), boundary points (P,2) px), or
     None. The boundary is where the difference, coming from the paper outside, first rises above
@@ -430,7 +283,7 @@ def _match(model: _PlacementModel, photo: _Photo, theta: np.ndarray, reach: floa
     return points[ok], normals[ok], target, photo
 
 
-def _linearise(model: _PlacementModel, matches, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _linearise(model: PlacementModel, matches, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Point-to-line residuals (P,) px of all matches at ``theta`` and their Jacobian (P,6)
     (central differences of :data:`PARAMETER_STEP`)."""
     def residuals(th: np.ndarray) -> np.ndarray:
