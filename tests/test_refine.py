@@ -37,10 +37,9 @@ def _board() -> tuple[BoardSpec, Mesh]:
 def _true_placement(spec: BoardSpec, mesh: Mesh, shift_mm, yaw_deg: float, tilt_deg, scale: float) -> Placement:
     """The object's pose on a board printed at ``scale``: its footprint there (the nominal one times
     ``scale``), shifted by ``shift_mm``, turned by ``yaw_deg`` about the board normal through the
-    footprint's centroid and tilted, resting on the paper."""
+    model origin and tilted, resting on the paper."""
     R0, t0 = spec.placement.R, spec.placement.t
-    moments = cv2.moments(spec.footprint_mm.astype(np.float32))  # the turn is about the footprint's centroid
-    centre = np.array([moments["m10"] / moments["m00"] / 1000.0, moments["m01"] / moments["m00"] / 1000.0, 0.0])
+    centre = np.append(t0[:2], 0.0)
     Rd = (rotation_matrix(Z, np.radians(yaw_deg)) @ rotation_matrix(np.array([1.0, 0, 0]), np.radians(tilt_deg[0]))
           @ rotation_matrix(np.array([0, 1.0, 0]), np.radians(tilt_deg[1])))
     placed = (mesh.vertices @ R0.T + t0 - centre) @ Rd.T

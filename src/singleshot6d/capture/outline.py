@@ -22,19 +22,16 @@ MAX_POINTS = 400
 
 
 class PlacementModel:
-    """The mesh at the placement ``theta`` in the nominal board's frame: ``X = c + Δ + s · (Rδ (R0 X_m + t0 − c) + h e_z)``, ``c`` the
-    footprint's centre on the paper, ``Rδ = Rz(yaw) Rx(tilt x) Ry(tilt y)``, ``h`` the lift that keeps
-    the lowest point (largest board z) where the nominal placement has it."""
+    """The mesh at the placement ``theta`` in the nominal board's frame:
+    ``X = c + Δ + s · (Rδ (R0 X_m + t0 − c) + h e_z)``, ``c`` the point of the paper below the model
+    origin (the footprint's centre for a centred mesh), ``Rδ = Rz(yaw) Rx(tilt x) Ry(tilt y)``, ``h``
+    the lift that keeps the lowest point (largest board z) where the nominal placement has it."""
 
     def __init__(self, spec: BoardSpec, mesh: Mesh):
         self.R0, self.t0 = np.asarray(spec.placement.R, np.float64), np.asarray(spec.placement.t, np.float64)
         self.vertices = np.asarray(mesh.vertices, np.float64)
         self.faces = np.asarray(mesh.faces, np.int64).reshape(-1, 3)
-        if spec.footprint_mm is not None and len(spec.footprint_mm) >= 3:
-            centre = _polygon_centroid(np.asarray(spec.footprint_mm, np.float64) / 1000.0)
-        else:
-            centre = self.t0[:2]
-        self.centre = np.array([centre[0], centre[1], 0.0])
+        self.centre = np.array([self.t0[0], self.t0[1], 0.0])
         self.placed = self.vertices @ self.R0.T + self.t0 - self.centre  # (N,3) about the centre
         self.bottom = float(self.placed[:, 2].max())
         self.closed = is_closed_outward(self.vertices, self.faces)
@@ -170,13 +167,3 @@ def _clustered(vertices: np.ndarray, faces: np.ndarray, cells: int) -> tuple[np.
     f = cluster[faces]
     keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
     return merged, np.unique(f[keep], axis=0)
-
-
-def _polygon_centroid(points: np.ndarray) -> np.ndarray:
-    """Area centroid (2,) of a closed polygon (N,2); the vertices' mean when it has no area."""
-    x, y = points[:, 0], points[:, 1]
-    cross = x * np.roll(y, -1) - np.roll(x, -1) * y
-    area = cross.sum() / 2
-    if abs(area) < 1e-12:
-        return points.mean(axis=0)
-    return np.array([((x + np.roll(x, -1)) * cross).sum(), ((y + np.roll(y, -1)) * cross).sum()]) / (6 * area)

@@ -2,7 +2,8 @@
 
 The object stands on its printed footprint, so the board's ``placement`` fixes its pose to within a
 few millimetres and degrees. This module refines it jointly over all photos: a shift ``dx, dy`` on
-the board, a rotation ``yaw`` about the board normal through the footprint's centre, two small tilts
+the board, a rotation ``yaw`` about the board normal through the model origin (the footprint's centre
+for a mesh centred on its box), two small tilts
 about the board's x and y axes (the object kept resting on the paper) and a uniform scale ``s``.
 
 The scale detects a board printed at the wrong size: the board poses come from the nominal board, so
