@@ -41,9 +41,13 @@ from singleshot6d.geometry import Mesh
 
 #: The page is rendered at this resolution when none is given (dots per inch).
 DEFAULT_DPI = 150.0
-#: Coarse search: the image is reduced by this factor; at most this many photos take part.
-COARSE_FACTOR = 4
+#: Coarse search: the images are reduced until the object is about this many px across; at most
+#: this many photos take part.
+COARSE_SPAN_PX = 48.0
 COARSE_PHOTOS = 6
+#: Each photo is looked at within the box of the object's nominal projection grown by this fraction of
+#: its size and this many px on each side.
+BOX_MARGIN = (0.5, 20)
 #: The difference of photo and expected board counts as object above this fraction of the white level …
 MIN_CONTRAST = 0.12
 #: … and above this many times its median over the paper (the noise and the misregistration).
@@ -53,7 +57,7 @@ SAMPLE_PIXELS = 20000
 #: … the blur as one of these Gaussian sigmas (px).
 BLUR_SIGMAS = (0.0, 0.7, 1.2, 1.8, 2.6)
 #: Fine stage: the normal search reaches this far (px), per round of matching.
-SEARCH_PX = (8.0, 6.0, 4.0, 3.0, 3.0, 3.0)
+SEARCH_PX = (8.0, 5.0, 3.0, 3.0)
 #: Gauss–Newton steps per round; Huber threshold (px).
 STEPS_PER_ROUND = 3
 HUBER_PX = 1.0
@@ -108,9 +112,12 @@ def refine_placement(images: list[np.ndarray], board_poses: list[tuple[np.ndarra
     elif dpi is None:
         raise ValueError("refine_placement: the page image needs its dpi")
     K = np.asarray(K, dtype=np.float64)
-    photos = [_Photo(image, page, spec, dpi, K, np.asarray(R, np.float64), np.asarray(t, np.float64).reshape(3))
-              for image, (R, t) in zip(images, board_poses)]
     model = PlacementModel(spec, mesh)
+    poses = [(np.asarray(R, np.float64), np.asarray(t, np.float64).reshape(3)) for R, t in board_poses]
+    boxes = [_nominal_box(model, K, R, t) for R, t in poses]
+    spans = [max(x1 - x0, y1 - y0) for x0, y0, x1, y1 in boxes]
+    factor = int(np.clip(round(float(np.median(spans)) / COARSE_SPAN_PX), 1, 8))
+    photos = [_Photo(image, page, spec, dpi, K, R, t, box, factor) for image, (R, t), box in zip(images, poses, boxes)]
     before = np.array([_residual(model, p, np.zeros(6)) for p in photos])
     theta = _coarse(model, photos, max_shift_mm, max_angle_deg)
     theta = _fine(model, photos, theta)
@@ -127,21 +134,52 @@ class _Photo:
     fraction of the white level, float32 (h,w)), the paper it may be trusted on, and the threshold."""
 
     def __init__(self, image: np.ndarray, page: np.ndarray, spec: BoardSpec, dpi: float, K: np.ndarray,
-                 R_cb: np.ndarray, t_cb: np.ndarray):
-        self.K, self.R_cb, self.t_cb = K, R_cb, t_cb
+                 R_cb: np.ndarray, t_cb: np.ndarray, box: tuple[int, int, int, int], factor: int):
+        self.K, self.R_cb, self.t_cb, self.factor = K, R_cb, t_cb, factor
         height, width = image.shape[:2]
         self.size = (width, height)
         expected, paper = warp_page(page if page.ndim == 2 else cv2.cvtColor(page, cv2.COLOR_RGB2GRAY),
                                     spec, dpi, K, R_cb, t_cb, self.size)
-        self.paper = cv2.erode(paper.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-        self.difference = _board_difference(image.astype(np.float32), expected.astype(np.float32), self.paper)
+        x0, y0, x1, y1 = box  # the photo is looked at around the object only
+        inside = np.zeros((height, width), bool)
+        inside[y0:y1, x0:x1] = True
+        self.paper = cv2.erode(paper.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool) & inside
+        self.difference = np.zeros((height, width), np.float32)
+        self.difference[y0:y1, x0:x1] = _board_difference(image[y0:y1, x0:x1].astype(np.float32),
+                                                          expected[y0:y1, x0:x1].astype(np.float32),
+                                                          self.paper[y0:y1, x0:x1])
         on_paper = self.difference[self.paper]
         self.threshold = float(max(MIN_CONTRAST, NOISE_FACTOR * np.median(on_paper))) if on_paper.size else np.inf
         mask = ((self.difference > self.threshold) & self.paper).astype(np.uint8)
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-        small = (width // COARSE_FACTOR, height // COARSE_FACTOR)
+        small = (width // factor, height // factor)
         self.mask_small = cv2.resize(mask.astype(np.float32), small, interpolation=cv2.INTER_AREA) > 0.5
         self.paper_small = cv2.resize(self.paper.astype(np.float32), small, interpolation=cv2.INTER_AREA) > 0.99
+
+
+def _nominal_box(model: PlacementModel, K: np.ndarray, R_cb: np.ndarray, t_cb: np.ndarray) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1) px (half-open; may reach beyond the image) around the object's projection at
+    the nominal placement, grown by :data:`BOX_MARGIN`."""
+    vertices = model.coarse_mesh[0]
+    M, m = model.camera(_Pose(K, R_cb, t_cb), np.zeros(6))
+    cam = vertices @ M.T + m
+    if (cam[:, 2] <= 0).any():
+        return 0, 0, 0, 0
+    uvw = cam @ K.T
+    uv = uvw[:, :2] / uvw[:, 2:]
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    grow = BOX_MARGIN[0] * (hi - lo).max() + BOX_MARGIN[1]
+    (x0, y0), (x1, y1) = np.floor(lo - grow).astype(int), np.ceil(hi + grow).astype(int) + 1
+    return max(x0, 0), max(y0, 0), max(x1, 0), max(y1, 0)
+
+
+@dataclass
+class _Pose:
+    """A camera and board pose alone, for :meth:`PlacementModel.camera`."""
+
+    K: np.ndarray
+    R_cb: np.ndarray
+    t_cb: np.ndarray
 
 
 def _board_difference(image: np.ndarray, expected: np.ndarray, paper: np.ndarray) -> np.ndarray:
@@ -189,8 +227,8 @@ def _residual(model: PlacementModel, photo: _Photo, theta: np.ndarray) -> float:
 
 def _coarse(model: PlacementModel, photos: list[_Photo], max_shift_mm: float, max_angle_deg: float) -> np.ndarray:
     """Shift and yaw of the best silhouette–mask IoU on a grid (5 values per axis), then on grids of
-    3 values per axis of half and a quarter the spacing around the best; at 1 / :data:`COARSE_FACTOR`
-    of the resolution, on :data:`COARSE_PHOTOS` photos."""
+    3 values per axis of half and a quarter the spacing around the best; at a resolution where the
+    object is about :data:`COARSE_SPAN_PX` across, on :data:`COARSE_PHOTOS` photos."""
     usable = [p for p in photos if p.mask_small.any()]
     if not usable:
         return np.zeros(6)
@@ -199,7 +237,7 @@ def _coarse(model: PlacementModel, photos: list[_Photo], max_shift_mm: float, ma
     def score(theta: np.ndarray) -> float:
         total = 0.0
         for p in subset:
-            shown = model.coarse_silhouette(p, theta, COARSE_FACTOR, p.mask_small.shape[::-1]) & p.paper_small
+            shown = model.coarse_silhouette(p, theta, p.factor, p.mask_small.shape[::-1]) & p.paper_small
             union = (shown | p.mask_small).sum()
             total += (shown & p.mask_small).sum() / union if union else 0.0
         return total
