@@ -15,7 +15,7 @@ from singleshot6d.core.raster import is_closed_outward, render_mask
 from singleshot6d.geometry import Mesh
 
 #: A mesh with more faces is rendered for the coarse search simplified to this many cells per axis.
-COARSE_MAX_FACES = 5000
+COARSE_MAX_FACES = 2000
 COARSE_CELLS = 48
 #: Outline points per photo at most.
 MAX_POINTS = 400

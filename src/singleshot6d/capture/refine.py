@@ -312,7 +312,8 @@ def _match(model: PlacementModel, photo: _Photo, theta: np.ndarray, reach: float
     k = np.where(at_half.any(axis=1), len(offsets) - 1 - np.argmax(at_half[:, ::-1], axis=1), first)
     kk = np.minimum(k + 1, len(offsets) - 1)
     p_in, p_out = profile[np.arange(len(k)), k], profile[np.arange(len(k)), kk]
-    frac = np.clip((p_in - half) / np.maximum(p_in - p_out, 1e-6), 0.0, 1.0)
+    with np.errstate(invalid="ignore"):  # samples beyond the image are inf: those points are dropped below
+        frac = np.clip((p_in - half) / np.maximum(p_in - p_out, 1e-6), 0.0, 1.0)
     edge = offsets[k] + 0.5 * frac
     outside_paper = (paper * (idx[None, :] >= k[:, None])).sum(axis=1) < (idx[None, :] >= k[:, None]).sum(axis=1)
     ok = found & ~outside_paper & np.isfinite(high) & (high > T)
