@@ -274,6 +274,8 @@ def _fine(model: PlacementModel, photos: list[_Photo], theta: np.ndarray) -> np.
             A = (J * weight[:, None]).T @ J + np.diag(prior_w) + 1e-9 * np.eye(6)
             g = (J * weight[:, None]).T @ r + prior_w * theta
             step = -np.linalg.solve(A, g)
+            if not np.isfinite(step).all():
+                return theta
             theta = theta + step
             if np.abs(step).max() < 1e-3:
                 break
@@ -293,6 +295,7 @@ def _match(model: PlacementModel, photo: _Photo, theta: np.ndarray, reach: float
     xy = uv[:, None, :] + offsets[None, :, None] * normals[:, None, :]  # (P,S,2)
     maps = xy.astype(np.float32)
     profile = cv2.remap(photo.difference, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderValue=np.inf)
+    profile[np.isnan(profile)] = np.inf  # beyond the image (a border pixel's weight times inf)
     paper = cv2.remap(photo.paper.astype(np.uint8), maps[..., 0], maps[..., 1], cv2.INTER_NEAREST, borderValue=0)
     T = photo.threshold
     above = profile > T
