@@ -382,9 +382,11 @@ class _Checker:
         limits, report = self.limits, self.report
         flagged: dict[str, str] = {}
         tested: set[str] = set()
+        sides: dict[tuple[str, str], list] = {}
+        for pose in self.poses:
+            sides.setdefault((pose[1], pose[0]), []).append(pose)
         for name in dict.fromkeys(p[1] for p in self.poses):
-            train = [p for p in self.poses if p[1] == name and p[0] == "train"]
-            test = [p for p in self.poses if p[1] == name and p[0] == "test"]
+            train, test = sides.get((name, "train"), []), sides.get((name, "test"), [])
             if not train or not test:
                 continue
             tested.update(p[2] for p in test)
