@@ -19,13 +19,13 @@ from singleshot6d.capture.board import BoardSpec
 class DetectLimits:
     """When a photo is rejected: fewer than ``min_corners`` ChArUco corners, or corners spread less
     than ``min_width_squares`` across (:attr:`Corners.width`: two rows of corners at least); the view ray at more than
-    ``max_angle_deg`` to the board normal; a ``sharpness`` (:func:`sharpness`) below ``min_sharpness``;
+    ``max_angle_deg`` to the board normal; a ``sharpness`` (:func:`board_sharpness`) below ``min_sharpness``;
     a board pose whose corners reproject with an RMS above ``max_rms_px``."""
 
     min_corners: int = 10
     min_width_squares: float = 0.5
     max_angle_deg: float = 75.0
-    min_sharpness: float = 0.3
+    min_sharpness: float = 0.25
     max_rms_px: float = 1.5
 
 
@@ -33,8 +33,8 @@ class DetectLimits:
 class Corners:
     """The ChArUco corners found in one photo: ``ids`` (N,) corner ids (only those the printed board
     has: :meth:`BoardSpec.usable_corner_ids`), ``points`` (N,2) px, ``markers`` the number of markers
-    found, ``sharpness`` (:func:`sharpness`) of the board area, or without corners of the whole photo
-    (None for a flat one); ``width`` the corners' standard deviation across their main direction on
+    found, ``sharpness`` (:func:`board_sharpness`) of the board area, or without corners
+    :func:`sharpness` of the whole photo (None for a flat one); ``width`` the corners' standard deviation across their main direction on
     the board, in squares (0: all on one line)."""
 
     ids: np.ndarray
@@ -81,10 +81,10 @@ class BoardDetector:
         points = points.reshape(-1, 2).astype(np.float64)
         keep = np.isin(ids, self.usable)
         ids, points = ids[keep], points[keep]
-        board = self.board_points[ids, :2] / (self.spec.square_mm / 1000.0)
+        board = self.board_points[ids, :2] / (self.spec.square_mm / 1000.0)  # in squares
         width = float(np.linalg.svd(board - board.mean(axis=0), compute_uv=False)[-1] / np.sqrt(len(ids))) \
             if len(ids) > 1 else 0.0
-        return Corners(ids, points, markers, sharpness(gray, points), width)
+        return Corners(ids, points, markers, board_sharpness(gray, points, board), width)
 
     def object_points(self, corners: Corners) -> np.ndarray:
         """(N,3) board points (m) of the corners."""
@@ -108,6 +108,26 @@ def sharpness(gray: np.ndarray, points: np.ndarray) -> float:
     contrast = max(hi - lo, 1.0)
     laplacian = cv2.Laplacian(gray.astype(np.float64), cv2.CV_64F, ksize=3)
     return float(laplacian[inside].std() / contrast)
+
+
+#: The square side (px) :func:`board_sharpness` refers its values to.
+REFERENCE_SQUARE_PX = 20.0
+
+
+def board_sharpness(gray: np.ndarray, points: np.ndarray, squares: np.ndarray) -> float:
+    """:func:`sharpness` of the board area referred to squares of :data:`REFERENCE_SQUARE_PX` px, so
+    that it measures the blur whatever the board's size in the photo: times sqrt(side / 20 px), the
+    side (px) from the corners' hull in the photo (``points`` (N,2) px) and on the board (``squares``
+    (N,2), in squares). (The Laplacian's spread falls with the square root of the edge length per
+    pixel, which is 1/side.) About 1–1.8 for a sharp board, 0.4–0.6 blurred by a Gaussian of 1 px."""
+    if len(points) < 3:
+        return 0.0
+    image_area = cv2.contourArea(cv2.convexHull(points.astype(np.float32)))
+    board_area = cv2.contourArea(cv2.convexHull(squares.astype(np.float32)))
+    if board_area <= 0 or image_area <= 0:
+        return sharpness(gray, points)
+    side = np.sqrt(image_area / board_area)
+    return sharpness(gray, points) * float(np.sqrt(side / REFERENCE_SQUARE_PX))
 
 
 #: A photo whose grey levels span less than this (p98 − p2) is flat: no sharpness is measured in it.

@@ -52,8 +52,6 @@ MIN_LABELLED = 2
 REFINE_DPI = 150.0
 #: A print scale estimated this far from the one given (as a fraction) is an error.
 PRINT_SCALE_TOLERANCE = 0.03
-#: A photo whose mesh outline stays this far (px, mean) off the object after the refinement is flagged.
-SILHOUETTE_WARNING_PX = 3.0
 
 
 @dataclass
@@ -71,7 +69,7 @@ class PhotoResult:
     sharpness: float | None = None
     view_angle_deg: float | None = None
     rms_px: float | None = None
-    silhouette_px: float | None = None  # the mesh's outline off the object after the refinement
+    silhouette_px: float | None = None  # the refinement's residual_px of the photo
     pose: dict = field(default_factory=dict)  # board and object camera poses (R row-major, t m)
 
 
@@ -185,10 +183,6 @@ def refine(args: argparse.Namespace, spec: BoardSpec, board_file: Path, mesh: Me
     notes = [f"placement: refined by {fit.shift_mm[0]:+.1f}, {fit.shift_mm[1]:+.1f} mm, yaw {fit.yaw_deg:+.1f}°, tilt "
              f"{fit.tilt_deg[0]:+.1f}°, {fit.tilt_deg[1]:+.1f}°; print scale {scale:.1%}; outline off by "
              f"{entry['silhouette_px_before']:.2f} px before, {entry['silhouette_px_after']:.2f} px after (median)"]
-    off = int(np.sum(after > SILHOUETTE_WARNING_PX))
-    if off:
-        notes.append(f"warning: in {off} photo(s) the mesh's outline stays more than {SILHOUETTE_WARNING_PX:g} px off "
-                     "the object (did it move, or is it hidden?): look at them on the contact sheet")
     entry["silhouette_px"] = after.tolist()
     return placement, entry, notes
 
