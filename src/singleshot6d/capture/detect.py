@@ -59,32 +59,61 @@ def marker_parameters() -> "cv2.aruco.DetectorParameters":
     return parameters
 
 
+#: The second look at a photo with too few corners enlarges it this many times.
+ENLARGE = 2
+
+
 class BoardDetector:
     """ChArUco detection of one board (``cv2.aruco.CharucoDetector`` on :meth:`BoardSpec.cv_board`
-    with :func:`marker_parameters`)."""
+    with :func:`marker_parameters`). Where that finds too few corners (``min_corners``), the markers
+    are looked for again in the photo enlarged twice and sharpened (:data:`ENLARGE`), which reads
+    small and slightly blurred markers; the corners are then found and refined in the photo itself."""
 
-    def __init__(self, spec: BoardSpec):
+    def __init__(self, spec: BoardSpec, min_corners: int = 10):
         self.spec = spec
+        self.min_corners = min_corners
         self.detector = cv2.aruco.CharucoDetector(spec.cv_board(), cv2.aruco.CharucoParameters(),
                                                   marker_parameters())
+        self.markers = cv2.aruco.ArucoDetector(spec.aruco_dictionary(), marker_parameters())
         self.usable = spec.usable_corner_ids()
         self.board_points = spec.corner_points()
 
     def detect(self, rgb: np.ndarray) -> Corners:
         """The corners of an RGB uint8 (H,W,3) photo (none found: ``ids`` empty)."""
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-        points, ids, _, marker_ids = self.detector.detectBoard(gray)
-        markers = 0 if marker_ids is None else len(marker_ids)
-        if ids is None or len(ids) == 0:
-            return Corners(np.zeros(0, np.int64), np.zeros((0, 2)), markers, frame_sharpness(gray))
-        ids = ids.ravel().astype(np.int64)
-        points = points.reshape(-1, 2).astype(np.float64)
-        keep = np.isin(ids, self.usable)
-        ids, points = ids[keep], points[keep]
+        ids, points, markers = self._corners(*self.detector.detectBoard(gray))
+        if len(ids) < self.min_corners:
+            marker_corners, marker_ids = self._enlarged_markers(gray)
+            if marker_ids is not None:
+                found = self._corners(*self.detector.detectBoard(gray, markerCorners=marker_corners,
+                                                                 markerIds=marker_ids))
+                if len(found[0]) > len(ids):
+                    ids, points, markers = found
+        if len(ids) == 0:
+            return Corners(ids, points, markers, frame_sharpness(gray))
         board = self.board_points[ids, :2] / (self.spec.square_mm / 1000.0)  # in squares
         width = float(np.linalg.svd(board - board.mean(axis=0), compute_uv=False)[-1] / np.sqrt(len(ids))) \
             if len(ids) > 1 else 0.0
         return Corners(ids, points, markers, board_sharpness(gray, points, board), width)
+
+    def _corners(self, points, ids, _marker_corners, marker_ids) -> tuple[np.ndarray, np.ndarray, int]:
+        """(ids (N,), points (N,2) px, markers found) of a ``detectBoard`` result, the usable corners only."""
+        markers = 0 if marker_ids is None else len(marker_ids)
+        if ids is None or len(ids) == 0:
+            return np.zeros(0, np.int64), np.zeros((0, 2)), markers
+        ids = ids.ravel().astype(np.int64)
+        points = points.reshape(-1, 2).astype(np.float64)
+        keep = np.isin(ids, self.usable)
+        return ids[keep], points[keep], markers
+
+    def _enlarged_markers(self, gray: np.ndarray) -> tuple[list[np.ndarray], np.ndarray | None]:
+        """(marker corners in the photo's pixels, ids) found in the photo enlarged ``ENLARGE`` times and
+        sharpened (unsharp mask)."""
+        sharp = cv2.addWeighted(gray, 2.0, cv2.GaussianBlur(gray, (0, 0), 2.0), -1.0, 0)
+        big = cv2.resize(sharp, None, fx=ENLARGE, fy=ENLARGE, interpolation=cv2.INTER_CUBIC)
+        corners, ids, _ = self.markers.detectMarkers(big)
+        # pixel centres: x in the photo is (x' + 0.5) / ENLARGE − 0.5
+        return [((c + 0.5) / ENLARGE - 0.5).astype(np.float32) for c in corners], ids
 
     def object_points(self, corners: Corners) -> np.ndarray:
         """(N,3) board points (m) of the corners."""

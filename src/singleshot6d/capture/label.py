@@ -196,7 +196,7 @@ def label(args: argparse.Namespace) -> int:
     mesh = read_object_mesh(args.mesh, args.mesh_scale)
     photos, step = read_photos(source, args.every)
     limits = DetectLimits(min_corners=args.min_corners, max_rms_px=args.max_rms)
-    detector = BoardDetector(spec)
+    detector = BoardDetector(spec, limits.min_corners)
     results = [PhotoResult(p.name, p.order) for p in photos]
     found, size = detect_all(photos, detector, limits, results)
     if not found:
