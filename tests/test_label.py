@@ -316,3 +316,35 @@ def test_a_misplaced_object_is_refined_and_a_board_printed_at_95_percent_is_name
     assert code == 0
     errors = label_errors(tmp_path / "ok95", "widget", truth, K_TRUE)
     assert np.median(errors) < 1.0 and errors.max() < 2.0, errors
+
+
+@pytest.mark.slow
+def test_board_rendered_capture_and_labels_end_to_end(tmp_path):
+    """board → a rendered capture with a known truth (16 views, a focal length the labeller is not told,
+    the duck put down up to 10 mm / 10° off its outline) → label, all through the commands a user
+    types: the camera within 1 % and the labels on the truth."""
+    def run(*args):
+        result = subprocess.run([*map(str, args)], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+        assert result.returncode == 0, result.stderr[-2000:]
+
+    run(*COMMAND, "board", "--mesh", "duck", "--out", "board")
+    run(sys.executable, "-m", "singleshot6d.capture.synth", "--board", "board/board.json", "--out", "capture",
+        "--views", "16", "--unknown-focal", "--placement-error-mm", "10", "--placement-error-deg", "10", "--seed", "3")
+    run(*COMMAND, "label", "capture/photos", "--board", "board/board.json", "--mesh", "duck", "--out", "data/duck")
+    truth = json.loads((tmp_path / "capture" / "truth.json").read_text())
+    report = json.loads((tmp_path / "data" / "duck" / "label_report.json").read_text())
+    K_true, K = np.array(truth["K"]), np.array(report["camera"]["K"])
+    assert np.all(np.abs(np.diag(K)[:2] / np.diag(K_true)[:2] - 1) < 0.01), (K, K_true)
+    from singleshot6d.data.meshes import get_mesh
+
+    vertices = get_mesh("duck").vertices
+    photos = {Path(p["file"]).name: p for p in truth["photos"]}
+    errors = []
+    for entry in report["photos"]:
+        if entry["status"] == "labelled":
+            R, t = np.reshape(entry["pose"]["object_R"], (3, 3)), np.array(entry["pose"]["object_t"])
+            true = photos[entry["name"]]
+            errors.append(np.linalg.norm(project(vertices, K, R, t)
+                                         - project(vertices, K_true, np.array(true["R"]), np.array(true["t"])),
+                                         axis=1).mean())
+    assert len(errors) >= 15 and np.median(errors) <= 1.0 and np.percentile(errors, 95) <= 2.0, errors
