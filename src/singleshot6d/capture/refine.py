@@ -36,6 +36,7 @@ import numpy as np
 
 from singleshot6d.capture.board import BoardSpec, Placement
 from singleshot6d.capture.render import warp_page
+from singleshot6d.capture.synth import PagePyramid
 from singleshot6d.capture.outline import PlacementModel
 from singleshot6d.geometry import Mesh
 
@@ -52,10 +53,14 @@ BOX_MARGIN = (0.5, 20)
 MIN_CONTRAST = 0.12
 #: … and above this many times its median over the paper (the noise and the misregistration).
 NOISE_FACTOR = 6.0
-#: The brightness, colour and blur of the paper are measured on about this many of its pixels …
+#: The brightness, colour and blur of the paper are measured on about this many of its pixels (outside
+#: the box around the object where at least MIN_LEVEL_PIXELS are) …
 SAMPLE_PIXELS = 20000
+MIN_LEVEL_PIXELS = 2000
 #: … the blur as one of these Gaussian sigmas (px).
 BLUR_SIGMAS = (0.0, 0.7, 1.2, 1.8, 2.6)
+#: The photo's print may lie this far (px) from where the board pose puts it.
+REGISTRATION_PX = 0.7
 #: Fine stage: the normal search reaches this far (px), per round of matching.
 SEARCH_PX = (8.0, 5.0, 3.0, 3.0)
 #: Gauss–Newton steps per round; Huber threshold (px).
@@ -117,7 +122,9 @@ def refine_placement(images: list[np.ndarray], board_poses: list[tuple[np.ndarra
     boxes = [_nominal_box(model, K, R, t) for R, t in poses]
     spans = [max(x1 - x0, y1 - y0) for x0, y0, x1, y1 in boxes]
     factor = int(np.clip(round(float(np.median(spans)) / COARSE_SPAN_PX), 1, 8))
-    photos = [_Photo(image, page, spec, dpi, K, R, t, box, factor) for image, (R, t), box in zip(images, poses, boxes)]
+    pyramid = PagePyramid(page if page.ndim == 2 else cv2.cvtColor(page, cv2.COLOR_RGB2GRAY), dpi)
+    photos = [_Photo(image, pyramid, spec, K, R, t, box, factor, model.centre)
+              for image, (R, t), box in zip(images, poses, boxes)]
     before = np.array([_residual(model, p, np.zeros(6)) for p in photos])
     theta = _coarse(model, photos, max_shift_mm, max_angle_deg)
     theta = _fine(model, photos, theta)
@@ -133,21 +140,22 @@ class _Photo:
     """One photo: its camera, the object's evidence (the difference from the expected board, as a
     fraction of the white level, float32 (h,w)), the paper it may be trusted on, and the threshold."""
 
-    def __init__(self, image: np.ndarray, page: np.ndarray, spec: BoardSpec, dpi: float, K: np.ndarray,
-                 R_cb: np.ndarray, t_cb: np.ndarray, box: tuple[int, int, int, int], factor: int):
+    def __init__(self, image: np.ndarray, pyramid: PagePyramid, spec: BoardSpec, K: np.ndarray, R_cb: np.ndarray,
+                 t_cb: np.ndarray, box: tuple[int, int, int, int], factor: int, centre: np.ndarray):
         self.K, self.R_cb, self.t_cb, self.factor = K, R_cb, t_cb, factor
         height, width = image.shape[:2]
         self.size = (width, height)
-        expected, paper = warp_page(page if page.ndim == 2 else cv2.cvtColor(page, cv2.COLOR_RGB2GRAY),
-                                    spec, dpi, K, R_cb, t_cb, self.size)
+        # the page at the resolution the photo sees it with (no aliasing of fine print)
+        page, dpi = pyramid.level(K[0, 0] / max(float((R_cb @ centre + t_cb)[2]), 1e-6))
+        expected, paper = warp_page(page, spec, dpi, K, R_cb, t_cb, self.size)
         x0, y0, x1, y1 = box  # the photo is looked at around the object only
         inside = np.zeros((height, width), bool)
         inside[y0:y1, x0:x1] = True
-        self.paper = cv2.erode(paper.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool) & inside
-        self.difference = np.zeros((height, width), np.float32)
-        self.difference[y0:y1, x0:x1] = _board_difference(image[y0:y1, x0:x1].astype(np.float32),
-                                                          expected[y0:y1, x0:x1].astype(np.float32),
-                                                          self.paper[y0:y1, x0:x1])
+        paper = cv2.erode(paper.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        self.paper = paper & inside
+        # the paper's levels from around the object where there is enough paper (the object may fill the box)
+        levels = paper & ~inside if (paper & ~inside).sum() >= MIN_LEVEL_PIXELS else paper
+        self.difference = _board_difference(image, expected.astype(np.float32), levels, box)
         on_paper = self.difference[self.paper]
         self.threshold = float(max(MIN_CONTRAST, NOISE_FACTOR * np.median(on_paper))) if on_paper.size else np.inf
         mask = ((self.difference > self.threshold) & self.paper).astype(np.uint8)
@@ -182,35 +190,63 @@ class _Pose:
     t_cb: np.ndarray
 
 
-def _board_difference(image: np.ndarray, expected: np.ndarray, paper: np.ndarray) -> np.ndarray:
-    """|photo − expected board| (h,w) float32 as a fraction of the paper's white level: the expected
-    grey page (h,w) is blurred as much as the photo seems to be and mapped to each colour channel by
-    the gain and offset of the photo's white and black print (medians over a sample of the paper)."""
+def _board_difference(image: np.ndarray, expected: np.ndarray, levels: np.ndarray,
+                      box: tuple[int, int, int, int]) -> np.ndarray:
+    """|photo − expected board| (h,w) float32 as a fraction of the paper's white level, within ``box``
+    (x0, y0, x1, y1; 0 outside). The expected grey page (h,w) is blurred as much as the photo seems
+    to be and mapped to each colour channel between the black print's level and the paper's white
+    level, a plane over the image (uneven light), both fitted to a sample of the paper ``levels``
+    (bool (h,w)). Printed edges may be off by :data:`REGISTRATION_PX`: the difference there is
+    lowered by that times the page's gradient."""
     if image.ndim == 2:
         image = image[..., None]
-    on_paper = np.flatnonzero(paper.ravel())
-    if not len(on_paper):
-        return np.zeros(paper.shape, np.float32)
+    height, width = levels.shape
+    out = np.zeros((height, width), np.float32)
+    on_paper = np.flatnonzero(levels.ravel())
+    x0, y0, x1, y1 = box[0], box[1], min(box[2], width), min(box[3], height)
+    if not len(on_paper) or x1 <= x0 or y1 <= y0:
+        return out
     sample = on_paper[:: max(1, len(on_paper) // SAMPLE_PIXELS)]
-    pixels = image.reshape(-1, image.shape[2])[sample]  # (S,C)
+    pixels = image.reshape(-1, image.shape[2])[sample].astype(np.float64)  # (S,C)
     page = expected.ravel()[sample]
     white, black = page > 200, page < 55
-    if not white.any():
-        return np.zeros(paper.shape, np.float32)
-    high = np.median(pixels[white], axis=0)
+    if white.sum() < 3:
+        return out
     low = np.median(pixels[black], axis=0) if black.any() else np.zeros(image.shape[2])
-    gain, offset = (high - low).astype(np.float32), low.astype(np.float32)
-    gray = pixels.mean(axis=1)
+    coords = np.stack([np.ones(len(sample)), sample % width / width - 0.5, sample // width / height - 0.5], axis=1)
+    plane = _robust_plane(coords[white], pixels[white])  # (3,C): the white level a + b x + c y
 
     def blurred(sigma: float) -> np.ndarray:
         return cv2.GaussianBlur(expected, (0, 0), sigma) if sigma else expected
 
     # the blur of the photo: the one whose blurred page explains the sample best
+    sample_gain, gray = (coords @ plane - low).mean(axis=1), pixels.mean(axis=1)
     sigma = min(BLUR_SIGMAS, key=lambda sg: float(np.median(np.abs(
-        gray - (blurred(sg).ravel()[sample] / 255.0 * gain.mean() + offset.mean())))))
-    predicted = blurred(sigma)[..., None] / 255.0 * gain + offset
-    diff = np.sqrt(((image - predicted) ** 2).sum(axis=2)) / max(float((gain + offset).mean()), 1.0)
-    return diff.astype(np.float32)
+        gray - (blurred(sg).ravel()[sample] / 255.0 * sample_gain + low.mean())))))
+    page_level = blurred(sigma)[y0:y1, x0:x1] / 255.0
+    gy, gx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
+    high = plane[0] + (gx / width - 0.5)[..., None] * plane[1] + (gy / height - 0.5)[..., None] * plane[2]
+    gain, offset = (high - low).astype(np.float32), low.astype(np.float32)  # (h',w',C), (C,)
+    white_level = np.maximum((gain + offset).mean(axis=2), 1.0)
+    crop = image[y0:y1, x0:x1].astype(np.float32)
+    diff = np.sqrt(((crop - (page_level[..., None] * gain + offset)) ** 2).sum(axis=2)) / white_level
+    slope = np.hypot(cv2.Sobel(page_level, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(page_level, cv2.CV_32F, 0, 1, ksize=3)) / 8
+    diff = np.maximum(diff - REGISTRATION_PX * slope * gain.mean(axis=2) / white_level, 0.0)
+    out[y0:y1, x0:x1] = diff
+    return out
+
+
+def _robust_plane(coords: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Least-squares plane (3,C) through ``values`` (S,C) at ``coords`` (S,3) = (1, x, y), refitted
+    twice without the samples more than 3 median deviations off (the object, shadows)."""
+    keep = np.ones(len(coords), dtype=bool)
+    for _ in range(3):
+        plane = np.linalg.lstsq(coords[keep], values[keep], rcond=None)[0]
+        off = np.abs(values - coords @ plane).max(axis=1)
+        keep = off <= 3 * max(float(np.median(off[keep])), 1.0)
+        if keep.sum() < 3:
+            break
+    return plane
 
 
 # ------------------------------------------------------------------------------------ the search
