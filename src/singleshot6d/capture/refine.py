@@ -3,22 +3,23 @@
 The object stands on its printed footprint, so the board's ``placement`` fixes its pose to within a
 few millimetres and degrees. This module refines it jointly over all photos: a shift ``dx, dy`` on
 the board, a rotation ``yaw`` about the board normal through the model origin (the footprint's centre
-for a mesh centred on its box), two small tilts
-about the board's x and y axes (the object kept resting on the paper) and a uniform scale ``s``.
+for a mesh centred on its box), two small tilts about the board's x and y axes (the object kept
+resting on the paper) and a uniform scale ``s``.
 
 The scale detects a board printed at the wrong size: the board poses come from the nominal board, so
 a board printed at ``print_scale`` puts the cameras ``1 / print_scale`` too close and the object looks
 ``1 / print_scale`` times its size against the board (``s = 1 / print_scale``).
 
-What is aligned. Each photo's board pose tells how the printed page looks in it (the page warped by
-the camera, :func:`~singleshot6d.capture.render.warp_page`); its brightness and colour are matched to
-the photo, and the difference of the two shows the object alone: the printed pattern, the footprint
-outline included, drops out. The mesh's silhouette is aligned with the outer boundary of that
-difference, on the paper only (outside it the background is unknown):
+What is aligned. Each photo's board pose tells how the printed page looks in it (the page, at the
+resolution the photo sees it, warped by the camera: :func:`~singleshot6d.capture.render.warp_page`);
+its blur, brightness and colour are matched to the photo (the paper's white level a plane over the
+photo, for uneven light), and the difference of the two shows the object alone: the printed pattern,
+the footprint outline included, drops out. The mesh's silhouette is aligned with the outer boundary
+of that difference, near the object and on the paper only (outside it the background is unknown):
 
-* coarse: a grid over shift and yaw (± ``max_shift_mm``, ± ``max_angle_deg``), halved twice around
+* coarse: a grid over shift and yaw (± ``max_shift_mm``, ± ``max_angle_deg``), refined twice around
   the best, scoring the intersection over union of the mesh's silhouette and the difference mask at
-  a quarter of the resolution on a subset of the photos;
+  a low resolution on a subset of the photos;
 * fine: Gauss–Newton over all six parameters and all photos. Points on the mesh's silhouette edges
   (mesh edges between a face that faces the camera and one that does not, on the outer outline)
   are matched, along their image normal, with the sub-pixel position where the difference crosses
@@ -42,8 +43,8 @@ from singleshot6d.geometry import Mesh
 
 #: The page is rendered at this resolution when none is given (dots per inch).
 DEFAULT_DPI = 150.0
-#: Coarse search: the images are reduced until the object is about this many px across; at most
-#: this many photos take part.
+#: Coarse search: the images are reduced until the box around the object (:data:`BOX_MARGIN`) is
+#: about this many px across; at most this many photos take part.
 COARSE_SPAN_PX = 48.0
 COARSE_PHOTOS = 6
 #: Each photo is looked at within the box of the object's nominal projection grown by this fraction of
@@ -264,7 +265,7 @@ def _residual(model: PlacementModel, photo: _Photo, theta: np.ndarray) -> float:
 def _coarse(model: PlacementModel, photos: list[_Photo], max_shift_mm: float, max_angle_deg: float) -> np.ndarray:
     """Shift and yaw of the best silhouette–mask IoU on a grid (5 values per axis), then on grids of
     3 values per axis of half and a quarter the spacing around the best; at a resolution where the
-    object is about :data:`COARSE_SPAN_PX` across, on :data:`COARSE_PHOTOS` photos."""
+    box around the object is about :data:`COARSE_SPAN_PX` across, on :data:`COARSE_PHOTOS` photos."""
     usable = [p for p in photos if p.mask_small.any()]
     if not usable:
         return np.zeros(6)
