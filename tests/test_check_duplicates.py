@@ -74,3 +74,24 @@ def test_twins_are_the_nearest_pose_within_both_limits():
     assert twins[1] == -1  # 20 % farther
     assert twins[2] == 9 and 0 < shifts[2] < 0.05
     assert twins[3] == -1
+
+
+def test_an_occlusion_frame_posed_as_a_training_image_is_flagged(tmp_path):
+    from singleshot6d.data.linemod import OCCLUSION_ORDER
+    from singleshot6d.data.synthesize import synthesize
+
+    out = tmp_path / "multi"
+    manifest = synthesize(out, objects=("duck", "drill"), num_train=1, num_test=1, multi_object=2, num_occlusion=2,
+                          image_size=(160, 120), progress=False)
+    lroot = out / "linemod"
+    assert not _duplicates(check_dataset(lroot))
+    duck = next(o for o in manifest["objects"] if o["name"] == "duck")
+    train_image = (lroot.parent / (lroot / "duck" / "train.txt").read_text().split()[0]).resolve()
+    train = np.array((lroot / "duck" / "labels" / f"{train_image.stem}.txt").read_text().split(), dtype=float)
+    label = lroot / manifest["occlusion_folder"] / "labels_occlusion" / "000002.txt"
+    rows = [line.split() for line in label.read_text().splitlines()]
+    stored = train[1:19].reshape(9, 2)[np.argsort(OCCLUSION_ORDER)]  # the training pose, in the Occlusion order
+    rows = [[r[0], *[f"{v:.6f}" for v in stored.reshape(-1)], *r[19:]] if int(r[0]) == duck["cls"] else r for r in rows]
+    label.write_text("\n".join(" ".join(r) for r in rows) + "\n")
+    (finding,) = _duplicates(check_dataset(lroot))
+    assert finding.path.endswith("000002.jpg") and train_image.name in finding.message and "'duck'" in finding.message
