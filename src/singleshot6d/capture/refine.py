@@ -3,22 +3,23 @@
 The object stands on its printed footprint, so the board's ``placement`` fixes its pose to within a
 few millimetres and degrees. This module refines it jointly over all photos: a shift ``dx, dy`` on
 the board, a rotation ``yaw`` about the board normal through the model origin (the footprint's centre
-for a mesh centred on its box), two small tilts
-about the board's x and y axes (the object kept resting on the paper) and a uniform scale ``s``.
+for a mesh centred on its box), two small tilts about the board's x and y axes (the object kept
+resting on the paper) and a uniform scale ``s``.
 
 The scale detects a board printed at the wrong size: the board poses come from the nominal board, so
 a board printed at ``print_scale`` puts the cameras ``1 / print_scale`` too close and the object looks
 ``1 / print_scale`` times its size against the board (``s = 1 / print_scale``).
 
-What is aligned. Each photo's board pose tells how the printed page looks in it (the page warped by
-the camera, :func:`~singleshot6d.capture.render.warp_page`); its brightness and colour are matched to
-the photo, and the difference of the two shows the object alone: the printed pattern, the footprint
-outline included, drops out. The mesh's silhouette is aligned with the outer boundary of that
-difference, on the paper only (outside it the background is unknown):
+What is aligned. Each photo's board pose tells how the printed page looks in it (the page, at the
+resolution the photo sees it, warped by the camera: :func:`~singleshot6d.capture.render.warp_page`);
+its blur, brightness and colour are matched to the photo (the paper's white level a plane over the
+photo, for uneven light), and the difference of the two shows the object alone: the printed pattern,
+the footprint outline included, drops out. The mesh's silhouette is aligned with the outer boundary
+of that difference, near the object and on the paper only (outside it the background is unknown):
 
-* coarse: a grid over shift and yaw (± ``max_shift_mm``, ± ``max_angle_deg``), halved twice around
+* coarse: a grid over shift and yaw (± ``max_shift_mm``, ± ``max_angle_deg``), refined twice around
   the best, scoring the intersection over union of the mesh's silhouette and the difference mask at
-  a quarter of the resolution on a subset of the photos;
+  a low resolution on a subset of the photos;
 * fine: Gauss–Newton over all six parameters and all photos. Points on the mesh's silhouette edges
   (mesh edges between a face that faces the camera and one that does not, on the outer outline)
   are matched, along their image normal, with the sub-pixel position where the difference crosses
@@ -36,13 +37,14 @@ import numpy as np
 
 from singleshot6d.capture.board import BoardSpec, Placement
 from singleshot6d.capture.render import warp_page
+from singleshot6d.capture.synth import PagePyramid
 from singleshot6d.capture.outline import PlacementModel
 from singleshot6d.geometry import Mesh
 
 #: The page is rendered at this resolution when none is given (dots per inch).
 DEFAULT_DPI = 150.0
-#: Coarse search: the images are reduced until the object is about this many px across; at most
-#: this many photos take part.
+#: Coarse search: the images are reduced until the box around the object (:data:`BOX_MARGIN`) is
+#: about this many px across; at most this many photos take part.
 COARSE_SPAN_PX = 48.0
 COARSE_PHOTOS = 6
 #: Each photo is looked at within the box of the object's nominal projection grown by this fraction of
@@ -52,10 +54,14 @@ BOX_MARGIN = (0.5, 20)
 MIN_CONTRAST = 0.12
 #: … and above this many times its median over the paper (the noise and the misregistration).
 NOISE_FACTOR = 6.0
-#: The brightness, colour and blur of the paper are measured on about this many of its pixels …
+#: The brightness, colour and blur of the paper are measured on about this many of its pixels (outside
+#: the box around the object where at least MIN_LEVEL_PIXELS are) …
 SAMPLE_PIXELS = 20000
+MIN_LEVEL_PIXELS = 2000
 #: … the blur as one of these Gaussian sigmas (px).
 BLUR_SIGMAS = (0.0, 0.7, 1.2, 1.8, 2.6)
+#: The photo's print may lie this far (px) from where the board pose puts it.
+REGISTRATION_PX = 0.7
 #: Fine stage: the normal search reaches this far (px), per round of matching.
 SEARCH_PX = (8.0, 5.0, 3.0, 3.0)
 #: Gauss–Newton steps per round; Huber threshold (px).
@@ -117,7 +123,9 @@ def refine_placement(images: list[np.ndarray], board_poses: list[tuple[np.ndarra
     boxes = [_nominal_box(model, K, R, t) for R, t in poses]
     spans = [max(x1 - x0, y1 - y0) for x0, y0, x1, y1 in boxes]
     factor = int(np.clip(round(float(np.median(spans)) / COARSE_SPAN_PX), 1, 8))
-    photos = [_Photo(image, page, spec, dpi, K, R, t, box, factor) for image, (R, t), box in zip(images, poses, boxes)]
+    pyramid = PagePyramid(page if page.ndim == 2 else cv2.cvtColor(page, cv2.COLOR_RGB2GRAY), dpi)
+    photos = [_Photo(image, pyramid, spec, K, R, t, box, factor, model.centre)
+              for image, (R, t), box in zip(images, poses, boxes)]
     before = np.array([_residual(model, p, np.zeros(6)) for p in photos])
     theta = _coarse(model, photos, max_shift_mm, max_angle_deg)
     theta = _fine(model, photos, theta)
@@ -133,21 +141,22 @@ class _Photo:
     """One photo: its camera, the object's evidence (the difference from the expected board, as a
     fraction of the white level, float32 (h,w)), the paper it may be trusted on, and the threshold."""
 
-    def __init__(self, image: np.ndarray, page: np.ndarray, spec: BoardSpec, dpi: float, K: np.ndarray,
-                 R_cb: np.ndarray, t_cb: np.ndarray, box: tuple[int, int, int, int], factor: int):
+    def __init__(self, image: np.ndarray, pyramid: PagePyramid, spec: BoardSpec, K: np.ndarray, R_cb: np.ndarray,
+                 t_cb: np.ndarray, box: tuple[int, int, int, int], factor: int, centre: np.ndarray):
         self.K, self.R_cb, self.t_cb, self.factor = K, R_cb, t_cb, factor
         height, width = image.shape[:2]
         self.size = (width, height)
-        expected, paper = warp_page(page if page.ndim == 2 else cv2.cvtColor(page, cv2.COLOR_RGB2GRAY),
-                                    spec, dpi, K, R_cb, t_cb, self.size)
+        # the page at the resolution the photo sees it with (no aliasing of fine print)
+        page, dpi = pyramid.level(K[0, 0] / max(float((R_cb @ centre + t_cb)[2]), 1e-6))
+        expected, paper = warp_page(page, spec, dpi, K, R_cb, t_cb, self.size)
         x0, y0, x1, y1 = box  # the photo is looked at around the object only
         inside = np.zeros((height, width), bool)
         inside[y0:y1, x0:x1] = True
-        self.paper = cv2.erode(paper.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool) & inside
-        self.difference = np.zeros((height, width), np.float32)
-        self.difference[y0:y1, x0:x1] = _board_difference(image[y0:y1, x0:x1].astype(np.float32),
-                                                          expected[y0:y1, x0:x1].astype(np.float32),
-                                                          self.paper[y0:y1, x0:x1])
+        paper = cv2.erode(paper.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        self.paper = paper & inside
+        # the paper's levels from around the object where there is enough paper (the object may fill the box)
+        levels = paper & ~inside if (paper & ~inside).sum() >= MIN_LEVEL_PIXELS else paper
+        self.difference = _board_difference(image, expected.astype(np.float32), levels, box)
         on_paper = self.difference[self.paper]
         self.threshold = float(max(MIN_CONTRAST, NOISE_FACTOR * np.median(on_paper))) if on_paper.size else np.inf
         mask = ((self.difference > self.threshold) & self.paper).astype(np.uint8)
@@ -182,35 +191,63 @@ class _Pose:
     t_cb: np.ndarray
 
 
-def _board_difference(image: np.ndarray, expected: np.ndarray, paper: np.ndarray) -> np.ndarray:
-    """|photo − expected board| (h,w) float32 as a fraction of the paper's white level: the expected
-    grey page (h,w) is blurred as much as the photo seems to be and mapped to each colour channel by
-    the gain and offset of the photo's white and black print (medians over a sample of the paper)."""
+def _board_difference(image: np.ndarray, expected: np.ndarray, levels: np.ndarray,
+                      box: tuple[int, int, int, int]) -> np.ndarray:
+    """|photo − expected board| (h,w) float32 as a fraction of the paper's white level, within ``box``
+    (x0, y0, x1, y1; 0 outside). The expected grey page (h,w) is blurred as much as the photo seems
+    to be and mapped to each colour channel between the black print's level and the paper's white
+    level, a plane over the image (uneven light), both fitted to a sample of the paper ``levels``
+    (bool (h,w)). Printed edges may be off by :data:`REGISTRATION_PX`: the difference there is
+    lowered by that times the page's gradient."""
     if image.ndim == 2:
         image = image[..., None]
-    on_paper = np.flatnonzero(paper.ravel())
-    if not len(on_paper):
-        return np.zeros(paper.shape, np.float32)
+    height, width = levels.shape
+    out = np.zeros((height, width), np.float32)
+    on_paper = np.flatnonzero(levels.ravel())
+    x0, y0, x1, y1 = box[0], box[1], min(box[2], width), min(box[3], height)
+    if not len(on_paper) or x1 <= x0 or y1 <= y0:
+        return out
     sample = on_paper[:: max(1, len(on_paper) // SAMPLE_PIXELS)]
-    pixels = image.reshape(-1, image.shape[2])[sample]  # (S,C)
+    pixels = image.reshape(-1, image.shape[2])[sample].astype(np.float64)  # (S,C)
     page = expected.ravel()[sample]
     white, black = page > 200, page < 55
-    if not white.any():
-        return np.zeros(paper.shape, np.float32)
-    high = np.median(pixels[white], axis=0)
+    if white.sum() < 3:
+        return out
     low = np.median(pixels[black], axis=0) if black.any() else np.zeros(image.shape[2])
-    gain, offset = (high - low).astype(np.float32), low.astype(np.float32)
-    gray = pixels.mean(axis=1)
+    coords = np.stack([np.ones(len(sample)), sample % width / width - 0.5, sample // width / height - 0.5], axis=1)
+    plane = _robust_plane(coords[white], pixels[white])  # (3,C): the white level a + b x + c y
 
     def blurred(sigma: float) -> np.ndarray:
         return cv2.GaussianBlur(expected, (0, 0), sigma) if sigma else expected
 
     # the blur of the photo: the one whose blurred page explains the sample best
+    sample_gain, gray = (coords @ plane - low).mean(axis=1), pixels.mean(axis=1)
     sigma = min(BLUR_SIGMAS, key=lambda sg: float(np.median(np.abs(
-        gray - (blurred(sg).ravel()[sample] / 255.0 * gain.mean() + offset.mean())))))
-    predicted = blurred(sigma)[..., None] / 255.0 * gain + offset
-    diff = np.sqrt(((image - predicted) ** 2).sum(axis=2)) / max(float((gain + offset).mean()), 1.0)
-    return diff.astype(np.float32)
+        gray - (blurred(sg).ravel()[sample] / 255.0 * sample_gain + low.mean())))))
+    page_level = blurred(sigma)[y0:y1, x0:x1] / 255.0
+    gy, gx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
+    high = plane[0] + (gx / width - 0.5)[..., None] * plane[1] + (gy / height - 0.5)[..., None] * plane[2]
+    gain, offset = (high - low).astype(np.float32), low.astype(np.float32)  # (h',w',C), (C,)
+    white_level = np.maximum((gain + offset).mean(axis=2), 1.0)
+    crop = image[y0:y1, x0:x1].astype(np.float32)
+    diff = np.sqrt(((crop - (page_level[..., None] * gain + offset)) ** 2).sum(axis=2)) / white_level
+    slope = np.hypot(cv2.Sobel(page_level, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(page_level, cv2.CV_32F, 0, 1, ksize=3)) / 8
+    diff = np.maximum(diff - REGISTRATION_PX * slope * gain.mean(axis=2) / white_level, 0.0)
+    out[y0:y1, x0:x1] = diff
+    return out
+
+
+def _robust_plane(coords: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Least-squares plane (3,C) through ``values`` (S,C) at ``coords`` (S,3) = (1, x, y), refitted
+    twice without the samples more than 3 median deviations off (the object, shadows)."""
+    keep = np.ones(len(coords), dtype=bool)
+    for _ in range(3):
+        plane = np.linalg.lstsq(coords[keep], values[keep], rcond=None)[0]
+        off = np.abs(values - coords @ plane).max(axis=1)
+        keep = off <= 3 * max(float(np.median(off[keep])), 1.0)
+        if keep.sum() < 3:
+            break
+    return plane
 
 
 # ------------------------------------------------------------------------------------ the search
@@ -228,7 +265,7 @@ def _residual(model: PlacementModel, photo: _Photo, theta: np.ndarray) -> float:
 def _coarse(model: PlacementModel, photos: list[_Photo], max_shift_mm: float, max_angle_deg: float) -> np.ndarray:
     """Shift and yaw of the best silhouette–mask IoU on a grid (5 values per axis), then on grids of
     3 values per axis of half and a quarter the spacing around the best; at a resolution where the
-    object is about :data:`COARSE_SPAN_PX` across, on :data:`COARSE_PHOTOS` photos."""
+    box around the object is about :data:`COARSE_SPAN_PX` across, on :data:`COARSE_PHOTOS` photos."""
     usable = [p for p in photos if p.mask_small.any()]
     if not usable:
         return np.zeros(6)
