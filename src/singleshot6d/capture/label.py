@@ -48,8 +48,8 @@ REPORT_FILE = "label_report.json"
 REPORT_FORMAT = "singleshot6d-label-report/1"
 #: The fewest labelled photos a dataset is written with (one to train on, one to test on).
 MIN_LABELLED = 2
-#: The page the refinement compares the photos with is drawn at this resolution (dots per inch).
-REFINE_DPI = 150.0
+#: The page the refinement compares the photos with is drawn at this resolution (dots per inch: board.pdf's).
+REFINE_DPI = 300.0
 #: A print scale estimated this far from the one given (as a fraction) is an error.
 PRINT_SCALE_TOLERANCE = 0.03
 
