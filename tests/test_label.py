@@ -160,7 +160,7 @@ def test_the_camera_calibrated_from_the_photos(capture):
     assert np.median(errors) < 1.0 and errors.max() < 2.0, errors
 
 
-def test_a_video_every_second_frame(capture, tmp_path):
+def test_a_video_every_second_frame_with_the_placement_as_printed(capture, tmp_path):
     base, poses = capture
     video = tmp_path / "clip.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, SIZE)
@@ -168,9 +168,10 @@ def test_a_video_every_second_frame(capture, tmp_path):
         writer.write(cv2.imread(str(path)))
     writer.release()
     result = run_label(video, "--board", base / "board.json", "--mesh", base / "box.ply", "--out", "widget",
-                       "--camera", base / "camera.json", "--every", "2", cwd=tmp_path)
+                       "--camera", base / "camera.json", "--every", "2", "--no-refine", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "widget" / "label_report.json").read_text())
+    assert report["refinement"] == {"run": False} and "placement: refined" not in result.stdout
     assert [p["name"] for p in report["photos"]] == [f"clip.avi frame {i}" for i in range(0, 12, 2)]
     assert report["labelled"] == 6 and report["every"] == 2
     errors = label_errors(tmp_path, "widget", poses, K_TRUE)
