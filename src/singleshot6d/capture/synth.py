@@ -120,8 +120,9 @@ class PagePyramid:
         return self.levels[0]
 
 
-def _degrade(rgb: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, dict]:
-    """A lighting gradient, blur (Gaussian or motion) and noise on an RGB uint8 image; what was drawn."""
+def _degrade(rgb: np.ndarray, rng: np.random.Generator, motion_px: tuple[int, int]) -> tuple[np.ndarray, dict]:
+    """A lighting gradient, blur (Gaussian or motion: a line ``motion_px`` (min, max) px long) and noise
+    on an RGB uint8 image; what was drawn."""
     h, w = rgb.shape[:2]
     gx, gy = (float(g) for g in rng.uniform(-0.25, 0.25, 2))
     u, v = np.arange(w, dtype=np.float32) / w - 0.5, np.arange(h, dtype=np.float32) / h - 0.5
@@ -133,7 +134,7 @@ def _degrade(rgb: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, dic
         blur["sigma_px"] = float(rng.uniform(0.3, 1.2))
         image = cv2.GaussianBlur(image, (0, 0), blur["sigma_px"])
     elif kind == "motion":
-        length, angle = int(rng.integers(3, 8)), float(rng.uniform(0, 180))
+        length, angle = int(rng.integers(motion_px[0], motion_px[1] + 1)), float(rng.uniform(0, 180))
         kernel = np.zeros((length, length), np.float32)
         kernel[length // 2, :] = 1.0 / length
         kernel = cv2.warpAffine(kernel, cv2.getRotationMatrix2D(((length - 1) / 2, (length - 1) / 2), angle, 1.0),
@@ -148,9 +149,11 @@ def _degrade(rgb: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, dic
 
 def render_photo(rng: np.random.Generator, pyramid: PagePyramid | None, spec: BoardSpec, K: np.ndarray,
                  R_cb: np.ndarray, t_cb: np.ndarray, size: tuple[int, int], backgrounds: BackgroundSource,
-                 mesh: RenderMesh, placement: Placement) -> tuple[np.ndarray, np.ndarray, dict]:
+                 mesh: RenderMesh, placement: Placement, motion_px: tuple[int, int] = (2, 4)
+                 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """One photo (rgb uint8 (h,w,3), bool (h,w) visible object mask, what was drawn): rendered at
-    :data:`SUPERSAMPLE` times ``size`` and averaged down. ``pyramid`` None: no board (table only)."""
+    :data:`SUPERSAMPLE` times ``size`` and averaged down. ``pyramid`` None: no board (table only);
+    ``motion_px``: the range of motion blur lengths, px."""
     s = SUPERSAMPLE
     big = (size[0] * s, size[1] * s)
     K_big = np.diag([s, s, 1.0]) @ K + np.array([[0, 0, (s - 1) / 2], [0, 0, (s - 1) / 2], [0, 0, 0]])  # pixel centres
@@ -172,7 +175,7 @@ def render_photo(rng: np.random.Generator, pyramid: PagePyramid | None, spec: Bo
     rgb, hit = render_view(page, spec, dpi, K_big, R_cb, t_cb, big, background, mesh, placement, light, tint, shadow)
     rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
     mask = cv2.resize(hit.astype(np.float32), size, interpolation=cv2.INTER_AREA) >= 0.5
-    rgb, degraded = _degrade(rgb, rng)
+    rgb, degraded = _degrade(rgb, rng, motion_px)
     return rgb, mask, {"paper_tint": tint.tolist(), "shadow": shadow, **degraded, "light": {k: np.asarray(v).tolist() for k, v in light.items()}}
 
 
@@ -182,10 +185,12 @@ def synthesize_capture(board: str | Path, out: str | Path, mesh: str | None = No
                        focal: float | None = None, unknown_focal: bool = False, no_board: bool = False,
                        span_px: tuple[float, float] = (120.0, 300.0), elevation_deg: tuple[float, float] = (15.0, 75.0),
                        roll_deg: float = 30.0, print_scale: float = 1.0, page_dpi: float = 300.0,
-                       backgrounds: str | Path | None = None, overwrite: bool = False, progress: bool = True) -> dict:
+                       backgrounds: str | Path | None = None, overwrite: bool = False, progress: bool = True,
+                       motion_blur_px: tuple[int, int] = (2, 4)) -> dict:
     """Render the capture into ``out`` (see the module doc) and return the truth (as in truth.json).
     ``mesh``/``mesh_scale`` default to board.json's; ``focal`` px; ``span_px`` the object's projected
-    diameter range; ``roll_deg`` ± camera roll; ``print_scale`` the board printed at that fraction."""
+    diameter range; ``roll_deg`` ± camera roll; ``print_scale`` the board printed at that fraction;
+    ``motion_blur_px`` the range of motion blur lengths (px) of the photos drawn with motion blur."""
     spec = BoardSpec.load(board)
     if spec.placement is None:
         raise InputError(f"{board}: the board has no object placement (write it with singleshot6d board --mesh …)")
@@ -222,7 +227,8 @@ def synthesize_capture(board: str | Path, out: str | Path, mesh: str | None = No
             view["distance_m"] = float(K[0, 0] * d / view["span_px"])
             target = middle + np.array([*r.uniform(-0.2, 0.2, 2) * d, 0.0])
             R_cb, t_cb = look_at(target, view["elevation_deg"], view["azimuth_deg"], view["distance_m"], view["roll_deg"])
-            rgb, mask, drawn = render_photo(r, pyramid, printed, K, R_cb, t_cb, size, sources, render_mesh, true_placement)
+            rgb, mask, drawn = render_photo(r, pyramid, printed, K, R_cb, t_cb, size, sources, render_mesh, true_placement,
+                                            motion_blur_px)
             quality = int(r.integers(70, 96))
             write_jpg(temp / "photos" / f"{i:06d}.jpg", rgb, quality)
             write_mask_png(temp / "masks" / f"{i:06d}.png", mask)
@@ -239,7 +245,8 @@ def synthesize_capture(board: str | Path, out: str | Path, mesh: str | None = No
             "placement_error": error,
             "settings": {"views": views, "seed": seed, "error_mm": error_mm, "error_deg": error_deg, "tilt_deg": tilt_deg,
                          "focal": focal, "unknown_focal": unknown_focal, "span_px": list(span_px),
-                         "elevation_deg": list(elevation_deg), "roll_deg": roll_deg, "page_dpi": page_dpi},
+                         "elevation_deg": list(elevation_deg), "roll_deg": roll_deg, "page_dpi": page_dpi,
+                         "motion_blur_px": list(motion_blur_px)},
             "photos": photos,
         }
         (temp / "truth.json").write_text(json.dumps(truth, indent=1) + "\n")
@@ -293,6 +300,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--elevation-deg", type=float, nargs=2, default=(15.0, 75.0), metavar=("MIN", "MAX"),
                         help="camera elevation above the board, degrees (default 15 75)")
     parser.add_argument("--roll-deg", type=float, default=30.0, help="± camera roll, degrees (default 30)")
+    parser.add_argument("--motion-blur-px", type=int, nargs=2, default=(2, 4), metavar=("MIN", "MAX"),
+                        help="length of the motion blur of the photos drawn with it (a fifth), px (default 2 4; "
+                             "the labeller rejects most photos blurred 5 px or more at 640x480 as too blurred)")
     parser.add_argument("--print-scale", type=float, default=1.0, help="the board as printed at this scale (default 1)")
     parser.add_argument("--page-dpi", type=float, default=300.0, help="resolution of the page image, dpi (default 300)")
     parser.add_argument("--backgrounds", default=None,
@@ -301,12 +311,15 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.views < 1 or min(args.size) < 16:
         raise InputError(f"--views {args.views} --size {args.size[0]}x{args.size[1]}: give at least 1 view of 16x16 px")
+    if not 1 <= args.motion_blur_px[0] <= args.motion_blur_px[1]:
+        raise InputError(f"--motion-blur-px {args.motion_blur_px[0]} {args.motion_blur_px[1]}: give 1 <= MIN <= MAX")
     if not 0.5 <= args.print_scale <= 1.5:
         raise InputError(f"--print-scale {args.print_scale}: give a scale near 1 (e.g. 0.95)")
     truth = synthesize_capture(args.board, args.out, args.mesh, args.mesh_scale, args.views, args.size, args.seed,
                                args.placement_error_mm, args.placement_error_deg, args.tilt_deg, args.focal,
                                args.unknown_focal, args.no_board, tuple(args.span_px), tuple(args.elevation_deg),
-                               args.roll_deg, args.print_scale, args.page_dpi, args.backgrounds, args.overwrite)
+                               args.roll_deg, args.print_scale, args.page_dpi, args.backgrounds, args.overwrite,
+                               motion_blur_px=tuple(args.motion_blur_px))
     error = truth["placement_error"]
     print(f"wrote {args.out}: {args.views} photos, truth.json (placement error {error['shift_mm'][0]:+.1f}, "
           f"{error['shift_mm'][1]:+.1f} mm, {error['yaw_deg']:+.1f} deg)")
