@@ -70,3 +70,9 @@ def test_small_and_degenerate_splits(fraction):
     assert split_near_duplicates(poses[:1], [0], 0.5, seed=0) == ([0], [])
     with pytest.raises(ValueError, match="test_fraction"):
         split_near_duplicates(poses, list(range(9)), 1.0, seed=0)
+
+
+def test_photos_all_alike_still_give_both_sides():
+    poses = [_look_at(1.0 * k, 30, 0.4) for k in range(6)]  # all within 10 degrees of each other
+    train, test = split_near_duplicates(poses, list(range(6)), 0.3, seed=0)
+    assert len(test) == 2 and len(train) == 4 and not set(train) & set(test)

@@ -50,7 +50,9 @@ def split_near_duplicates(poses: list[tuple[np.ndarray, np.ndarray]], order: lis
     ``order`` their capture order) with no near-duplicate (:func:`near_duplicate_graph`) across the two
     sides; the test side holds about ``test_fraction`` of the photos (at least one photo on each side
     when there are two or more). Frames left out of both lists are those cut off to part a component
-    (see the module docstring). Deterministic for a given ``seed``. Both lists are sorted."""
+    (see the module docstring); when that would leave no training photo (all photos nearly alike),
+    they are training photos and near-duplicates remain. Deterministic for a given ``seed``. Both
+    lists are sorted."""
     n = len(poses)
     if len(order) != n:
         raise ValueError(f"split_near_duplicates: {n} poses but {len(order)} order entries")
@@ -82,6 +84,8 @@ def split_near_duplicates(poses: list[tuple[np.ndarray, np.ndarray]], order: lis
         dropped = set(np.flatnonzero(linked[inside].any(axis=0) & ~inside).tolist())
     chosen = set(test)
     train = [i for i in range(n) if i not in chosen and i not in dropped]
+    if not train:  # every photo nearly repeats the block: no clean split exists, keep them for training
+        train = sorted(dropped)
     return train, sorted(chosen)
 
 
