@@ -106,8 +106,11 @@ class PlacementModel:
         normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
         silhouette = self.silhouette(photo, theta)
         width, height = photo.size
-        inside = lambda xy: silhouette[np.clip(np.round(xy[:, 1]).astype(int), 0, height - 1),  # noqa: E731
-                                       np.clip(np.round(xy[:, 0]).astype(int), 0, width - 1)]
+
+        def inside(xy: np.ndarray) -> np.ndarray:
+            return silhouette[np.clip(np.round(xy[:, 1]).astype(int), 0, height - 1),
+                              np.clip(np.round(xy[:, 0]).astype(int), 0, width - 1)]
+
         out_plus, out_minus = ~inside(pixels + 1.5 * normal), ~inside(pixels - 1.5 * normal)
         outer = out_plus ^ out_minus  # one side outside: the outer outline (not an inner fold)
         normal[out_minus] *= -1
@@ -118,8 +121,10 @@ class PlacementModel:
         return points[keep], normal[keep]
 
     def project(self, photo, theta: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """Pixels (P,2) of model points (P,3) m in ``photo`` at ``theta``."""
         M, m = self.camera(photo, theta)
         return _to_pixels(points @ M.T + m, photo.K)
+
 
 def _rotation_zxy(yaw: float, tilt_x: float, tilt_y: float) -> np.ndarray:
     """Rz(yaw) @ Rx(tilt_x) @ Ry(tilt_y), angles in radians."""
