@@ -61,7 +61,8 @@ def test_a_misplaced_object_is_found(board, tmp_path, seed, tilt_deg):
     assert np.abs(fit.tilt_deg - error["tilt_deg"]).max() < 1.0
     assert abs(fit.print_scale - 1.0) < 0.01
     assert fit.residual_px.shape == fit.residual_before_px.shape == (PHOTOS,)
-    assert np.nanmedian(fit.residual_px) < 1.0 < np.nanmedian(fit.residual_before_px)
+    # the outline meets the object's boundary (shadows on the paper count as object, so not 0)
+    assert np.nanmedian(fit.residual_px) < min(2.0, np.nanmedian(fit.residual_before_px) / 3)
     nominal = replace(fit, placement=board[1].placement, print_scale=1.0)
     assert np.median(_errors_px(nominal, poses, board[2], truth)) > 3.0  # what the nominal placement gives
 

@@ -87,8 +87,10 @@ class PlacementFit:
     mm; ``yaw_deg`` the rotation about the board normal; ``tilt_deg`` (2,) the tilts about the board's
     x and y axes; ``print_scale`` the board's estimated print scale (1.0 = 100 %); ``residual_px`` (N,)
     per photo the silhouette misalignment after the fit (the median distance of the mesh's outline to
-    the object's boundary in the photo, on the paper), px; ``residual_before_px`` (N,) the same at the
-    nominal placement (NaN for a photo whose object's outline is not seen on the paper)."""
+    the object's boundary in the photo, on the paper; the object's shadow on the paper counts as
+    object there, so a photo with a shadow beside the object has a larger one), px;
+    ``residual_before_px`` (N,) the same at the nominal placement (NaN for a photo whose object's
+    outline is not seen on the paper)."""
 
     placement: Placement
     shift_mm: np.ndarray
