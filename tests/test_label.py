@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from singleshot6d.capture.board import PAPER_MM, BoardSpec, Placement
+from singleshot6d.capture.board import PAPER_MM, BoardSpec, Placement, page_image
 from singleshot6d.capture.render import object_pose, render_view
 from singleshot6d.core.camera import load_camera
 from singleshot6d.data.check import check_dataset
@@ -66,7 +66,7 @@ def render_photos(folder: Path, count: int, spec: BoardSpec, seed: int = 0, K: n
     """``count`` JPEG photos ``photo_00.jpg``… around the box; returns the true object poses."""
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
-    page = spec.pattern_image(DPI) if with_board else np.full_like(spec.pattern_image(DPI), 200)
+    page = page_image(spec, DPI) if with_board else np.full_like(spec.pattern_image(DPI), 200)
     mesh = RenderMesh.from_mesh(box_mesh())
     poses = []
     for i in range(count):
@@ -160,7 +160,7 @@ def test_the_camera_calibrated_from_the_photos(capture):
     assert np.median(errors) < 1.0 and errors.max() < 2.0, errors
 
 
-def test_a_video_every_second_frame(capture, tmp_path):
+def test_a_video_every_second_frame_with_the_placement_as_printed(capture, tmp_path):
     base, poses = capture
     video = tmp_path / "clip.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, SIZE)
@@ -168,9 +168,10 @@ def test_a_video_every_second_frame(capture, tmp_path):
         writer.write(cv2.imread(str(path)))
     writer.release()
     result = run_label(video, "--board", base / "board.json", "--mesh", base / "box.ply", "--out", "widget",
-                       "--camera", base / "camera.json", "--every", "2", cwd=tmp_path)
+                       "--camera", base / "camera.json", "--every", "2", "--no-refine", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "widget" / "label_report.json").read_text())
+    assert report["refinement"] == {"run": False} and "placement: refined" not in result.stdout
     assert [p["name"] for p in report["photos"]] == [f"clip.avi frame {i}" for i in range(0, 12, 2)]
     assert report["labelled"] == 6 and report["every"] == 2
     errors = label_errors(tmp_path, "widget", poses, K_TRUE)
@@ -187,6 +188,7 @@ def _bad_inputs(base: Path, tmp: Path) -> dict[str, tuple[list, str]]:
     (tmp / "broken.avi").write_text("not a video\n")
     (tmp / "taken" / "widget" / "JPEGImages").mkdir(parents=True)
     (tmp / "taken" / "widget" / "train.txt").write_text("")
+    (tmp / "wrong.json").write_text(json.dumps({"fx": 480.0, "fy": 480.0, "cx": 318.0, "cy": 243.0}))
     common = ["--board", base / "board.json", "--mesh", base / "box.ply"]
     return {
         "no board": ([tmp / "empty", *common, "--out", tmp / "o1" / "widget"], str(tmp / "empty")),
@@ -195,6 +197,8 @@ def _bad_inputs(base: Path, tmp: Path) -> dict[str, tuple[list, str]]:
         "mesh in mm": ([base / "photos", "--board", base / "board.json", "--mesh", base / "box_mm.ply", "--out",
                         tmp / "o4" / "widget"], str(base / "box_mm.ply")),
         "too few photos": ([tmp / "few", *common, "--out", tmp / "o5" / "widget"], str(tmp / "few")),
+        "wrong camera": ([base / "photos", *common, "--camera", tmp / "wrong.json", "--out", tmp / "o6" / "widget"],
+                         str(tmp / "wrong.json")),
         "existing output": ([base / "photos", *common, "--out", tmp / "taken" / "widget"], str(tmp / "taken" / "widget")),
     }
 
@@ -255,9 +259,11 @@ def test_too_few_corners_too_blurred_too_oblique_and_a_poor_fit_are_reasons():
     from singleshot6d.capture.detect import Corners, DetectLimits, corner_problem, pose_problem
 
     limits = DetectLimits()
-    few = Corners(np.arange(4), np.zeros((4, 2)), 3, 1.0)
+    few = Corners(np.arange(4), np.zeros((4, 2)), 3, 1.0, 1.0)
     assert corner_problem(few, limits).startswith("too few corners: 4 found, at least 10 needed")
-    blurred = Corners(np.arange(20), np.zeros((20, 2)), 12, 0.1)
+    line = Corners(np.arange(12), np.zeros((12, 2)), 8, 1.0, 0.0)
+    assert "lie along one line" in corner_problem(line, limits)
+    blurred = Corners(np.arange(20), np.zeros((20, 2)), 12, 0.1, 2.0)
     assert corner_problem(blurred, limits).startswith("too blurred: sharpness 0.100")
     spec = board_spec()
     R, t = camera_pose(10.0, 0.0, 0.5, 0.0)  # 10° above the board: 80° from its normal
@@ -282,3 +288,64 @@ def test_the_next_command_trains_with_the_board_replaced_by_other_backgrounds(ca
     GlobalHydra.instance().clear()
     assert cfg.data.augment.enabled and cfg.data.augment.background_prob == 1.0
     assert cfg.data.layout == "linemod" and not cfg.data.allow_missing_masks
+
+
+def test_a_misplaced_object_is_refined_and_a_board_printed_at_95_percent_is_named(capture, tmp_path, capsys):
+    base, poses = capture
+    spec = board_spec()
+    off = Placement(rotation_matrix(np.array([0.0, 0.0, 1.0]), np.radians(8.0)) @ spec.placement.R,
+                    spec.placement.t + np.array([0.008, -0.006, 0.0]))
+    BoardSpec(**{**vars(spec), "placement": off}).save(tmp_path / "off.json")  # 10 mm, 8° from where it stands
+    args = [base / "photos", "--mesh", base / "box.ply", "--camera", base / "camera.json"]
+    code, _ = console([*args, "--board", tmp_path / "off.json", "--out", tmp_path / "data" / "widget"], capsys)
+    assert code == 0
+    report = json.loads((tmp_path / "data" / "widget" / "label_report.json").read_text())
+    refinement = report["refinement"]
+    assert np.allclose(refinement["shift_mm"], [-8.0, 6.0], atol=0.5) and abs(refinement["yaw_deg"] + 8.0) < 0.5
+    errors = label_errors(tmp_path / "data", "widget", poses, K_TRUE)
+    assert np.median(errors) < 1.0 and errors.max() < 2.0, errors
+
+    printed = spec.scaled(0.95)
+    truth = render_photos(tmp_path / "small", 8, printed, seed=4)
+    small = [tmp_path / "small", "--mesh", base / "box.ply", "--camera", base / "camera.json", "--board",
+             base / "board.json"]
+    code, stderr = console([*small, "--out", tmp_path / "o95" / "widget"], capsys)
+    assert code == 1 and stderr.startswith(f"error: {base / 'board.json'}: the board looks printed at 9"), stderr
+    suggested = float(stderr.split("--board-scale ")[1])
+    assert abs(suggested - 0.95) <= 0.02 and not (tmp_path / "o95").exists(), stderr
+    code, _ = console([*small, "--board-scale", "0.95", "--out", tmp_path / "ok95" / "widget"], capsys)
+    assert code == 0
+    errors = label_errors(tmp_path / "ok95", "widget", truth, K_TRUE)
+    assert np.median(errors) < 1.0 and errors.max() < 2.0, errors
+
+
+@pytest.mark.slow
+def test_board_rendered_capture_and_labels_end_to_end(tmp_path):
+    """board → a rendered capture with a known truth (16 views, a focal length the labeller is not told,
+    the duck put down up to 10 mm / 10° off its outline) → label, all through the commands a user
+    types: the camera within 1 % and the labels on the truth."""
+    def run(*args):
+        result = subprocess.run([*map(str, args)], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+        assert result.returncode == 0, result.stderr[-2000:]
+
+    run(*COMMAND, "board", "--mesh", "duck", "--out", "board")
+    run(sys.executable, "-m", "singleshot6d.capture.synth", "--board", "board/board.json", "--out", "capture",
+        "--views", "16", "--unknown-focal", "--placement-error-mm", "10", "--placement-error-deg", "10", "--seed", "3")
+    run(*COMMAND, "label", "capture/photos", "--board", "board/board.json", "--mesh", "duck", "--out", "data/duck")
+    truth = json.loads((tmp_path / "capture" / "truth.json").read_text())
+    report = json.loads((tmp_path / "data" / "duck" / "label_report.json").read_text())
+    K_true, K = np.array(truth["K"]), np.array(report["camera"]["K"])
+    assert np.all(np.abs(np.diag(K)[:2] / np.diag(K_true)[:2] - 1) < 0.01), (K, K_true)
+    from singleshot6d.data.meshes import get_mesh
+
+    vertices = get_mesh("duck").vertices
+    photos = {Path(p["file"]).name: p for p in truth["photos"]}
+    errors = []
+    for entry in report["photos"]:
+        if entry["status"] == "labelled":
+            R, t = np.reshape(entry["pose"]["object_R"], (3, 3)), np.array(entry["pose"]["object_t"])
+            true = photos[entry["name"]]
+            errors.append(np.linalg.norm(project(vertices, K, R, t)
+                                         - project(vertices, K_true, np.array(true["R"]), np.array(true["t"])),
+                                         axis=1).mean())
+    assert len(errors) >= 15 and np.median(errors) <= 1.0 and np.percentile(errors, 95) <= 2.0, errors

@@ -17,13 +17,15 @@ from singleshot6d.capture.board import BoardSpec
 
 @dataclass(frozen=True)
 class DetectLimits:
-    """When a photo is rejected: fewer than ``min_corners`` ChArUco corners; the view ray at more than
-    ``max_angle_deg`` to the board normal; a ``sharpness`` (:func:`sharpness`) below ``min_sharpness``;
+    """When a photo is rejected: fewer than ``min_corners`` ChArUco corners, or corners spread less
+    than ``min_width_squares`` across (:attr:`Corners.width`: two rows of corners at least); the view ray at more than
+    ``max_angle_deg`` to the board normal; a ``sharpness`` (:func:`board_sharpness`) below ``min_sharpness``;
     a board pose whose corners reproject with an RMS above ``max_rms_px``."""
 
     min_corners: int = 10
+    min_width_squares: float = 0.5
     max_angle_deg: float = 75.0
-    min_sharpness: float = 0.3
+    min_sharpness: float = 0.25
     max_rms_px: float = 1.5
 
 
@@ -31,36 +33,87 @@ class DetectLimits:
 class Corners:
     """The ChArUco corners found in one photo: ``ids`` (N,) corner ids (only those the printed board
     has: :meth:`BoardSpec.usable_corner_ids`), ``points`` (N,2) px, ``markers`` the number of markers
-    found, ``sharpness`` (:func:`sharpness`) of the board area, or without corners of the whole photo
-    (None for a flat one)."""
+    found, ``sharpness`` (:func:`board_sharpness`) of the board area, or without corners
+    :func:`sharpness` of the whole photo (None for a flat one); ``width`` the corners' standard deviation across their main direction on
+    the board, in squares (0: all on one line)."""
 
     ids: np.ndarray
     points: np.ndarray
     markers: int
     sharpness: float | None
+    width: float = 0.0
+
+
+def marker_parameters() -> "cv2.aruco.DetectorParameters":
+    """OpenCV's marker detection settings, made to read blurred markers: every bit error the dictionary
+    can correct is corrected (a wrong marker makes the corners near it disagree with the board pose,
+    and the photo is rejected), finer steps of the adaptive threshold, 8 px per marker cell when the
+    bits are read. On rendered captures with motion blur they find the board in more photos than
+    OpenCV's defaults."""
+    parameters = cv2.aruco.DetectorParameters()
+    parameters.errorCorrectionRate = 1.0
+    parameters.adaptiveThreshWinSizeMin, parameters.adaptiveThreshWinSizeMax = 3, 53
+    parameters.adaptiveThreshWinSizeStep = 4
+    parameters.perspectiveRemovePixelPerCell = 8
+    parameters.perspectiveRemoveIgnoredMarginPerCell = 0.3
+    return parameters
+
+
+#: The second look at a photo with too few corners enlarges it this many times.
+ENLARGE = 2
 
 
 class BoardDetector:
-    """ChArUco detection of one board (``cv2.aruco.CharucoDetector`` on :meth:`BoardSpec.cv_board`)."""
+    """ChArUco detection of one board (``cv2.aruco.CharucoDetector`` on :meth:`BoardSpec.cv_board`
+    with :func:`marker_parameters`). Where that finds too few corners (``min_corners``), the markers
+    are looked for again in the photo enlarged twice and sharpened (:data:`ENLARGE`), which reads
+    small and slightly blurred markers; the corners are then found and refined in the photo itself."""
 
-    def __init__(self, spec: BoardSpec):
+    def __init__(self, spec: BoardSpec, min_corners: int = 10):
         self.spec = spec
-        self.detector = cv2.aruco.CharucoDetector(spec.cv_board())
+        self.min_corners = min_corners
+        self.detector = cv2.aruco.CharucoDetector(spec.cv_board(), cv2.aruco.CharucoParameters(),
+                                                  marker_parameters())
+        self.markers = cv2.aruco.ArucoDetector(spec.aruco_dictionary(), marker_parameters())
         self.usable = spec.usable_corner_ids()
         self.board_points = spec.corner_points()
 
     def detect(self, rgb: np.ndarray) -> Corners:
         """The corners of an RGB uint8 (H,W,3) photo (none found: ``ids`` empty)."""
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-        points, ids, _, marker_ids = self.detector.detectBoard(gray)
+        ids, points, markers = self._corners(*self.detector.detectBoard(gray))
+        if len(ids) < self.min_corners:
+            marker_corners, marker_ids = self._enlarged_markers(gray)
+            if marker_ids is not None:
+                found = self._corners(*self.detector.detectBoard(gray, markerCorners=marker_corners,
+                                                                 markerIds=marker_ids))
+                if len(found[0]) > len(ids):
+                    ids, points, markers = found
+        if len(ids) == 0:
+            return Corners(ids, points, markers, frame_sharpness(gray))
+        board = self.board_points[ids, :2] / (self.spec.square_mm / 1000.0)  # in squares
+        width = float(np.linalg.svd(board - board.mean(axis=0), compute_uv=False)[-1] / np.sqrt(len(ids))) \
+            if len(ids) > 1 else 0.0
+        return Corners(ids, points, markers, board_sharpness(gray, points, board), width)
+
+    def _corners(self, points, ids, _marker_corners, marker_ids) -> tuple[np.ndarray, np.ndarray, int]:
+        """(ids (N,), points (N,2) px, markers found) of a ``detectBoard`` result, the usable corners only."""
         markers = 0 if marker_ids is None else len(marker_ids)
         if ids is None or len(ids) == 0:
-            return Corners(np.zeros(0, np.int64), np.zeros((0, 2)), markers, frame_sharpness(gray))
+            return np.zeros(0, np.int64), np.zeros((0, 2)), markers
         ids = ids.ravel().astype(np.int64)
         points = points.reshape(-1, 2).astype(np.float64)
         keep = np.isin(ids, self.usable)
-        ids, points = ids[keep], points[keep]
-        return Corners(ids, points, markers, sharpness(gray, points))
+        return ids[keep], points[keep], markers
+
+    def _enlarged_markers(self, gray: np.ndarray) -> tuple[list[np.ndarray], np.ndarray | None]:
+        """(marker corners in the photo's pixels, ids) found in the photo enlarged ``ENLARGE`` times and
+        sharpened (unsharp mask)."""
+        sharp = cv2.addWeighted(gray, 2.0, cv2.GaussianBlur(gray, (0, 0), 2.0), -1.0, 0)
+        big = cv2.resize(sharp, None, fx=ENLARGE, fy=ENLARGE, interpolation=cv2.INTER_CUBIC)
+        corners, ids, _ = self.markers.detectMarkers(big)
+        # pixel centres: x in the photo is (x' + 0.5) / ENLARGE − 0.5
+        return [((c + 0.5) / ENLARGE - 0.5).astype(np.float32) for c in corners], ids
 
     def object_points(self, corners: Corners) -> np.ndarray:
         """(N,3) board points (m) of the corners."""
@@ -84,6 +137,26 @@ def sharpness(gray: np.ndarray, points: np.ndarray) -> float:
     contrast = max(hi - lo, 1.0)
     laplacian = cv2.Laplacian(gray.astype(np.float64), cv2.CV_64F, ksize=3)
     return float(laplacian[inside].std() / contrast)
+
+
+#: The square side (px) :func:`board_sharpness` refers its values to.
+REFERENCE_SQUARE_PX = 20.0
+
+
+def board_sharpness(gray: np.ndarray, points: np.ndarray, squares: np.ndarray) -> float:
+    """:func:`sharpness` of the board area referred to squares of :data:`REFERENCE_SQUARE_PX` px, so
+    that it measures the blur whatever the board's size in the photo: times sqrt(side / 20 px), the
+    side (px) from the corners' hull in the photo (``points`` (N,2) px) and on the board (``squares``
+    (N,2), in squares). (The Laplacian's spread falls with the square root of the edge length per
+    pixel, which is 1/side.) About 1–1.8 for a sharp board, 0.4–0.6 blurred by a Gaussian of 1 px."""
+    if len(points) < 3:
+        return 0.0
+    image_area = cv2.contourArea(cv2.convexHull(points.astype(np.float32)))
+    board_area = cv2.contourArea(cv2.convexHull(squares.astype(np.float32)))
+    if board_area <= 0 or image_area <= 0:
+        return sharpness(gray, points)
+    side = np.sqrt(image_area / board_area)
+    return sharpness(gray, points) * float(np.sqrt(side / REFERENCE_SQUARE_PX))
 
 
 #: A photo whose grey levels span less than this (p98 − p2) is flat: no sharpness is measured in it.
@@ -140,6 +213,9 @@ def corner_problem(corners: Corners, limits: DetectLimits) -> str:
                 f"squares than the board file's?{hint})" if corners.markers else f"no board found (no marker seen{hint})")
     if len(corners.ids) < limits.min_corners:
         return f"too few corners: {len(corners.ids)} found, at least {limits.min_corners} needed (board hidden or cut off?)"
+    if corners.width < limits.min_width_squares:
+        return (f"too few corners: the {len(corners.ids)} corners found lie along one line of the board "
+                "(most of it hidden or cut off?)")
     if corners.sharpness < limits.min_sharpness:
         return (f"too blurred: sharpness {corners.sharpness:.3f}, at least {limits.min_sharpness:.3f} needed "
                 "(hold the camera still, focus on the board)")
