@@ -80,10 +80,11 @@ def label_quietly(argv: list[str]) -> str:
 
 
 def run_case(work: Path, board_json: Path, mesh: str, name: str, views: int, seed: int, error_mm: float,
-             error_deg: float, size: tuple[int, int]) -> CaseResult:
-    """Render one capture into ``work/name`` and label it with no camera given."""
+             error_deg: float, size: tuple[int, int], span_px: tuple[float, float]) -> CaseResult:
+    """Render one capture into ``work/name`` (the object ``span_px`` (min, max) px across) and label it
+    with no camera given."""
     capture = work / name
-    truth = synthesize_capture(board_json, capture, mesh=mesh, views=views, size=size, seed=seed,
+    truth = synthesize_capture(board_json, capture, mesh=mesh, views=views, size=size, seed=seed, span_px=span_px,
                                error_mm=error_mm, error_deg=error_deg, unknown_focal=True, progress=False)
     out = work / f"{name}-data" / "object"
     start = time.perf_counter()
@@ -108,10 +109,10 @@ def run_case(work: Path, board_json: Path, mesh: str, name: str, views: int, see
 
 
 def wrong_scale_message(work: Path, board_json: Path, mesh: str, views: int, seed: int,
-                        size: tuple[int, int]) -> str:
+                        size: tuple[int, int], span_px: tuple[float, float]) -> str:
     """What the labeller says of a capture whose board was printed at 95 %."""
     capture = work / "print95"
-    synthesize_capture(board_json, capture, mesh=mesh, views=views, size=size, seed=seed, print_scale=0.95,
+    synthesize_capture(board_json, capture, mesh=mesh, views=views, size=size, seed=seed, print_scale=0.95, span_px=span_px,
                        unknown_focal=True, progress=False)
     try:
         label_quietly([str(capture / "photos"), "--board", str(board_json), "--mesh", mesh,
@@ -130,6 +131,9 @@ def main(argv: list[str] | None = None) -> None:
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("--mesh", default="camera", help="the object: a built-in name or a mesh file in metres (default camera)")
     parser.add_argument("--views", type=int, default=100, help="photos per capture (default 100)")
+    parser.add_argument("--span-px", type=float, nargs=2, default=(140.0, 300.0), metavar=("MIN", "MAX"),
+                        help="the object's size in the photos, px (default 140 300: the page fills most of a 640x480 "
+                             "photo; at 120 px a 12 cm object's markers are about 2 px per bit and often unreadable)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--work", type=Path, default=None, help="keep the boards, captures and datasets here (default: a temporary folder)")
     results.add_option(parser)
@@ -147,12 +151,14 @@ def main(argv: list[str] | None = None) -> None:
             with redirect_stdout(StringIO()):
                 board_tool.main(["--mesh", mesh, "--out", str(board_dir)])
         board_json = board_dir / "board.json"
-        cases = [run_case(work, board_json, mesh, "exact", args.views, args.seed, 0.0, 0.0, size),
-                 run_case(work, board_json, mesh, "misplaced", args.views, args.seed + 1, 10.0, 10.0, size)]
-        scale_message = wrong_scale_message(work, board_json, mesh, min(args.views, 40), args.seed + 2, size)
+        span = tuple(args.span_px)
+        cases = [run_case(work, board_json, mesh, "exact", args.views, args.seed, 0.0, 0.0, size, span),
+                 run_case(work, board_json, mesh, "misplaced", args.views, args.seed + 1, 10.0, 10.0, size, span)]
+        scale_message = wrong_scale_message(work, board_json, mesh, min(args.views, 40), args.seed + 2, size, span)
     out = results.Printer()
-    out(f"Labeller on rendered captures of `{args.mesh}` ({args.views} photos each, 640×480, unknown focal "
-        f"length, no camera given: calibrated from the same photos). Errors against the generator's truth; "
+    out(f"Labeller on rendered captures of `{args.mesh}` ({args.views} photos each, 640×480, the object "
+        f"{args.span_px[0]:g}–{args.span_px[1]:g} px across, elevation 15–75°, unknown focal length, no camera "
+        f"given: calibrated from the same photos; motion blur up to 4 px, Gaussian blur, noise, JPEG). Errors against the generator's truth; "
         f"targets: fx, fy ≤ {TARGET_FOCAL_PCT:g} %, cx, cy ≤ {TARGET_CENTRE_PX:g} px, vertex projection error "
         f"median ≤ {TARGET_MEDIAN_PX:g} px and 95th percentile ≤ {TARGET_P95_PX:g} px, ≥ {TARGET_LABELLED:.0%} labelled.")
     out()
