@@ -1,7 +1,7 @@
 """Your own object from photos, end to end, against the same photos' true labels.
 
-``python -m singleshot6d.benchmarks.own_object [--mesh camera] [--views 200] [--test-views 100]
-[--epochs 40] [--work DIR] [--results DIR]``
+``python -m singleshot6d.benchmarks.own_object [--mesh duck] [--views 200] [--test-views 100]
+[--epochs 60] [--work DIR] [--results DIR]``
 
 1. ``singleshot6d board`` for the mesh; a rendered capture of it on the board
    (``python -m singleshot6d.capture.synth``: the object misplaced by up to ±10 mm / ±10°, an unknown
@@ -68,10 +68,10 @@ def eval_command(overrides: list[str]) -> list[str]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m singleshot6d.benchmarks.own_object",
                                      description=__doc__.split("\n\n")[0])
-    parser.add_argument("--mesh", default="camera", help="the object: a built-in name or a mesh file in metres (default camera)")
+    parser.add_argument("--mesh", default="duck", help="the object: a built-in name or a mesh file in metres (default duck)")
     parser.add_argument("--views", type=int, default=200, help="photos of the object on the board (default 200)")
     parser.add_argument("--test-views", type=int, default=100, help="photos of it without the board (default 100)")
-    parser.add_argument("--epochs", type=int, default=40, help="training epochs of each model (default 40)")
+    parser.add_argument("--epochs", type=int, default=60, help="training epochs of each model (default 60)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--work", type=Path, default=Path("logs") / "own_object",
                         help="boards, captures, datasets and runs (default logs/own_object)")
