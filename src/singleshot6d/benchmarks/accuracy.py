@@ -50,8 +50,8 @@ ABLATIONS: dict[str, list[str]] = {
 }
 DEFAULT_ROOT = Path("data") / "heldout"
 DEFAULT_BUDGET_MINUTES = 30.0
-#: The repository's train.py (an editable install from a clone); without it the same entry point by -c.
-TRAIN_SCRIPT = Path(__file__).resolve().parents[3] / "train.py"
+#: The repository root (an editable install from a clone), where train.py and eval.py are.
+REPOSITORY = Path(__file__).resolve().parents[3]
 
 
 @dataclass
@@ -76,11 +76,18 @@ def recipe_overrides(root: Path, budget_minutes: float, run_dir: Path, extra: li
     return [*filled, f"trainer.budget_minutes={budget_minutes:g}", f"hydra.run.dir={Path(run_dir).resolve()}", *extra]
 
 
+def entry_command(task: str, overrides: list[str]) -> list[str]:
+    """``python <task>.py OVERRIDES`` for ``task`` ``train`` or ``eval`` (the repository's script, else
+    the same entry point by ``-c``)."""
+    script = REPOSITORY / f"{task}.py"
+    if script.is_file():
+        return [sys.executable, str(script), *overrides]
+    return [sys.executable, "-c", f"from singleshot6d.cli import {task}_main; {task}_main()", *overrides]
+
+
 def train_command(overrides: list[str]) -> list[str]:
-    """``python train.py OVERRIDES`` (the repository's script, else the same entry point by ``-c``)."""
-    if TRAIN_SCRIPT.is_file():
-        return [sys.executable, str(TRAIN_SCRIPT), *overrides]
-    return [sys.executable, "-c", "from singleshot6d.cli import train_main; train_main()", *overrides]
+    """``python train.py OVERRIDES``."""
+    return entry_command("train", overrides)
 
 
 def run_variant(name: str, command: list[str], run_dir: Path, log_file: Path) -> RunResult:

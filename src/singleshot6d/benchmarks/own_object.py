@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import subprocess
-import sys
 from contextlib import redirect_stdout
 from io import StringIO
 from pathlib import Path
@@ -27,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from singleshot6d.benchmarks import results
-from singleshot6d.benchmarks.accuracy import format_duration, read_run, run_variant, train_command
+from singleshot6d.benchmarks.accuracy import entry_command, format_duration, read_run, run_variant, train_command
 from singleshot6d.benchmarks.capture import label_quietly
 from singleshot6d.capture import board as board_tool
 from singleshot6d.capture.dataset import LabelledPhoto, write_linemod, write_ply
@@ -36,8 +35,6 @@ from singleshot6d.data.meshes import get_mesh
 from singleshot6d.data.sample import read_rgb
 
 NAME = "widget"
-#: The repository's eval.py (an editable install from a clone); without it the same entry point by -c.
-EVAL_SCRIPT = Path(__file__).resolve().parents[3] / "eval.py"
 
 
 def truth_dataset(capture: Path, out_root: Path, mesh_file: str, train: list[str], test: list[str]) -> Path:
@@ -57,12 +54,6 @@ def truth_dataset(capture: Path, out_root: Path, mesh_file: str, train: list[str
     write_linemod(folder, NAME, f"{out_root.name}/{NAME}", labelled, board_tool.read_mesh(mesh_file, 1.0),
                   np.asarray(truth["K"]), [index[n] for n in train], [index[n] for n in test])
     return folder / "camera.json"
-
-
-def eval_command(overrides: list[str]) -> list[str]:
-    if EVAL_SCRIPT.is_file():
-        return [sys.executable, str(EVAL_SCRIPT), *overrides]
-    return [sys.executable, "-c", "from singleshot6d.cli import eval_main; eval_main()", *overrides]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -120,7 +111,7 @@ def main(argv: list[str] | None = None) -> None:
         eval_dir, eval_log = work / "eval" / root.name, work / "eval" / f"{root.name}.log"
         eval_log.parent.mkdir(parents=True, exist_ok=True)
         with open(eval_log, "w") as log:
-            code = subprocess.run(eval_command([f"ckpt_path={run_dir}", f"data.root={test_root}",
+            code = subprocess.run(entry_command("eval", [f"ckpt_path={run_dir}", f"data.root={test_root}",
                                                 f"data.camera={test_root / NAME / 'camera.json'}",
                                                 f"hydra.run.dir={eval_dir}"]), stdout=log, stderr=subprocess.STDOUT).returncode
         if code != 0:
