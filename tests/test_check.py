@@ -94,7 +94,7 @@ def test_truncated_image_is_named(duck_dataset_copy):
 
 def test_missing_mask(duck_dataset_copy):
     root, K = duck_dataset_copy
-    path = root / "linemod/duck/mask/0003.png"
+    path = root / "linemod/duck/mask/500000.png"  # the first test frame's mask
     path.unlink()
     f = _one(_lm(root, K), "missing-mask")
     assert f.path == str(path)
@@ -217,11 +217,11 @@ def test_translation_of_800_m(duck_dataset_copy):
 def test_off_image_intrinsics_bop(duck_dataset_copy):
     root, _ = duck_dataset_copy
     cam = root / "bop/test/000001/scene_camera.json"
-    _edit_json(cam, lambda d: d["3"]["cam_K"].__setitem__(2, 1000.0))  # cx far right of a 160 px image
+    _edit_json(cam, lambda d: d["500000"]["cam_K"].__setitem__(2, 1000.0))  # cx far right of a 160 px image
     report = check_dataset(root / "bop")
-    assert _one(report, "intrinsics").path == f"{cam}, image 3"
+    assert _one(report, "intrinsics").path == f"{cam}, image 500000"
     off = _one(report, "off-image")
-    assert "outside the 160x120 image" in off.message and "image 3" in off.path
+    assert "outside the 160x120 image" in off.message and "image 500000" in off.path
 
 
 def test_off_image_intrinsics_linemod(duck_dataset):
@@ -251,12 +251,12 @@ def test_unknown_bop_object_lists_the_known_ones(duck_dataset_copy):
 def test_malformed_bop_json_and_pose(duck_dataset_copy):
     root, _ = duck_dataset_copy
     gt = root / "bop/test/000001/scene_gt.json"
-    _edit_json(gt, lambda d: d["3"][0].__setitem__("cam_R_m2c", [1, 0, 0]))
+    _edit_json(gt, lambda d: d["500000"][0].__setitem__("cam_R_m2c", [1, 0, 0]))
     cam = root / "bop/train/000001/scene_camera.json"
     cam.write_text(cam.read_text().replace("{", "{,", 2))
     report = check_dataset(root / "bop")
     pose = _one(report, "malformed-pose")
-    assert "image 3, gt 0, cam_R_m2c: expected 9 finite numbers" in pose.message
+    assert "image 500000, gt 0, cam_R_m2c: expected 9 finite numbers" in pose.message
     js = _one(report, "malformed-json")
     assert js.path == str(cam) and js.line is not None
 
@@ -299,7 +299,7 @@ def test_occlusion_split_is_read_in_the_stored_order(tmp_path):
     report = check_dataset(out / "linemod")
     assert report.ok, report.format()
     assert report.annotations == 2 * 2 + 2 * 2  # 2 single-object frames per object, 2 objects in 2 frames
-    label = out / "linemod" / manifest["occlusion_folder"] / "labels_occlusion" / "000002.txt"
+    label = out / "linemod" / manifest["occlusion_folder"] / "labels_occlusion" / "800000.txt"
     stored = [np.array(line.split(), dtype=float) for line in label.read_text().splitlines()]
     fixed_lines = []
     for row in stored:  # write the points in the control-point order of docs/method.md instead of the Occlusion order

@@ -55,11 +55,11 @@ def test_bop_test_image_with_a_training_pose_is_flagged(duck_dataset_copy):
     test_gt = json.loads((test / "scene_gt.json").read_text())
     pose = dict(gt["0"][0])
     pose["cam_t_m2c"] = (np.array(pose["cam_t_m2c"]) * 1.01).tolist()  # 1 % farther: still a twin
-    test_gt["3"] = [pose]
+    test_gt["500000"] = [pose]
     (test / "scene_gt.json").write_text(json.dumps(test_gt))
     report = check_dataset(root / "bop")
     (finding,) = _duplicates(report)
-    assert finding.path.endswith("000003.jpg") and "train/000001/rgb/000000.jpg" in finding.message
+    assert finding.path.endswith("500000.jpg") and "train/000001/rgb/000000.jpg" in finding.message
 
 
 def test_twins_are_the_nearest_pose_within_both_limits():
@@ -88,10 +88,10 @@ def test_an_occlusion_frame_posed_as_a_training_image_is_flagged(tmp_path):
     duck = next(o for o in manifest["objects"] if o["name"] == "duck")
     train_image = (lroot.parent / (lroot / "duck" / "train.txt").read_text().split()[0]).resolve()
     train = np.array((lroot / "duck" / "labels" / f"{train_image.stem}.txt").read_text().split(), dtype=float)
-    label = lroot / manifest["occlusion_folder"] / "labels_occlusion" / "000002.txt"
+    label = lroot / manifest["occlusion_folder"] / "labels_occlusion" / "800000.txt"
     rows = [line.split() for line in label.read_text().splitlines()]
     stored = train[1:19].reshape(9, 2)[np.argsort(OCCLUSION_ORDER)]  # the training pose, in the Occlusion order
     rows = [[r[0], *[f"{v:.6f}" for v in stored.reshape(-1)], *r[19:]] if int(r[0]) == duck["cls"] else r for r in rows]
     label.write_text("\n".join(" ".join(r) for r in rows) + "\n")
     (finding,) = _duplicates(check_dataset(lroot))
-    assert finding.path.endswith("000002.jpg") and train_image.name in finding.message and "'duck'" in finding.message
+    assert finding.path.endswith("800000.jpg") and train_image.name in finding.message and "'duck'" in finding.message

@@ -145,11 +145,11 @@ def test_the_recipe_picks_the_augmentation(overrides, jitter, tmp_path):
 def test_the_demo_caches_its_data_under_a_name_of_its_settings(tmp_path):
     data = resolved(compose_cfg("train", tmp=tmp_path))["data"]
     assert data["root"] == (f"{tmp_path}/data/synthetic/"
-                            "duck_320x240_train1500_test200_seed0_multi0_span65-120_elev5-85_inplane45")
+                            "duck_320x240_train1500_test200_seed0_multi0_span65-120_elev5-85_inplane45_v2")
     cfg = compose_cfg("train", ["experiment=occlusion_synthetic", "data.synthetic.seed=3"], tmp=tmp_path)
     data = resolved(cfg)["data"]
     assert data["root"].endswith("/duck-drill-bracket-camera_320x240_train500_test200_seed3_multi3_span65-120"
-                                 "_elev5-85_inplane45")
+                                 "_elev5-85_inplane45_v2")
     assert data["augment"]["paste_max"] == 2
 
 

@@ -1,5 +1,7 @@
-"""Synthetic generator: layouts, silhouettes vs the renderer, determinism, no-overwrite, caching."""
+"""Synthetic generator: layouts, frame numbers, silhouettes vs the renderer, determinism, no-overwrite,
+caching."""
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -7,7 +9,9 @@ import pytest
 
 from singleshot6d.data.meshes import available_objects, builtin_mesh, get_mesh, is_builtin
 from singleshot6d.data.render import RenderMesh, render
-from singleshot6d.data.synthesize import ensure_synthetic, main, mask_name, synthesize
+from singleshot6d.core.errors import ConfigError
+from singleshot6d.data.frame_numbers import FRAME_NUMBER_END, OCCLUSION_FIRST_FRAME, TEST_FIRST_FRAME
+from singleshot6d.data.synthesize import MANIFEST_FORMAT, ensure_synthetic, main, mask_name, synthesize
 from singleshot6d.data.poses import PoseRanges, pose_ranges
 from singleshot6d.geometry import diameter, project
 
@@ -78,7 +82,8 @@ def test_both_layouts_written(dataset):
         folder = lm / o["name"]
         train = (folder / "train.txt").read_text().split()
         test = (folder / "test.txt").read_text().split()
-        assert len(train) == 3 and len(test) == 2
+        assert [Path(line).stem for line in train] == ["000000", "000001", "000002"]
+        assert [Path(line).stem for line in test] == ["500000", "500001"]
         assert all((out / line).is_file() for line in train + test)  # relative to linemod's parent
         for line in train + test:
             stem = line.split("/")[-1][:-4]
@@ -86,7 +91,7 @@ def test_both_layouts_written(dataset):
             assert (folder / "mask" / f"{mask_name(stem)}.png").is_file()
         assert (folder / f"{o['name']}.ply").is_file()
     occ = (lm / "duck" / "test_occlusion.txt").read_text().split()
-    assert len(occ) == 2
+    assert [Path(line).stem for line in occ] == ["800000", "800001"]
     for line in occ:
         rows = (lm / "duck" / "labels_occlusion" / (line.split("/")[-1][:-4] + ".txt")).read_text().splitlines()
         assert len(rows) == 2 and all(len(r.split()) == 21 for r in rows)
@@ -95,7 +100,10 @@ def test_both_layouts_written(dataset):
     assert set(info) == {"1", "2"} and info["1"]["diameter"] > 50  # millimetres
     assert sorted(p.name for p in (bop / "test").iterdir()) == ["000000", "000001", "000002"]
     assert len(list((bop / "test" / "000000" / "mask_visib").iterdir())) == 4
-    assert mask_name("000123") == "0123"
+    assert sorted(json.loads((bop / "test" / "000001" / "scene_gt.json").read_text())) == ["500000", "500001"]
+    assert sorted(json.loads((bop / "test" / "000000" / "scene_gt.json").read_text())) == ["800000", "800001"]
+    assert mask_name("000123") == "0123" and mask_name("500001") == "500001"
+    assert (lm / "duck" / "mask" / "500001.png").is_file()
 
 
 def test_masks_agree_with_rendered_silhouettes(dataset):
@@ -118,14 +126,66 @@ def test_deterministic_by_seed(dataset, tmp_path):
     out, _ = dataset
     again = tmp_path / "again"
     synthesize(again, progress=False, **SETTINGS)
-    for rel in ("linemod/duck/labels/000001.txt", "linemod/duck/labels_occlusion/000005.txt",
+    for rel in ("linemod/duck/labels/000001.txt", "linemod/duck/labels_occlusion/800001.txt",
                 "bop/test/000000/scene_gt.json"):
         assert (out / rel).read_text() == (again / rel).read_text()
-    for rel in ("linemod/bracket/JPEGImages/000004.jpg", "linemod/duck/mask/0002.png"):
+    for rel in ("linemod/bracket/JPEGImages/500001.jpg", "linemod/duck/mask/0002.png"):
         assert (out / rel).read_bytes() == (again / rel).read_bytes()
     other = tmp_path / "other"
     synthesize(other, progress=False, **{**SETTINGS, "seed": 4, "num_occlusion": 0, "multi_object": 0})
     assert (out / "linemod/duck/labels/000001.txt").read_text() != (other / "linemod/duck/labels/000001.txt").read_text()
+
+
+def _split_files(root: Path, split: str) -> dict[str, bytes]:
+    """{path under ``root``: bytes} of the LINEMOD lists ``<obj>/<split>.txt`` and of the image, label
+    and mask files of the frames they list."""
+    labels = "labels_occlusion" if split == "test_occlusion" else "labels"
+    files = {}
+    for listing in sorted((root / "linemod").glob(f"*/{split}.txt")):
+        paths = [listing]
+        for image in (root / line for line in listing.read_text().split()):
+            folder = image.parent.parent
+            paths += [image, folder / labels / f"{image.stem}.txt"]
+            paths += [] if split == "test_occlusion" else [folder / "mask" / f"{mask_name(image.stem)}.png"]
+        files.update({str(path.relative_to(root)): path.read_bytes() for path in paths})
+    return files
+
+
+def _tree(folder: Path) -> dict[str, bytes]:
+    """{path under ``folder``: bytes} of every file below it."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_each_split_is_numbered_and_drawn_independently_of_the_others(tmp_path):
+    """Another num_train keeps every test and multi-object file; another num_test keeps the training
+    files; more training frames keep the first ones."""
+    small = dict(objects=["duck", "camera"], seed=5, multi_object=2, num_occlusion=2, image_size=(64, 48),
+                 progress=False)
+    runs = {counts: tmp_path / f"train{counts[0]}_test{counts[1]}" for counts in ((2, 2), (3, 2), (2, 1))}
+    for (num_train, num_test), root in runs.items():
+        synthesize(root, num_train=num_train, num_test=num_test, **small)
+    base, more_train, fewer_test = runs[2, 2], runs[3, 2], runs[2, 1]
+    assert len(_split_files(base, "test")) == 2 * (1 + 2 * 3) and len(_split_files(base, "test_occlusion")) == 5
+    for split in ("test", "test_occlusion"):
+        assert _split_files(more_train, split) == _split_files(base, split)
+    assert _tree(more_train / "bop" / "test") == _tree(base / "bop" / "test")
+    assert _split_files(fewer_test, "train") == _split_files(base, "train")
+    assert _tree(fewer_test / "bop" / "train") == _tree(base / "bop" / "train")
+    first_frames = {k: v for k, v in _split_files(base, "train").items() if not k.endswith("train.txt")}
+    assert len(first_frames) == 2 * 2 * 3 and first_frames.items() <= _split_files(more_train, "train").items()
+
+
+def test_frame_counts_that_run_into_the_next_split_are_refused(tmp_path):
+    out = tmp_path / "ds"
+    small = dict(objects=["duck"], image_size=(64, 48), progress=False)
+    with pytest.raises(ConfigError, match=f"num_train={TEST_FIRST_FRAME + 1} is too many.*000000–499999"):
+        synthesize(out, num_train=TEST_FIRST_FRAME + 1, num_test=1, **small)
+    with pytest.raises(ConfigError, match="num_test=300001 is too many.*500000–799999, at most 300000"):
+        synthesize(out, num_train=1, num_test=OCCLUSION_FIRST_FRAME - TEST_FIRST_FRAME + 1, **small)
+    with pytest.raises(ConfigError, match="num_occlusion=200001 is too many.*800000–999999"):
+        synthesize(out, num_train=1, num_test=1, multi_object=1,
+                   num_occlusion=FRAME_NUMBER_END - OCCLUSION_FIRST_FRAME + 1, **small)
+    assert not out.exists()  # refused before anything is written
 
 
 def test_refuses_to_overwrite(tmp_path):
@@ -152,6 +212,11 @@ def test_ensure_synthetic_caches_and_refuses_other_settings(tmp_path):
     assert (root / "manifest.json").stat().st_mtime_ns == stamp
     with pytest.raises(ValueError, match="num_train"):
         ensure_synthetic(root, **{**small, "num_train": 2})
+    manifest = json.loads((root / "manifest.json").read_text())
+    (root / "manifest.json").write_text(json.dumps({**manifest, "format": "singleshot6d-synthetic/1"}))
+    with pytest.raises(ValueError, match="format: stored 'singleshot6d-synthetic/1' vs requested "
+                                         f"'{MANIFEST_FORMAT}'.*delete"):
+        ensure_synthetic(root, **small)  # a dataset of another format (frame numbering) is not reused
 
 
 def test_pose_ranges_set_the_object_size_in_frame_and_are_part_of_the_cache_key(tmp_path):

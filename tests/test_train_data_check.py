@@ -9,6 +9,7 @@ import csv
 import json
 import logging
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -84,7 +85,8 @@ def test_corners_in_the_occlusion_order(duck_dataset_copy, tmp_path):
         _rewrite_points(path, occlusion_order)
     message = _refused(root, K, tmp_path)
     lines = [line for line in message.splitlines() if "[corner-order]" in line]
-    assert lines and all(f"{root / DUCK / 'labels'}/0000" in line and ".txt:1: [corner-order]" in line for line in lines)
+    label = re.escape(f"{root / DUCK / 'labels'}/") + r"\d{6}\.txt:1: \[corner-order\]"
+    assert lines and all(re.search(label, line) for line in lines)
     assert "reorder the points with fixed = stored[" in lines[0]
 
 

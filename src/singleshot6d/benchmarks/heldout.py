@@ -35,10 +35,10 @@ import numpy as np
 from tqdm import tqdm
 
 from singleshot6d.benchmarks.heldout_material import HELDOUT_OBJECT, HeldoutScenery, heldout_mesh
+from singleshot6d.data.cache import cached_manifest
 from singleshot6d.data.linemod import label_line, mask_name, scaled_camera
 from singleshot6d.data.render import RenderMesh, render
 from singleshot6d.data.sample import write_jpg, write_mask_png
-from singleshot6d.data.synthesize import cached_manifest
 from singleshot6d.data.poses import PoseRanges, sample_pose
 from singleshot6d.geometry import LINEMOD_IMAGE_SIZE, control_points, diameter, project
 
@@ -119,7 +119,7 @@ def ensure_heldout(root: str | Path, settings: HeldoutSettings = HeldoutSettings
     """The manifest of the held-out set in ``root``, made there first when ``root`` is missing or empty;
     ValueError when it was made with other settings, FileExistsError when ``root`` is not empty but
     holds no manifest."""
-    manifest = cached_manifest(root, MANIFEST, settings.as_json(), "held-out set")
+    manifest = cached_manifest(root, MANIFEST, MANIFEST_FORMAT, settings.as_json(), "held-out set")
     if manifest is not None:
         return manifest
     return make_heldout(root, settings, progress=progress)

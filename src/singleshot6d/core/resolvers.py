@@ -89,16 +89,22 @@ def _slug(objects) -> str:
     return "-".join(_names(objects))
 
 
+#: Number of the synthetic generator's output format (``singleshot6d.data.synthesize.MANIFEST_FORMAT`` is
+#: made from it; it changes when the same settings render other files, such as another frame numbering).
+#: It ends the cache folder's name, so a folder rendered in another format is left as it is.
+SYNTHETIC_FORMAT = 2
+
+
 def _synthetic_root(data_dir: str, objects, synthetic) -> str:
-    """The cache folder of a synthetic dataset under ``data_dir``/synthetic, named by its objects and the
-    ``data.synthetic`` settings that matter most, e.g.
-    ``duck_320x240_train1500_test200_seed0_multi0_span65-120_elev5-85_inplane45`` (the datamodule
+    """The cache folder of a synthetic dataset under ``data_dir``/synthetic, named by its objects, the
+    ``data.synthetic`` settings that matter most and :data:`SYNTHETIC_FORMAT`, e.g.
+    ``duck_320x240_train1500_test200_seed0_multi0_span65-120_elev5-85_inplane45_v2`` (the datamodule
     refuses a folder made with other settings)."""
     (width, height), pose = synthetic["image_size"], synthetic["pose"]
     (span_lo, span_hi), (elev_lo, elev_hi) = pose["span_px"], pose["elevation_deg"]
     return (f"{data_dir}/synthetic/{_slug(objects)}_{width}x{height}_train{synthetic['num_train']}"
             f"_test{synthetic['num_test']}_seed{synthetic['seed']}_multi{synthetic['multi_object']}"
-            f"_span{span_lo}-{span_hi}_elev{elev_lo}-{elev_hi}_inplane{pose['inplane_deg']}")
+            f"_span{span_lo}-{span_hi}_elev{elev_lo}-{elev_hi}_inplane{pose['inplane_deg']}_v{SYNTHETIC_FORMAT}")
 
 
 def _cwd() -> str:

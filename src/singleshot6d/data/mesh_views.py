@@ -32,7 +32,8 @@ from singleshot6d.data.bake import bake_vertex_colors, frames_from_records, has_
 from singleshot6d.data.linemod import linemod_object, read_linemod
 from singleshot6d.data.pose_prior import estimate_pose_ranges
 from singleshot6d.data.sample import FrameRecord
-from singleshot6d.data.synthesize import cached_manifest, synthesize
+from singleshot6d.data.cache import cached_manifest
+from singleshot6d.data.synthesize import synthesize
 from singleshot6d.data.poses import PoseRanges, pose_ranges
 from singleshot6d.geometry import LINEMOD_K, Mesh, ObjectModel, diameter, load_mesh
 
@@ -150,7 +151,7 @@ def ensure_mesh_views(
 
 def _cached(out: Path, settings: dict) -> MeshViews | None:
     """The views in ``out`` when its manifest has ``settings``; None when ``out`` is empty or missing."""
-    manifest = cached_manifest(out, MANIFEST, settings, "mesh-view cache")
+    manifest = cached_manifest(out, MANIFEST, MANIFEST_FORMAT, settings, "mesh-view cache")
     return None if manifest is None else _views(out, manifest)
 
 

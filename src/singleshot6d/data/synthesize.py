@@ -11,12 +11,15 @@ writes (docs/method.md, "Data layouts"):
   ``train/{obj_id:06d}`` and ``test/{obj_id:06d}`` hold the single-object frames (same ``im_id`` as
   the LINEMOD frame number), ``test/000000`` the multi-object frames. Images and identical masks are
   hard links to the LINEMOD files (copies where the file system has no links).
-* ``DIR/manifest.json`` — settings, objects (name, class index, obj_id, diameter), camera; written
-  last, so a folder without it is an unfinished run.
+* ``DIR/manifest.json`` — format, settings, objects (name, class index, obj_id, diameter), camera;
+  written last, so a folder without it is an unfinished run.
+
+Frame numbers (file stems, BOP ``im_id``): training ``000000`` …, test ``500000`` …, multi-object
+``800000`` …, each split drawn from its own generators (:mod:`.frame_numbers`).
 
 Poses are LINEMOD-like: viewpoints on the upper hemisphere, in-plane rotation, distance such that
 the object spans ``span_px`` pixels (of a 640-wide image), random placement, random Lambertian
-lighting. Everything is determined by ``seed`` (each frame has its own generator).
+lighting. Everything is determined by ``seed``.
 """
 from __future__ import annotations
 
@@ -41,7 +44,10 @@ from singleshot6d.geometry import (
 )
 from singleshot6d.core.camera import camera_from_config
 from singleshot6d.core.errors import ConfigError, run_tool
+from singleshot6d.core.resolvers import SYNTHETIC_FORMAT
 from singleshot6d.data.backgrounds import BackgroundSource
+from singleshot6d.data.cache import cached_manifest
+from singleshot6d.data.frame_numbers import OCCLUSION_FRAMES, TEST_FRAMES, TRAIN_FRAMES
 from singleshot6d.data.linemod import OCCLUSION_ORDER, label_line, mask_name, scaled_camera
 from singleshot6d.data.meshes import available_objects, get_mesh
 from singleshot6d.data.poses import PoseRanges, sample_pose
@@ -51,7 +57,8 @@ from singleshot6d.data.sample import write_jpg, write_mask_png
 log = logging.getLogger(__name__)
 
 MANIFEST = "manifest.json"
-MANIFEST_FORMAT = "singleshot6d-synthetic/1"
+#: ``format`` of the manifest: a cached dataset of another format is not reused (:func:`ensure_synthetic`).
+MANIFEST_FORMAT = f"singleshot6d-synthetic/{SYNTHETIC_FORMAT}"
 #: BOP scene id of the multi-object (Occlusion-style) frames.
 MULTI_OBJECT_SCENE = 0
 
@@ -169,7 +176,8 @@ def synthesize(
         objects: built-in object names (:func:`meshes.available_objects`); class index = position.
         num_train, num_test: single-object frames per object.
         multi_object: objects per frame in the Occlusion-style split (0: no such split).
-        num_occlusion: frames of that split (default ``num_test``).
+        num_occlusion: frames of that split (default ``num_test``). A count beyond its split's frame
+            numbers (:mod:`.frame_numbers`) is a ConfigError.
         image_size: (width, height) px; the camera is LINEMOD_K scaled to it unless ``camera`` is given.
         camera: (3,3) intrinsics of the images (px, for ``image_size``), e.g. a real dataset's camera.
         backgrounds: folder of background images (default: package photos + procedural textures).
@@ -182,6 +190,10 @@ def synthesize(
     if min(num_train, num_test, multi_object, num_occlusion or 0) < 0:
         raise ConfigError(f"the frame and object counts must be >= 0, got num_train={num_train}, "
                           f"num_test={num_test}, multi_object={multi_object}, num_occlusion={num_occlusion}")
+    num_occlusion = _occlusion_count(num_test, multi_object, num_occlusion)
+    single = (("train", TRAIN_FRAMES, TRAIN_FRAMES.numbers(num_train)),
+              ("test", TEST_FRAMES, TEST_FRAMES.numbers(num_test)))
+    occlusion = OCCLUSION_FRAMES.numbers(num_occlusion)
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         if not overwrite:
@@ -192,7 +204,6 @@ def synthesize(
     objs = _load_objects(list(objects), meshes, mesh_scale)
     if multi_object > len(objs):
         raise ValueError(f"multi_object={multi_object} needs at least that many objects, got {len(objs)}")
-    num_occlusion = (num_test if num_occlusion is None else num_occlusion) if multi_object >= 1 else 0
     image_size = (int(image_size[0]), int(image_size[1]))
     K = scaled_camera(image_size) if camera is None else camera_from_config({"K": camera}, what="synthesize(camera=…)").K
     backgrounds_src = BackgroundSource(backgrounds, seed=seed)
@@ -212,11 +223,11 @@ def synthesize(
         folder = linemod / o.name
         for sub in ("JPEGImages", "labels", "mask"):
             (folder / sub).mkdir(parents=True, exist_ok=True)
-        for split, frames in (("train", range(num_train)), ("test", range(num_train, num_train + num_test))):
+        for split, split_frames, numbers in single:
             scene = _BopScene(bop / split / f"{o.obj_id:06d}", K)
             lines = []
-            for i in frames:
-                rng = np.random.default_rng([seed, 0, o.cls, i])
+            for j, i in enumerate(numbers):
+                rng = split_frames.generator(seed, j, o.cls)
                 R, t = sample_pose(rng, o.diameter, K, image_size, pose_ranges)
                 rgb, rendering = _compose(rng, [o], [(R, t)], K, image_size, backgrounds_src)
                 stem = f"{i:06d}"
@@ -235,8 +246,8 @@ def synthesize(
             scene.write()
             (folder / f"{split}.txt").write_text("".join(line + "\n" for line in lines))
     if num_occlusion:
-        _write_occlusion(objs, linemod, bop, K, image_size, num_train + num_test, num_occlusion,
-                         multi_object, seed, pose_ranges, min_visible, jpeg_quality, backgrounds_src, bar)
+        _write_occlusion(objs, linemod, bop, K, image_size, occlusion, multi_object, seed, pose_ranges,
+                         min_visible, jpeg_quality, backgrounds_src, bar)
     bar.close()
     manifest = {
         "format": MANIFEST_FORMAT,
@@ -299,17 +310,18 @@ def _write_models(objs, linemod: Path, bop: Path, K: np.ndarray, image_size) -> 
     (bop / "camera.json").write_text(json.dumps(camera, indent=1))
 
 
-def _write_occlusion(objs, linemod, bop, K, image_size, first_frame, count, per_frame, seed,
+def _write_occlusion(objs, linemod, bop, K, image_size, numbers: range, per_frame, seed,
                      pose_ranges, min_visible, jpeg_quality, backgrounds_src, bar) -> None:
-    """Multi-object frames: LINEMOD ``labels_occlusion/`` + ``test_occlusion.txt`` in the first
-    object's folder (points in the stored order), and BOP scene ``test/000000``."""
+    """The multi-object frames of these frame ``numbers`` (:data:`OCCLUSION_FRAMES`): LINEMOD
+    ``labels_occlusion/`` + ``test_occlusion.txt`` in the first object's folder (points in the stored
+    order), and BOP scene ``test/000000``."""
     host = linemod / objs[0].name
     (host / "labels_occlusion").mkdir(parents=True, exist_ok=True)
     scene = _BopScene(bop / "test" / f"{MULTI_OBJECT_SCENE:06d}", K)
     width, height = image_size
     lines = []
-    for i in range(first_frame, first_frame + count):
-        rng = np.random.default_rng([seed, 1, i])
+    for j, i in enumerate(numbers):
+        rng = OCCLUSION_FRAMES.generator(seed, j)
         chosen = [objs[k] for k in sorted(rng.choice(len(objs), size=per_frame, replace=False))]
         best = None
         for _ in range(30):
@@ -350,35 +362,20 @@ def _write_occlusion(objs, linemod, bop, K, image_size, first_frame, count, per_
 def ensure_synthetic(root: str | Path, progress: bool = True, **settings) -> dict:
     """Generate a synthetic dataset in ``root`` once and reuse it afterwards.
 
-    When ``root/manifest.json`` exists with the same settings (as :func:`synthesize` records them),
-    it is reused as is; with different settings a ValueError lists the differences (nothing is
+    When ``root/manifest.json`` exists with the same settings (as :func:`synthesize` records them) and
+    :data:`MANIFEST_FORMAT`, it is reused as is; otherwise a ValueError lists the differences (nothing is
     regenerated behind the caller's back: choose another root or delete it). A non-empty ``root``
     without a manifest (an interrupted run) is also an error. Keyword arguments: as :func:`synthesize`.
     """
-    manifest = cached_manifest(root, MANIFEST, _requested_settings(settings), "synthetic dataset")
+    manifest = cached_manifest(root, MANIFEST, MANIFEST_FORMAT, _requested_settings(settings), "synthetic dataset")
     return manifest if manifest is not None else synthesize(root, progress=progress, **settings)
 
 
-def cached_manifest(root: str | Path, name: str, wanted: dict, what: str) -> dict | None:
-    """The manifest ``root/name`` (JSON) of a generated folder when its ``settings`` are ``wanted``; None
-    when ``root`` is missing or empty (generate it). With other settings a ValueError names ``what``,
-    ``root`` and every difference; a non-empty ``root`` without the manifest (an interrupted run) is a
-    FileExistsError. Nothing is deleted or regenerated behind the caller's back."""
-    root = Path(root)
-    path = root / name
-    if path.is_file():
-        manifest = json.loads(path.read_text())
-        stored = manifest.get("settings", {})
-        diff = {k: (stored.get(k), v) for k, v in wanted.items() if stored.get(k) != v}
-        if diff:
-            lines = ", ".join(f"{k}: stored {a!r} vs requested {b!r}" for k, (a, b) in diff.items())
-            raise ValueError(f"{what} {root} was made with other settings ({lines}); "
-                             f"use another root or delete {root} to regenerate")
-        return manifest
-    if root.exists() and any(root.iterdir()):
-        raise FileExistsError(f"{root} is not empty but has no {name} (an interrupted generation?); "
-                              f"delete it or pass another root")
-    return None
+def _occlusion_count(num_test: int, multi_object: int, num_occlusion: int | None) -> int:
+    """Frames of the multi-object split: ``num_occlusion`` (None: ``num_test``), 0 without ``multi_object``."""
+    if multi_object < 1:
+        return 0
+    return num_test if num_occlusion is None else num_occlusion
 
 
 def _requested_settings(settings: dict) -> dict:
@@ -390,8 +387,7 @@ def _requested_settings(settings: dict) -> dict:
     full.update(settings)
     objects = list(full["objects"]) + [n for n in _clean_meshes(full["meshes"]) if n not in full["objects"]]
     full["objects"] = objects
-    multi = full["multi_object"]
-    full["num_occlusion"] = (full["num_test"] if full["num_occlusion"] is None else full["num_occlusion"]) if multi >= 1 else 0
+    full["num_occlusion"] = _occlusion_count(full["num_test"], full["multi_object"], full["num_occlusion"])
     full["image_size"] = (int(full["image_size"][0]), int(full["image_size"][1]))
     return _settings(**full)
 
