@@ -51,9 +51,10 @@ def _under(name: str, prefix: str) -> bool:
     return name == prefix or name.startswith(prefix + ".")
 
 
-def _violations(importers: str, forbidden: tuple[str, ...]) -> list[str]:
+def _violations(importers: str, forbidden: tuple[str, ...], allowed: tuple[str, ...] = ()) -> list[str]:
     return sorted(f"{mod} imports {dep}" for mod, deps in GRAPH.items() if _under(mod, importers)
-                  for dep in deps for f in forbidden if _under(dep, f) and not _under(dep, importers))
+                  for dep in deps for f in forbidden if _under(dep, f) and not _under(dep, importers)
+                  and not any(_under(dep, a) for a in allowed))
 
 
 #: The layers, lowest first (docs/ARCHITECTURE.md): a module imports only its own layer and those below.
@@ -82,7 +83,7 @@ def _layer(name: str) -> int:
 
 
 RULES = [
-    # (importers, modules they must not import), finer than the layers
+    # (importers, modules they must not import[, the exceptions]), finer than the layers
     ("singleshot6d.training.loss", ("singleshot6d.data", "singleshot6d.pose", "singleshot6d.metrics",
                                     "singleshot6d.training.module")),
     ("singleshot6d.model.anchors", ("singleshot6d.training", "singleshot6d.pose")),
@@ -92,7 +93,8 @@ RULES = [
     ("singleshot6d.model.head", ("singleshot6d",)),
     ("singleshot6d.core.hardware", ("singleshot6d",)),
     ("singleshot6d.core.errors", ("singleshot6d",)),
-    ("singleshot6d.core.resolvers", ("singleshot6d",)),
+    ("singleshot6d.core.resolvers", ("singleshot6d",), ("singleshot6d.core.families",)),
+    ("singleshot6d.core.families", ("singleshot6d",)),
     ("singleshot6d.training.budget", ("singleshot6d",)),
     ("singleshot6d.training.resume", ("singleshot6d",)),
     ("singleshot6d.training.trainer", ("singleshot6d.data", "singleshot6d.model", "singleshot6d.training.module")),
@@ -130,9 +132,9 @@ def test_geometry_imports_only_its_pose_refinement():
     assert GRAPH["singleshot6d.geometry"] <= {"singleshot6d.core", "singleshot6d.core.lm"}
 
 
-@pytest.mark.parametrize("importers, forbidden", RULES, ids=[r[0] for r in RULES])
-def test_import_direction(importers, forbidden):
-    assert _violations(importers, forbidden) == []
+@pytest.mark.parametrize("rule", RULES, ids=[r[0] for r in RULES])
+def test_import_direction(rule):
+    assert _violations(*rule) == []
 
 
 #: The entry points inside the package: singleshot6d.cli (train.py, eval.py, predict.py and the console
@@ -149,7 +151,8 @@ def test_only_the_entry_points_import_the_tasks():
 
 @pytest.mark.parametrize("light", ["singleshot6d.cli", "singleshot6d.core.errors", "singleshot6d.core.resolvers"])
 def test_the_entry_modules_import_only_light_project_modules(light):
-    assert TOP_LEVEL[light] <= {"singleshot6d", "singleshot6d.core", "singleshot6d.core.errors", "singleshot6d.core.resolvers"}
+    assert TOP_LEVEL[light] <= {"singleshot6d", "singleshot6d.core", "singleshot6d.core.errors", "singleshot6d.core.resolvers",
+                                "singleshot6d.core.families"}
 
 
 def test_no_import_cycles_lazy_imports_included():

@@ -1,5 +1,5 @@
 """Augmentation: HSV limits, centroid-preserving similarity, points/masks/K moved together,
-background replacement and object pasting with the overlap limit."""
+background replacement, object pasting with the overlap limit and occluders with the cover limit."""
 import cv2
 import numpy as np
 import pytest
@@ -7,6 +7,7 @@ import pytest
 from singleshot6d.data.augment import (
     Augmentation,
     hsv_jitter,
+    occlude,
     paste_object,
     random_similarity,
     resize_sample,
@@ -151,3 +152,55 @@ def test_augmentation_is_deterministic(samples):
     assert len(a.objects) == len(b.objects) > len(loaded[1].objects)  # objects were pasted, the same
     for x, y in zip(a.objects, b.objects):
         np.testing.assert_array_equal(x.points, y.points)
+
+
+class StripedTexture:
+    """Occluder textures unlike the constant background: vertical magenta stripes."""
+
+    def sample(self, rng, size):
+        out = np.zeros((size[1], size[0], 3), dtype=np.uint8)
+        out[:, ::2] = (250, 0, 250)
+        return out
+
+
+def test_occluders_cover_at_most_the_limit_and_keep_the_points(samples):
+    _, loaded = samples["duck"]
+    rng = np.random.default_rng(4)
+    covered = []
+    for sample in loaded:
+        sample = resize_sample(sample, 96)
+        for _ in range(10):
+            out = occlude(sample, rng, StripedTexture(), count=1, max_cover=0.4)
+            (before,), (after,) = sample.objects, out.objects
+            np.testing.assert_array_equal(after.points, before.points)  # an occluded object is still there
+            lost = before.mask & ~after.mask
+            assert not (after.mask & ~before.mask).any()
+            assert lost.sum() <= 0.4 * before.mask.sum()
+            changed = (out.image != sample.image).any(axis=-1)
+            # the masks lose exactly the pixels painted over them; nothing is drawn far from the object
+            assert (changed & before.mask).sum() <= lost.sum() and not (lost & ~changed & (sample.image != (250, 0, 250)).any(-1)).any()
+            ys, xs = np.nonzero(before.mask)
+            box = np.hypot(np.ptp(xs) + 1, np.ptp(ys) + 1)
+            cy, cx = np.nonzero(changed)
+            if len(cx):
+                assert np.hypot(cx[:, None] - xs[None], cy[:, None] - ys[None]).min(axis=1).max() <= 0.5 * box + 2
+            covered.append(lost.sum() / before.mask.sum())
+    covered = np.array(covered)
+    assert (covered > 0.05).mean() > 0.5 and covered.max() <= 0.4  # most draws hide a part of the object
+
+
+def test_occluders_need_masks_and_are_off_by_default(samples):
+    _, loaded = samples["duck"]
+    sample = resize_sample(loaded[0], 64)
+    plain = Augmentation(ConstantBackground(), hue=0.0, saturation=1.0, exposure=1.0, scale_jitter=0.0,
+                         translate_jitter=0.0)
+    with_occluders = Augmentation(StripedTexture(), hue=0.0, saturation=1.0, exposure=1.0, scale_jitter=0.0,
+                                  translate_jitter=0.0, background_prob=0.0, occluder_max=3, occluder_max_cover=0.5)
+    assert Augmentation().occluder_max == 0
+    np.testing.assert_array_equal(plain(sample, np.random.default_rng(1), 64).objects[0].mask, sample.objects[0].mask)
+    drawn = [with_occluders(sample, np.random.default_rng(k), 64) for k in range(8)]
+    assert any(d.objects[0].mask.sum() < sample.objects[0].mask.sum() for d in drawn)
+    no_mask = sample.__class__(**{**sample.__dict__, "objects": [sample.objects[0].__class__(
+        **{**sample.objects[0].__dict__, "mask": None})]})
+    with pytest.raises(ValueError, match="occluder"):
+        occlude(no_mask, np.random.default_rng(0), StripedTexture(), count=1)

@@ -1,5 +1,6 @@
-"""The config resolvers (``${s6d.…:}``), registered on import. Light: it imports omegaconf only, so the
-entry points register them before Hydra composes anything (``--help`` included).
+"""The config resolvers (``${s6d.…:}``), registered on import. Light: it imports omegaconf and
+core.families only, so the entry points register them before Hydra composes anything (``--help``
+included).
 
 ``s6d.cwd`` is the working directory of the command. ``paths.root_dir`` uses it instead of
 ``${hydra:runtime.cwd}``, which Hydra cannot resolve when a multirun builds ``hydra.sweep.dir``
@@ -8,9 +9,12 @@ entry points register them before Hydra composes anything (``--help`` included).
 """
 from __future__ import annotations
 
+import hashlib
 import os
 
 from omegaconf import OmegaConf
+
+from singleshot6d.core.families import is_symmetric_builtin
 
 
 # The `objects` list (object/ configs) is the one place objects are described; the data configs
@@ -85,20 +89,45 @@ def _custom_objects(entries) -> list[dict]:
     return out
 
 
+#: Most object names a synthetic cache folder's name lists; a longer set is named by its first and last
+#: names, its size and a hash of all names.
+SLUG_NAMES = 6
+
+
 def _slug(objects) -> str:
-    return "-".join(_names(objects))
+    names = _names(objects)
+    if len(names) <= SLUG_NAMES:
+        return "-".join(names)
+    digest = hashlib.sha1("-".join(names).encode()).hexdigest()[:8]
+    return f"{names[0]}-to-{names[-1]}-{len(names)}objects-{digest}"
+
+
+def _with_shapes(objects, families) -> list:
+    """``objects`` followed by the random built-ins ``families`` names, ``{family: count}`` (e.g.
+    ``{shape: 60, form: 160}`` → ``shape_0`` … ``shape_59``, ``form_0`` … ``form_159``), one object
+    config each (``symmetric`` as :func:`singleshot6d.core.families.is_symmetric_builtin` says)."""
+    out = [dict(o) for o in objects]
+    for family, count in dict(families).items():
+        for n in range(int(count)):
+            name = f"{family}_{n}"
+            out.append({"name": name, "obj_id": 0, "diameter": None, "symmetric": is_symmetric_builtin(name),
+                        "mesh": None})
+    return out
 
 
 def _synthetic_root(data_dir: str, objects, synthetic) -> str:
     """The cache folder of a synthetic dataset under ``data_dir``/synthetic, named by its objects and the
     ``data.synthetic`` settings that matter most, e.g.
-    ``duck_320x240_train1500_test200_seed0_multi0_span65-120_elev5-85_inplane45`` (the datamodule
-    refuses a folder made with other settings)."""
+    ``duck_320x240_train1500_test200_seed0_multi0_span65-120_elev5-85_inplane45`` (``_cam<fx>-<fy>-<cx>-<cy>``
+    added when ``camera`` is given; more than :data:`SLUG_NAMES` objects are named by :func:`_slug`'s
+    digest; the datamodule refuses a folder made with other settings)."""
     (width, height), pose = synthetic["image_size"], synthetic["pose"]
     (span_lo, span_hi), (elev_lo, elev_hi) = pose["span_px"], pose["elevation_deg"]
+    camera = synthetic.get("camera")
     return (f"{data_dir}/synthetic/{_slug(objects)}_{width}x{height}_train{synthetic['num_train']}"
             f"_test{synthetic['num_test']}_seed{synthetic['seed']}_multi{synthetic['multi_object']}"
-            f"_span{span_lo}-{span_hi}_elev{elev_lo}-{elev_hi}_inplane{pose['inplane_deg']}")
+            f"_span{span_lo}-{span_hi}_elev{elev_lo}-{elev_hi}_inplane{pose['inplane_deg']}"
+            + ("" if camera is None else "_cam" + "-".join(f"{float(v):g}" for v in camera)))
 
 
 def _cwd() -> str:
@@ -114,7 +143,7 @@ def _as_node(fn):
 
 
 RESOLVERS = {"s6d.names": _names, "s6d.by_name": _by_name, "s6d.where": _where, "s6d.obj_ids": _obj_ids,
-             "s6d.positions": _positions, "s6d.custom_objects": _custom_objects,
+             "s6d.positions": _positions, "s6d.custom_objects": _custom_objects, "s6d.with_shapes": _with_shapes,
              "s6d.synthetic_root": _synthetic_root, "s6d.cwd": _cwd}
 for _name, _fn in RESOLVERS.items():
     if not OmegaConf.has_resolver(_name):

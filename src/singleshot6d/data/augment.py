@@ -3,7 +3,8 @@
 All geometric steps are one similarity ``A`` (scale about the image centre + translation) fused with
 the squash to the network's square, so an image is warped once; the 9 points, the masks and the
 intrinsics move by exactly the same matrix. Order: paste objects cut from other training images
-(multi-object) → warp to the square → replace the background through the masks → HSV jitter.
+(multi-object) → warp to the square → replace the background through the masks → occluders over the
+objects → HSV jitter.
 No horizontal flip: the mirror image of an asymmetric object is not a pose of it.
 """
 from __future__ import annotations
@@ -168,6 +169,66 @@ def paste_object(
     return None
 
 
+def occluder_mask(rng: np.random.Generator, size: tuple[int, int], centre: np.ndarray, radius: float) -> np.ndarray:
+    """bool (H,W) of a random blob for an image of ``size`` (width, height): an ellipse or a star-shaped
+    polygon of 5–9 vertices, ``radius`` px (its vertices at 0.4–1 of it) about ``centre`` (2,) px."""
+    mask = np.zeros((size[1], size[0]), dtype=np.uint8)
+    c = np.asarray(centre, dtype=np.float64)
+    if rng.random() < 0.3:
+        axes = (max(1, int(radius * rng.uniform(0.4, 1.0))), max(1, int(radius * rng.uniform(0.4, 1.0))))
+        cv2.ellipse(mask, (int(c[0]), int(c[1])), axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+    else:
+        n = int(rng.integers(5, 10))
+        angles = np.sort(rng.uniform(0, 2 * np.pi, n))
+        r = radius * rng.uniform(0.4, 1.0, n)
+        pts = c + np.stack([r * np.cos(angles), r * np.sin(angles)], axis=1)
+        cv2.fillPoly(mask, [np.round(pts).astype(np.int32)], 1)
+    return mask.astype(bool)
+
+
+def occlude(
+    sample: Sample,
+    rng: np.random.Generator,
+    textures: BackgroundSource,
+    count: int,
+    max_cover: float = 0.5,
+    tries: int = 10,
+) -> Sample:
+    """Draw ``count`` occluders over the objects of ``sample``: blobs (:func:`occluder_mask`) 0.15–0.5
+    of an object's box diagonal across, on a point of its edge, filled with a texture of ``textures``
+    shaded by 0.5–1.2. Each covers at most ``max_cover`` of every object's visible area (else it is
+    drawn again, smaller, up to ``tries`` times, then left out). The points stay (an occluded object is
+    still there); the masks lose the covered pixels. Objects without a mask: ValueError naming the file."""
+    masks = [o.mask for o in sample.objects]
+    if any(m is None for m in masks):
+        raise ValueError(f"{sample.path}: an object has no mask; occluders need masks (data.augment.occluder_max=0)")
+    image, masks = sample.image, list(masks)
+    size = sample.size
+    for _ in range(count):
+        live = [k for k, m in enumerate(masks) if m.any()]
+        if not live:
+            break
+        target = masks[live[int(rng.integers(len(live)))]]
+        ys, xs = np.nonzero(target)
+        diagonal = float(np.hypot(xs.max() - xs.min() + 1, ys.max() - ys.min() + 1))
+        pick = int(rng.integers(len(xs)))
+        centre = np.array([xs[pick], ys[pick]], dtype=np.float64)
+        radius = diagonal * rng.uniform(0.15, 0.5) / 2
+        areas = [max(int(m.sum()), 1) for m in masks]
+        for _ in range(tries):
+            blob = occluder_mask(rng, size, centre, radius)
+            if blob.any() and all((m & blob).sum() <= max_cover * a for m, a in zip(masks, areas)):
+                shade = rng.uniform(0.5, 1.2)
+                texture = np.clip(textures.sample(rng, size).astype(np.float32) * shade, 0, 255).astype(np.uint8)
+                image = image.copy() if image is sample.image else image
+                cv2.copyTo(texture, blob.view(np.uint8), image)
+                masks = [m & ~blob for m in masks]
+                break
+            radius *= 0.7
+    objects = [replace(o, mask=m) for o, m in zip(sample.objects, masks)]
+    return replace(sample, image=image, objects=objects)
+
+
 @dataclass
 class Augmentation:
     """Training augmentation (paper defaults). Call with a sample, a generator and the output square side.
@@ -180,6 +241,9 @@ class Augmentation:
         paste_max: up to this many objects cut from other training images are pasted in (uniform 0…max).
         max_overlap: most of an existing object's visible area a pasted object may cover.
         paste_tries: placements tried per pasted object.
+        occluder_max: up to this many occluders (uniform 0…max) drawn over the objects after the
+            background replacement (:func:`occlude`; textures from ``backgrounds``); 0: none (the paper).
+        occluder_max_cover: most of an object's visible area one occluder may cover.
     """
 
     backgrounds: BackgroundSource | None = None
@@ -192,6 +256,8 @@ class Augmentation:
     paste_max: int = 0
     max_overlap: float = 0.5
     paste_tries: int = 10
+    occluder_max: int = 0
+    occluder_max_cover: float = 0.5
 
     def __call__(
         self,
@@ -212,6 +278,8 @@ class Augmentation:
         if replace_bg:
             background = self.backgrounds.sample(rng, (out_size, out_size))
             out = replace(out, image=replace_background(out.image, union_mask(out), background))
+        if self.occluder_max > 0 and self.backgrounds is not None and out.objects:
+            out = occlude(out, rng, self.backgrounds, int(rng.integers(0, self.occluder_max + 1)), self.occluder_max_cover)
         return replace(out, image=hsv_jitter(out.image, rng, self.hue, self.saturation, self.exposure))
 
 

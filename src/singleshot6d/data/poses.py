@@ -26,7 +26,9 @@ class PoseRanges:
     draw exactly the poses drawn before they existed: ``azimuth_deg`` (lo, hi) range of the viewpoint's
     azimuth (None: the full circle), ``inplane_centre_deg`` the centre of the in-plane range,
     ``centre_box`` (x0, y0, x1, y1) fractions of the image width/height within which the projected
-    origin is drawn uniformly (None: the whole image minus the margin)."""
+    origin is drawn uniformly (None: the whole image minus the margin), ``span_log`` the span drawn
+    log-uniformly (as many small objects as large ones) instead of uniformly. A ``margin`` of 0 lets the
+    centroid reach the border, so up to half of the object is cut off (truncation)."""
 
     span_px: tuple[float, float] = (65.0, 120.0)
     elevation_deg: tuple[float, float] = (5.0, 85.0)
@@ -35,6 +37,7 @@ class PoseRanges:
     azimuth_deg: tuple[float, float] | None = None
     inplane_centre_deg: float = 0.0
     centre_box: tuple[float, float, float, float] | None = None
+    span_log: bool = False
 
     def settings(self) -> dict:
         """JSON-able fields; the distribution fields only where they differ from their defaults, so the
@@ -48,7 +51,7 @@ class PoseRanges:
         return out
 
 
-_DISTRIBUTION_FIELDS = ("azimuth_deg", "inplane_centre_deg", "centre_box")
+_DISTRIBUTION_FIELDS = ("azimuth_deg", "inplane_centre_deg", "centre_box", "span_log")
 
 
 def pose_ranges(values: dict | None) -> PoseRanges:
@@ -88,7 +91,7 @@ def sample_pose(
     projects; else it is uniform over the image minus a margin."""
     width, height = image_size
     scale = width / LINEMOD_IMAGE_SIZE[0]
-    span = rng.uniform(*ranges.span_px) * scale
+    span = (np.exp(rng.uniform(*np.log(ranges.span_px))) if ranges.span_log else rng.uniform(*ranges.span_px)) * scale
     depth = K[0, 0] * object_diameter / span
     if centre_px is None and ranges.centre_box is not None:
         x0, y0, x1, y1 = ranges.centre_box

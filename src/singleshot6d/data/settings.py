@@ -8,6 +8,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, TypeVar
 
+import numpy as np
+
 from singleshot6d.data.augment import Augmentation
 from singleshot6d.data.backgrounds import BackgroundSource
 from singleshot6d.data.poses import pose_ranges
@@ -36,7 +38,8 @@ class SyntheticSettings(_Group):
     ``meshes``: {name: mesh file} for objects that are not built in, ``mesh_scale`` its unit → metres;
     ``image_size``: (width, height) px of the rendered images; ``backgrounds``: a folder of background
     photos (None: package photos + procedural textures); ``pose``: the
-    :class:`~singleshot6d.data.poses.PoseRanges` fields (None: their defaults)."""
+    :class:`~singleshot6d.data.poses.PoseRanges` fields (None: their defaults); ``camera``:
+    ``[fx, fy, cx, cy]`` px of the rendered images (None: LINEMOD's camera scaled to ``image_size``)."""
 
     num_train: int = 1500
     num_test: int = 200
@@ -47,13 +50,22 @@ class SyntheticSettings(_Group):
     image_size: tuple[int, int] = (640, 480)
     backgrounds: str | None = None
     pose: dict | None = None
+    camera: tuple[float, float, float, float] | None = None
+
+    def __post_init__(self):
+        if self.camera is not None and len(self.camera) != 4:
+            raise ConfigError(f"data.synthetic.camera is [fx, fy, cx, cy] (px), got {list(self.camera)}")
 
     def ensure_arguments(self, objects: list[str]) -> dict:
         """The keyword arguments of ``ensure_synthetic`` for these object names."""
+        K = None
+        if self.camera is not None:
+            fx, fy, cx, cy = (float(v) for v in self.camera)
+            K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
         return dict(objects=list(objects), num_train=self.num_train, num_test=self.num_test, seed=self.seed,
                     multi_object=self.multi_object, image_size=tuple(self.image_size),
                     backgrounds=self.backgrounds, meshes=dict(self.meshes) if self.meshes else None,
-                    mesh_scale=self.mesh_scale, pose_ranges=pose_ranges(self.pose))
+                    mesh_scale=self.mesh_scale, pose_ranges=pose_ranges(self.pose), camera=K)
 
 
 @dataclass(frozen=True)
@@ -80,7 +92,7 @@ class AugmentSettings(_Group):
         """The augmentation (None when disabled), its backgrounds drawn from ``seed``."""
         if not self.enabled:
             return None
-        if self.augmentation.background_prob <= 0:
+        if self.augmentation.background_prob <= 0 and self.augmentation.occluder_max <= 0:
             return self.augmentation
         return replace(self.augmentation, backgrounds=BackgroundSource(self.background_dir, seed=seed))
 

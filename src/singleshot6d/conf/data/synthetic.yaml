@@ -21,6 +21,7 @@ synthetic:  # what is rendered (singleshot6d.data.settings.SyntheticSettings)
   # data.synthetic.image_size=[640,480] renders LINEMOD-sized frames.
   image_size: [320, 240]
   backgrounds: null  # folder of background photos; null: package photos + procedural textures
+  camera: null  # [fx, fy, cx, cy] px of image_size; null: LINEMOD's camera scaled to image_size
   pose:  # random poses (singleshot6d.data.poses.PoseRanges)
     span_px: [65, 120]  # projected diameter, px of a 640-wide image: a 13 cm object at LINEMOD's 0.65–1.15 m
     elevation_deg: [5, 85]  # viewpoint above the object's xy plane (upper hemisphere, as LINEMOD)

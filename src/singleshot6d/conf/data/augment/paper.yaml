@@ -10,3 +10,5 @@ scale_jitter: 0.2  # up to 20 % of the image size
 translate_jitter: 0.2
 paste_max: 0  # multi-object augmentation: up to this many objects of other training images pasted in
 max_overlap: 0.5  # most of an object's visible area a pasted object may cover
+occluder_max: 0  # up to this many textured blobs drawn over the objects (not in the paper; experiment=trunk: 2)
+occluder_max_cover: 0.5  # most of an object's visible area one occluder may cover
