@@ -10,8 +10,8 @@ import pytest
 
 from singleshot6d.benchmarks import accuracy
 from singleshot6d.benchmarks.accuracy import (ABLATIONS, RECIPE, RunResult, format_duration, format_table,
-                                              parse_args, read_run, recipe_overrides, run_variant, slug,
-                                              train_command, variants)
+                                              parse_args, read_run, recipe_overrides, result_name, run_variant,
+                                              slug, train_command, variants)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -53,6 +53,9 @@ def test_the_table(tmp_path):
 def test_parse_args():
     args = parse_args([])
     assert args.budget_minutes == 30 and args.root == Path("data/heldout") and args.ablation is None and args.extra == []
+    assert args.object == "kettle" and parse_args(["--object", "spice_jar"]).object == "spice_jar"
+    with pytest.raises(SystemExit):
+        parse_args(["--object", "teapot"])
     assert variants(args.ablation) == [("recipe", [])]
     args = parse_args(["--budget-minutes", "20", "--root", "/x", "--ablation", "--", "seed=3", "trainer.max_epochs=2"])
     assert (args.budget_minutes, args.root, args.ablation) == (20, Path("/x"), [])
@@ -71,7 +74,8 @@ def test_parse_args():
 def test_the_training_command(tmp_path):
     overrides = recipe_overrides(tmp_path / "set", 20, tmp_path / "runs" / "recipe", ["seed=1"])
     root = (tmp_path / "set").resolve()
-    assert overrides[: len(RECIPE)] == [o.format(root=root, object="kettle", camera=root / "camera.json") for o in RECIPE]
+    assert overrides[: len(RECIPE)] == [o.format(root=root, object="kettle", obj_id=1, symmetric="false",
+                                                 camera=root / "camera.json") for o in RECIPE]
     assert f"data.root={root}" in overrides and "object.name=kettle" in overrides
     assert overrides[-3:] == ["trainer.budget_minutes=20", f"hydra.run.dir={(tmp_path / 'runs' / 'recipe').resolve()}",
                               "seed=1"]
@@ -79,6 +83,37 @@ def test_the_training_command(tmp_path):
     assert mine[:3] == ["experiment=other", f"data.root={tmp_path.resolve()}", "trainer.budget_minutes=5.5"]
     command = train_command(["a=1"])
     assert command == [sys.executable, str(REPO / "train.py"), "a=1"]
+
+
+def test_the_spice_jar_is_trained_as_a_symmetric_object(tmp_path):
+    """``--object spice_jar``: its folder and BOP id, and ``object.symmetric=true``, which the composed
+    config hands to the data module as the objects to score with ADD-S."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    import singleshot6d.core.resolvers  # noqa: F401  (registers the config resolvers)
+
+    overrides = recipe_overrides(tmp_path, 10, tmp_path / "run", object_name="spice_jar")
+    assert {"object.name=spice_jar", "object.obj_id=2", "object.symmetric=true"} <= set(overrides)
+    assert "object.symmetric=false" in recipe_overrides(tmp_path, 10, tmp_path / "run")
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        cfg = compose("train", [o for o in overrides if not o.startswith("hydra.")])
+    assert cfg.object.symmetric is True and list(cfg.data.symmetric) == ["spice_jar"] and cfg.evaluation.adds_for_symmetric
+    assert result_name("spice_jar", False) == "accuracy_spice_jar" and result_name("kettle", True) == "accuracy_ablation"
+
+
+def test_the_table_names_the_metric_the_runs_report(tmp_path):
+    run = fake_run(tmp_path / "run")
+    summary = json.loads((run / "test_summary.json").read_text())
+    summary["poses"]["objects"]["kettle"]["add_metric"] = "ADD-S"
+    (run / "test_summary.json").write_text(json.dumps(summary))
+    metrics = read_run(run)
+    assert metrics["add_metric"] == "ADD-S"
+    table = format_table([RunResult("recipe", run, 60.0, 0, metrics)], "cpu")
+    assert "| add10 (ADD-S < 0.1 d) |" in table.splitlines()[0]
+    plain = RunResult("other", run, 60.0, 0, {**metrics, "add_metric": "ADD"})
+    assert "| add10 (ADD(-S) < 0.1 d) |" in format_table([RunResult("recipe", run, 60.0, 0, metrics), plain], "cpu")
 
 
 def test_run_variant_times_a_command_and_reads_its_run(tmp_path):
@@ -99,6 +134,9 @@ def test_main_dry_run_lists_every_variant_and_makes_nothing(tmp_path, capsys):
     assert [line[2:] for line in out.splitlines() if line.startswith("# ")] == list(ABLATIONS)
     assert out.count("train.py") == len(ABLATIONS) and out.count("seed=7") == len(ABLATIONS)
     assert "data.mesh_views.mix=0" in out and not (tmp_path / "set").exists() and not (tmp_path / "r").exists()
+    accuracy.main(["--dry-run", "--object", "spice_jar", "--root", str(tmp_path / "set")])
+    out = capsys.readouterr().out
+    assert "object.name=spice_jar" in out and "object.symmetric=true" in out
 
 
 def test_main_runs_the_variants_and_prints_the_table(tmp_path, capsys, monkeypatch):

@@ -1,15 +1,17 @@
 """Accuracy of the own-object CPU recipe on the held-out set, within its time budget.
 
-``python -m singleshot6d.benchmarks.accuracy [--budget-minutes M] [--root DIR] [--runs DIR] [--ablation [VARIANT …]]
-[--dry-run] [-- extra overrides]``
+``python -m singleshot6d.benchmarks.accuracy [--object kettle|spice_jar] [--budget-minutes M] [--root DIR] [--runs DIR]
+[--ablation [VARIANT …]] [--dry-run] [-- extra overrides]``
 
 1. makes the held-out set (:mod:`.heldout`) in ``--root`` (default ``data/heldout``) unless it is there;
-2. trains the recipe (:data:`RECIPE`, its placeholders filled in, ``trainer.budget_minutes=M``, the
-   extra overrides last) with ``python train.py`` in a subprocess, one run directory per variant under
-   ``--runs`` (default ``logs/accuracy/<time>``), the output in ``<variant>.log`` beside it;
+2. trains the recipe on ``--object`` (default ``kettle``; :data:`RECIPE`, its placeholders filled in,
+   ``trainer.budget_minutes=M``, the extra overrides last) with ``python train.py`` in a subprocess, one
+   run directory per variant under ``--runs`` (default ``logs/accuracy/<time>``), the output in
+   ``<variant>.log`` beside it;
 3. reads each run's ``metrics.json``, ``test_summary.json`` and ``csv/metrics.csv`` and prints a
-   markdown table: wall time, steps, test proj5, ADD(-S) < 0.1 d, IoU > 0.5, median 2D and rotation
-   errors, and the processor (also written to ``<runs>/accuracy.md``).
+   markdown table: wall time, steps, test proj5, ADD < 0.1 d (ADD-S for a symmetric object such as the
+   spice jar, as the run's evaluation reports it), IoU > 0.5, median 2D and rotation errors, and the
+   processor (also written to ``<runs>/accuracy.md``).
 
 ``--ablation`` runs every variant of :data:`ABLATIONS` (named overrides on top of the recipe) one after
 the other; ``--ablation recipe no_mesh_views`` only those (by :func:`slug`). ``--dry-run`` prints the commands only. The held-out set must not be used to tune the
@@ -29,17 +31,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from singleshot6d.benchmarks.results import add_option, write as write_result
-from singleshot6d.benchmarks.heldout_material import HELDOUT_OBJECT
+from singleshot6d.benchmarks.heldout_material import HELDOUT_OBJECTS, heldout_object
 
 #: The recipe's overrides (docs/training.md, "Your own object on a CPU"). Placeholders: ``{root}`` the held-out LINEMOD
-#: root, ``{object}`` its object folder, ``{camera}`` its camera.json.
+#: root, ``{object}`` the object's folder, ``{obj_id}`` its BOP id, ``{symmetric}`` ``true`` for an object
+#: evaluated with ADD-S, ``{camera}`` the set's camera.json.
 RECIPE = [
     "experiment=custom_cpu",
     "object.name={object}",
-    "object.obj_id=1",
+    "object.obj_id={obj_id}",
+    "object.symmetric={symmetric}",
     "data.root={root}",
     "data.camera={camera}",
 ]
+#: The object measured unless ``--object`` names another: the one docs/results.md's measurements are of.
+DEFAULT_OBJECT = "kettle"
 #: Variants of ``--ablation``: a name and the overrides that turn one part of the recipe off.
 ABLATIONS: dict[str, list[str]] = {
     "recipe": [],
@@ -49,6 +55,8 @@ ABLATIONS: dict[str, list[str]] = {
     "no jitter (the demo's augmentation)": ["data/augment=none"],
 }
 DEFAULT_ROOT = Path("data") / "heldout"
+#: The add10 column's metric when the runs report none or both of ADD and ADD-S.
+ADD_EITHER = "ADD(-S)"
 DEFAULT_BUDGET_MINUTES = 30.0
 #: The repository root (an editable install from a clone), where train.py and eval.py are.
 REPOSITORY = Path(__file__).resolve().parents[3]
@@ -67,11 +75,13 @@ class RunResult:
 
 
 def recipe_overrides(root: Path, budget_minutes: float, run_dir: Path, extra: list[str] = (),
-                     recipe: list[str] | None = None) -> list[str]:
+                     recipe: list[str] | None = None, object_name: str = DEFAULT_OBJECT) -> list[str]:
     """The overrides of one run: ``recipe`` (default :data:`RECIPE`) with its placeholders filled in for
-    the held-out set in ``root``, the budget, the run directory, then ``extra``."""
+    the object ``object_name`` of the held-out set in ``root``, the budget, the run directory, then ``extra``."""
     root = Path(root).resolve()
-    values = {"root": str(root), "object": HELDOUT_OBJECT, "camera": str(root / "camera.json")}
+    obj = heldout_object(object_name)
+    values = {"root": str(root), "object": obj.name, "obj_id": obj.obj_id,
+              "symmetric": str(obj.symmetric).lower(), "camera": str(root / "camera.json")}
     filled = [o.format(**values) for o in (RECIPE if recipe is None else recipe)]
     return [*filled, f"trainer.budget_minutes={budget_minutes:g}", f"hydra.run.dir={Path(run_dir).resolve()}", *extra]
 
@@ -103,7 +113,8 @@ def run_variant(name: str, command: list[str], run_dir: Path, log_file: Path) ->
 def read_run(run_dir: Path) -> dict:
     """What a training run directory says (absent values left out): ``proj5``, ``add10``, ``iou50`` (test,
     %), ``median_px`` and ``median_deg`` (the test's median 2D projection and rotation errors, mean over
-    objects), ``steps`` (the largest ``step`` in ``csv/metrics.csv``) and ``best_checkpoint``."""
+    objects), ``add_metric`` (``ADD`` or ``ADD-S``, as the test evaluated the objects; ``ADD(-S)`` when
+    they differ), ``steps`` (the largest ``step`` in ``csv/metrics.csv``) and ``best_checkpoint``."""
     run_dir = Path(run_dir)
     out: dict = {}
     metrics_file = run_dir / "metrics.json"
@@ -121,6 +132,9 @@ def read_run(run_dir: Path) -> dict:
             values = [o[key] for o in objects if _finite(o.get(key))]
             if values:
                 out[name] = sum(values) / len(values)
+        add_metrics = {o["add_metric"] for o in objects if o.get("add_metric")}
+        if add_metrics:
+            out["add_metric"] = add_metrics.pop() if len(add_metrics) == 1 else ADD_EITHER
     steps = _max_step(run_dir / "csv" / "metrics.csv")
     if steps is not None:
         out["steps"] = steps
@@ -147,8 +161,11 @@ def format_duration(seconds: float) -> str:
 
 def format_table(results: list[RunResult], processor: str) -> str:
     """The markdown table of the runs (``n/a`` where a run wrote no such value, ``failed (exit N)``
-    after the name of a run whose command failed)."""
-    head = ("| run | wall time | steps | test proj5 | add10 (ADD(-S) < 0.1 d) | iou50 | median 2D error "
+    after the name of a run whose command failed). The add10 column names the metric the runs report
+    (``ADD`` or ``ADD-S``; ``ADD(-S)`` when they report none or several)."""
+    metrics = {r.metrics["add_metric"] for r in results if "add_metric" in r.metrics}
+    add = metrics.pop() if len(metrics) == 1 else ADD_EITHER
+    head = (f"| run | wall time | steps | test proj5 | add10 ({add} < 0.1 d) | iou50 | median 2D error "
             "| median rotation error | processor |")
     rows = [head, "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
 
@@ -181,6 +198,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         argv, extra = argv[:cut], argv[cut + 1 :]
     parser = argparse.ArgumentParser(prog="python -m singleshot6d.benchmarks.accuracy",
                                      description=__doc__.split("\n\n")[0])
+    parser.add_argument("--object", default=DEFAULT_OBJECT, choices=list(HELDOUT_OBJECTS),
+                        help="the held-out object to train and test on (the spice jar is scored with ADD-S)")
     parser.add_argument("--budget-minutes", type=float, default=DEFAULT_BUDGET_MINUTES,
                         help="trainer.budget_minutes of every run (the recipe plans its schedule to fit)")
     parser.add_argument("--root", type=Path, default=DEFAULT_ROOT,
@@ -200,6 +219,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
+def object_label(name: str) -> str:
+    """`` (spice_jar, ADD-S)``: the object and its ADD metric, for a result's title."""
+    return f" ({name}, {'ADD-S' if heldout_object(name).symmetric else 'ADD'})"
+
+
+def result_name(object_name: str, ablation: bool) -> str:
+    """The result file's stem: ``accuracy`` or ``accuracy_ablation`` for :data:`DEFAULT_OBJECT`, with
+    ``_<object>`` appended for another object (each object's result in its own file)."""
+    stem = "accuracy_ablation" if ablation else "accuracy"
+    return stem if object_name == DEFAULT_OBJECT else f"{stem}_{object_name}"
+
+
 def variants(ablation: list[str] | None) -> list[tuple[str, list[str]]]:
     """``[(name, overrides)]``: the recipe alone (None), every entry of :data:`ABLATIONS` (an empty
     list) or those whose :func:`slug` is listed."""
@@ -214,7 +245,8 @@ def main(argv: list[str] | None = None) -> list[RunResult]:
     plan = []
     for name, overrides in variants(args.ablation):
         run_dir = runs / slug(name)
-        command = train_command(recipe_overrides(args.root, args.budget_minutes, run_dir, [*overrides, *args.extra]))
+        command = train_command(recipe_overrides(args.root, args.budget_minutes, run_dir, [*overrides, *args.extra],
+                                                 object_name=args.object))
         plan.append((name, command, run_dir))
     if args.dry_run:
         for name, command, _ in plan:
@@ -226,7 +258,7 @@ def main(argv: list[str] | None = None) -> list[RunResult]:
     ensure_heldout(args.root)
     results = []
     for name, command, run_dir in plan:
-        print(f"training {name!r} ({args.budget_minutes:g} min budget) → {run_dir}", flush=True)
+        print(f"training {name!r} on the {args.object} ({args.budget_minutes:g} min budget) → {run_dir}", flush=True)
         result = run_variant(name, command, run_dir, runs / f"{slug(name)}.log")
         if result.returncode != 0:
             print(f"  {name!r} failed (exit {result.returncode}); its output: {runs / f'{slug(name)}.log'}", flush=True)
@@ -234,9 +266,9 @@ def main(argv: list[str] | None = None) -> list[RunResult]:
     table = format_table(results, cpu_info().describe())
     print(table)
     (runs / "accuracy.md").write_text(table + "\n")
-    name = "accuracy_ablation" if args.ablation is not None else "accuracy"
-    write_result(args.results, "accuracy", f"The own-object CPU recipe on the held-out set, "
-                 f"{args.budget_minutes:g}-minute budget", table.split("\n"), argv, name=name)
+    write_result(args.results, "accuracy", f"The own-object CPU recipe on the held-out set{object_label(args.object)}, "
+                 f"{args.budget_minutes:g}-minute budget", table.split("\n"), argv,
+                 name=result_name(args.object, args.ablation is not None))
     return results
 
 

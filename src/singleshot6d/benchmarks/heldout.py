@@ -1,26 +1,30 @@
 """A held-out benchmark set that resembles a user's own capture, made from material kept apart.
 
-``python -m singleshot6d.benchmarks.heldout OUT [--num-train 250] [--num-test 150] [--seed 0]
-[--width 640 --height 480] [--span-px 30 300] [--backgrounds DIR] [--overwrite]`` writes the
-singleshotpose LINEMOD layout (what :mod:`singleshot6d.data.linemod` and ``python -m
-singleshot6d.data.check`` read)::
+``python -m singleshot6d.benchmarks.heldout OUT [--objects kettle spice_jar] [--num-train 250]
+[--num-test 150] [--seed 0] [--width 640 --height 480] [--span-px MIN MAX] [--backgrounds DIR]
+[--overwrite]`` writes the singleshotpose LINEMOD layout (what :mod:`singleshot6d.data.linemod` and
+``python -m singleshot6d.data.check`` read), one folder per object::
 
     OUT/kettle/{JPEGImages/000000.jpg, labels/000000.txt, mask/0000.png, kettle.ply, train.txt, test.txt}
+    OUT/spice_jar/{… the same, spice_jar.ply …}
     OUT/camera.json      the camera ({fx, fy, cx, cy, width, height}): LINEMOD's at 640×480
-    OUT/heldout.json     the settings, object, camera; written last
+    OUT/heldout.json     the settings, the objects, the camera; written last
 
-Frames 0…num_train−1 are the training split, the next num_test the test split. Each is a table-top
-view: the kettle (:mod:`.heldout_material`, 20 cm across, coloured) standing on a textured table in
-front of a wall, the viewpoint 15–65° above the table, the camera rolled up to ±15°, the object
-30–300 px across in a 640-wide image (log-uniform: as many small as large objects; a 20 cm object
-spans 115–290 px at 0.4–1.0 m, so the small ones stand farther away, up to 3.8 m), its origin anywhere
-in the image at least half a span from the border. Degradations: random light direction, ambient level,
-tint and exposure with a vignette; motion or defocus blur in a third of the images; sensor noise
-(Gaussian and shot noise); JPEG quality 60–92.
+The objects (:data:`~.heldout_material.HELDOUT_OBJECTS`): a coloured kettle 20 cm across, and a spice
+jar 9 cm across that a quarter turn about its vertical axis maps onto itself (evaluated with ADD-S).
+Per object, frames 0…num_train−1 are the training split, the next num_test the test split. Each is a
+table-top view: the object standing on a textured table in front of a wall, the viewpoint 15–65° above
+the table, the camera rolled up to ±15°, the object's diameter spanning a range of px in a 640-wide
+image drawn log-uniformly (as many small as large objects; the kettle 30–300 px: a 20 cm object spans
+115–290 px at 0.4–1.0 m, so the small ones stand farther away, up to 3.8 m; the spice jar 50–120 px,
+0.43–1.03 m away), its origin anywhere in the image at least half a span from the border.
+Degradations: random light direction, ambient level, tint and exposure with a vignette; motion or
+defocus blur in a third of the images; sensor noise (Gaussian and shot noise); JPEG quality 60–92.
 
 Recipes and defaults must not be tuned on this set (docs/data.md, "The held-out benchmark set"):
-it is for measuring them. Everything is determined by the seed (one generator per frame); a
-non-empty OUT is refused without ``--overwrite`` (which replaces only this generator's files).
+it is for measuring them. Everything is determined by the seed (one generator per object and frame, so
+an object's frames do not depend on the other objects or on ``--num-train``); a non-empty OUT is
+refused without ``--overwrite`` (which replaces only this generator's files).
 """
 from __future__ import annotations
 
@@ -34,7 +38,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from singleshot6d.benchmarks.heldout_material import HELDOUT_OBJECT, HeldoutScenery, heldout_mesh
+from singleshot6d.benchmarks.heldout_material import HELDOUT_OBJECTS, HeldoutObject, HeldoutScenery, heldout_object
 from singleshot6d.data.linemod import label_line, mask_name, scaled_camera
 from singleshot6d.data.render import RenderMesh, render
 from singleshot6d.data.sample import write_jpg, write_mask_png
@@ -43,23 +47,26 @@ from singleshot6d.data.poses import PoseRanges, sample_pose
 from singleshot6d.geometry import LINEMOD_IMAGE_SIZE, control_points, diameter, project
 
 MANIFEST = "heldout.json"
-MANIFEST_FORMAT = "singleshot6d-heldout/1"
+MANIFEST_FORMAT = "singleshot6d-heldout/2"
 
 
 @dataclass(frozen=True)
 class HeldoutSettings:
-    """What a held-out set is made with (recorded in its manifest). ``image_size`` (width, height) px
-    with LINEMOD's camera scaled to it; ``span_px`` range of the object's projected diameter in px of a
-    640-wide image, drawn log-uniformly; ``elevation_deg`` of the viewpoint above the table;
-    ``inplane_deg`` ± camera roll; ``blur_fraction`` of the images blurred; ``noise_sigma`` range of the
-    Gaussian noise (grey levels); ``jpeg_quality`` range; ``backgrounds`` a folder of your own photos
-    for the walls (default: the held-out pictures)."""
+    """What a held-out set is made with (recorded in its manifest). ``objects`` the names of the objects
+    it holds (:data:`~.heldout_material.HELDOUT_OBJECTS`); ``num_train`` and ``num_test`` frames per
+    object; ``image_size`` (width, height) px with LINEMOD's camera scaled to it; ``span_px`` range of
+    every object's projected diameter in px of a 640-wide image, drawn log-uniformly (None: each
+    object's own ``span_px``); ``elevation_deg`` of the viewpoint above the table; ``inplane_deg`` ±
+    camera roll; ``blur_fraction`` of the images blurred; ``noise_sigma`` range of the Gaussian noise
+    (grey levels); ``jpeg_quality`` range; ``backgrounds`` a folder of your own photos for the walls
+    (default: the held-out pictures)."""
 
+    objects: tuple[str, ...] = tuple(HELDOUT_OBJECTS)
     num_train: int = 250
     num_test: int = 150
     seed: int = 0
     image_size: tuple[int, int] = LINEMOD_IMAGE_SIZE
-    span_px: tuple[float, float] = (30.0, 300.0)
+    span_px: tuple[float, float] | None = None
     elevation_deg: tuple[float, float] = (15.0, 65.0)
     inplane_deg: float = 15.0
     blur_fraction: float = 1 / 3
@@ -67,9 +74,20 @@ class HeldoutSettings:
     jpeg_quality: tuple[int, int] = (60, 92)
     backgrounds: str | None = None
 
+    def __post_init__(self):
+        if not self.objects:
+            raise ValueError(f"a held-out set holds at least one object; known: {', '.join(HELDOUT_OBJECTS)}")
+        for name in self.objects:
+            heldout_object(name)  # KeyError naming the known ones
+
+    def span_of(self, obj: HeldoutObject) -> tuple[float, float]:
+        """The range of ``obj``'s projected diameter (px of a 640-wide image)."""
+        return tuple(obj.span_px if self.span_px is None else self.span_px)
+
     def as_json(self) -> dict:
         d = asdict(self)
         d = {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+        d["span_px"] = {name: list(self.span_of(HELDOUT_OBJECTS[name])) for name in self.objects}
         d["backgrounds"] = str(Path(self.backgrounds).resolve()) if self.backgrounds else None
         return d
 
@@ -77,42 +95,52 @@ class HeldoutSettings:
 def make_heldout(out: str | Path, settings: HeldoutSettings = HeldoutSettings(), overwrite: bool = False,
                  progress: bool = True) -> dict:
     """Write a held-out set into ``out`` (module doc) and return its manifest."""
-    import trimesh
-
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         if not overwrite:
             raise FileExistsError(f"output folder {out} is not empty; pass overwrite=True (--overwrite) to replace it")
-        shutil.rmtree(out / HELDOUT_OBJECT, ignore_errors=True)
+        for name in HELDOUT_OBJECTS:
+            shutil.rmtree(out / name, ignore_errors=True)
         for name in (MANIFEST, "camera.json"):
             (out / name).unlink(missing_ok=True)
     size = (int(settings.image_size[0]), int(settings.image_size[1]))
     K = scaled_camera(size)
-    mesh = heldout_mesh()
-    folder = out / HELDOUT_OBJECT
+    scenery = HeldoutScenery(settings.seed, pool=12, table_side=int(np.clip(1.2 * size[0], 256, 768)),
+                             wall_size=(size[0] * 5 // 4, size[1] * 5 // 4), folder=settings.backgrounds)
+    objects = [write_object(out, HELDOUT_OBJECTS[name], K, size, settings, scenery, progress)
+               for name in settings.objects]
+    camera = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "width": size[0], "height": size[1]}
+    (out / "camera.json").write_text(json.dumps(camera, indent=1))
+    manifest = {"format": MANIFEST_FORMAT, "settings": settings.as_json(), "objects": objects,
+                "K": K.tolist(), "image_size": list(size)}
+    (out / MANIFEST).write_text(json.dumps(manifest, indent=1))
+    return manifest
+
+
+def write_object(out: Path, obj: HeldoutObject, K: np.ndarray, size: tuple[int, int], settings: HeldoutSettings,
+                 scenery: HeldoutScenery, progress: bool = True) -> dict:
+    """Write ``obj``'s folder ``out/<name>`` (its frames, mesh and lists) and return its manifest entry
+    ``{name, obj_id, diameter_m, symmetric}``."""
+    import trimesh
+
+    mesh = obj.mesh()
+    folder = out / obj.name
     for sub in ("JPEGImages", "labels", "mask"):
         (folder / sub).mkdir(parents=True, exist_ok=True)
-    trimesh.Trimesh(mesh.vertices, mesh.faces, vertex_colors=mesh.colors, process=False).export(folder / f"{HELDOUT_OBJECT}.ply")
-    scene = _Scene(mesh, K, size, settings,
-                   HeldoutScenery(settings.seed, pool=12, table_side=int(np.clip(1.2 * size[0], 256, 768)),
-                                  wall_size=(size[0] * 5 // 4, size[1] * 5 // 4), folder=settings.backgrounds))
+    trimesh.Trimesh(mesh.vertices, mesh.faces, vertex_colors=mesh.colors, process=False).export(folder / f"{obj.name}.ply")
+    scene = _Scene(mesh, K, size, settings, scenery, settings.span_of(obj))
     total = settings.num_train + settings.num_test
     lists = {"train": [], "test": []}
-    for i in tqdm(range(total), desc="held-out set", unit="img", disable=not progress):
-        rgb, mask, R, t, quality = scene.frame(np.random.default_rng([settings.seed, 18, i]))
+    for i in tqdm(range(total), desc=f"held-out {obj.name}", unit="img", disable=not progress):
+        rgb, mask, R, t, quality = scene.frame(np.random.default_rng([settings.seed, obj.stream, i]))
         stem = f"{i:06d}"
         write_jpg(folder / "JPEGImages" / f"{stem}.jpg", rgb, quality)
         write_mask_png(folder / "mask" / f"{mask_name(stem)}.png", mask)
         (folder / "labels" / f"{stem}.txt").write_text(label_line(0, project(scene.points, K, R, t), size) + "\n")
-        lists["train" if i < settings.num_train else "test"].append(f"{out.name}/{HELDOUT_OBJECT}/JPEGImages/{stem}.jpg")
+        lists["train" if i < settings.num_train else "test"].append(f"{out.name}/{obj.name}/JPEGImages/{stem}.jpg")
     for split, lines in lists.items():
         (folder / f"{split}.txt").write_text("".join(line + "\n" for line in lines))
-    camera = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "width": size[0], "height": size[1]}
-    (out / "camera.json").write_text(json.dumps(camera, indent=1))
-    manifest = {"format": MANIFEST_FORMAT, "settings": settings.as_json(), "object": HELDOUT_OBJECT,
-                "obj_id": 1, "diameter_m": diameter(mesh.vertices), "K": K.tolist(), "image_size": list(size)}
-    (out / MANIFEST).write_text(json.dumps(manifest, indent=1))
-    return manifest
+    return {"name": obj.name, "obj_id": obj.obj_id, "diameter_m": diameter(mesh.vertices), "symmetric": obj.symmetric}
 
 
 def ensure_heldout(root: str | Path, settings: HeldoutSettings = HeldoutSettings(), progress: bool = True) -> dict:
@@ -126,10 +154,12 @@ def ensure_heldout(root: str | Path, settings: HeldoutSettings = HeldoutSettings
 
 
 class _Scene:
-    """Draws one degraded table-top frame of the object."""
+    """Draws one degraded table-top frame of the object, its diameter spanning ``span_px`` (lo, hi) px of a
+    640-wide image."""
 
-    def __init__(self, mesh, K: np.ndarray, size: tuple[int, int], settings: HeldoutSettings, scenery: HeldoutScenery):
-        self.mesh, self.K, self.size, self.s, self.scenery = mesh, K, size, settings, scenery
+    def __init__(self, mesh, K: np.ndarray, size: tuple[int, int], settings: HeldoutSettings, scenery: HeldoutScenery,
+                 span_px: tuple[float, float]):
+        self.mesh, self.K, self.size, self.s, self.scenery, self.span_px = mesh, K, size, settings, scenery, span_px
         self.render_mesh = RenderMesh.from_mesh(mesh)
         self.points = control_points(mesh.vertices)
         self.diameter = diameter(mesh.vertices)
@@ -143,7 +173,7 @@ class _Scene:
     def frame(self, rng: np.random.Generator):
         """``(rgb uint8 (H,W,3), mask bool (H,W), R, t, jpeg quality)``."""
         s, (width, height) = self.s, self.size
-        span = float(np.exp(rng.uniform(*np.log(s.span_px))))
+        span = float(np.exp(rng.uniform(*np.log(self.span_px))))
         ranges = PoseRanges(span_px=(span, span), elevation_deg=s.elevation_deg, inplane_deg=s.inplane_deg, margin=0.5)
         R, t = sample_pose(rng, self.diameter, self.K, self.size, ranges)
         rgb = self._table_top(rng, R, t)
@@ -228,29 +258,36 @@ def degrade(rng: np.random.Generator, rgb: np.ndarray, settings: HeldoutSettings
 
 def main(argv: list[str] | None = None) -> None:
     default = HeldoutSettings()
+    own_spans = ", ".join(f"{o.name} {o.span_px[0]:g}–{o.span_px[1]:g}" for o in HELDOUT_OBJECTS.values())
     parser = argparse.ArgumentParser(prog="python -m singleshot6d.benchmarks.heldout",
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("out", help="output folder (must be empty unless --overwrite)")
-    parser.add_argument("--num-train", type=int, default=default.num_train)
-    parser.add_argument("--num-test", type=int, default=default.num_test)
+    parser.add_argument("--objects", nargs="+", choices=list(HELDOUT_OBJECTS), default=list(default.objects),
+                        help="the objects to make, one folder each (default: all)")
+    parser.add_argument("--num-train", type=int, default=default.num_train, help="training frames per object")
+    parser.add_argument("--num-test", type=int, default=default.num_test, help="test frames per object")
     parser.add_argument("--seed", type=int, default=default.seed)
     parser.add_argument("--width", type=int, default=default.image_size[0])
     parser.add_argument("--height", type=int, default=default.image_size[1])
     parser.add_argument("--span-px", type=float, nargs=2, default=default.span_px, metavar=("MIN", "MAX"),
-                        help="object diameter in px of a 640-wide image, drawn log-uniformly")
+                        help=f"every object's diameter in px of a 640-wide image, drawn log-uniformly "
+                             f"(default: each object's own range, {own_spans})")
     parser.add_argument("--backgrounds", default=None, help="a folder of your own photos for the walls")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier held-out set in OUT")
     args = parser.parse_args(argv)
-    settings = HeldoutSettings(num_train=args.num_train, num_test=args.num_test, seed=args.seed,
-                               image_size=(args.width, args.height), span_px=tuple(args.span_px),
+    settings = HeldoutSettings(objects=tuple(dict.fromkeys(args.objects)), num_train=args.num_train,
+                               num_test=args.num_test, seed=args.seed, image_size=(args.width, args.height),
+                               span_px=None if args.span_px is None else tuple(args.span_px),
                                backgrounds=args.backgrounds)
     try:
         manifest = make_heldout(args.out, settings, overwrite=args.overwrite)
     except FileExistsError as err:
         parser.error(str(err))
-    print(f"wrote {args.out}: {manifest['object']} ({manifest['diameter_m'] * 100:.1f} cm), "
-          f"{settings.num_train} train + {settings.num_test} test images at {args.width}x{args.height}; "
-          f"LINEMOD root {args.out}, camera {Path(args.out) / 'camera.json'}")
+    spans = settings.as_json()["span_px"]
+    made = ", ".join(f"{o['name']} ({o['diameter_m'] * 100:.1f} cm{', symmetric' if o['symmetric'] else ''}, "
+                     f"{spans[o['name']][0]:g}–{spans[o['name']][1]:g} px)" for o in manifest["objects"])
+    print(f"wrote {args.out}: {made}, {settings.num_train} train + {settings.num_test} test images each at "
+          f"{args.width}x{args.height}; LINEMOD root {args.out}, camera {Path(args.out) / 'camera.json'}")
 
 
 if __name__ == "__main__":

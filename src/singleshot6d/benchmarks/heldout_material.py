@@ -1,8 +1,14 @@
 """The material of the held-out benchmark set, kept apart from everything recipes are tuned on.
 
-* The object, a kettle about 20 cm across, is assembled from trimesh shapes the built-in objects
-  (:mod:`singleshot6d.data.meshes`: boxes, cylinders, cones, ellipsoids) never use: a revolved body and
-  lid knob, a capsule spout and a torus handle, with a painted band and a side logo.
+* The objects (:data:`HELDOUT_OBJECTS`) are built from constructions the built-in objects
+  (:mod:`singleshot6d.data.meshes`: trimesh boxes, cylinders, cones, ellipsoids) never use, and painted
+  in their own colours and patterns:
+
+  * a kettle about 20 cm across: a revolved body and lid knob, a capsule spout and a torus handle, with
+    a painted band and a side logo;
+  * a spice jar 9 cm across, symmetric under quarter turns about its vertical axis: lofted sections (a
+    rounded-square glass body, a round ridged lid), an amber body with the same mint-and-violet label on
+    each of its four faces and a gold lid.
 * Backgrounds are table-tops and walls of families the training backgrounds
   (:mod:`singleshot6d.data.backgrounds`: scikit-image's photos, smooth noise, stripes, random shapes)
   do not have: wood grain, tiles with grout, gingham cloth, plaster and brick walls, and as pictures
@@ -13,6 +19,8 @@ Images are uint8 RGB (H,W,3); sizes are (width, height) px; mesh units metres.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
@@ -21,14 +29,9 @@ import numpy as np
 
 from singleshot6d.geometry import Mesh, diameter, rotation_matrix
 
-#: The held-out object's name (not a built-in object, not a LINEMOD object).
-HELDOUT_OBJECT = "kettle"
-#: Its diameter (metres).
-HELDOUT_DIAMETER_M = 0.20
-
 
 # ----------------------------------------------------------------------------------------------- mesh
-def heldout_mesh(diameter_m: float = HELDOUT_DIAMETER_M) -> Mesh:
+def kettle_mesh(diameter_m: float) -> Mesh:
     """The kettle (vertices (N,3) metres, box-centred, diameter ``diameter_m``, z up, spout towards +x,
     logo on the +y side) with per-vertex colours; deterministic."""
     import trimesh
@@ -51,9 +54,14 @@ def heldout_mesh(diameter_m: float = HELDOUT_DIAMETER_M) -> Mesh:
         offset += len(mesh.vertices)
     v = np.concatenate(vertices)
     colours = _paint(v, np.array(kinds))
-    v -= (v.min(axis=0) + v.max(axis=0)) / 2
-    v *= diameter_m / diameter(v)
-    return Mesh(vertices=v, faces=np.concatenate(faces), path=f"heldout:{HELDOUT_OBJECT}", colors=colours)
+    return _scaled(Mesh(vertices=v, faces=np.concatenate(faces), path="heldout:kettle", colors=colours), diameter_m)
+
+
+def _scaled(mesh: Mesh, diameter_m: float) -> Mesh:
+    """``mesh`` centred on its box and scaled to the diameter ``diameter_m`` (in place; returned)."""
+    mesh.vertices -= (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0)) / 2
+    mesh.vertices *= diameter_m / diameter(mesh.vertices)
+    return mesh
 
 
 def _pose(R: np.ndarray, t) -> np.ndarray:
@@ -79,6 +87,121 @@ def _paint(v: np.ndarray, kinds: np.ndarray) -> np.ndarray:
     c[kinds == "handle"] = (90, 55, 30)
     pattern = 0.88 + 0.12 * np.sin(v[:, 0] * 150 + 1.0) * np.sin(v[:, 1] * 170 + 2.0) * np.sin(v[:, 2] * 130)
     return np.clip(c * pattern[:, None], 0, 255).astype(np.uint8)
+
+
+#: Points per section of the spice jar, a multiple of 4 (a quarter turn maps the points onto each other).
+JAR_SECTION_POINTS = 96
+#: Ridges around the jar's lid, a multiple of 4.
+JAR_LID_RIDGES = 24
+#: The spice jar's sections from the bottom's centre up the side to the lid's centre (metres before scaling):
+#: ``(z, half-size s, squareness p, ridge depth, part)``, the section's radius at angle θ from +x
+#: ``s·(1 − depth·(1 − cos(JAR_LID_RIDGES·θ))/2) / (|cos θ|^p + |sin θ|^p)^(1/p)`` (p = 2 a circle, p = 4 a
+#: rounded square); the part (``glass``, ``lid``, ``top``) picks the paint.
+JAR_PROFILE = (
+    (0.0, 0.007, 4.0, 0.0, "glass"), (0.0, 0.014, 4.0, 0.0, "glass"), (0.0, 0.019, 4.0, 0.0, "glass"),
+    (0.0012, 0.0208, 4.0, 0.0, "glass"), (0.0035, 0.0215, 4.0, 0.0, "glass"),
+    *((0.006 + 0.002 * k, 0.0215, 4.0, 0.0, "glass") for k in range(23)),
+    (0.0525, 0.0208, 4.0, 0.0, "glass"), (0.055, 0.019, 3.5, 0.0, "glass"), (0.057, 0.0165, 3.0, 0.0, "glass"),
+    (0.0585, 0.014, 2.4, 0.0, "glass"), (0.06, 0.013, 2.0, 0.0, "glass"),
+    (0.06, 0.016, 2.0, 0.0, "lid"), *((0.0605 + 0.0015 * k, 0.0165, 2.0, 0.06, "lid") for k in range(8)),
+    (0.0725, 0.0158, 2.0, 0.0, "lid"), (0.073, 0.015, 2.0, 0.0, "top"), (0.073, 0.011, 2.0, 0.0, "top"),
+    (0.073, 0.007, 2.0, 0.0, "top"), (0.073, 0.003, 2.0, 0.0, "top"),
+)
+
+
+def spice_jar_mesh(diameter_m: float) -> Mesh:
+    """The spice jar (vertices (N,3) metres, box-centred, diameter ``diameter_m``, z up, a face of the
+    body towards +x) with per-vertex colours; deterministic. A quarter turn about z maps its vertices,
+    faces and colours exactly onto themselves."""
+    n, quarter = JAR_SECTION_POINTS, JAR_SECTION_POINTS // 4
+    theta = 2 * np.pi * np.arange(quarter) / n  # one quarter; the others by exact quarter turns
+    sections = []
+    for z, half, p, depth, _ in JAR_PROFILE:
+        radius = half * (1 - depth * (1 - np.cos(JAR_LID_RIDGES * theta)) / 2)
+        radius /= (np.abs(np.cos(theta)) ** p + np.abs(np.sin(theta)) ** p) ** (1 / p)
+        x, y = radius * np.cos(theta), radius * np.sin(theta)
+        xy = np.concatenate([np.stack([x, y], 1), np.stack([-y, x], 1), np.stack([-x, -y], 1), np.stack([y, -x], 1)])
+        sections.append(np.column_stack([xy, np.full(n, z)]))
+    vertices, faces = _loft(np.stack(sections))
+    # per vertex (the sections' points, then the bottom and top poles): the angle from its face's centre,
+    # its part and its section's half-size
+    folded = np.where(theta > np.pi / 4, theta - np.pi / 2, theta)
+    face_angle = np.concatenate([np.tile(folded, 4 * len(JAR_PROFILE)), [0.0, 0.0]])
+    part = np.concatenate([np.repeat([row[4] for row in JAR_PROFILE], n), ["glass", "top"]])
+    half = np.concatenate([np.repeat([row[1] for row in JAR_PROFILE], n), [0.0, 0.0]])
+    colours = _paint_jar(vertices[:, 2], face_angle, part, half)
+    return _scaled(Mesh(vertices=vertices, faces=faces, path="heldout:spice_jar", colors=colours), diameter_m)
+
+
+def _loft(sections: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A closed surface through ``sections`` (K,n,3): rings of n points each, counter-clockwise seen from
+    +z, ordered from one end to the other, each end closed by a pole at its ring's centre. Returns
+    vertices (K·n + 2, 3), the rings then the two poles, and outward-wound faces (2·n·K, 3)."""
+    k, n = sections.shape[:2]
+    poles = np.stack([sections[0].mean(axis=0), sections[-1].mean(axis=0)])
+    ring = np.arange(n)
+    nxt = (ring + 1) % n
+    rows = np.arange(k - 1)[:, None] * n
+    a, b, c, d = rows + ring, rows + nxt, rows + n + nxt, rows + n + ring  # (K−1, n) each
+    sides = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    bottom, top = k * n, k * n + 1
+    caps = np.concatenate([np.stack([np.full(n, bottom), nxt, ring], 1),
+                           np.stack([np.full(n, top), (k - 1) * n + ring, (k - 1) * n + nxt], 1)])
+    return np.concatenate([sections.reshape(-1, 3), poles]), np.concatenate([sides, caps]).astype(np.int64)
+
+
+def _paint_jar(z: np.ndarray, face_angle: np.ndarray, part: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """uint8 (N,3) colours of the spice jar from each vertex's height ``z`` (m), angle from its face's
+    centre ``face_angle`` (rad, −π/4…π/4), ``part`` and section half-size ``half`` (m): amber glass with
+    a mint label on each face (violet borders, a violet diamond in its middle), a gold lid with shaded
+    ridges and a violet ring on its top; a fine horizontal grain over all."""
+    amber, mint, violet, gold = np.array([172, 88, 24.0]), np.array([206, 232, 214.0]), np.array([104, 58, 150.0]), \
+        np.array([198, 162, 90.0])
+    c = np.tile(amber, (len(z), 1))
+    label = (part == "glass") & (z > 0.012) & (z < 0.046) & (np.abs(face_angle) < 0.62)
+    c[label] = mint
+    c[label & ((z < 0.015) | (z > 0.043))] = violet
+    c[label & (np.abs(face_angle) / 0.3 + np.abs(z - 0.029) / 0.01 < 1)] = violet
+    lid = part != "glass"
+    c[lid] = gold[None] * (0.9 + 0.1 * np.cos(JAR_LID_RIDGES * face_angle[lid]))[:, None]
+    c[(part == "top") & (half > 0.006) & (half < 0.012)] = violet
+    grain = 0.93 + 0.07 * np.cos(2 * np.pi * z / 0.0045) * np.cos(6 * face_angle)
+    return np.clip(c * grain[:, None], 0, 255).astype(np.uint8)
+
+
+@dataclass(frozen=True)
+class HeldoutObject:
+    """An object of the held-out set: ``name`` (its folder; neither a built-in nor a LINEMOD name),
+    ``make`` (``diameter_m`` → its :class:`~singleshot6d.geometry.Mesh`), ``diameter_m``, ``symmetric``
+    (its appearance repeats under a rotation: evaluated with ADD-S), ``span_px`` (lo, hi) range of its
+    projected diameter in px of a 640-wide image, ``stream`` (every frame's generator is seeded
+    ``[seed, stream, frame]``) and its BOP ``obj_id``."""
+
+    name: str
+    make: Callable[[float], Mesh]
+    diameter_m: float
+    symmetric: bool
+    span_px: tuple[float, float]
+    stream: int
+    obj_id: int
+
+    def mesh(self) -> Mesh:
+        return self.make(self.diameter_m)
+
+
+#: The held-out objects by name. The kettle spans 30–300 px (115–290 px at 0.4–1.0 m, the small ones up to
+#: 3.8 m away); the spice jar 50–120 px (0.43–1.03 m away).
+HELDOUT_OBJECTS: dict[str, HeldoutObject] = {
+    "kettle": HeldoutObject("kettle", kettle_mesh, 0.20, False, (30.0, 300.0), stream=18, obj_id=1),
+    "spice_jar": HeldoutObject("spice_jar", spice_jar_mesh, 0.09, True, (50.0, 120.0), stream=19, obj_id=2),
+}
+
+
+def heldout_object(name: str) -> HeldoutObject:
+    """The held-out object ``name``; KeyError naming the known ones."""
+    if name not in HELDOUT_OBJECTS:
+        raise KeyError(f"unknown held-out object {name!r}; known: {', '.join(HELDOUT_OBJECTS)}")
+    return HELDOUT_OBJECTS[name]
 
 
 # ------------------------------------------------------------------------------------------- pictures
