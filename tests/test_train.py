@@ -125,13 +125,14 @@ def test_checkpoint_rebuilds_model_without_the_dataset(trained):
 
 
 def test_eval_on_the_checkpoint_reproduces_test_metrics(trained, tiny_data, tmp_path):
-    """``backend=eager`` (README: the training run's own float32 test) gives the run's test metrics."""
+    """``backend=eager`` (README: the training run's own float32 test) gives the run's test metrics, to
+    float32 rounding (in another process oneDNN may pick other convolution kernels, e.g. on AVX2)."""
     out, metrics, logs = trained
     cfg = compose_run("eval", [*tiny_overrides(tiny_data, logs, train=False), f"ckpt_path={metrics['best_checkpoint']}",
                                "backend=eager"], tmp_path / "eval")
     result = evaluate(cfg)
     for key in [k for k in metrics if k.startswith("test/") and k != "test/fps"]:
-        assert result[key] == pytest.approx(metrics[key], abs=1e-9), key
+        assert result[key] == pytest.approx(metrics[key], rel=1e-6, abs=1e-9), key
     assert (tmp_path / "eval" / "results.md").read_text().startswith("| object |")
     assert (tmp_path / "eval" / "bop_results.csv").is_file()
     written = json.loads((tmp_path / "eval" / "metrics.json").read_text())
@@ -306,7 +307,7 @@ def test_eval_of_darknet_weights_matches_the_checkpoint(trained, tiny_data, tmp_
     cfg = compose_run("eval", [*tiny_overrides(tiny_data, logs, train=False), f"weights={weights}"], tmp_path / "eval")
     result = evaluate(cfg)
     for key in HEADLINE:
-        assert result[key] == pytest.approx(metrics[key], abs=1e-9), key
+        assert result[key] == pytest.approx(metrics[key], rel=1e-6, abs=1e-9), key
 
 
 class _Ticks(pl.Callback):
