@@ -90,7 +90,7 @@ def check_plan(args: list[str]) -> tuple[str, list[str] | None, list[str]]:
             if args[2] in OTHER_MODULES:
                 return "other", None, []
             if args[2].startswith("singleshot6d"):
-                return "help", [sys.executable, "-m", args[2], "--help"], _options(args[3:])
+                return "help", [sys.executable, "-m", args[2], *_subcommand(args[3:]), "--help"], _options(args[3:])
         if args[1].endswith(".py"):
             return "help", [sys.executable, args[1], "--help"], _options(args[2:])
     if program == "singleshot6d" and len(args) > 1:
@@ -101,6 +101,13 @@ def check_plan(args: list[str]) -> tuple[str, list[str] | None, list[str]]:
     if program in OTHER_PROGRAMS:
         return "other", None, []
     return "unknown", None, []
+
+
+def _subcommand(args: list[str]) -> list[str]:
+    """The subcommand that ``args`` open with (``next`` of ``… trunk next --minutes 90``), whose own
+    ``--help`` lists its options; nothing when the first argument is an option, a path or an override
+    (a tool without subcommands prints its help for ``WORD --help`` too)."""
+    return args[:1] if args and re.fullmatch(r"[a-z][a-z_]*", args[0]) else []
 
 
 def _options(args: list[str]) -> list[str]:
@@ -193,12 +200,15 @@ def test_a_wrong_key_option_or_config_fails_the_check():
         ["python", "-m", "singleshot6d.data.check", "ROOT", "--no-such-option"],
         ["python", "-m", "singleshot6d.no_such_module"],
         ["make", "all"],
+        ["python", "-m", "singleshot6d.benchmarks.trunk", "next", "--replace"],  # an option of `ship`
         ["python", "train.py", "object=ape,cat", "-m", "data.root=<run dir>", "…"],
         ["python", "eval.py", "ckpt_path=logs/train/runs/<run>/checkpoints/last.ckpt"],
+        ["python", "-m", "singleshot6d.benchmarks.trunk", "next", "--minutes", "90", "--cooldown"],
     ])
-    assert all(problems[:6]), problems
+    assert all(problems[:7]), problems
     assert "did you mean trainer.max_epochs" in problems[0]
-    assert problems[6:] == [None, None]
+    assert "--replace" in problems[6]
+    assert problems[7:] == [None, None, None]
 
 
 @pytest.mark.slow
