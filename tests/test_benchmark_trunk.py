@@ -91,6 +91,16 @@ def test_symmetric_forms_are_symmetric_about_z():
 
 
 @pytest.mark.slow
+def test_status_names_each_chunk_and_its_last_validation_in_percent():
+    log = {"chunks": [{"index": 1, "file": "chunk_01.pt", "train_hours": 1.42, "steps": 17840, "cooldown": False,
+                       "processor": "AMD EPYC, avx2, 2 cores",
+                       "validations": [{"proj5": 3.1}, {"proj5": 15.7, "proj_auc": 53.2, "proj_err_median_px": 43.2}]}]}
+    lines = trunk.status(log).splitlines()
+    assert lines[0] == "1 chunk(s)"
+    assert "chunk_01.pt  1.42 h  17840 steps" in lines[1]
+    assert "proj5 15.7 %  AUC 53.2 %  median 43.2 px" in lines[1]
+
+
 def test_two_chunks_end_to_end(tmp_path, monkeypatch):
     tiny = ["trunk_shapes={shape: 1, form: 2}", "data.synthetic.num_train=3", "data.synthetic.num_test=1",
             "trainer.max_epochs=1", "trainer.check_val_every_n_epoch=1", "data.train_sizes=[96]", "data.input_size=96", "logger=csv",
@@ -103,6 +113,7 @@ def test_two_chunks_end_to_end(tmp_path, monkeypatch):
     one, two = log["chunks"]
     assert (one["index"], two["index"]) == (1, 2) and one["init_weights"] is None and two["init_weights"] == "chunk_01.pt"
     assert "model.init_weights=" in two["command"] and one["validations"] and two["validations"]
+    assert str(tmp_path) not in two["command"] + two["run_dir"]  # paths as seen from the working directory
     assert one["camera"] != two["camera"] and two["steps"] >= 1 and two["commit"] is not None
     weights = torch.load(chunks / "chunk_02.pt")
     assert weights and all(v.dtype == torch.float16 for v in weights.values() if v.is_floating_point())

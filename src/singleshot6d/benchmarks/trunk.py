@@ -157,6 +157,12 @@ def git_commit() -> str | None:
     return head.stdout.strip() + ("+dirty" if dirty else "")
 
 
+def _relative(text: str) -> str:
+    """``text`` with the working directory's absolute path left out of the paths in it (the log names
+    files as seen from the repository root, the same on every machine)."""
+    return text.replace(f"{Path.cwd()}/", "")
+
+
 def run_next(folder: Path, minutes: float, cooldown: bool, log_dir: Path, extra: tuple[str, ...] = (),
              dry_run: bool = False) -> dict | None:
     """Run the next chunk and keep it (module doc); returns its log entry (None with ``dry_run``)."""
@@ -177,12 +183,12 @@ def run_next(folder: Path, minutes: float, cooldown: bool, log_dir: Path, extra:
     file = f"chunk_{plan.index:02d}.pt"
     kept = keep_weights(last, folder / file)
     processor = cpu_info()
-    entry = {"index": plan.index, "file": file, "command": "python train.py " + " ".join(plan.overrides),
+    entry = {"index": plan.index, "file": file, "command": "python train.py " + _relative(" ".join(plan.overrides)),
              "init_weights": Path(plan.init_weights).name if plan.init_weights else None,
              "seed": plan.index, "camera": list(plan.camera), "budget_minutes": minutes, "cooldown": cooldown,
              "commit": git_commit(), "processor": f"{processor.model_name}, {processor.simd}, {processor.cores} cores",
              "started": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(started)), "wall_s": round(wall),
-             **kept, "validations": validations(plan.run_dir / "csv" / "metrics.csv"), "run_dir": str(plan.run_dir)}
+             **kept, "validations": validations(plan.run_dir / "csv" / "metrics.csv"), "run_dir": _relative(str(plan.run_dir))}
     log["chunks"].append(entry)
     (folder / "log.json").write_text(json.dumps(log, indent=1))
     print(f"kept {folder / file} ({kept['bytes'] / 1e6:.1f} MB); {folder / 'log.json'}", flush=True)
@@ -203,7 +209,7 @@ def curve(log: dict) -> list[dict]:
 
 
 def plot(log: dict, out: Path) -> Path:
-    """Draw proj5, the 2D projection AUC and the median 2D error of the trunk's validation against
+    """Draw proj5, the 2D projection AUC, iou50 (percent) and the median 2D error of the trunk's validation against
     the cumulative training hours, chunk boundaries dotted; PNG ``out``."""
     import matplotlib
 
@@ -213,8 +219,9 @@ def plot(log: dict, out: Path) -> Path:
     points = curve(log)
     fig, (acc, err) = plt.subplots(1, 2, figsize=(10, 3.6))
     hours = [p["hours"] for p in points]
-    for key, label in (("proj5", "2D projection < 5 px"), ("proj_auc", "2D projection AUC (0–50 px)")):
-        acc.plot(hours, [100 * p.get(key, math.nan) for p in points], marker="o", ms=3, label=label)
+    for key, label in (("proj5", "2D projection < 5 px"), ("proj_auc", "2D projection AUC (0–50 px)"),
+                       ("iou50", "silhouette IoU > 0.5")):
+        acc.plot(hours, [p.get(key, math.nan) for p in points], marker="o", ms=3, label=label)  # percent
     err.plot(hours, [p.get("proj_err_median_px", math.nan) for p in points], marker="o", ms=3, color="C2")
     edge = 0.0
     for chunk in log["chunks"]:
@@ -256,7 +263,7 @@ def status(log: dict) -> str:
     for c in log["chunks"]:
         v = c["validations"][-1] if c["validations"] else {}
         lines.append(f"  {c['index']:2d}  {c['file']}  {(c.get('train_hours') or 0):.2f} h  {c['steps']} steps  "
-                     f"{c['processor']}  proj5 {100 * v.get('proj5', math.nan):.1f} %  "
+                     f"{c['processor']}  proj5 {v.get('proj5', math.nan):.1f} %  AUC {v.get('proj_auc', math.nan):.1f} %  "
                      f"median {v.get('proj_err_median_px', math.nan):.1f} px{'  (cool-down)' if c['cooldown'] else ''}")
     return "\n".join(lines)
 
