@@ -173,7 +173,7 @@ def run_next(folder: Path, minutes: float, cooldown: bool, log_dir: Path, extra:
     print(f"chunk {plan.index}: {' '.join(command)}", flush=True)
     if dry_run:
         return None
-    started = time.time()
+    started, commit = time.time(), git_commit()  # the code the chunk runs
     proc = subprocess.run(command)
     wall = time.time() - started
     last = plan.run_dir / "checkpoints" / "last.ckpt"
@@ -186,7 +186,7 @@ def run_next(folder: Path, minutes: float, cooldown: bool, log_dir: Path, extra:
     entry = {"index": plan.index, "file": file, "command": "python train.py " + _relative(" ".join(plan.overrides)),
              "init_weights": Path(plan.init_weights).name if plan.init_weights else None,
              "seed": plan.index, "camera": list(plan.camera), "budget_minutes": minutes, "cooldown": cooldown,
-             "commit": git_commit(), "processor": f"{processor.model_name}, {processor.simd}, {processor.cores} cores",
+             "commit": commit, "processor": f"{processor.model_name}, {processor.simd}, {processor.cores} cores",
              "started": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(started)), "wall_s": round(wall),
              **kept, "validations": validations(plan.run_dir / "csv" / "metrics.csv"), "run_dir": _relative(str(plan.run_dir))}
     log["chunks"].append(entry)
