@@ -159,7 +159,7 @@ def git_commit() -> str | None:
 
 def _relative(text: str) -> str:
     """``text`` with the working directory's absolute path left out of the paths in it (the log names
-    files as seen from the repository root, the same on every machine)."""
+    files as seen from where ``next`` ran, the repository root in the documented use)."""
     return text.replace(f"{Path.cwd()}/", "")
 
 
