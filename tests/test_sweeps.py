@@ -177,11 +177,12 @@ def test_resolution_sweep_evaluates_one_checkpoint_at_each_size(confidence_sweep
 
 @pytest.mark.slow
 def test_eval_best_reproduces_the_runs_test_on_its_own_data(confidence_sweep):
-    """`python eval.py ckpt_path=best`: the newest run's best checkpoint, the data
-    that run was tested on (4 images, not the default 200), the same test metrics; the first lines
-    name the checkpoint, the data and the number of images."""
+    """`python eval.py ckpt_path=best backend=eager` (docs/training.md: what reproduces the run's test):
+    the newest run's best checkpoint, the data that run was tested on (4 images, not the default 200),
+    the same test metrics; the first lines name the checkpoint, the data and the number of images.
+    backend=auto would run bf16 or int8 on some processors, with accuracies of their own."""
     tmp, sweep_dir = confidence_sweep
-    proc = run("eval.py", ["ckpt_path=best"], cwd=tmp)
+    proc = run("eval.py", ["ckpt_path=best", "backend=eager"], cwd=tmp)
     log = proc.stdout + proc.stderr
     ckpt = log.split("checkpoint: ", 1)[1].split()[0]
     job = Path(ckpt).parents[1]

@@ -125,7 +125,7 @@ def test_checkpoint_rebuilds_model_without_the_dataset(trained):
 
 
 def test_eval_on_the_checkpoint_reproduces_test_metrics(trained, tiny_data, tmp_path):
-    """``backend=eager`` (README: the training run's own float32 test) gives the run's test metrics, to
+    """``backend=eager`` (docs/training.md: the training run's own test) gives the run's test metrics, to
     float32 rounding (in another process oneDNN may pick other convolution kernels, e.g. on AVX2)."""
     out, metrics, logs = trained
     cfg = compose_run("eval", [*tiny_overrides(tiny_data, logs, train=False), f"ckpt_path={metrics['best_checkpoint']}",

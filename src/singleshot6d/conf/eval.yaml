@@ -27,7 +27,7 @@ ckpt_path: null
 data_from_checkpoint: true  # the data of the checkpoint's run (see above); false: the data of this config
 weights: null  # a darknet .weights file (with object=/objects= and model= for the architecture)
 train_task_name: null  # ckpt_path=best|last: the newest run under paths.log_dir (train, debug, multirun jobs); a name: under paths.log_dir/<name>/ only
-backend: auto  # auto | eager | fast | onnx | onnx_int8: what runs the network (docs/model.md, "Backends"); eager: the training run's float32 test
+backend: auto  # auto | eager | fast | onnx | onnx_int8: what runs the network (docs/model.md, "Backends"); eager: the training run's own test (its precision: trainer.precision=auto decides the same way on the same machine)
 fast_dtype: auto  # backend=fast: auto | float32 | bfloat16 | float16
 threads: null  # CPU threads of onnxruntime (null: its default)
 cache_dir: ${paths.log_dir}/cache  # ONNX / int8 models per checkpoint, shared with predict.py
