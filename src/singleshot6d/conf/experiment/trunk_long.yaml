@@ -30,9 +30,9 @@ data:
   val_max_images: 223  # one test frame of each object
 trainer:
   budget_minutes: 120  # one chunk
-  max_epochs: 60  # the most; the budget plans the epochs (2 hours: about 20)
+  max_epochs: 60  # the most; the budget plans the epochs (90–120 min on 2 cores: 16–20 of 1,115 steps)
   check_val_every_n_epoch: 3
 loss:
-  pretrain_epochs: 5  # λ_conf = 0 for 1/12 of the first chunk (the budget scales it); the next ones: 0
+  pretrain_epochs: 5  # λ_conf = 0 for 5/60 of the first chunk's planned epochs, rounded down by the budget (1 of 16 in 90 min); the next chunks: 0
 test: false  # the trunk is what is kept; validation follows its progress
 tags: [trunk]
