@@ -90,7 +90,6 @@ def test_symmetric_forms_are_symmetric_about_z():
             assert min(iou(views[0], views[1]), iou(views[0], views[2])) < 0.9
 
 
-@pytest.mark.slow
 def test_status_names_each_chunk_and_its_last_validation_in_percent():
     log = {"chunks": [{"index": 1, "file": "chunk_01.pt", "train_hours": 1.42, "steps": 17840, "cooldown": False,
                        "processor": "AMD EPYC, avx2, 2 cores",
@@ -101,6 +100,7 @@ def test_status_names_each_chunk_and_its_last_validation_in_percent():
     assert "proj5 15.7 %  AUC 53.2 %  median 43.2 px" in lines[1]
 
 
+@pytest.mark.slow
 def test_two_chunks_end_to_end(tmp_path, monkeypatch):
     tiny = ["trunk_shapes={shape: 1, form: 2}", "data.synthetic.num_train=3", "data.synthetic.num_test=1",
             "trainer.max_epochs=1", "trainer.check_val_every_n_epoch=1", "data.train_sizes=[96]", "data.input_size=96", "logger=csv",

@@ -7,8 +7,8 @@ classes) and ``images/test.png`` (overlays).
 
 The network runs with ``backend`` (default ``auto``: the fastest on this machine, the rule of
 :func:`singleshot6d.predict.auto.choose_backend`), so ``test/fps`` and the accuracies are those of what
-``predict.py`` runs; ``backend=eager`` is the PyTorch network at the precision the training run tested with (float32, or
-bf16 autocast where ``trainer.precision=auto`` takes it on the same machine).
+``predict.py`` runs; ``backend=eager`` is the PyTorch network at the precision the training run tested
+with (float32, or bf16 autocast where ``trainer.precision=auto`` takes it on the same machine).
 """
 from __future__ import annotations
 
