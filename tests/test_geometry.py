@@ -153,6 +153,28 @@ def test_pnp_recovers_random_pose_from_exact_projections(seed, method):
     np.testing.assert_allclose(t_est, t, atol=1e-6)
 
 
+@pytest.mark.parametrize("method", ["sqpnp_lm", "sqpnp"])
+def test_pnp_of_an_object_a_few_pixels_across(method):
+    """A 1.6 cm object 2.4 m away through a 400 px focal length spans 2.5 px: OpenCV's SQPnP refuses such
+    image points (POINT_VARIANCE_THRESHOLD); the SQPnP methods start from EPnP there and still solve,
+    alone and in a batch beside a large object."""
+    K = np.array([[400.7, 0, 157.6], [0, 401.5, 124.0], [0, 0, 1]])
+    obj = control_points(np.array([[-0.008, -0.0016, -0.0012], [0.008, 0.0016, 0.0012]]))
+    R = rotation_matrix([1, 2, 3], 0.7)
+    t = np.array([0.006, -0.246, 2.396])
+    img = project(obj, K, R, t)
+    assert np.ptp(img, axis=0).max() < 3
+    res = solve_pnp(obj, img, K, method=method)
+    assert res.ok, res.reason
+    np.testing.assert_allclose(res.t, t, rtol=1e-4)
+    np.testing.assert_allclose(res.R, R, atol=1e-3)
+    near = np.array([0.0, 0.0, 0.3])
+    batch = solve_pnp_batch(np.stack([obj, obj]), np.stack([img, project(obj, K, R, near)]), K, method=method)
+    assert [r.ok for r in batch] == [True, True]
+    np.testing.assert_allclose(batch[0].t, t, rtol=1e-4)
+    np.testing.assert_allclose(batch[1].t, near, atol=1e-6)
+
+
 @pytest.mark.parametrize("num_points", [4, 5, 9])
 def test_pnp_recovers_poses_of_coplanar_points(num_points):
     """EPnP is inaccurate for coplanar points (cm errors on exact data); IPPE takes over there."""

@@ -150,6 +150,11 @@ class PnPResult(tuple):
 PNP_METHODS = ("sqpnp_lm", "epnp_lm", "iterative", "sqpnp")
 #: The default PnP: SQPnP's globally optimal start, then the least-squares reprojection pose.
 DEFAULT_PNP_METHOD = "sqpnp_lm"
+#: OpenCV's SQPnP refuses image points whose normalised coordinates ``K⁻¹[u v 1]`` vary less than
+#: this (their mean squared distance from their mean; OpenCV's ``POINT_VARIANCE_THRESHOLD``), i.e. an
+#: object a few pixels across (3 px at a focal length of 400 px). Such problems start from EPnP (IPPE
+#: for coplanar points) instead; the margin keeps clear of the threshold's exact rounding.
+SQPNP_MIN_IMAGE_VARIANCE = 1.1e-5
 #: Up to this many problems the ``_lm`` methods refine with OpenCV's ``solvePnPRefineLM`` one at a
 #: time; more go to the batched :func:`refine_pose_lm`, which costs less from there on (timings:
 #: docs/loss.md, "Measured"). Both reach the same least-squares pose (to ~1e-7).
@@ -173,7 +178,8 @@ def solve_pnp(
             :func:`refine_pose_lm`), ``"epnp_lm"`` (the same refinement from OpenCV's EPnP; for coplanar
             object points IPPE replaces EPnP, which is inaccurate there), ``"iterative"`` (OpenCV
             SOLVEPNP_ITERATIVE without a guess, as the released code; it needs ≥ 6 points unless they
-            are coplanar) or ``"sqpnp"`` (SQPnP without refinement).
+            are coplanar) or ``"sqpnp"`` (SQPnP without refinement). The SQPnP methods start from
+            EPnP/IPPE where the image points span only a few pixels (:data:`SQPNP_MIN_IMAGE_VARIANCE`).
 
     Returns:
         :class:`PnPResult`; degenerate input (non-finite values, < 4 points, collinear points,
@@ -234,12 +240,19 @@ def solve_pnp_batch(
     rvec, t = np.zeros((n, 3)), np.zeros((n, 3))
     dist = np.zeros(8)
     flags = {"iterative": cv2.SOLVEPNP_ITERATIVE, "sqpnp": cv2.SOLVEPNP_SQPNP, "sqpnp_lm": cv2.SOLVEPNP_SQPNP}
+    tiny = np.zeros(n, dtype=bool)  # image points too close together for SQPnP
+    if method.startswith("sqpnp") and m:
+        K_f = Ks[finite]
+        with np.errstate(divide="ignore", invalid="ignore"):  # a bad K has its reason already
+            xy = (img[finite] - K_f[:, None, :2, 2]) / np.stack([K_f[:, 0, 0], K_f[:, 1, 1]], -1)[:, None]
+        tiny[finite] = ((xy - xy.mean(axis=1, keepdims=True)) ** 2).sum(-1).mean(-1) < SQPNP_MIN_IMAGE_VARIANCE
     for i in np.flatnonzero([r is None for r in reasons]):
         if method == "iterative":  # as the released code: float32 points
             args = (obj[i].astype(np.float32), img[i].astype(np.float32))
         else:
             args = (obj[i], img[i])
-        flag = flags.get(method, cv2.SOLVEPNP_IPPE if obj_rank[i] == 2 else cv2.SOLVEPNP_EPNP)
+        flag = (cv2.SOLVEPNP_IPPE if obj_rank[i] == 2 else cv2.SOLVEPNP_EPNP) if tiny[i] or method == "epnp_lm" \
+            else flags[method]
         try:
             ok, r, tv = cv2.solvePnP(*args, Ks[i], dist, flags=flag)
         except cv2.error as err:
