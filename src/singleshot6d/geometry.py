@@ -150,8 +150,8 @@ class PnPResult(tuple):
 PNP_METHODS = ("sqpnp_lm", "epnp_lm", "iterative", "sqpnp")
 #: The default PnP: SQPnP's globally optimal start, then the least-squares reprojection pose.
 DEFAULT_PNP_METHOD = "sqpnp_lm"
-#: OpenCV's SQPnP refuses image points whose normalised coordinates ``K⁻¹[u v 1]`` vary less than
-#: this (their mean squared distance from their mean; OpenCV's ``POINT_VARIANCE_THRESHOLD``), i.e. an
+#: OpenCV's SQPnP refuses image points whose normalised coordinates ``((u − cx)/fx, (v − cy)/fy)`` vary
+#: less than this (their mean squared distance from their mean; OpenCV's ``POINT_VARIANCE_THRESHOLD``), i.e. an
 #: object a few pixels across (3 px at a focal length of 400 px). Such problems start from EPnP (IPPE
 #: for coplanar points) instead; the margin keeps clear of the threshold's exact rounding.
 SQPNP_MIN_IMAGE_VARIANCE = 1.1e-5
@@ -251,8 +251,9 @@ def solve_pnp_batch(
             args = (obj[i].astype(np.float32), img[i].astype(np.float32))
         else:
             args = (obj[i], img[i])
-        flag = (cv2.SOLVEPNP_IPPE if obj_rank[i] == 2 else cv2.SOLVEPNP_EPNP) if tiny[i] or method == "epnp_lm" \
-            else flags[method]
+        flag = flags.get(method)
+        if flag is None or tiny[i]:  # epnp_lm, or points SQPnP refuses
+            flag = cv2.SOLVEPNP_IPPE if obj_rank[i] == 2 else cv2.SOLVEPNP_EPNP
         try:
             ok, r, tv = cv2.solvePnP(*args, Ks[i], dist, flags=flag)
         except cv2.error as err:
