@@ -1,5 +1,6 @@
 """The trunk's chunked pretraining: each chunk's plan (seed, camera, start weights, schedule), two tiny
 chunks end to end through the command line (kept weights, log, curve, ship), and the 223-object set."""
+import hashlib
 import json
 from pathlib import Path
 
@@ -30,6 +31,52 @@ def test_chunk_plans_continue_one_schedule(tmp_path):
     log["chunks"].append({"index": 2, "file": "chunk_02.pt", "cooldown": True})
     with pytest.raises(ValueError, match="last"):
         trunk.plan_chunk(tmp_path, log, 60, False, tmp_path / "logs")
+
+
+def test_a_pretraining_continued_from_a_trunk_records_where_it_started(tmp_path):
+    start = tmp_path / "trunk.pt"
+    torch.save({"stage1.0.conv.weight": torch.zeros(1)}, start)
+    log = trunk.begin_log(tmp_path, trunk.read_log(tmp_path), None, trunk.Start(start, 1.75))
+    assert log["experiment"] == trunk.EXPERIMENT and log["start"]["hours"] == 1.75
+    assert log["start"]["sha256"] == hashlib.sha256(start.read_bytes()).hexdigest()
+    first = trunk.plan_chunk(tmp_path, log, 90, False, tmp_path / "logs")
+    assert f"experiment={trunk.EXPERIMENT}" in first.overrides and first.init_weights == str(start)
+    assert {f"model.init_weights={start}", "loss.pretrain_epochs=0"} <= set(first.overrides)
+    log["chunks"].append({"index": 1, "file": "chunk_01.pt", "cooldown": False, "train_hours": 1.5, "steps": 10,
+                          "processor": "cpu", "budget_minutes": 90, "validations": [{"step": 10, "proj5": 1.0}]})
+    assert trunk.plan_chunk(tmp_path, log, 90, False, tmp_path / "logs").init_weights == str(tmp_path / "chunk_01.pt")
+    assert [p["hours"] for p in trunk.curve(log)] == [3.25]  # counted from the start trunk's hours
+    assert "from " in trunk.status(log).splitlines()[0] and "(1.75 h)" in trunk.status(log).splitlines()[0]
+    with pytest.raises(ValueError, match="first chunk"):
+        trunk.begin_log(tmp_path, log, None, trunk.Start(start, 1.75))
+    with pytest.raises(ValueError, match="experiment=trunk_continue, not trunk_long"):
+        trunk.begin_log(tmp_path, log, "trunk_long", None)
+    with pytest.raises(FileNotFoundError, match="missing.pt"):
+        trunk.begin_log(tmp_path / "new", trunk.read_log(tmp_path / "new"), None,
+                        trunk.Start(tmp_path / "missing.pt", 1))
+
+
+def test_a_log_that_names_no_experiment_is_the_pretraining_from_scratch():
+    log = json.loads((trunk.SCRATCH_DIR / "log.json").read_text())
+    assert "experiment" not in log and trunk.log_experiment(log) == "trunk_long" and trunk.start_hours(log) == 0
+    assert trunk.plan_chunk(trunk.SCRATCH_DIR, log, 90, True, Path("logs")).overrides[0] == "experiment=trunk_long"
+
+
+def test_the_continued_pretraining_keeps_the_objects_and_changes_the_conditions():
+    from hydra import compose, initialize_config_dir
+
+    import singleshot6d.core.resolvers  # noqa: F401  (registers ${s6d.…})
+
+    with initialize_config_dir(config_dir=str(Path(trunk.__file__).parents[1] / "conf"), version_base="1.3"):
+        long, cont, cool = (compose("train", overrides=o) for o in (
+            ["experiment=trunk_long"], ["experiment=trunk_continue"],
+            ["experiment=trunk_continue", "optim=adam_cosine"]))
+    assert cont.objects == long.objects and cont.data.synthetic.num_train == long.data.synthetic.num_train
+    assert list(cont.data.synthetic.pose.span_px) == [30, 300] and not cont.data.synthetic.pose.span_log
+    assert cont.data.synthetic.pose.margin == 0.3 and cont.data.augment.occluder_max == 0
+    for cfg in (cont, cool):  # the cooldown keeps the decoupled weight decay
+        assert cfg.optim.optimizer._target_ == "torch.optim.AdamW" and cfg.optim.optimizer.weight_decay > 0
+    assert cool.optim.scheduler is not None and cont.optim.scheduler is None
 
 
 def test_chunk_cameras_cycle_and_differ():
@@ -95,7 +142,7 @@ def test_status_names_each_chunk_and_its_last_validation_in_percent():
                        "processor": "AMD EPYC, avx2, 2 cores",
                        "validations": [{"proj5": 3.1}, {"proj5": 15.7, "proj_auc": 53.2, "proj_err_median_px": 43.2}]}]}
     lines = trunk.status(log).splitlines()
-    assert lines[0] == "1 chunk(s)"
+    assert lines[0] == "1 chunk(s) of experiment=trunk_long, from scratch"
     assert "chunk_01.pt  1.42 h  17840 steps" in lines[1]
     assert "proj5 15.7 %  AUC 53.2 %  median 43.2 px" in lines[1]
 
@@ -110,6 +157,7 @@ def test_two_chunks_end_to_end(tmp_path, monkeypatch):
     for _ in range(2):
         assert trunk.main(["--dir", str(chunks), "next", "--minutes", "5", *tiny]) == 0
     log = json.loads((chunks / "log.json").read_text())
+    assert log["experiment"] == trunk.EXPERIMENT and log["start"] is None  # a new folder, from scratch
     one, two = log["chunks"]
     assert (one["index"], two["index"]) == (1, 2) and one["init_weights"] is None and two["init_weights"] == "chunk_01.pt"
     assert "model.init_weights=" in two["command"] and one["validations"] and two["validations"]

@@ -3,19 +3,23 @@
 ``python -m singleshot6d.benchmarks.trunk next [--minutes 120] [--cooldown] [OVERRIDES…]`` runs the
 next chunk: ::
 
-    python train.py experiment=trunk_long data.synthetic.seed=<k> data.synthetic.camera=<camera k> \\
+    python train.py experiment=<experiment> data.synthetic.seed=<k> data.synthetic.camera=<camera k> \\
         trainer.budget_minutes=<minutes> [model.init_weights=<chunk k-1> loss.pretrain_epochs=0] \\
         [optim=adam_cosine] [OVERRIDES…] hydra.run.dir=logs/trunk/chunk_<k>_<time>
 
 (OVERRIDES: more ``train.py`` overrides, e.g. ``data.loader.num_workers=4``; recorded in the command.)
 
-Chunk k renders its own frames of the 223 objects (data seed k) through its own camera
-(:data:`CAMERAS`, taken in turn), starts from the weights chunk k−1 ended with (the first from
-scratch), trains at the constant learning rate of ``optim=adam_constant`` so that any number of
-chunks continue one schedule, and ``--cooldown`` makes a chunk the last: its cosine decay ends the
-schedule. When the chunk's run has ended, its last weights are kept in the chunk folder
-(``chunk_<k>.pt``, float16, the whole network) and ``log.json`` gets the chunk: the exact command,
-the commit, the processor, the start and end, the steps and every validation. A chunk cut off
+A chunk folder holds one pretraining: its experiment (``--experiment`` of its first chunk, default
+:data:`EXPERIMENT`; ``trunk_long`` for a log that names none) and where it started (``--from FILE
+--from-hours H`` of its first chunk: a trained trunk and its training hours, recorded in the log
+with the file's SHA-256; from scratch without). Chunk k renders its own frames of the 223 objects
+(data seed k) through its own camera (:data:`CAMERAS`, taken in turn), starts from the weights chunk
+k−1 ended with (the first from ``--from`` or scratch), trains at the constant learning rate of
+``optim=adam_constant`` (``trunk_continue``: AdamW) so that any number of chunks continue one
+schedule, and ``--cooldown`` makes a chunk the last: its cosine decay ends the schedule. When the
+chunk's run has ended, its last weights are kept in the chunk folder (``chunk_<k>.pt``, float16, the
+whole network) and ``log.json`` gets the chunk: the exact command, the commit, the processor, the
+start and end, the steps and every validation. A chunk cut off
 before it ends writes nothing there: the next ``next`` runs it again from chunk k−1, so a restarted
 machine loses that chunk at most.
 
@@ -24,10 +28,11 @@ hours (``--out``, default ``docs/images/trunk_curve.png``); ``ship`` writes the 
 the packaged ``pretrained`` trunk (:func:`singleshot6d.model.pretrained.save_trunk`) with its
 provenance beside it (``trunk_w0.25.json``: every chunk's command, processor and validations).
 
-The chunk folder (default :data:`CHUNK_DIR`, ``--dir``) is inside the source tree so that the kept
-checkpoints are committed with the code; the wheel leaves it out. Times are wall-clock hours of
+The chunk folders (default :data:`CHUNK_DIR`, ``--dir``; the pretraining from scratch of
+``experiment=trunk_long`` is in :data:`SCRATCH_DIR`) are inside the source tree so that the kept
+checkpoints are committed with the code; the wheel leaves them out. Times are wall-clock hours of
 training (the data rendering not counted: the chunk's training time is its budget's, read from its
-checkpoint), spread evenly over the chunk's steps.
+checkpoint), spread evenly over the chunk's steps and counted from the start trunk's hours.
 """
 from __future__ import annotations
 
@@ -51,8 +56,15 @@ from singleshot6d.model.pretrained import PACKAGED_DIR, save_trunk
 
 #: Network width of the trunk (``model/cpu.yaml``).
 WIDTH = 0.25
-#: Where the kept chunks and their log are (committed with the code; not in the wheel).
-CHUNK_DIR = PACKAGED_DIR / f"trunk_w{WIDTH:g}.chunks"
+#: Where the kept chunks of the pretraining that continues a trained trunk and their log are
+#: (committed with the code; not in the wheel).
+CHUNK_DIR = PACKAGED_DIR / f"trunk_w{WIDTH:g}.continued"
+#: The kept chunks of the pretraining from scratch (``experiment=trunk_long``).
+SCRATCH_DIR = PACKAGED_DIR / f"trunk_w{WIDTH:g}.chunks"
+#: The experiment of a new chunk folder's chunks (``--experiment``).
+EXPERIMENT = "trunk_continue"
+#: The experiment of a chunk log that names none (the logs written before logs named it).
+LOG_DEFAULT_EXPERIMENT = "trunk_long"
 #: Format of ``log.json``.
 LOG_FORMAT = "singleshot6d-trunk-chunks/1"
 #: The rendered images' size (width, height) px (``experiment=trunk_long``).
@@ -76,6 +88,21 @@ class ChunkPlan:
     camera: tuple[float, float, float, float]
 
 
+@dataclass(frozen=True)
+class Start:
+    """Where a chunk folder's pretraining starts: a trained trunk ``file`` and its ``hours`` of training."""
+
+    file: Path
+    hours: float
+
+    def record(self) -> dict:
+        """The log's ``start``: the file as given, its SHA-256 and hours, the commit it was read at."""
+        if not self.file.is_file():
+            raise FileNotFoundError(f"--from {self.file}: no such file (a trunk or a kept chunk, .pt)")
+        return {"file": _relative(str(self.file)), "sha256": hashlib.sha256(self.file.read_bytes()).hexdigest(),
+                "hours": self.hours, "commit": git_commit()}
+
+
 def chunk_camera(index: int) -> tuple[float, float, float, float]:
     """``[fx, fy, cx, cy]`` px of chunk ``index`` (1-based, :data:`CAMERAS` in turn)."""
     factor, dx, dy = CAMERAS[(index - 1) % len(CAMERAS)]
@@ -84,7 +111,7 @@ def chunk_camera(index: int) -> tuple[float, float, float, float]:
 
 
 def read_log(folder: Path) -> dict:
-    """The chunk log of ``folder`` (an empty one when there is none yet)."""
+    """The chunk log of ``folder`` (an empty one when there is none yet: no experiment, no start)."""
     path = folder / "log.json"
     if not path.is_file():
         return {"format": LOG_FORMAT, "width": WIDTH, "chunks": []}
@@ -94,22 +121,42 @@ def read_log(folder: Path) -> dict:
     return log
 
 
+def log_experiment(log: dict) -> str:
+    """The experiment of the chunks in ``log``."""
+    return log.get("experiment") or LOG_DEFAULT_EXPERIMENT
+
+
+def begin_log(folder: Path, log: dict, experiment: str | None, start: Start | None) -> dict:
+    """``log`` with its pretraining's experiment and start: set for a folder without chunks (the
+    defaults :data:`EXPERIMENT` and from scratch), checked against the log's for the next ones."""
+    if not log["chunks"]:
+        return {**log, "experiment": experiment or EXPERIMENT, "start": start.record() if start else None}
+    if start is not None:
+        raise ValueError(f"{folder}: --from names the first chunk's start; chunk {len(log['chunks']) + 1} "
+                         f"continues chunk {log['chunks'][-1]['index']}")
+    if experiment is not None and experiment != log_experiment(log):
+        raise ValueError(f"{folder}: its chunks are experiment={log_experiment(log)}, not {experiment} "
+                         f"(a new pretraining goes into another --dir)")
+    return log
+
+
 def plan_chunk(folder: Path, log: dict, minutes: float, cooldown: bool, log_dir: Path,
                extra: tuple[str, ...] = ()) -> ChunkPlan:
-    """The next chunk after those in ``log``: seed, camera, start weights (the last kept chunk), budget,
-    then the ``extra`` overrides."""
+    """The next chunk after those in ``log``: experiment, seed, camera, start weights (the last kept
+    chunk; the log's start for the first), budget, then the ``extra`` overrides."""
     index = len(log["chunks"]) + 1
     camera = chunk_camera(index)
-    overrides = ["experiment=trunk_long", f"data.synthetic.seed={index}",
+    overrides = [f"experiment={log_experiment(log)}", f"data.synthetic.seed={index}",
                  "data.synthetic.camera=[" + ",".join(f"{v:g}" for v in camera) + "]",
                  f"trainer.budget_minutes={minutes:g}"]
-    init = None
+    init = (log.get("start") or {}).get("file")
     if log["chunks"]:
         last = log["chunks"][-1]
         if last.get("cooldown"):
             raise ValueError(f"{folder}: chunk {last['index']} cooled the schedule down; it is the last "
                              f"(ship it with `python -m singleshot6d.benchmarks.trunk ship`)")
         init = str(folder / last["file"])
+    if init is not None:
         overrides += [f"model.init_weights={init}", "loss.pretrain_epochs=0"]
     if cooldown:
         overrides.append("optim=adam_cosine")
@@ -164,10 +211,10 @@ def _relative(text: str) -> str:
 
 
 def run_next(folder: Path, minutes: float, cooldown: bool, log_dir: Path, extra: tuple[str, ...] = (),
-             dry_run: bool = False) -> dict | None:
+             dry_run: bool = False, experiment: str | None = None, start: Start | None = None) -> dict | None:
     """Run the next chunk and keep it (module doc); returns its log entry (None with ``dry_run``)."""
     folder.mkdir(parents=True, exist_ok=True)
-    log = read_log(folder)
+    log = begin_log(folder, read_log(folder), experiment, start)
     plan = plan_chunk(folder, log, minutes, cooldown, log_dir, extra)
     command = entry_command("train", list(plan.overrides))
     print(f"chunk {plan.index}: {' '.join(command)}", flush=True)
@@ -195,10 +242,16 @@ def run_next(folder: Path, minutes: float, cooldown: bool, log_dir: Path, extra:
     return entry
 
 
+def start_hours(log: dict) -> float:
+    """The training hours of the trunk the log's first chunk started from (0 from scratch)."""
+    return float((log.get("start") or {}).get("hours") or 0.0)
+
+
 def curve(log: dict) -> list[dict]:
-    """Every validation of every chunk with ``hours``: cumulative training hours at that step (each
-    chunk's training time spread evenly over its steps; its budget when the time is not recorded)."""
-    points, before = [], 0.0
+    """Every validation of every chunk with ``hours``: cumulative training hours at that step, from
+    the start trunk's (each chunk's training time spread evenly over its steps; its budget when the
+    time is not recorded)."""
+    points, before = [], start_hours(log)
     for chunk in log["chunks"]:
         hours = chunk.get("train_hours") or chunk["budget_minutes"] / 60
         steps = max(chunk.get("steps") or 1, 1)
@@ -223,7 +276,7 @@ def plot(log: dict, out: Path) -> Path:
                        ("iou50", "silhouette IoU > 0.5")):
         acc.plot(hours, [p.get(key, math.nan) for p in points], marker="o", ms=3, label=label)  # percent
     err.plot(hours, [p.get("proj_err_median_px", math.nan) for p in points], marker="o", ms=3, color="C2")
-    edge = 0.0
+    edge = start_hours(log)
     for chunk in log["chunks"]:
         edge += chunk.get("train_hours") or chunk["budget_minutes"] / 60
         for ax in (acc, err):
@@ -252,14 +305,17 @@ def ship(folder: Path, log: dict, replace: bool = False) -> Path:
     written = save_trunk(folder / log["chunks"][-1]["file"], out)
     provenance = {**log, "shipped_from": log["chunks"][-1]["file"], "bytes": written["bytes"],
                   "sha256": hashlib.sha256(out.read_bytes()).hexdigest(),
-                  "train_hours": sum(c.get("train_hours") or c["budget_minutes"] / 60 for c in log["chunks"])}
+                  "train_hours": start_hours(log) + sum(c.get("train_hours") or c["budget_minutes"] / 60
+                                                        for c in log["chunks"])}
     out.with_suffix(".json").write_text(json.dumps(provenance, indent=1))
     return out
 
 
 def status(log: dict) -> str:
     """One line per kept chunk: index, hours, steps, processor, last validation."""
-    lines = [f"{len(log['chunks'])} chunk(s)"]
+    start = log.get("start")
+    origin = f"from {start['file']} ({start['hours']:g} h)" if start else "from scratch"
+    lines = [f"{len(log['chunks'])} chunk(s) of experiment={log_experiment(log)}, {origin}"]
     for c in log["chunks"]:
         v = c["validations"][-1] if c["validations"] else {}
         lines.append(f"  {c['index']:2d}  {c['file']}  {(c.get('train_hours') or 0):.2f} h  {c['steps']} steps  "
@@ -277,6 +333,9 @@ def main(argv: list[str] | None = None) -> int:
     nxt.add_argument("--cooldown", action="store_true", help="the last chunk: the cosine decay ends the schedule")
     nxt.add_argument("--log-dir", type=Path, default=Path("logs"), help="where its run folder goes (logs/trunk/…)")
     nxt.add_argument("--dry-run", action="store_true", help="print the command only")
+    nxt.add_argument("--experiment", help=f"the chunks' experiment (the first chunk's; default {EXPERIMENT})")
+    nxt.add_argument("--from", dest="start", type=Path, help="the first chunk starts from this trunk (.pt)")
+    nxt.add_argument("--from-hours", type=float, help="the training hours of --from's trunk (counted in the curve)")
     nxt.add_argument("overrides", nargs="*", help="more train.py overrides (key=value)")
     sub.add_parser("status", help="list the kept chunks")
     plt = sub.add_parser("plot", help="draw the validation curve")
@@ -287,7 +346,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "next":
         if not 0 < args.minutes <= 120:
             parser.error(f"--minutes {args.minutes:g}: a chunk trains at most 120 minutes (a cut-off chunk loses only itself)")
-        run_next(args.dir, args.minutes, args.cooldown, args.log_dir.resolve(), tuple(args.overrides), args.dry_run)
+        if (args.start is None) != (args.from_hours is None):
+            parser.error("--from FILE and --from-hours H go together (the start trunk and its training hours)")
+        start = Start(args.start, args.from_hours) if args.start else None
+        run_next(args.dir, args.minutes, args.cooldown, args.log_dir.resolve(), tuple(args.overrides), args.dry_run,
+                 args.experiment, start)
     elif args.command == "status":
         print(status(read_log(args.dir)))
     elif args.command == "plot":
