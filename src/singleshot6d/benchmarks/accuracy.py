@@ -189,13 +189,18 @@ def slug(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_").lower() or "run"
 
 
+def split_extra(argv: list[str] | None) -> tuple[list[str], list[str]]:
+    """``argv`` (default the command line's) split at ``--``: the options, then the overrides after it."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--" not in argv:
+        return argv, []
+    cut = argv.index("--")
+    return argv[:cut], argv[cut + 1 :]
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The options; everything after ``--`` lands in ``.extra`` (overrides for every run)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    extra = []
-    if "--" in argv:
-        cut = argv.index("--")
-        argv, extra = argv[:cut], argv[cut + 1 :]
+    argv, extra = split_extra(argv)
     parser = argparse.ArgumentParser(prog="python -m singleshot6d.benchmarks.accuracy",
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("--object", default=DEFAULT_OBJECT, choices=list(HELDOUT_OBJECTS),

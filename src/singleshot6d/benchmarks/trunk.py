@@ -263,7 +263,7 @@ def curve(log: dict) -> list[dict]:
 
 def plot(log: dict, out: Path) -> Path:
     """Draw proj5, the 2D projection AUC, iou50 (percent) and the median 2D error of the trunk's validation against
-    the cumulative training hours, chunk boundaries dotted; PNG ``out``."""
+    the cumulative training hours from 0, chunk boundaries dotted, the start trunk's end dashed; PNG ``out``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -277,6 +277,12 @@ def plot(log: dict, out: Path) -> Path:
         acc.plot(hours, [p.get(key, math.nan) for p in points], marker="o", ms=3, label=label)  # percent
     err.plot(hours, [p.get("proj_err_median_px", math.nan) for p in points], marker="o", ms=3, color="C2")
     edge = start_hours(log)
+    for ax in (acc, err):
+        ax.set_xlim(0, None)
+        if edge:  # where the start trunk's training ended
+            ax.axvline(edge, color="grey", lw=0.8, ls="--")
+            ax.annotate("start trunk", (edge, 0.02), xycoords=("data", "axes fraction"), fontsize=8,
+                        xytext=(-3, 0), textcoords="offset points", ha="right")
     for chunk in log["chunks"]:
         edge += chunk.get("train_hours") or chunk["budget_minutes"] / 60
         for ax in (acc, err):
