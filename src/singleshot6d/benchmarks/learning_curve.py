@@ -3,9 +3,9 @@
 ``python -m singleshot6d.benchmarks.learning_curve run --trunk FILE --trunk-hours H [--budget-minutes 30]
 [--seed 0] [--object kettle] [--root DIR] [--points FILE] [-- extra overrides]`` trains the own-object
 recipe of :mod:`.accuracy` once (``model.init_weights=FILE seed=S``; ``--trunk none`` from scratch,
-hours 0) and appends the point to the points file (default :data:`POINTS`): the trunk's file (as given),
-its SHA-256 and pretraining hours, the budget, the seed, the object, the test metrics, the steps, the wall
-time, the processor, the date and the exact command. Each point is kept as soon as its run ends, so a
+hours 0) and appends the point to the points file (default :data:`POINTS`): the trunk's file (as
+given), its SHA-256, its pretraining hours and the commit it was read at, the budget, the seed, the
+object, the test metrics, the steps, the wall time, the processor, the date and the exact command. Each point is kept as soon as its run ends, so a
 restarted machine loses one run at most; a point already in the file (same trunk, hours, budget, seed
 and object) is refused.
 
@@ -18,7 +18,6 @@ error against the user's budget (the points of the most pretrained trunk) and ag
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import math
 import subprocess
@@ -30,6 +29,7 @@ import numpy as np
 
 from singleshot6d.benchmarks import accuracy
 from singleshot6d.benchmarks.heldout import HeldoutSettings
+from singleshot6d.benchmarks.trunk import Start
 
 #: The points of the project's curve (committed with the docs).
 POINTS = accuracy.REPOSITORY / "docs" / "learning_curve.json"
@@ -55,13 +55,11 @@ class Trunk:
         return f"model.init_weights={self.file if self.file else 'null'}"
 
     def record(self) -> dict:
-        """The point's ``trunk``: the file as given and its SHA-256 (None from scratch), the hours."""
+        """The point's ``trunk``: the file as given, its SHA-256, the hours and the commit
+        (:meth:`singleshot6d.benchmarks.trunk.Start.record`); file and SHA-256 None from scratch."""
         if self.file is None:
             return {"file": None, "sha256": None, "hours": 0.0}
-        if not self.file.is_file():
-            raise FileNotFoundError(f"--trunk {self.file}: no such file (a trunk or a kept chunk, .pt)")
-        return {"file": str(self.file), "sha256": hashlib.sha256(self.file.read_bytes()).hexdigest(),
-                "hours": self.hours}
+        return Start(self.file, self.hours).record()
 
 
 def read_points(path: Path) -> dict:
@@ -239,13 +237,13 @@ def plot(points: list[dict], out: Path, object_name: str = accuracy.DEFAULT_OBJE
     return out
 
 
-def run_point(trunk: Trunk, budget: float, seed: int, object_name: str, root: Path, runs: Path,
+def run_point(trunk: Trunk, record: dict, budget: float, seed: int, object_name: str, root: Path, runs: Path,
               extra: list[str]) -> dict:
-    """Train and test the recipe once (:mod:`.accuracy`); the point to keep (module doc)."""
+    """Train and test the recipe once (:mod:`.accuracy`) from ``trunk`` (``record``: its
+    :meth:`Trunk.record`); the point to keep (module doc)."""
     from singleshot6d.benchmarks.heldout import ensure_heldout
     from singleshot6d.core.hardware import cpu_info
 
-    record = trunk.record()
     ensure_heldout(root)
     name = f"{Path(record['file'] or 'scratch').stem}_{trunk.hours:g}h_{budget:g}min_seed{seed}"
     run_dir = runs / f"{time.strftime('%Y-%m-%d_%H-%M-%S')}_{name}"
@@ -299,10 +297,11 @@ def main(argv: list[str] | None = None) -> int:
     points = read_points(args.points)
     if args.command == "run":
         trunk = Trunk(None, 0.0) if args.trunk == "none" else Trunk(Path(args.trunk), args.trunk_hours)
-        probe = {"trunk": trunk.record(), "budget_minutes": args.budget_minutes, "seed": args.seed,
-                 "object": args.object}
+        record = trunk.record()
+        probe = {"trunk": record, "budget_minutes": args.budget_minutes, "seed": args.seed, "object": args.object}
         add_point(points, probe, args.points)  # refused before the run, not after it
-        point = run_point(trunk, args.budget_minutes, args.seed, args.object, args.root, args.runs, args.extra)
+        point = run_point(trunk, record, args.budget_minutes, args.seed, args.object, args.root, args.runs,
+                          args.extra)
         args.points.parent.mkdir(parents=True, exist_ok=True)
         args.points.write_text(json.dumps(add_point(read_points(args.points), point, args.points), indent=1))
         print(f"kept the point in {args.points}", flush=True)

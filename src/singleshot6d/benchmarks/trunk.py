@@ -90,7 +90,8 @@ class ChunkPlan:
 
 @dataclass(frozen=True)
 class Start:
-    """Where a chunk folder's pretraining starts: a trained trunk ``file`` and its ``hours`` of training."""
+    """A trained trunk ``file`` and its ``hours`` of training: where a chunk folder's pretraining (or
+    a learning-curve point, :mod:`.learning_curve`) starts."""
 
     file: Path
     hours: float
@@ -98,7 +99,7 @@ class Start:
     def record(self) -> dict:
         """The log's ``start``: the file as given, its SHA-256 and hours, the commit it was read at."""
         if not self.file.is_file():
-            raise FileNotFoundError(f"--from {self.file}: no such file (a trunk or a kept chunk, .pt)")
+            raise FileNotFoundError(f"{self.file}: no such file (a trunk or a kept chunk, .pt)")
         return {"file": _relative(str(self.file)), "sha256": hashlib.sha256(self.file.read_bytes()).hexdigest(),
                 "hours": self.hours, "commit": git_commit()}
 
