@@ -4,10 +4,11 @@
 [--seed 0] [--object kettle] [--root DIR] [--points FILE] [-- extra overrides]`` trains the own-object
 recipe of :mod:`.accuracy` once (``model.init_weights=FILE seed=S``; ``--trunk none`` from scratch,
 hours 0) and appends the point to the points file (default :data:`POINTS`): the trunk's file (as
-given), its SHA-256, its pretraining hours and the commit it was read at, the budget, the seed, the
-object, the test metrics, the steps, the wall time, the processor, the date and the exact command. Each point is kept as soon as its run ends, so a
-restarted machine loses one run at most; a point already in the file (same trunk, hours, budget, seed
-and object) is refused.
+given, the working directory's prefix left out), its SHA-256, its pretraining hours and the commit it
+was read at, the budget, the seed, the object, the test metrics, the steps, the wall time, the
+processor, the date and the exact command. Each point is kept as soon as its run ends, so a restarted
+machine loses one run at most; a point already in the file (same trunk, hours, budget, seed and
+object) is refused.
 
 ``table`` prints the points as a markdown table; ``plot [--out PNG]`` draws proj5 and the median 2D
 error against the user's budget (the points of the most pretrained trunk) and against the pretraining
