@@ -175,3 +175,32 @@ def test_two_chunks_end_to_end(tmp_path, monkeypatch):
     assert provenance["shipped_from"] == "chunk_02.pt" and len(provenance["chunks"]) == 2
     with pytest.raises(FileExistsError, match="--replace"):
         trunk.main(["--dir", str(chunks), "ship"])
+
+
+def test_shipping_over_the_start_trunk_keeps_a_copy_that_the_provenance_names(tmp_path, monkeypatch):
+    monkeypatch.setattr(trunk, "PACKAGED_DIR", tmp_path / "weights")
+    packaged = tmp_path / "weights" / "trunk_w0.25.pt"
+    packaged.parent.mkdir()
+    torch.save({"stage1.0.conv.weight": torch.ones(2)}, packaged)
+    started = packaged.read_bytes()
+    chunks = tmp_path / "chunks"
+    log = trunk.begin_log(chunks, trunk.read_log(chunks), None, trunk.Start(packaged, 1.75))
+    chunks.mkdir()
+    torch.save({"stage1.0.conv.weight": torch.full((2,), 3.0), "head.weight": torch.zeros(1)}, chunks / "chunk_01.pt")
+    log["chunks"].append({"index": 1, "file": "chunk_01.pt", "cooldown": True, "train_hours": 1.5})
+    (chunks / "log.json").write_text(json.dumps(log))
+    out = trunk.ship(chunks, trunk.read_log(chunks), replace=True)
+    copy = chunks / trunk.START_COPY
+    assert copy.read_bytes() == started  # the start's weights survive the replacement, byte for byte
+    assert torch.load(out)["stage1.0.conv.weight"].tolist() == [3.0, 3.0]  # the chunk's trunk, head left out
+    assert set(torch.load(out)) == {"stage1.0.conv.weight"}
+    kept = trunk.read_log(chunks)["start"]
+    assert kept["file"] == str(copy) and kept["copied_from"] == str(packaged) and kept["sha256"] == log["start"]["sha256"]
+    provenance = json.loads(packaged.with_suffix(".json").read_text())
+    assert provenance["start"] == kept and provenance["train_hours"] == 3.25
+    trunk.ship(chunks, trunk.read_log(chunks), replace=True)  # shipping again: the copy already holds the start
+    assert copy.read_bytes() == started
+    copy.write_bytes(b"something else")
+    packaged.write_bytes(started)
+    with pytest.raises(FileExistsError, match="start.pt exists"):  # nothing is overwritten
+        trunk.ship(chunks, trunk.read_log(chunks), replace=True)

@@ -90,7 +90,8 @@ def check_plan(args: list[str]) -> tuple[str, list[str] | None, list[str]]:
             if args[2] in OTHER_MODULES:
                 return "other", None, []
             if args[2].startswith("singleshot6d"):
-                return "help", [sys.executable, "-m", args[2], *_subcommand(args[3:]), "--help"], _options(args[3:])
+                leading, rest = _leading_options(args[3:])
+                return "help", [sys.executable, "-m", args[2], *leading, *_subcommand(rest), "--help"], _options(rest)
         if args[1].endswith(".py"):
             return "help", [sys.executable, args[1], "--help"], _options(args[2:])
     if program == "singleshot6d" and len(args) > 1:
@@ -101,6 +102,16 @@ def check_plan(args: list[str]) -> tuple[str, list[str] | None, list[str]]:
     if program in OTHER_PROGRAMS:
         return "other", None, []
     return "unknown", None, []
+
+
+def _leading_options(args: list[str]) -> tuple[list[str], list[str]]:
+    """``args`` split before a subcommand that follows the tool's own options (``--dir mine`` of ``…
+    trunk --dir mine next --minutes 90``, each ``--option value`` or ``--option=value``): those go into
+    the ``--help`` command line, where a wrong one fails the parse; no split without such a subcommand."""
+    i = 0
+    while i < len(args) and args[i].startswith("--"):
+        i += 1 if "=" in args[i] else 2
+    return (args[:i], args[i:]) if 0 < i < len(args) and _subcommand(args[i:]) else ([], args)
 
 
 def _subcommand(args: list[str]) -> list[str]:
@@ -201,14 +212,17 @@ def test_a_wrong_key_option_or_config_fails_the_check():
         ["python", "-m", "singleshot6d.no_such_module"],
         ["make", "all"],
         ["python", "-m", "singleshot6d.benchmarks.trunk", "next", "--replace"],  # an option of `ship`
+        ["python", "-m", "singleshot6d.benchmarks.trunk", "--no-such-dir", "x", "next", "--minutes", "90"],
+        ["python", "-m", "singleshot6d.benchmarks.trunk", "--dir", "mine", "ship", "--cooldown"],  # an option of `next`
         ["python", "train.py", "object=ape,cat", "-m", "data.root=<run dir>", "…"],
         ["python", "eval.py", "ckpt_path=logs/train/runs/<run>/checkpoints/last.ckpt"],
         ["python", "-m", "singleshot6d.benchmarks.trunk", "next", "--minutes", "90", "--cooldown"],
+        ["python", "-m", "singleshot6d.benchmarks.trunk", "--dir", "mine", "next", "--minutes", "90", "--cooldown"],
     ])
-    assert all(problems[:7]), problems
+    assert all(problems[:9]), problems
     assert "did you mean trainer.max_epochs" in problems[0]
-    assert "--replace" in problems[6]
-    assert problems[7:] == [None, None, None]
+    assert "--replace" in problems[6] and problems[7].startswith("exit 2") and "--cooldown" in problems[8]
+    assert problems[9:] == [None, None, None, None]
 
 
 @pytest.mark.slow

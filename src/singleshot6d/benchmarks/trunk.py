@@ -26,7 +26,9 @@ machine loses that chunk at most.
 ``status`` prints the chunks; ``plot`` draws the validation curve against the cumulative training
 hours (``--out``, default ``docs/images/trunk_curve.png``); ``ship`` writes the last chunk's trunk as
 the packaged ``pretrained`` trunk (:func:`singleshot6d.model.pretrained.save_trunk`) with its
-provenance beside it (``trunk_w0.25.json``: every chunk's command, processor and validations).
+provenance beside it (``trunk_w0.25.json``: every chunk's command, processor and validations); when
+the file it replaces is the folder's start trunk, that is first copied into the folder
+(:data:`START_COPY`) and the log names the copy.
 
 The chunk folders (default :data:`CHUNK_DIR`, ``--dir``; the pretraining from scratch of
 ``experiment=trunk_long`` is in :data:`SCRATCH_DIR`) are inside the source tree so that the kept
@@ -41,6 +43,7 @@ import csv
 import hashlib
 import json
 import math
+import shutil
 import subprocess
 import time
 from dataclasses import dataclass
@@ -73,6 +76,8 @@ IMAGE_SIZE = (320, 240)
 #: :data:`IMAGE_SIZE`) relative to LINEMOD's camera scaled to that size. The focal lengths 0.7–1.4×
 #: are those of phone main cameras and LINEMOD's Kinect; they change the perspective of near objects.
 CAMERAS = ((1.0, 0.0, 0.0), (0.7, 6.0, -4.0), (1.4, -5.0, 3.0), (0.85, -3.0, -5.0), (1.2, 4.0, 5.0))
+#: A chunk folder's copy of its start trunk, made when ``ship`` replaces the packaged file it started from.
+START_COPY = "start.pt"
 #: Validation metrics kept in the log and drawn by ``plot`` (``val/`` keys of the run's metrics.csv).
 CURVE_METRICS = ("proj5", "proj_auc", "proj_err_median_px", "iou50")
 
@@ -308,6 +313,7 @@ def ship(folder: Path, log: dict, replace: bool = False) -> Path:
     out = PACKAGED_DIR / f"trunk_w{WIDTH:g}.pt"
     if out.exists() and not replace:
         raise FileExistsError(f"{out} exists; pass --replace to ship the trunk of chunk {log['chunks'][-1]['index']}")
+    log = keep_start(folder, log, out)
     out.unlink(missing_ok=True)
     written = save_trunk(folder / log["chunks"][-1]["file"], out)
     provenance = {**log, "shipped_from": log["chunks"][-1]["file"], "bytes": written["bytes"],
@@ -316,6 +322,25 @@ def ship(folder: Path, log: dict, replace: bool = False) -> Path:
                                                         for c in log["chunks"])}
     out.with_suffix(".json").write_text(json.dumps(provenance, indent=1))
     return out
+
+
+def keep_start(folder: Path, log: dict, out: Path) -> dict:
+    """``log`` with its start trunk copied into ``folder`` (:data:`START_COPY`) when ``out``, the file
+    ``ship`` is about to replace, holds it (the same SHA-256), so that the log and the shipped
+    provenance go on naming a file with the weights the pretraining started from; ``log.json`` is
+    rewritten with the copy's path (``copied_from``: the path before). Any other log is returned as is."""
+    start = log.get("start")
+    if not start or not out.is_file() or hashlib.sha256(out.read_bytes()).hexdigest() != start["sha256"]:
+        return log
+    copy = folder / START_COPY
+    if copy.exists() and hashlib.sha256(copy.read_bytes()).hexdigest() != start["sha256"]:
+        raise FileExistsError(f"{copy} exists and is not the start trunk {start['file']} of {folder / 'log.json'} "
+                              f"(another SHA-256); move it away before shipping")
+    shutil.copyfile(out, copy)
+    log = {**log, "start": {**start, "file": _relative(str(copy)), "copied_from": start["file"]}}
+    (folder / "log.json").write_text(json.dumps(log, indent=1))
+    print(f"kept the start trunk {start['file']} as {copy} before replacing it", flush=True)
+    return log
 
 
 def status(log: dict) -> str:

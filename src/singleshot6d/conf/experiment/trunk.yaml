@@ -1,10 +1,11 @@
 # @package _global_
-# The pose-pretrained trunk that model.init_weights=pretrained starts from (docs/training.md, "A
-# pose-pretrained trunk"): the CPU recipe on renders of 16 objects (3 built-ins and 13 random
+# The first stage of the pose-pretrained trunk that model.init_weights=pretrained starts from
+# (docs/training.md, "A pose-pretrained trunk"): the CPU recipe on renders of 16 objects (3 built-ins and 13 random
 # shapes, objects/trunk.yaml; not the demo's duck), 30–300 px across in a 640-wide frame, the paper's jitter, in a 45-minute
-# budget (with the rendering, under an hour on 2 CPU cores). The packaged trunk had 60 minutes more,
-# started from this run's last checkpoint, before going into the package: the commands are in
-# docs/training.md, "A pose-pretrained trunk".
+# budget (with the rendering, under an hour on 2 CPU cores). 60 minutes more from this run's last
+# checkpoint made the 1.75-hour trunk that experiment=trunk_continue's chunks continued (kept as
+# model/weights/trunk_w0.25.continued/start.pt): the commands are in docs/training.md, "A
+# pose-pretrained trunk".
 defaults:
   - override /objects: trunk
   - override /data: synthetic

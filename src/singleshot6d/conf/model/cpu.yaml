@@ -5,5 +5,5 @@ defaults:
 
 width: 0.25
 # starts from the packaged pose-pretrained trunk of this width (docs/training.md, "A pose-pretrained
-# trunk"; trained on 16 other objects, never the demo's duck); null: from scratch
+# trunk"; trained on 223 other objects, never the demo's duck); null: from scratch
 init_weights: pretrained
