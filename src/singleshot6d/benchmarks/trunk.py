@@ -105,7 +105,7 @@ class Start:
         """The log's ``start``: the file as given, its SHA-256 and hours, the commit it was read at."""
         if not self.file.is_file():
             raise FileNotFoundError(f"{self.file}: no such file (a trunk or a kept chunk, .pt)")
-        return {"file": _relative(str(self.file)), "sha256": hashlib.sha256(self.file.read_bytes()).hexdigest(),
+        return {"file": _relative(str(self.file)), "sha256": file_sha256(self.file),
                 "hours": self.hours, "commit": git_commit()}
 
 
@@ -125,6 +125,16 @@ def read_log(folder: Path) -> dict:
     if log.get("format") != LOG_FORMAT:
         raise ValueError(f"{path}: not a chunk log of this version ({log.get('format')!r}, expected {LOG_FORMAT!r})")
     return log
+
+
+def write_log(folder: Path, log: dict) -> None:
+    """Write ``log`` as ``folder``'s ``log.json``."""
+    (folder / "log.json").write_text(json.dumps(log, indent=1))
+
+
+def file_sha256(path: Path) -> str:
+    """The SHA-256 of the file at ``path`` (hex)."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def log_experiment(log: dict) -> str:
@@ -196,7 +206,7 @@ def keep_weights(ckpt: Path, out: Path) -> dict:
     budget = next((v for k, v in blob.get("callbacks", {}).items() if "TimeBudget" in str(k)), None) or {}
     spent = budget.get("spent_s") if isinstance(budget, dict) else None
     return {"steps": int(blob.get("global_step", 0)), "train_hours": spent / 3600 if spent else None,
-            "bytes": out.stat().st_size, "sha256": hashlib.sha256(out.read_bytes()).hexdigest()}
+            "bytes": out.stat().st_size, "sha256": file_sha256(out)}
 
 
 def git_commit() -> str | None:
@@ -243,7 +253,7 @@ def run_next(folder: Path, minutes: float, cooldown: bool, log_dir: Path, extra:
              "started": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(started)), "wall_s": round(wall),
              **kept, "validations": validations(plan.run_dir / "csv" / "metrics.csv"), "run_dir": _relative(str(plan.run_dir))}
     log["chunks"].append(entry)
-    (folder / "log.json").write_text(json.dumps(log, indent=1))
+    write_log(folder, log)
     print(f"kept {folder / file} ({kept['bytes'] / 1e6:.1f} MB); {folder / 'log.json'}", flush=True)
     return entry
 
@@ -317,7 +327,7 @@ def ship(folder: Path, log: dict, replace: bool = False) -> Path:
     out.unlink(missing_ok=True)
     written = save_trunk(folder / log["chunks"][-1]["file"], out)
     provenance = {**log, "shipped_from": log["chunks"][-1]["file"], "bytes": written["bytes"],
-                  "sha256": hashlib.sha256(out.read_bytes()).hexdigest(),
+                  "sha256": file_sha256(out),
                   "train_hours": start_hours(log) + sum(c.get("train_hours") or c["budget_minutes"] / 60
                                                         for c in log["chunks"])}
     out.with_suffix(".json").write_text(json.dumps(provenance, indent=1))
@@ -330,15 +340,15 @@ def keep_start(folder: Path, log: dict, out: Path) -> dict:
     provenance go on naming a file with the weights the pretraining started from; ``log.json`` is
     rewritten with the copy's path (``copied_from``: the path before). Any other log is returned as is."""
     start = log.get("start")
-    if not start or not out.is_file() or hashlib.sha256(out.read_bytes()).hexdigest() != start["sha256"]:
+    if not start or not out.is_file() or file_sha256(out) != start["sha256"]:
         return log
     copy = folder / START_COPY
-    if copy.exists() and hashlib.sha256(copy.read_bytes()).hexdigest() != start["sha256"]:
+    if copy.exists() and file_sha256(copy) != start["sha256"]:
         raise FileExistsError(f"{copy} exists and is not the start trunk {start['file']} of {folder / 'log.json'} "
                               f"(another SHA-256); move it away before shipping")
     shutil.copyfile(out, copy)
     log = {**log, "start": {**start, "file": _relative(str(copy)), "copied_from": start["file"]}}
-    (folder / "log.json").write_text(json.dumps(log, indent=1))
+    write_log(folder, log)
     print(f"kept the start trunk {start['file']} as {copy} before replacing it", flush=True)
     return log
 
